@@ -1,0 +1,5 @@
+"""Experiment runners, one module per thesis result; importing this registers them all.
+
+Each module registers ``run(config) -> Path`` with
+:func:`harness.config.register_experiment`. No math lives here.
+"""

@@ -1,0 +1,51 @@
+"""``harness info`` and ``harness run``."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("info", help="print mesh checks (counts, warnings) for each model")
+    p.add_argument(
+        "meshes", nargs="+", metavar="MESH", help="mesh file, model name or procedural:NAME"
+    )
+    p.add_argument("--models", help="model search path (default: $HARNESS_MODEL_PATH or ./models)")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("run", help="run an experiment config (configs/*.toml)")
+    p.add_argument("configs", nargs="+", metavar="CONFIG")
+    p.add_argument("--models", help="model search path")
+    p.set_defaults(func=cmd_run)
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from harness.mesh import check_mesh
+    from harness.models import resolve_model
+
+    meshes = [resolve_model(spec, args.models) for spec in args.meshes]
+    for spec, mesh in zip(args.meshes, meshes, strict=True):
+        r = check_mesh(mesh)
+        print(
+            f"{spec}: {r.faces} faces, {r.vertices} vertices, {r.components} component(s), "
+            f"{r.boundary_edges} boundary edges, model scale {mesh.scale:.6g}"
+        )
+        for line in r.warnings():
+            print(f"  warning: {line}")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    import os
+
+    import experiments  # noqa: F401  (registers the experiment runners)
+    from harness.config import EXPERIMENTS, load_config
+
+    if args.models:
+        os.environ["HARNESS_MODEL_PATH"] = args.models
+    configs = [load_config(path) for path in args.configs]  # validate all before running any
+    for cfg in configs:
+        _, run = EXPERIMENTS[cfg.experiment]
+        out = run(cfg)
+        print(f"{cfg.name}: wrote {out}")
+    return 0

@@ -1,0 +1,211 @@
+"""TOML experiment configs validated into frozen dataclasses.
+
+A config file has top-level keys ``experiment`` (which runner), ``name``,
+``models`` and ``out``, and one table per section below. Every section is a
+frozen dataclass; unknown keys are rejected with the list of valid ones, and
+values are checked against the field's type. Experiment-specific options live
+in ``[params]`` and are validated by the experiment's own dataclass
+(:func:`register_experiment`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from harness.errors import HarnessError
+
+
+@dataclass(frozen=True)
+class HierarchyConfig:
+    """Weights of the three face clustering cost terms (chapter4-math.md §14)."""
+
+    fit: float = 1.0
+    orientation: float = 1.0
+    shape: float = 1.0
+
+
+@dataclass(frozen=True)
+class DirectionsConfig:
+    """The direction set: ``count`` directions by ``method`` (stratified | fibonacci)."""
+
+    count: int = 484
+    method: str = "stratified"
+
+
+@dataclass(frozen=True)
+class VpaConfig:
+    """VPA estimator: ``centroid`` (the thesis's) or ``stratified`` with ``samples`` per face."""
+
+    estimator: str = "centroid"
+    samples: int = 1
+    seed: int = 0
+    threads: int = 2
+
+
+@dataclass(frozen=True)
+class StatsConfig:
+    """Table 4 statistics.
+
+    ``thresholds`` are Δx thresholds; a pair counts as an exception at t when
+    Δx > t + ``eps`` (``eps`` absorbs float rounding, so that a flat, fully
+    visible cluster with SUPA = VPA exactly in real arithmetic is not counted).
+    ``min_faces`` is the cluster size for the largest-maximum column.
+    """
+
+    thresholds: tuple[float, ...] = (0.0, 0.001, 0.01)
+    eps: float = 1e-12
+    min_faces: int = 16
+    block: int = 32
+
+
+SECTIONS: dict[str, type] = {
+    "hierarchy": HierarchyConfig,
+    "directions": DirectionsConfig,
+    "vpa": VpaConfig,
+    "stats": StatsConfig,
+}
+
+EXPERIMENTS: dict[str, tuple[type, Callable[..., Any]]] = {}
+
+
+def register_experiment(kind: str, params: type) -> Callable[[Callable], Callable]:
+    """Decorator: register ``run(config) -> Path`` for ``experiment = kind`` with its params."""
+
+    def wrap(fn: Callable) -> Callable:
+        EXPERIMENTS[kind] = (params, fn)
+        return fn
+
+    return wrap
+
+
+@dataclass(frozen=True)
+class Config:
+    """A whole validated experiment config."""
+
+    experiment: str
+    name: str
+    models: tuple[str, ...] = ()
+    out: str = "results"
+    hierarchy: HierarchyConfig = field(default_factory=HierarchyConfig)
+    directions: DirectionsConfig = field(default_factory=DirectionsConfig)
+    vpa: VpaConfig = field(default_factory=VpaConfig)
+    stats: StatsConfig = field(default_factory=StatsConfig)
+    params: Any = None
+    source: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (JSON-able), the resolved config saved with results."""
+        return dataclasses.asdict(self)
+
+    @property
+    def out_dir(self) -> Path:
+        return Path(self.out) / self.name
+
+
+TOP_LEVEL = ("experiment", "name", "models", "out", "params", *SECTIONS)
+
+
+def _check_type(where: str, key: str, value: Any, tp: Any) -> Any:
+    """Coerce/validate one value against a dataclass field annotation."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _check_type(where, key, value, args[0])
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise HarnessError(f"{where}: {key} must be a list, got {value!r}")
+        (inner, *_) = typing.get_args(tp)
+        return tuple(_check_type(where, key, v, inner) for v in value)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise HarnessError(f"{where}: {key} must be a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise HarnessError(f"{where}: {key} must be an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise HarnessError(f"{where}: {key} must be true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise HarnessError(f"{where}: {key} must be a string, got {value!r}")
+        return value
+    return value
+
+
+def build_section(cls: type, values: dict[str, Any], where: str) -> Any:
+    """Validate a TOML table into dataclass ``cls``; unknown keys name the valid ones."""
+    if not isinstance(values, dict):
+        raise HarnessError(f"{where}: must be a table")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(values) - set(names))
+    if unknown:
+        raise HarnessError(f"{where}: unknown key {unknown[0]!r} (valid keys: {', '.join(names)})")
+    kwargs = {k: _check_type(where, k, v, hints[k]) for k, v in values.items()}
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise HarnessError(f"{where}: {exc}") from None
+
+
+def config_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Config:
+    """Validate a parsed TOML document into a :class:`Config`."""
+    unknown = sorted(set(raw) - set(TOP_LEVEL) - {"sweep"})
+    if unknown:
+        raise HarnessError(
+            f"{source}: unknown key {unknown[0]!r} (valid keys: {', '.join(TOP_LEVEL)})"
+        )
+    kind = raw.get("experiment")
+    if not isinstance(kind, str):
+        raise HarnessError(f"{source}: missing 'experiment' (one of {', '.join(EXPERIMENTS)})")
+    if kind not in EXPERIMENTS:
+        raise HarnessError(
+            f"{source}: unknown experiment {kind!r} (one of {', '.join(sorted(EXPERIMENTS))})"
+        )
+    params_cls, _ = EXPERIMENTS[kind]
+    sections = {
+        key: build_section(cls, raw.get(key, {}), f"{source} [{key}]")
+        for key, cls in SECTIONS.items()
+    }
+    models = raw.get("models", [])
+    if isinstance(models, str):
+        models = [models]
+    return Config(
+        experiment=kind,
+        name=str(raw.get("name", Path(source).stem)),
+        models=_check_type(source, "models", models, tuple[str, ...]),
+        out=str(raw.get("out", "results")),
+        params=build_section(params_cls, raw.get("params", {}), f"{source} [params]"),
+        source=source,
+        **sections,
+    )
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a TOML config file."""
+    raw = read_toml(path)
+    raw.pop("sweep", None)
+    return config_from_dict(raw, str(path))
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML file; a missing or malformed file is a one-line :class:`HarnessError`."""
+    p = Path(path)
+    if not p.is_file():
+        raise HarnessError(f"{p}: no such config file")
+    try:
+        return tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise HarnessError(f"{p}: invalid TOML ({exc})") from None

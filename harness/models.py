@@ -1,0 +1,46 @@
+"""Resolving model names: procedural generators, file paths, and the model search path.
+
+A model spec is ``procedural:NAME`` (see :mod:`harness.procedural`), a path to a
+mesh file, or a bare name (with or without extension) looked up in the model
+search path: ``--models DIR[:DIR...]``, else ``HARNESS_MODEL_PATH``, else ``./models``.
+Real models are never part of the project; point the search path at them.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from harness.errors import HarnessError
+from harness.mesh import FORMATS, Mesh, load_mesh
+
+
+def search_path(models: str | None = None) -> list[Path]:
+    """The model folders, in search order."""
+    spec = models or os.environ.get("HARNESS_MODEL_PATH") or "models"
+    return [Path(p) for p in spec.split(os.pathsep) if p]
+
+
+def find_model(spec: str, models: str | None = None) -> Path | None:
+    """The file a bare model name or path refers to, or None."""
+    p = Path(spec)
+    if p.is_file():
+        return p
+    for folder in search_path(models):
+        for candidate in [folder / spec, *(folder / f"{spec}{ext}" for ext in FORMATS)]:
+            if candidate.is_file():
+                return candidate
+    return None
+
+
+def resolve_model(spec: str, models: str | None = None) -> Mesh:
+    """Load the model a spec names (see module docstring)."""
+    if spec.startswith("procedural:"):
+        from harness.procedural import generate
+
+        return generate(spec.split(":", 1)[1])
+    path = find_model(spec, models)
+    if path is None:
+        where = ", ".join(str(p) for p in search_path(models))
+        raise HarnessError(f"{spec}: model not found (searched {where}; set HARNESS_MODEL_PATH)")
+    return load_mesh(path)
