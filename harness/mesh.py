@@ -175,21 +175,73 @@ def load_mesh(path: str | Path, normalise: bool = True) -> Mesh:
         raise HarnessError(f"{p}: cannot read mesh ({msg})") from None
     vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
     faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))))
+    source = None
+    polygons = _read_polygons(p)
+    if polygons is not None and any(len(poly) != 3 for poly in polygons):
+        # trimesh triangulates polygons itself and, for PLY and OFF, reorders the
+        # faces; rebuild from the file's own polygon list to keep face ids.
+        faces, source = triangulate(polygons)
     if faces.size == 0:
         raise HarnessError(f"{p}: empty mesh (no faces)")
-    source = None
-    if faces.ndim == 2 and faces.shape[1] > 3:
-        faces, source = triangulate(faces)
     return from_arrays(vertices, faces, name=p.stem, source_face=source, normalise=normalise)
 
 
-def triangulate(polygons: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Fan-triangulate (P, k) polygons; returns (F, 3) triangles and (F,) polygon ids."""
-    k = polygons.shape[1]
-    tris = [polygons[:, [0, j, j + 1]] for j in range(1, k - 1)]
-    faces = np.stack(tris, axis=1).reshape(-1, 3)
-    source = np.repeat(np.arange(len(polygons)), k - 2)
-    return faces, source
+def _read_polygons(path: Path) -> list[np.ndarray] | None:
+    """The file's face list as written (any polygon size), for OBJ, OFF and PLY; else None."""
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        polys, n_vertices = [], 0
+        for line in path.read_text(errors="replace").splitlines():
+            parts = line.split()
+            if not parts:
+                continue
+            if parts[0] == "v":
+                n_vertices += 1
+            elif parts[0] == "f":
+                idx = np.array([int(t.split("/")[0]) for t in parts[1:]], dtype=np.int64)
+                polys.append(np.where(idx < 0, n_vertices + idx, idx - 1))
+        return polys
+    if suffix == ".off":
+        tokens = [
+            line.split("#")[0].split() for line in path.read_text(errors="replace").splitlines()
+        ]
+        rows = [t for t in tokens if t]
+        header = rows[0][1:] if rows[0][0].upper().endswith("OFF") and len(rows[0]) > 1 else None
+        if header is None:
+            header, rows = rows[1], rows[1:]
+        n_v, n_f = int(header[0]), int(header[1])
+        faces = rows[1 + n_v : 1 + n_v + n_f]
+        return [np.array(r[1 : 1 + int(r[0])], dtype=np.int64) for r in faces]
+    if suffix == ".ply":
+        from trimesh.exchange import ply
+
+        with open(path, "rb") as fh:
+            elements, is_ascii, _ = ply._parse_header(fh)
+            if "face" not in elements:
+                return None
+            (ply._ply_ascii if is_ascii else ply._ply_binary)(elements, fh)
+        data = elements["face"]["data"]
+        if isinstance(data, np.ndarray) and data.dtype.names:  # binary, one polygon size
+            lists = data[data.dtype.names[0]]
+            lists = lists[lists.dtype.names[-1]] if lists.dtype.names else lists
+            return list(np.asarray(lists, dtype=np.int64).reshape(len(data), -1))
+        key = "vertex_indices" if "vertex_indices" in data else next(iter(data))
+        return [np.asarray(x, dtype=np.int64) for x in data[key]]
+    return None
+
+
+def triangulate(polygons) -> tuple[np.ndarray, np.ndarray]:
+    """Fan-triangulate polygons (a list of index arrays, any sizes >= 3, or a (P, k) array).
+
+    Returns (F, 3) int64 triangles in polygon order and (F,) int64 polygon ids.
+    """
+    tris, source = [], []
+    for i, poly in enumerate(polygons):
+        poly = np.asarray(poly, dtype=np.int64)
+        for j in range(1, len(poly) - 1):
+            tris.append((poly[0], poly[j], poly[j + 1]))
+            source.append(i)
+    return np.array(tris, dtype=np.int64).reshape(-1, 3), np.array(source, dtype=np.int64)
 
 
 @dataclass(frozen=True)
