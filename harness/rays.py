@@ -1,0 +1,283 @@
+"""One ray backend (embreex) behind a small interface, with the ray hygiene the VPA needs.
+
+The scene is built once from a :class:`~harness.mesh.Mesh`'s normalised float64
+triangles, cast to float32 C-contiguous (embree's only input type). Geometry
+stays float64 everywhere else: origins and distances are converted at the call.
+
+embreex facts this module relies on (checked on embreex 4.4 here):
+
+* ``EmbreeScene.run(origins, dirs, dists=None, query, output)`` commits the
+  scene (builds the BVH) on its first call, so :class:`RayScene` warms it up
+  with one ray before any threading.
+* ``tnear`` is always 0: there is no near-distance argument, so a ray must
+  not start on a surface (launch offsets below).
+* ``dists`` is the per-ray ``tfar`` on input; with ``output=1`` the same
+  float32 array is written in place with the hit distance (unchanged on a
+  miss) and a dict with ``primID`` (-1 on a miss), ``tfar``, ``u``, ``v``,
+  ``Ng``, ``geomID`` is returned. ``query='INTERSECT'`` alone does not write
+  distances.
+* ``run`` releases the GIL, so a thread pool over both cores scales.
+
+Hygiene (trimesh issues #48, #331, #2504, PR #2520): start rays
+:func:`launch_distance` past the sample point along the ray; skip hits on the
+ray's own face by id; re-cast from :func:`step_distance` past a hit (1e-7 of
+the bounding-box diagonal: a 2e-6 step skipped surfaces 6e-7 apart on the
+Buddha) and ignore a repeated hit on the face just hit; cap the casts per ray
+(:data:`MAX_CASTS`) so a ray sliding along a plane terminates, and count the
+capped rays.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+from concurrent.futures import ThreadPoolExecutor
+
+import numba
+import numpy as np
+
+from harness.mesh import Mesh
+
+log = logging.getLogger(__name__)
+
+LAUNCH_OFFSET = 1.8e-4
+"""Launch offset factor: rays start ``(1 + max|p|) · LAUNCH_OFFSET`` past their origin."""
+STEP = 1e-7
+"""Re-cast step past a hit, as a fraction of the bounding-box diagonal."""
+MAX_CASTS = 256
+"""Casts per ray (first cast and re-casts) before a walk is cut off and counted as capped."""
+MIN_CHUNK = 16384
+"""Smallest number of rays handed to one thread."""
+
+
+def launch_distance(mesh: Mesh) -> float:
+    """Scale-aware launch offset ``(1 + max|p|) · 1.8e-4`` over the mesh's normalised vertices."""
+    return (1.0 + float(np.abs(mesh.vertices).max())) * LAUNCH_OFFSET
+
+
+def step_distance(mesh: Mesh) -> float:
+    """Re-cast step: ``1e-7 ×`` the diagonal of the mesh's (normalised) bounding box."""
+    v = mesh.vertices
+    return STEP * float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+
+
+class RayScene:
+    """An embree scene over a mesh's faces; closest-hit queries, threaded, counted.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Its normalised triangles are the scene; primitive ids are face ids.
+    threads : int
+        Worker threads for :meth:`intersect` (embree releases the GIL in ``run``).
+
+    Attributes
+    ----------
+    rays_cast : int
+        Rays traced so far (the warm-up ray excluded).
+    """
+
+    def __init__(self, mesh: Mesh, threads: int = 2) -> None:
+        from embreex.mesh_construction import TriangleMesh
+        from embreex.rtcore_scene import EmbreeScene
+
+        self.n_faces = mesh.n_faces
+        self.threads = max(1, int(threads))
+        self._tri = np.ascontiguousarray(mesh.triangles, dtype=np.float32)
+        self._scene = EmbreeScene()
+        TriangleMesh(self._scene, self._tri)
+        # The first run commits the scene (BVH build); do it here, single-threaded.
+        self._scene.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32), output=1)
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        self.rays_cast = 0
+
+    def close(self) -> None:
+        """Stop the worker threads."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __enter__(self) -> RayScene:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def cast32(
+        self, origins: np.ndarray, dirs: np.ndarray, tfar: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Closest hits of float32 rays; ``tfar`` is overwritten with the hit distances.
+
+        Parameters
+        ----------
+        origins, dirs : (n, 3) float32, C-contiguous
+        tfar : (n,) float32, C-contiguous
+            Largest accepted distance per ray; on return the hit distance (unchanged on a miss).
+
+        Returns
+        -------
+        face : (n,) int32
+            Hit face id or -1.
+        tfar : (n,) float32
+            The same array as passed.
+        """
+        n = len(origins)
+        face = np.empty(n, np.int32)
+        self.rays_cast += n
+        if n == 0:
+            return face, tfar
+
+        def run(s: slice) -> None:
+            out = self._scene.run(origins[s], dirs[s], dists=tfar[s], output=1)
+            face[s] = out["primID"]
+
+        parts = min(2 * self.threads, max(1, n // MIN_CHUNK))
+        if self._pool is None or parts == 1:
+            run(slice(0, n))
+        else:
+            cuts = np.linspace(0, n, parts + 1).astype(np.int64)
+            list(self._pool.map(run, [slice(a, b) for a, b in itertools.pairwise(cuts)]))
+        return face, tfar
+
+    def intersect(
+        self, origins: np.ndarray, dirs: np.ndarray, tfar: np.ndarray | float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Closest hit of each ray.
+
+        Parameters
+        ----------
+        origins, dirs : (n, 3) float
+            Cast to float32 at the call; ``dirs`` need not be unit length (distances are
+            then in units of ``|dir|``).
+        tfar : (n,) float or float, optional
+            Largest accepted distance (default: unbounded).
+
+        Returns
+        -------
+        face : (n,) int64
+            Hit face id, -1 for a miss.
+        t : (n,) float64
+            Hit distance, ``inf`` for a miss.
+        """
+        o = np.ascontiguousarray(origins, dtype=np.float32).reshape(-1, 3)
+        d = np.ascontiguousarray(dirs, dtype=np.float32).reshape(-1, 3)
+        if tfar is None:
+            tf = np.full(len(o), np.finfo(np.float32).max, np.float32)
+        else:
+            tf = np.ascontiguousarray(np.broadcast_to(tfar, (len(o),)), dtype=np.float32).copy()
+        face, t = self.cast32(o, d, tf)
+        face = face.astype(np.int64)
+        t = t.astype(np.float64)
+        t[face < 0] = np.inf
+        return face, t
+
+
+@numba.njit(cache=True)
+def ray_origins(points, dirs, t_base, out):
+    """Float32 origins ``points + t_base · dirs`` (computed in float64).
+
+    Parameters
+    ----------
+    points, dirs : (n, 3) float64
+    t_base : (n,) float64
+    out : (n, 3) float32
+    """
+    for i in range(len(t_base)):
+        for k in range(3):
+            out[i, k] = points[i, k] + t_base[i] * dirs[i, k]
+
+
+@numba.njit(cache=True)
+def _advance_all(
+    active, face, t, own, last, t_base, hits, dist, n_hits, casts, capped, step, max_casts
+):
+    """One round of the all-hits walk; returns the rays still walking."""
+    keep = np.empty(len(active), np.int64)
+    n_keep = 0
+    max_hits = hits.shape[1]
+    for a in range(len(active)):
+        i = active[a]
+        casts[i] += 1
+        g = face[a]
+        if g < 0:
+            continue
+        th = t_base[i] + t[a]
+        if g != own[i] and g != last[i]:
+            hits[i, n_hits[i]] = g
+            dist[i, n_hits[i]] = th
+            n_hits[i] += 1
+            last[i] = g
+        t_base[i] = th + step
+        if n_hits[i] >= max_hits:
+            continue
+        if casts[i] >= max_casts:
+            capped[i] = True
+            continue
+        keep[n_keep] = i
+        n_keep += 1
+    return keep[:n_keep]
+
+
+def multi_hit(
+    scene: RayScene,
+    points: np.ndarray,
+    dirs: np.ndarray,
+    own_face: np.ndarray,
+    launch: float,
+    step: float,
+    max_hits: int = 32,
+    max_casts: int = MAX_CASTS,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every face each ray crosses, in order, with the module's hygiene.
+
+    Parameters
+    ----------
+    scene : RayScene
+    points : (n, 3) float
+        Ray start points (e.g. on the surface); the first cast starts ``launch`` past them.
+    dirs : (n, 3) float
+        Unit directions.
+    own_face : (n,) int
+        Face each ray starts on (its hits are skipped), or -1.
+    launch, step : float
+        Launch offset and re-cast step (see :func:`launch_distance`, :func:`step_distance`).
+    max_hits : int
+        Width of the fixed-shape result.
+    max_casts : int
+        Casts per ray before its walk is cut off.
+
+    Returns
+    -------
+    hits : (n, max_hits) int64
+        Distinct consecutive faces hit, -1 padded.
+    dist : (n, max_hits) float64
+        Their distances from ``points``, ``inf`` padded.
+    n_hits : (n,) int64
+    capped : (n,) bool
+        Walks cut off by ``max_casts`` (not by ``max_hits`` or by leaving the mesh).
+    """
+    p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    d = np.ascontiguousarray(np.broadcast_to(dirs, p.shape), dtype=np.float64)
+    own = np.ascontiguousarray(np.broadcast_to(own_face, (len(p),)), dtype=np.int64)
+    n = len(p)
+    hits = np.full((n, max_hits), -1, np.int64)
+    dist = np.full((n, max_hits), np.inf)
+    n_hits = np.zeros(n, np.int64)
+    casts = np.zeros(n, np.int64)
+    last = np.full(n, -1, np.int64)
+    t_base = np.full(n, float(launch))
+    capped = np.zeros(n, np.bool_)
+    active = np.arange(n)
+    while len(active):
+        o = np.empty((len(active), 3), np.float32)
+        ray_origins(p[active], d[active], t_base[active], o)
+        dd = np.ascontiguousarray(d[active], dtype=np.float32)
+        tf = np.full(len(active), np.finfo(np.float32).max, np.float32)
+        face, t = scene.cast32(o, dd, tf)
+        active = _advance_all(
+            active, face, t.astype(np.float64), own, last, t_base, hits, dist, n_hits, casts,
+            capped, float(step), int(max_casts),
+        )  # fmt: skip
+    if capped.any():
+        log.warning("multi_hit: %d of %d rays cut off after %d casts", capped.sum(), n, max_casts)
+    return hits, dist, n_hits, capped
