@@ -1,0 +1,237 @@
+"""Streamed Table 4 statistics and bound checks over blocks of directions.
+
+Feed :meth:`ExceptionStats.add` one block of directions at a time: a dict of
+``(C, d)`` arrays named ``supa``, ``vpa``, ``nupa`` and any of the upper
+bounds (:data:`harness.estimators.ESTIMATORS`), with the block's first
+direction index. Memory is O(C) per statistic, never O(C·D); every per-cluster
+accumulation runs over the directions in index order, so the results are
+bit-identical however the directions are split into blocks.
+
+Definitions (chapter4-math.md §2, §13):
+
+* ``Δx = (SUPA − VPA) / A``; a cluster of zero area has ``Δx = 0`` (it has no
+  projected area to get wrong).
+* A pair (cluster, direction) is an exception at threshold ``t`` when
+  ``Δx > t + eps``. Percentages are reported over *all* nodes (C·D pairs) and
+  over *internal* nodes only ((C − F)·D pairs; a leaf is one face, which can
+  never be an exception).
+* ``Δx_max``: per cluster, the maximum over directions (and the first
+  direction attaining it). ``avg_max_all`` averages ``max(Δx_max, 0)`` over all
+  clusters (a cluster without an exception contributes 0), ``avg_max_exc``
+  averages ``Δx_max`` over the clusters with at least one exception at the
+  smallest threshold; ``max_ge<min_faces>`` is the largest ``max(Δx_max, 0)``
+  over clusters of at least ``min_faces`` faces.
+* Bound checks, for each pair (upper, lower) of :data:`PAIRS` whose arrays
+  are given: per cluster the number of directions with
+  ``(lower − upper)/A > eps`` (a violation), the largest such excess, and the
+  RMS over directions of ``(upper − lower)/A`` (the depth plots, Figs. 56/57).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numba
+import numpy as np
+import pandas as pd
+
+from harness.config import StatsConfig
+
+#: (upper, lower) pairs checked and RMS-accumulated when both arrays are given.
+PAIRS: tuple[tuple[str, str], ...] = (
+    ("nupa", "supa"),
+    ("upper_obb", "nupa"),
+    ("upper_aabb", "nupa"),
+    ("upper_obb_box", "nupa"),
+    ("projected_box", "nupa"),
+    ("vpa", "supa"),
+    ("nupa", "vpa"),
+    ("upper_obb", "vpa"),
+    ("upper_aabb", "vpa"),
+    ("upper_obb_box", "vpa"),
+    ("projected_box", "vpa"),
+)
+
+
+def threshold_label(t: float) -> str:
+    """Column suffix for a threshold: 0 -> '0', 0.001 -> '0.001'."""
+    return f"{t:g}"
+
+
+class ExceptionStats:
+    """Accumulates Table 4 statistics and bound checks block by block.
+
+    Parameters
+    ----------
+    A : (C,) float
+        Cluster areas.
+    n_faces : (C,) int
+        Faces per cluster (leaves have 1).
+    n_directions : int
+        Total directions D that will be added.
+    config : StatsConfig
+        Thresholds, eps, min_faces.
+    """
+
+    def __init__(
+        self,
+        A: np.ndarray,
+        n_faces: np.ndarray,
+        n_directions: int,
+        config: StatsConfig | None = None,
+    ) -> None:
+        self.config = config or StatsConfig()
+        self.A = np.ascontiguousarray(A, dtype=np.float64)
+        self.n_faces = np.asarray(n_faces, dtype=np.int64)
+        self.n_directions = int(n_directions)
+        C = len(self.A)
+        self._thr = np.array(self.config.thresholds, dtype=np.float64) + self.config.eps
+        self.n_exc = np.zeros((C, len(self._thr)), np.int64)
+        self.dx_max = np.full(C, -np.inf)
+        self.dx_argmax = np.full(C, -1, np.int64)
+        self.has_dx = False
+        self.pairs: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.seen = np.zeros(self.n_directions, bool)
+
+    def add(self, first: int, blocks: Mapping[str, np.ndarray]) -> None:
+        """Accumulate one block of directions ``first .. first + d - 1``.
+
+        Parameters
+        ----------
+        first : int
+            Index of the block's first direction in the full set.
+        blocks : mapping of name -> (C, d) float
+            ``supa`` and ``vpa`` give the Δx statistics; every pair of
+            :data:`PAIRS` present gives a bound check. The same names must be
+            given for every block.
+        """
+        arrays = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in blocks.items()}
+        shapes = {v.shape for v in arrays.values()}
+        if len(shapes) != 1:
+            raise ValueError(f"blocks must share one (C, d) shape, got {sorted(shapes)}")
+        (shape,) = shapes
+        if shape[0] != len(self.A):
+            raise ValueError(f"blocks have {shape[0]} clusters, expected {len(self.A)}")
+        d = shape[1]
+        if first < 0 or first + d > self.n_directions or self.seen[first : first + d].any():
+            raise ValueError(f"directions {first}..{first + d - 1} out of range or added twice")
+        self.seen[first : first + d] = True
+        if "supa" in arrays and "vpa" in arrays:
+            self.has_dx = True
+            _accumulate_dx(
+                arrays["supa"], arrays["vpa"], self.A, self._thr, first,
+                self.n_exc, self.dx_max, self.dx_argmax,
+            )  # fmt: skip
+        for upper, lower in PAIRS:
+            if upper in arrays and lower in arrays:
+                if (upper, lower) not in self.pairs:
+                    C = len(self.A)
+                    self.pairs[upper, lower] = (np.zeros(C), np.zeros(C, np.int64), np.zeros(C))
+                sumsq, nviol, worst = self.pairs[upper, lower]
+                _accumulate_pair(
+                    arrays[upper], arrays[lower], self.A, self.config.eps, sumsq, nviol, worst
+                )
+
+    @property
+    def complete(self) -> bool:
+        """True once every direction has been added."""
+        return bool(self.seen.all())
+
+    def clusters(self) -> pd.DataFrame:
+        """One row per cluster: faces, area, Δx_max and argmax, exception counts, checks, RMS."""
+        cols: dict[str, np.ndarray] = {
+            "cluster": np.arange(len(self.A)),
+            "faces": self.n_faces,
+            "area": self.A,
+        }
+        if self.has_dx:
+            cols["dx_max"] = self.dx_max
+            cols["dx_argmax"] = self.dx_argmax
+            for j, t in enumerate(self.config.thresholds):
+                cols[f"n_exc_gt_{threshold_label(t)}"] = self.n_exc[:, j]
+        n = max(int(self.seen.sum()), 1)
+        for (upper, lower), (sumsq, nviol, worst) in self.pairs.items():
+            cols[f"rms_{upper}_{lower}"] = np.sqrt(sumsq / n)
+            cols[f"viol_{upper}_{lower}"] = nviol
+            cols[f"worst_{upper}_{lower}"] = worst
+        return pd.DataFrame(cols)
+
+    def summary(self) -> dict[str, float | int]:
+        """Model-level Table 4 numbers (see module docstring for the definitions)."""
+        C = len(self.A)
+        internal = self.n_faces > 1
+        n_int = int(internal.sum())
+        D = int(self.seen.sum())
+        out: dict[str, float | int] = {"clusters": C, "internal": n_int, "directions": D}
+        if not self.has_dx:
+            return out
+        for j, t in enumerate(self.config.thresholds):
+            lab = threshold_label(t)
+            total = int(self.n_exc[:, j].sum())
+            inner = int(self.n_exc[internal, j].sum())
+            out[f"n_gt_{lab}"] = total
+            out[f"pct_gt_{lab}"] = 100.0 * total / (C * D) if C * D else 0.0
+            out[f"pct_internal_gt_{lab}"] = 100.0 * inner / (n_int * D) if n_int * D else 0.0
+        pos = np.maximum(self.dx_max, 0.0)
+        jmin = int(np.argmin(self.config.thresholds)) if len(self.config.thresholds) else None
+        exc = self.n_exc[:, jmin] > 0 if jmin is not None else np.zeros(C, bool)
+        big = self.n_faces >= self.config.min_faces
+        out["avg_max_all"] = float(pos.mean()) if C else 0.0
+        out["avg_max_exc"] = float(self.dx_max[exc].mean()) if exc.any() else 0.0
+        out["clusters_with_exception"] = int(exc.sum())
+        out[f"max_ge{self.config.min_faces}"] = float(pos[big].max()) if big.any() else 0.0
+        return out
+
+    def bounds(self) -> pd.DataFrame:
+        """One row per checked (upper, lower) pair: violations and RMS gap over all clusters."""
+        rows = []
+        D = int(self.seen.sum())
+        C = len(self.A)
+        internal = self.n_faces > 1
+        for (upper, lower), (sumsq, nviol, worst) in self.pairs.items():
+            n = int(nviol.sum())
+            rms = np.sqrt(sumsq / max(D, 1))
+            rows.append(
+                {
+                    "upper": upper,
+                    "lower": lower,
+                    "pairs": C * D,
+                    "violations": n,
+                    "pct_violated": 100.0 * n / (C * D) if C * D else 0.0,
+                    "clusters_violated": int((nviol > 0).sum()),
+                    "max_excess": float(worst.max()) if C else 0.0,
+                    "mean_rms": float(rms.mean()) if C else 0.0,
+                    "mean_rms_internal": float(rms[internal].mean()) if internal.any() else 0.0,
+                }
+            )
+        return pd.DataFrame(rows)
+
+
+@numba.njit(cache=True)
+def _accumulate_dx(supa, vpa, A, thr, first, n_exc, dx_max, dx_argmax):
+    C, d = supa.shape
+    T = len(thr)
+    for c in range(C):
+        a = A[c]
+        for k in range(d):
+            x = (supa[c, k] - vpa[c, k]) / a if a > 0 else 0.0
+            for j in range(T):
+                if x > thr[j]:
+                    n_exc[c, j] += 1
+            if x > dx_max[c]:
+                dx_max[c] = x
+                dx_argmax[c] = first + k
+
+
+@numba.njit(cache=True)
+def _accumulate_pair(upper, lower, A, eps, sumsq, nviol, worst):
+    C, d = upper.shape
+    for c in range(C):
+        a = A[c]
+        for k in range(d):
+            x = (upper[c, k] - lower[c, k]) / a if a > 0 else 0.0
+            sumsq[c] += x * x
+            if -x > eps:
+                nviol[c] += 1
+                if -x > worst[c]:
+                    worst[c] = -x

@@ -1,0 +1,119 @@
+"""Streamed Table 4 statistics on hand-made blocks with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from harness.config import StatsConfig
+from harness.stats import ExceptionStats
+
+# 4 clusters (two leaves, one internal of 2 faces, one of 20 faces, one of zero area), 5 directions
+A = np.array([1.0, 2.0, 4.0, 10.0, 0.0])
+NF = np.array([1, 1, 2, 20, 3])
+SUPA = np.array(
+    [
+        [0.5, 0.0, 0.2, 0.0, 0.1],
+        [1.0, 1.0, 0.0, 0.0, 0.0],
+        [1.0, 2.0, 0.5, 0.0, 0.3],
+        [3.0, 0.0, 5.0, 1.0, 2.0],
+        [0.0, 0.0, 0.0, 0.0, 0.0],
+    ]
+)
+VPA = np.array(
+    [
+        [0.5, 0.0, 0.2, 0.0, 0.1],  # leaf: exact
+        [1.0, 1.0, 0.0, 0.0, 0.0],
+        [1.0, 1.996, 0.5, 0.04, 0.3],  # dx: 0, 0.001, 0, -0.01, 0
+        [2.95, 0.1, 4.8, 1.0, 1.99],  # dx: 0.005, -0.01, 0.02, 0, 0.001
+        [0.0, 0.0, 0.0, 0.0, 0.0],
+    ]
+)
+NUPA = SUPA + np.array(
+    [[0, 0, 0, 0, 0], [0, 0, 0, 0, 0], [0, 1, 0, 0, 0], [1, 1, 1, 1, 1], [0] * 5]
+)
+UPPER = NUPA.copy()
+UPPER[3, 2] -= 0.5  # one violation of upper >= nupa, excess 0.05
+
+
+def run(block: int) -> ExceptionStats:
+    st = ExceptionStats(A, NF, 5, StatsConfig())
+    for i in range(0, 5, block):
+        s = slice(i, min(i + block, 5))
+        st.add(
+            i, {"supa": SUPA[:, s], "vpa": VPA[:, s], "nupa": NUPA[:, s], "upper_obb": UPPER[:, s]}
+        )
+    return st
+
+
+def test_known_answers():
+    st = run(5)
+    assert st.complete
+    s = st.summary()
+    # dx > 0 + eps: cluster 2 dir 1 (0.001), cluster 3 dirs 0, 2, 4 -> 4 pairs of 25
+    assert (s["n_gt_0"], s["n_gt_0.001"], s["n_gt_0.01"]) == (4, 2, 1)
+    np.testing.assert_allclose(s["pct_gt_0"], 100 * 4 / 25)
+    np.testing.assert_allclose(s["pct_internal_gt_0"], 100 * 4 / 15)  # 3 internal clusters
+    np.testing.assert_allclose(s["pct_internal_gt_0.01"], 100 * 1 / 15)
+    cl = st.clusters()
+    np.testing.assert_allclose(cl["dx_max"], [0, 0, 0.001, 0.02, 0], atol=1e-15)
+    np.testing.assert_array_equal(cl["dx_argmax"], [0, 0, 1, 2, 0])
+    np.testing.assert_allclose(s["avg_max_all"], (0.001 + 0.02) / 5, rtol=1e-12)
+    np.testing.assert_allclose(s["avg_max_exc"], (0.001 + 0.02) / 2, rtol=1e-12)
+    assert s["clusters_with_exception"] == 2
+    np.testing.assert_allclose(s["max_ge16"], 0.02, rtol=1e-12)
+    # RMS of (vpa - supa)/A for cluster 3: dx values 0.005, -0.01, 0.02, 0, 0.001
+    rms = np.sqrt(np.mean(np.array([0.005, 0.01, 0.02, 0, 0.001]) ** 2))
+    np.testing.assert_allclose(cl["rms_vpa_supa"][3], rms, rtol=1e-12)
+    np.testing.assert_allclose(cl["rms_nupa_supa"], [0, 0, np.sqrt(0.25**2 / 5), 0.1, 0])
+    np.testing.assert_array_equal(cl["viol_upper_obb_nupa"], [0, 0, 0, 1, 0])
+    np.testing.assert_allclose(cl["worst_upper_obb_nupa"][3], 0.05, rtol=1e-12)
+    b = st.bounds().set_index(["upper", "lower"])
+    assert b.loc[("upper_obb", "nupa"), "violations"] == 1
+    assert b.loc[("vpa", "supa"), "violations"] == s["n_gt_0"]  # same test, same eps
+    assert b.loc[("nupa", "vpa"), "violations"] == 1  # cluster 2, direction 3: vpa 0.04 > 0
+
+
+@pytest.mark.parametrize("block", [1, 2, 3])
+def test_streaming_identical(block):
+    whole, parts = run(5), run(block)
+    assert whole.summary() == parts.summary()
+    pd.testing.assert_frame_equal(whole.clusters(), parts.clusters(), check_exact=True)
+    pd.testing.assert_frame_equal(whole.bounds(), parts.bounds(), check_exact=True)
+
+
+def test_streaming_identical_random_blocks_of_1_7_all():
+    rng = np.random.default_rng(5)
+    C, D = 50, 31
+    a = rng.uniform(0.5, 2, C)
+    nf = rng.integers(1, 40, C)
+    s, v = rng.uniform(0, 1, (C, D)), rng.uniform(0, 1, (C, D))
+    out = []
+    for block in (1, 7, D):
+        st = ExceptionStats(a, nf, D, StatsConfig(thresholds=(0.0, 0.1, 0.3)))
+        for i in range(0, D, block):
+            st.add(i, {"supa": s[:, i : i + block], "vpa": v[:, i : i + block]})
+        out.append((st.summary(), st.clusters()))
+    for summ, frame in out[1:]:
+        assert summ == out[0][0]
+        pd.testing.assert_frame_equal(frame, out[0][1], check_exact=True)
+    dx = (s - v) / a[:, None]
+    np.testing.assert_array_equal(out[0][1]["dx_max"], dx.max(axis=1))
+    np.testing.assert_array_equal(out[0][1]["dx_argmax"], dx.argmax(axis=1))
+    assert out[0][0]["n_gt_0.1"] == int((dx > 0.1 + 1e-12).sum())
+
+
+def test_rounding_below_eps_is_not_an_exception():
+    st = ExceptionStats(np.array([1.0]), np.array([5]), 2)
+    st.add(0, {"supa": np.array([[0.3 + 1e-17, 0.0]]), "vpa": np.array([[0.3, 1e-18]])})
+    assert st.summary()["n_gt_0"] == 0
+
+
+def test_bad_blocks_rejected():
+    st = ExceptionStats(A, NF, 5)
+    st.add(0, {"supa": SUPA[:, :2], "vpa": VPA[:, :2]})
+    with pytest.raises(ValueError, match="added twice"):
+        st.add(1, {"supa": SUPA[:, 1:3], "vpa": VPA[:, 1:3]})
+    with pytest.raises(ValueError, match="share one"):
+        st.add(2, {"supa": SUPA[:, 2:4], "vpa": VPA[:, 2:3]})
