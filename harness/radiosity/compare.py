@@ -1,0 +1,119 @@
+"""End-to-end error of a radiosity solution against the reference, in L1, L2 and L∞.
+
+With face areas ``A_i`` (faces of zero area are left out), weights
+``w_i = A_i / Σ_k A_k``, the reference's area-weighted mean radiosity per channel
+``M_c = Σ_i w_i R_ic`` and the error ``e_ic = B_ic − R_ic``:
+
+* ``L1_c   = Σ_i w_i |e_ic| / M_c``
+* ``L2_c   = √(Σ_i w_i e_ic²) / M_c``
+* ``Linf_c = max_i |e_ic| / M_c``
+
+for the channels ``c ∈ {r, g, b}`` and for luminance ``Y = 0.2126 r + 0.7152 g +
+0.0722 b`` (Rec. 709; ``e_Y`` and ``M_Y`` are the luminance of ``e`` and of the
+reference, so the ``Y`` norms measure the luminance error, not an average of
+channel norms). The keys without a channel (``L1``, ``L2``, ``Linf``) are the
+luminance ones.
+
+The reference's own noise ``σ_ic`` (standard error per face) goes through the same
+formulas with ``σ`` in place of ``|e|`` (``noise_L1_c`` …); for luminance
+``σ_Y = Σ_c k_c σ_c``, an upper bound since the channels share rays. A solution
+that equals the truth still differs from a noisy reference by about the noise
+(``L2`` error ≈ ``noise_L2``), so an error at most :data:`NOISE_FACTOR` times the
+noise in the same norm is flagged ``below_noise_<norm>``: the reference cannot
+resolve it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+CHANNELS = ("r", "g", "b", "Y")
+NORMS = ("L1", "L2", "Linf")
+NOISE_FACTOR = 2.0
+
+
+def _norms(x: np.ndarray, w: np.ndarray, mean: np.ndarray) -> dict[str, np.ndarray]:
+    """L1, L2, L∞ of non-negative ``x`` (n, k), weights ``w`` (n,), relative to ``mean`` (k,)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return {
+            "L1": (w @ x) / mean,
+            "L2": np.sqrt(w @ (x * x)) / mean,
+            "Linf": x.max(axis=0) / mean,
+        }
+
+
+def compare(
+    B: np.ndarray, B_ref: np.ndarray, areas: np.ndarray, noise: np.ndarray | None = None
+) -> dict[str, float]:
+    """Relative, area-weighted L1 / L2 / L∞ errors of ``B`` against ``B_ref`` (module docstring).
+
+    Parameters
+    ----------
+    B, B_ref : (F, 3) float
+        Per-face RGB radiosity, same faces in the same order.
+    areas : (F,) float
+    noise : (F, 3) float, optional
+        The reference's standard error per face.
+
+    Returns
+    -------
+    dict
+        ``<norm>_<channel>`` errors for norm in L1, L2, Linf and channel in r, g, b, Y;
+        ``<norm>`` = the Y value; ``mean_ref_<channel>``; with ``noise``:
+        ``noise_<norm>_<channel>``, ``noise_<norm>`` and ``below_noise_<norm>`` (bool).
+        ``faces`` counts the faces compared.
+    """
+    B = np.asarray(B, dtype=np.float64)
+    R = np.asarray(B_ref, dtype=np.float64)
+    a = np.asarray(areas, dtype=np.float64)
+    if B.shape != R.shape or B.ndim != 2 or B.shape[1] != 3 or a.shape != (len(B),):
+        raise ValueError(
+            f"compare: need B, B_ref (F, 3) and areas (F,), got {B.shape}, {R.shape}, {a.shape}"
+        )
+    keep = a > 0
+    w = a[keep] / a[keep].sum()
+
+    def with_luma(x: np.ndarray) -> np.ndarray:
+        return np.concatenate([x, (x @ LUMA)[:, None]], axis=1)
+
+    mean = w @ with_luma(R[keep])
+    err = np.abs(with_luma(B[keep] - R[keep]))
+    out: dict[str, float] = {"faces": int(keep.sum())}
+    for c, m in zip(CHANNELS, mean, strict=True):
+        out[f"mean_ref_{c}"] = float(m)
+    for norm, vals in _norms(err, w, mean).items():
+        for c, v in zip(CHANNELS, vals, strict=True):
+            out[f"{norm}_{c}"] = float(v)
+        out[norm] = out[f"{norm}_Y"]
+    if noise is not None:
+        s = np.asarray(noise, dtype=np.float64)[keep]
+        s = np.concatenate([s, (s @ LUMA)[:, None]], axis=1)  # σ_Y = Σ k_c σ_c
+        for norm, vals in _norms(s, w, mean).items():
+            for c, v in zip(CHANNELS, vals, strict=True):
+                out[f"noise_{norm}_{c}"] = float(v)
+            out[f"noise_{norm}"] = out[f"noise_{norm}_Y"]
+            out[f"below_noise_{norm}"] = bool(out[norm] <= NOISE_FACTOR * out[f"noise_{norm}"])
+    return out
+
+
+def as_table(result: dict[str, float]) -> pd.DataFrame:
+    """The errors of :func:`compare` as a tidy table: one row per (norm, channel).
+
+    Columns: ``norm``, ``channel``, ``error``, ``noise`` (NaN without noise), ``below_noise``.
+    """
+    rows = []
+    for norm in NORMS:
+        for c in CHANNELS:
+            noise = result.get(f"noise_{norm}_{c}", np.nan)
+            rows.append(
+                {
+                    "norm": norm,
+                    "channel": c,
+                    "error": result[f"{norm}_{c}"],
+                    "noise": noise,
+                    "below_noise": bool(result[f"{norm}_{c}"] <= NOISE_FACTOR * noise),
+                }
+            )
+    return pd.DataFrame(rows)
