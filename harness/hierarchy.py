@@ -391,6 +391,48 @@ def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape):
     return left, right, joined
 
 
+def merge_cost(
+    m1: np.ndarray, m2: np.ndarray, shared: float, weights: HierarchyConfig = DEFAULT_WEIGHTS
+) -> tuple[float, float, float, float]:
+    """Cost of merging two clusters, from their moment rows (sums of :func:`face_moments` rows).
+
+    Parameters
+    ----------
+    m1, m2 : (25,) float
+        Moments of the two clusters; column 24 is the cluster's perimeter (not
+        a sum over faces; :func:`cluster_moments` gives a face set's row).
+    shared : float
+        Length of the mesh edges the two clusters share.
+
+    Returns
+    -------
+    total, fit, orientation, shape : float
+        ``total`` is the weighted sum the greedy contraction uses.
+    """
+    m1 = np.asarray(m1, dtype=np.float64)
+    m2 = np.asarray(m2, dtype=np.float64)
+    fit, orient = _fit_orient(m1 + m2)
+    shape = _shape(m1[_P], m1[_SA], m2[_P], m2[_SA], float(shared))
+    total = weights.fit * fit + weights.orientation * orient + weights.shape * shape
+    return float(total), float(fit), float(orient), float(shape)
+
+
+def cluster_moments(mesh: Mesh, faces: np.ndarray) -> np.ndarray:
+    """(25,) moment row of a face set: sums of :func:`face_moments`, its own perimeter.
+
+    The perimeter counts every edge of the set that is not shared by exactly
+    two of its faces through a dual edge (the same rule the contraction uses).
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    row = face_moments(mesh)[faces].sum(axis=0)
+    pairs, length = dual_graph(mesh)
+    inside = np.zeros(mesh.n_faces, bool)
+    inside[faces] = True
+    internal = inside[pairs[:, 0]] & inside[pairs[:, 1]]
+    row[_P] -= 2.0 * length[internal].sum()
+    return row
+
+
 def dual_graph(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
     """Dual edges with parallel edges (face pairs sharing several edges) combined.
 
