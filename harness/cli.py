@@ -16,6 +16,9 @@ from harness.errors import HarnessError
 
 COMMANDS = [
     "harness.commands.basic",
+    "harness.commands.cluster",
+    "harness.commands.sweep",
+    "harness.commands.solve",
 ]
 
 

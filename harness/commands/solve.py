@@ -1,0 +1,157 @@
+"""``harness solve``, ``harness reference`` and ``harness compare``: radiosity end to end.
+
+* ``solve SCENE.toml`` — the face cluster solver (:func:`harness.radiosity.solver.solve`);
+  writes ``faces.csv``, ``solve.csv`` (one row per iteration), ``summary.json``, a PLY
+  per object and ``render.png``.
+* ``reference SCENE.toml`` — Monte-Carlo reference on the input faces
+  (:func:`harness.radiosity.reference.reference_solve`); ``faces.csv`` with noise
+  columns, ``reference.csv`` (one summary row), PLYs, ``render.png``.
+* ``compare SOLUTION_DIR REFERENCE_DIR`` — L1 / L2 / L∞ errors (see
+  :mod:`harness.radiosity.compare`), printed and written as CSV and JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("solve", help="face cluster radiosity solve of a scene file")
+    p.add_argument("scene", metavar="SCENE", help="scene file (configs/scenes/*.toml)")
+    p.add_argument("--norm", choices=["L1", "L2", "Linf"], default="L1", help="refinement norm")
+    p.add_argument("--epsilon", type=float, help="refinement threshold (default: the solver's)")
+    p.add_argument("--out", help="output folder (default: results/solve/<scene name>)")
+    _common(p)
+    p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("reference", help="Monte-Carlo reference radiosity on the input faces")
+    p.add_argument("scene", metavar="SCENE", help="scene file (configs/scenes/*.toml)")
+    p.add_argument("--rays", type=int, default=256, help="rays per face (default 256)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--tol", type=float, default=1e-6, help="Jacobi tolerance (default 1e-6)")
+    p.add_argument("--out", help="output folder (default: results/reference/<scene name>)")
+    _common(p)
+    p.set_defaults(func=cmd_reference)
+
+    p = sub.add_parser("compare", help="errors of a solution against a reference (faces.csv)")
+    p.add_argument("solution", metavar="SOLUTION_DIR")
+    p.add_argument("reference", metavar="REFERENCE_DIR")
+    p.add_argument("--out", help="CSV file (a .json beside it); default SOLUTION_DIR/compare.csv")
+    p.set_defaults(func=cmd_compare)
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--models", help="model search path (default: $HARNESS_MODEL_PATH or ./models)")
+    p.add_argument("--threads", type=int, default=2, help="ray-tracing threads (default 2)")
+    p.add_argument("--no-image", action="store_true", help="skip render.png")
+
+
+def _load(args: argparse.Namespace):
+    from harness.radiosity.scene import load_scene
+
+    if args.models:
+        os.environ["HARNESS_MODEL_PATH"] = args.models
+    scene = load_scene(args.scene)
+    print(f"{args.scene}: {len(scene.objects)} objects, {scene.n_faces} faces")
+    return scene
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    from harness.io import atomic_write_csv, atomic_write_json
+    from harness.radiosity import solver
+    from harness.radiosity.output import write_outputs
+
+    scene = _load(args)
+    out = Path(args.out or Path("results/solve") / Path(args.scene).stem)
+    kwargs = {"norm": args.norm}
+    if args.epsilon is not None:
+        kwargs["epsilon"] = args.epsilon
+    result = solver.solve(scene, **kwargs)
+    write_outputs(out, scene, result.B, image=not args.no_image, threads=args.threads)
+    atomic_write_csv(out / "solve.csv", result.history)
+    h = result.history
+    summary = {"scene": str(args.scene), "faces": scene.n_faces, **kwargs, "iterations": len(h)}
+    for col in ("links", "nodes_touched", "rays", "seconds"):
+        if col in h.columns and len(h):
+            summary[col] = h[col].iloc[-1].item() if col != "seconds" else float(h[col].sum())
+    atomic_write_json(out / "summary.json", summary)
+    print(f"solve: {len(h)} iterations; wrote {out}")
+    return 0
+
+
+def cmd_reference(args: argparse.Namespace) -> int:
+    import numpy as np
+    import pandas as pd
+
+    from harness.errors import HarnessError
+    from harness.io import atomic_write_csv
+    from harness.radiosity.output import write_outputs
+    from harness.radiosity.reference import reference_solve
+
+    if args.rays < 2:
+        raise HarnessError(f"--rays: need at least 2 rays per face, got {args.rays}")
+    scene = _load(args)
+    out = Path(args.out or Path("results/reference") / Path(args.scene).stem)
+    r = reference_solve(scene, args.rays, args.seed, args.tol, threads=args.threads)
+    write_outputs(out, scene, r.B, r.noise, image=not args.no_image, threads=args.threads)
+    w = scene.areas / scene.areas.sum()
+    row = {
+        "scene": str(args.scene),
+        "faces": scene.n_faces,
+        "rays_per_face": args.rays,
+        "seed": args.seed,
+        "rays": r.rays,
+        "iterations": r.iterations,
+        "converged": r.converged,
+        "change": r.change,
+        "seconds": r.seconds,
+        **{f"mean_B_{c}": float(v) for c, v in zip("rgb", w @ r.B, strict=True)},
+        **{f"mean_noise_{c}": float(v) for c, v in zip("rgb", w @ r.noise, strict=True)},
+        "escaped_fraction": float(np.mean(r.hits == -1)),
+        "back_fraction": float(np.mean(r.hits == -2)),
+    }
+    atomic_write_csv(out / "reference.csv", pd.DataFrame([row]))
+    print(
+        f"reference: {r.rays} rays, {r.iterations} iterations "
+        f"({'converged' if r.converged else 'NOT converged'}), {r.seconds:.1f} s; wrote {out}"
+    )
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from harness.errors import HarnessError
+    from harness.io import atomic_write_csv, atomic_write_json
+    from harness.radiosity.compare import as_table, compare
+    from harness.radiosity.output import NOISE_COLUMNS, read_faces_csv
+
+    sol, ref = read_faces_csv(args.solution), read_faces_csv(args.reference)
+    if len(sol) != len(ref):
+        raise HarnessError(
+            f"{args.solution} vs {args.reference}: faces.csv have {len(sol)} and {len(ref)} rows"
+        )
+    same = (sol["object"].astype(str).to_numpy() == ref["object"].astype(str).to_numpy()) & (
+        sol["face"].to_numpy() == ref["face"].to_numpy()
+    )
+    if not same.all():
+        k = int(np.flatnonzero(~same)[0])
+        raise HarnessError(
+            f"{args.solution} vs {args.reference}: faces.csv differ at row {k} "
+            f"({sol['object'][k]} face {sol['face'][k]} vs "
+            f"{ref['object'][k]} face {ref['face'][k]})"
+        )
+    if not np.allclose(sol["area"], ref["area"], rtol=1e-6, atol=0):
+        raise HarnessError(f"{args.solution} vs {args.reference}: face areas differ (other scene?)")
+    cols = ["B_r", "B_g", "B_b"]
+    noise = ref[list(NOISE_COLUMNS)].to_numpy() if set(NOISE_COLUMNS) <= set(ref.columns) else None
+    result = compare(sol[cols].to_numpy(), ref[cols].to_numpy(), ref["area"].to_numpy(), noise)
+    table = as_table(result)
+    print(table.to_string(index=False, float_format=lambda x: f"{x:.4g}"))
+    out = Path(args.out or Path(args.solution) / "compare.csv")
+    atomic_write_csv(out, table)
+    atomic_write_json(out.with_suffix(".json"), result)
+    print(f"wrote {out} and {out.with_suffix('.json')}")
+    return 0
