@@ -60,6 +60,9 @@ def _require(df: pd.DataFrame, columns: list[str], what: str) -> None:
 
 
 def _caption(fig: Figure, text: str) -> None:
+    engine = fig.get_layout_engine()
+    if engine is not None:
+        engine.set(rect=(0.0, 0.05, 1.0, 0.95))  # keep the caption clear of the axes
     fig.text(0.5, 0.005, text, ha="center", va="bottom", fontsize=8, wrap=True)
 
 

@@ -86,6 +86,11 @@ def verdict(
     )
 
 
+def qualitative(holds: bool, detail: str) -> str:
+    """Verdict for a qualitative claim: "reproduced (detail)" or "differs (detail)"."""
+    return f"{'reproduced' if holds else 'differs'} ({detail})"
+
+
 def save_figure(fig: Figure, out_dir: str | Path, stem: str, dpi: int = 130) -> tuple[Path, Path]:
     """Write ``fig`` as ``<stem>.png`` and ``<stem>.pdf`` under ``out_dir`` (atomically)."""
     out = Path(out_dir)
