@@ -7,4 +7,5 @@ Each module registers ``run(config) -> Path`` with
 from experiments import (
     exceptions,  # noqa: F401
     fig56_57,  # noqa: F401
+    hierarchy,  # noqa: F401
 )

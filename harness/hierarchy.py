@@ -433,6 +433,23 @@ def cluster_moments(mesh: Mesh, faces: np.ndarray) -> np.ndarray:
     return row
 
 
+def tree_summary(tree: ClusterTree) -> dict[str, float]:
+    """Shape of a hierarchy: node count, depths and a balance measure.
+
+    ``balance`` is ``log2(F) / mean leaf depth``: 1 for a perfectly balanced
+    tree (any F), about ``2 log2(F) / F`` for a chain; 1 for a single face.
+    """
+    n = tree.n_faces
+    mean_leaf = float(tree.depth[:n].mean())
+    return {
+        "nodes": tree.n_nodes,
+        "max_depth": int(tree.depth.max()),
+        "mean_leaf_depth": mean_leaf,
+        "balance": float(np.log2(n) / mean_leaf) if n > 1 else 1.0,
+        "joins": int(tree.joined.sum()),
+    }
+
+
 def dual_graph(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
     """Dual edges with parallel edges (face pairs sharing several edges) combined.
 
