@@ -16,6 +16,7 @@ from harness.errors import HarnessError
 
 COMMANDS = [
     "harness.commands.basic",
+    "harness.commands.exceptions",
     "harness.commands.cluster",
     "harness.commands.sweep",
     "harness.commands.solve",

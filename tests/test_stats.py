@@ -117,3 +117,89 @@ def test_bad_blocks_rejected():
         st.add(1, {"supa": SUPA[:, 1:3], "vpa": VPA[:, 1:3]})
     with pytest.raises(ValueError, match="share one"):
         st.add(2, {"supa": SUPA[:, 2:4], "vpa": VPA[:, 2:3]})
+
+
+# --- the pipeline and the CLI ------------------------------------------------------------
+
+
+def _config(estimator: str, block: int, count: int = 16):
+    from harness.config import Config, DirectionsConfig, StatsConfig, VpaConfig
+
+    return Config(
+        experiment="exceptions",
+        name="t",
+        directions=DirectionsConfig(count=count, method="fibonacci"),
+        vpa=VpaConfig(estimator=estimator),
+        stats=StatsConfig(block=block),
+    )
+
+
+def test_pipeline_without_rays_and_block_invariance():
+    from cluster_trees import median_split_tree
+
+    from harness.pipeline import run_exceptions
+    from harness.procedural import teacup
+
+    mesh = teacup()
+    tree = median_split_tree(mesh)
+    runs = [
+        run_exceptions(mesh, _config("none", b), progress=False, tree=tree, keep_areas=True)
+        for b in (1, 5, 16)
+    ]
+    (s0, c0, a0), *rest = runs
+    assert s0["rays"] == 0 and "pct_gt_0" not in s0 and "dx_max" not in c0
+    assert s0["viol_pct_nupa_supa"] == 0 and s0["viol_pct_upper_obb_nupa"] == 0
+    assert s0["viol_pct_upper_aabb_nupa"] == 0
+    np.testing.assert_array_equal(c0["depth"], tree.depth)
+    for s, c, a in rest:
+        assert {k: v for k, v in s.items() if k != "seconds"} == {
+            k: v for k, v in s0.items() if k != "seconds"
+        }
+        pd.testing.assert_frame_equal(c, c0, check_exact=True)
+        np.testing.assert_array_equal(a["nupa"], a0["nupa"])
+    assert set(a0) >= {"supa", "nupa", "upper_obb", "directions", "order", "start", "end"}
+
+
+def test_pipeline_centroid_vpa_consistent():
+    from cluster_trees import median_split_tree
+
+    from harness.pipeline import run_exceptions
+    from harness.procedural import teacup
+
+    mesh = teacup(12)
+    s, c, a = run_exceptions(
+        mesh, _config("centroid", 8), progress=False, tree=median_split_tree(mesh),
+        keep_areas=True,
+    )  # fmt: skip
+    assert s["rays"] > 0
+    assert s["viol_pct_nupa_vpa"] == 0  # VPA <= NUPA always
+    A = c["area"].to_numpy()[:, None]
+    dx = (a["supa"] - a["vpa_centroid"]) / A
+    assert s["n_gt_0"] == int((dx > 1e-12).sum())
+    np.testing.assert_allclose(c["dx_max"], dx.max(axis=1))
+    np.testing.assert_allclose(s["pct_internal_gt_0"], 100 * (dx[mesh.n_faces :] > 1e-12).mean())
+
+
+def test_cli_bad_input(tmp_path):
+    from harness.commands.exceptions import parse_thresholds
+    from harness.errors import HarnessError
+    from harness.pipeline import check_config, run_exceptions
+    from harness.procedural import grid
+
+    assert parse_thresholds("0, 0.001,0.01") == (0.0, 0.001, 0.01)
+    with pytest.raises(HarnessError, match="--thresholds: expected comma-separated"):
+        parse_thresholds("0,x")
+    with pytest.raises(HarnessError, match=r"\[vpa\] estimator: unknown 'foo'"):
+        check_config(_config("foo", 4))
+    with pytest.raises(HarnessError, match="stratified needs a square count"):
+        check_config(dataclasses_replace_dirs(_config("none", 4)))
+    with pytest.raises(HarnessError, match="limited to 5000 faces"):
+        run_exceptions(grid(51, 51), _config("none", 4), progress=False, keep_areas=True)
+
+
+def dataclasses_replace_dirs(cfg):
+    import dataclasses
+
+    from harness.config import DirectionsConfig
+
+    return dataclasses.replace(cfg, directions=DirectionsConfig(count=500, method="stratified"))

@@ -1,0 +1,87 @@
+"""``harness exceptions``: Table 4 statistics (and bound checks) for meshes."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "exceptions",
+        help="Table 4: SUPA > VPA exceptions and projected-area bound checks per model",
+    )
+    p.add_argument(
+        "meshes", nargs="+", metavar="MESH", help="mesh file, model name or procedural:NAME"
+    )
+    p.add_argument("--directions", type=int, default=484, metavar="N", help="direction count")
+    p.add_argument("--method", default="stratified", help="stratified (square N) or fibonacci")
+    p.add_argument(
+        "--estimator", default="centroid", help="VPA estimator: centroid, stratified or none"
+    )
+    p.add_argument(
+        "--samples",
+        type=int,
+        default=None,
+        metavar="K",
+        help="samples per face (default 1 for centroid, 4 for stratified)",
+    )
+    p.add_argument("--thresholds", default="0,0.001,0.01", metavar="T,T,...", help="Δx thresholds")
+    p.add_argument("--out", default="results/exceptions", metavar="DIR", help="output folder")
+    p.add_argument("--areas", metavar="FILE", help="also write every (C, D) array to FILE.npz")
+    p.add_argument("--force-areas", action="store_true", help="allow --areas on large models")
+    p.add_argument("--models", help="model search path")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="VPA sample seed")
+    p.add_argument("--threads", type=int, default=2, metavar="T", help="ray-casting threads")
+    p.add_argument("--block", type=int, default=32, metavar="B", help="directions per block")
+    p.set_defaults(func=cmd_exceptions)
+
+
+def parse_thresholds(text: str) -> tuple[float, ...]:
+    """``"0,0.001,0.01"`` -> ``(0.0, 0.001, 0.01)``; bad input is a one-line HarnessError."""
+    import math
+
+    from harness.errors import HarnessError
+
+    parts = [s.strip() for s in text.split(",")]
+    try:
+        values = tuple(float(s) for s in parts)
+    except ValueError:
+        raise HarnessError(
+            f"--thresholds: expected comma-separated numbers like 0,0.001,0.01, got {text!r}"
+        ) from None
+    if not values or not all(math.isfinite(v) for v in values):
+        raise HarnessError(f"--thresholds: need finite numbers, got {text!r}")
+    return values
+
+
+def cmd_exceptions(args: argparse.Namespace) -> int:
+    from harness.config import Config, DirectionsConfig, StatsConfig, VpaConfig
+    from harness.pipeline import ExceptionsParams, check_config, exceptions_experiment
+
+    samples = (
+        args.samples if args.samples is not None else (4 if args.estimator == "stratified" else 1)
+    )
+    config = Config(
+        experiment="exceptions",
+        name="exceptions",
+        models=tuple(args.meshes),
+        out=args.out,
+        directions=DirectionsConfig(count=args.directions, method=args.method),
+        vpa=VpaConfig(
+            estimator=args.estimator, samples=samples, seed=args.seed, threads=args.threads
+        ),
+        stats=StatsConfig(thresholds=parse_thresholds(args.thresholds), block=args.block),
+        params=ExceptionsParams(areas=False, force_areas=args.force_areas),
+        source="harness exceptions",
+    )
+    check_config(config)
+    out = exceptions_experiment(
+        config, out_dir=args.out, areas=args.areas, models=args.models, progress=True
+    )
+    import pandas as pd
+
+    table = pd.read_csv(out / "table4.csv")
+    cols = [c for c in table.columns if c.startswith(("pct_gt", "avg_max", "max_ge"))]
+    print(table[["model", *cols, "rays", "seconds"]].to_string(index=False))
+    print(f"wrote {out / 'table4.csv'} and {out / 'clusters.csv'}")
+    return 0
