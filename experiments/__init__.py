@@ -4,4 +4,8 @@ Each module registers ``run(config) -> Path`` with
 :func:`harness.config.register_experiment`. No math lives here.
 """
 
-from experiments import exceptions  # noqa: F401
+from experiments import (
+    exceptions,  # noqa: F401
+    fig56_57,  # noqa: F401
+    hierarchy,  # noqa: F401
+)
