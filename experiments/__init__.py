@@ -7,5 +7,6 @@ Each module registers ``run(config) -> Path`` with
 from experiments import (
     exceptions,  # noqa: F401
     fig56_57,  # noqa: F401
+    fig60_62,  # noqa: F401
     hierarchy,  # noqa: F401
 )

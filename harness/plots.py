@@ -181,8 +181,8 @@ def plot_error_vs_cos(
             ax.plot(bx, by, color=c, lw=1.5, label=names.get(h, h))
         info = ""
         if "n_faces" in sub.columns and "depth" in sub.columns:
-            info = f" ({int(sub['n_faces'].iloc[0])} faces, depth {int(sub['depth'].iloc[0])})"
-        ax.set_title(f"{model}: {label}, cluster {cluster}{info}", fontsize=9)
+            info = f" ({int(sub['n_faces'].iloc[0])} f, depth {int(sub['depth'].iloc[0])})"
+        ax.set_title(f"{model}: {label} #{cluster}{info}", fontsize=8)
         ax.set_xlim(1.0, -1.0)
         ax.set_xlabel("cos θ to box up axis (+1 front, 0 side-on, −1 behind)")
         ax.set_ylabel(ylabel)
