@@ -251,6 +251,34 @@ def pipe_fitting(
     return from_arrays(v, faces, name="pipe_fitting", normalise=normalise)
 
 
+def overlapping_fold(
+    turns: float = 1.25,
+    r_inner: float = 0.4,
+    r_outer: float = 1.0,
+    rise: float = 0.3,
+    n_around: int = 32,
+    n_radial: int = 3,
+    normalise: bool = True,
+) -> Mesh:
+    """A helical ramp that winds more than once around z and so overlaps itself (Fig. 50).
+
+    One connected, consistently oriented sheet (front +z everywhere): the annulus
+    ``r_inner <= r <= r_outer`` swept through ``turns`` turns while rising ``rise``
+    per turn. Seen from above, the sector where the ramp lies over itself has
+    winding number 2 with respect to its projected boundary and SUPA counts it
+    twice: with ``turns = 1.25`` the w = 2 region is 1/4 of the projected annulus.
+    ``n_around`` segments per turn (so the layers' projections coincide).
+    """
+    n_u = max(1, round(n_around * turns))
+    u = np.linspace(0.0, 2 * np.pi * turns, n_u + 1)
+    r = np.linspace(r_inner, r_outer, n_radial + 1)
+    uu, rr = np.meshgrid(u, r, indexing="ij")
+    v = np.stack([rr * np.cos(uu), rr * np.sin(uu), rise * uu / (2 * np.pi)], 2).reshape(-1, 3)
+    # Grid rows run along the angle and columns outwards: e_phi x e_r = -z, so flip to face +z.
+    faces = _quad_grid(n_u, n_radial)[:, ::-1]
+    return from_arrays(v, faces, name="overlapping_fold", normalise=normalise)
+
+
 GENERATORS = {
     "grid": grid,
     "disc": disc,
@@ -260,6 +288,7 @@ GENERATORS = {
     "sphere": sphere,
     "teacup": teacup,
     "pipe_fitting": pipe_fitting,
+    "overlapping_fold": overlapping_fold,
 }
 
 
