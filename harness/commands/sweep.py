@@ -1,0 +1,115 @@
+"""``harness sweep list|run|report``: parameter sweeps (see :mod:`harness.sweep`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sweep", help="parameter sweeps over config values (configs/sweeps/*.toml)")
+    ssub = p.add_subparsers(dest="sweep_command", required=True, metavar="ACTION")
+
+    def common(q: argparse.ArgumentParser) -> None:
+        q.add_argument("config", metavar="CONFIG", help="sweep file (config with a [sweep] table)")
+        q.add_argument(
+            "--plugin",
+            action="append",
+            default=[],
+            metavar="MODULE",
+            help="import MODULE first, here and in every worker (registers extra experiments)",
+        )
+
+    q = ssub.add_parser("list", help="print the job ids and their parameters")
+    common(q)
+    q.set_defaults(func=cmd_list)
+
+    q = ssub.add_parser("run", help="run the jobs not finished yet (finished jobs are skipped)")
+    common(q)
+    q.add_argument("--jobs", "-j", type=int, default=1, metavar="N", help="worker processes")
+    q.add_argument("--executor", choices=("local", "dask"), default="local")
+    q.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="running Dask scheduler (tcp://HOST:8786); default: a LocalCluster of --jobs workers",
+    )
+    q.add_argument("--out", metavar="DIR", help="results folder (default: the config's out)")
+    q.add_argument("--models", help="model search path (passed to the workers)")
+    q.set_defaults(func=cmd_run)
+
+    q = ssub.add_parser("report", help="rewrite report.md and the plot from summary.csv")
+    common(q)
+    q.add_argument("--out", metavar="DIR", help="results folder (default: the config's out)")
+    q.set_defaults(func=cmd_report)
+
+
+def _load(args: argparse.Namespace):
+    """The sweep, and the modules workers import: plugins, and ``experiments`` if needed."""
+    from harness.sweep import load_sweep, registering_modules
+
+    imports = registering_modules(args.config, args.plugin)
+    return load_sweep(args.config), imports
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from harness.sweep import expand
+
+    sweep, _ = _load(args)
+    jobs = expand(sweep)
+    print(f"{sweep.name}: {len(jobs)} jobs (experiment {sweep.experiment})")
+    for job in jobs:
+        print(f"{job.id}  {json.dumps(job.params, default=str)}")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from harness.sweep import expand, run_sweep
+
+    if args.models:
+        os.environ["HARNESS_MODEL_PATH"] = args.models
+    sweep, imports = _load(args)
+    n = len(expand(sweep))
+    bar = tqdm(total=n, desc=sweep.name, unit="job", disable=not sys.stderr.isatty())
+
+    def progress(done: dict) -> None:
+        bar.update(1)
+        if done["status"] != "ok":
+            bar.write(f"job {done['job_id']} failed: {done['error']}")
+
+    try:
+        result = run_sweep(
+            sweep,
+            out=args.out,
+            executor=args.executor,
+            workers=args.jobs,
+            scheduler=args.scheduler,
+            imports=imports,
+            on_progress=progress,
+        )
+    except KeyboardInterrupt:
+        bar.close()
+        print(f"{sweep.name}: interrupted; finished jobs kept, summary.csv written", flush=True)
+        raise
+    bar.close()
+    ran = result.total - result.skipped
+    print(
+        f"{sweep.name}: {result.total} jobs, {result.skipped} already finished, {ran} run: "
+        f"{result.ok} ok, {result.failed} failed -> {result.summary}"
+    )
+    for jid, error in result.failures.items():
+        print(f"  failed {jid}: {error} (retried on the next run)")
+    if result.report is not None:
+        print(f"report: {result.report}")
+    return 1 if result.failed else 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from harness.sweep import sweep_root, write_report
+
+    sweep, _ = _load(args)
+    print(f"report: {write_report(sweep, sweep_root(sweep, args.out))}")
+    return 0
