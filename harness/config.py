@@ -162,7 +162,7 @@ def build_section(cls: type, values: dict[str, Any], where: str) -> Any:
 
 def config_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Config:
     """Validate a parsed TOML document into a :class:`Config`."""
-    unknown = sorted(set(raw) - set(TOP_LEVEL) - {"sweep"})
+    unknown = sorted(set(raw) - set(TOP_LEVEL) - {"sweep", "plot"})
     if unknown:
         raise HarnessError(
             f"{source}: unknown key {unknown[0]!r} (valid keys: {', '.join(TOP_LEVEL)})"
