@@ -1,0 +1,287 @@
+"""Reference radiosity: furnaces, analytic form factors, energy balance, reciprocity,
+one-sidedness, determinism; the comparison norms; outputs and the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import trimesh
+
+from harness.cli import main
+from harness.mesh import from_arrays
+from harness.procedural import sphere
+from harness.radiosity.compare import LUMA, as_table, compare
+from harness.radiosity.output import faces_frame, render, tone_map, write_outputs
+from harness.radiosity.reference import (
+    BACK,
+    ESCAPED,
+    energy_balance,
+    group_form_factors,
+    reference_solve,
+    trace_scene,
+)
+from harness.radiosity.scene import SceneObject, ceiling_light, make_scene, room
+
+Z = 3.29  # two-sided z-test at the 0.1% level; binomial σ is conservative under stratification
+
+
+def square(corner, u, v, n=1, name="sq"):
+    """A parallelogram corner + s·u + t·v split into n × n quads; front side u × v."""
+    s, t = np.meshgrid(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1), indexing="ij")
+    verts = np.asarray(corner) + s.reshape(-1, 1) * u + t.reshape(-1, 1) * np.asarray(v)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    a = (i * (n + 1) + j).ravel()
+    faces = np.concatenate(
+        [np.stack([a, a + n + 1, a + n + 2], 1), np.stack([a, a + n + 2, a + 1], 1)]
+    )
+    return from_arrays(verts, faces, name=name, normalise=False)
+
+
+def obj(name, mesh, rho=0.0, e=0.0):
+    return SceneObject(name, mesh, np.full(3, float(rho)), np.full(3, float(e)))
+
+
+def f_parallel(x, y):
+    """Howell C-11: identical, parallel, directly opposed rectangles a × b at distance c (X=a/c)."""
+    a, b = np.sqrt(1 + x * x), np.sqrt(1 + y * y)
+    return (2 / (np.pi * x * y)) * (
+        np.log(np.sqrt((1 + x * x) * (1 + y * y) / (1 + x * x + y * y)))
+        + x * b * np.arctan(x / b)
+        + y * a * np.arctan(y / a)
+        - x * np.arctan(x)
+        - y * np.arctan(y)
+    )
+
+
+def f_perpendicular(h, w):
+    """Howell C-14: from a rectangle (w × l) to one (h × l) sharing the edge l, H=h/l, W=w/l."""
+    r2 = h * h + w * w
+    log_term = (
+        ((1 + w * w) * (1 + h * h) / (1 + r2))
+        * (w * w * (1 + r2) / ((1 + w * w) * r2)) ** (w * w)
+        * (h * h * (1 + r2) / ((1 + h * h) * r2)) ** (h * h)
+    )
+    return (
+        w * np.arctan(1 / w)
+        + h * np.arctan(1 / h)
+        - np.sqrt(r2) * np.arctan(1 / np.sqrt(r2))
+        + 0.25 * np.log(log_term)
+    ) / (np.pi * w)
+
+
+def test_howell_closed_forms_match_the_catalogue():
+    np.testing.assert_allclose(f_parallel(1.0, 1.0), 0.1998, atol=5e-5)
+    np.testing.assert_allclose(f_perpendicular(1.0, 1.0), 0.2000, atol=5e-5)
+
+
+PARALLEL = [
+    obj("a", square([0, 0, 0], [1, 0, 0], [0, 1, 0]), e=1.0),
+    obj("b", square([0, 0, 1], [0, 1, 0], [1, 0, 0]), rho=0.5),
+]
+PERPENDICULAR = [
+    obj("a", square([0, 0, 0], [1, 0, 0], [0, 1, 0]), e=1.0),  # floor, faces +z
+    obj("b", square([0, 0, 0], [0, 0, 1], [1, 0, 0]), rho=0.5),  # wall y = 0, faces +y
+]
+
+
+@pytest.mark.parametrize(
+    ("objects", "exact"),
+    [(PARALLEL, f_parallel(1.0, 1.0)), (PERPENDICULAR, f_perpendicular(1.0, 1.0))],
+    ids=["parallel", "perpendicular"],
+)
+def test_form_factor_estimates_match_closed_forms(objects, exact):
+    scene = make_scene(objects)
+    n = 8192
+    hits, _ = trace_scene(scene, n, seed=1)
+    ff = group_form_factors(hits, scene.areas, scene.face_object, 2)
+    rays = 2 * n  # two triangles per square
+    sigma = np.sqrt(exact * (1 - exact) / rays)
+    assert abs(ff[0, 1] - exact) < Z * sigma, (ff[0, 1], exact, sigma)
+    assert abs(ff[1, 0] - exact) < Z * sigma  # the same by symmetry (equal areas)
+    np.testing.assert_allclose(ff[0].sum(), 1.0)  # every ray is counted once
+    assert ff[0, 0] == 0 and ff[0, 3] == 0  # planar squares: no self hits, no back hits
+
+
+def test_reciprocity_on_unequal_patches():
+    """A_i F_ij = A_j F_ji for a unit square and a tilted 0.5 × 2 strip (within MC error)."""
+    strip = square([-0.5, 0.25, 1.2], [0.0, 0.5, -0.3], [2.0, 0.0, 0.0], n=2)
+    scene = make_scene([obj("a", square([0, 0, 0], [1, 0, 0], [0, 1, 0], n=2), e=1.0),
+                        obj("b", strip, rho=0.5)])  # fmt: skip
+    n = 4096
+    hits, _ = trace_scene(scene, n, seed=2)
+    ff = group_form_factors(hits, scene.areas, scene.face_object, 2)
+    A = np.bincount(scene.face_object, weights=scene.areas)
+    rays = np.bincount(scene.face_object) * n
+    s = [np.sqrt(ff[0, 1] * (1 - ff[0, 1]) / rays[0]), np.sqrt(ff[1, 0] * (1 - ff[1, 0]) / rays[1])]
+    diff = A[0] * ff[0, 1] - A[1] * ff[1, 0]
+    assert ff[0, 1] > 0.05 and ff[1, 0] > 0.05
+    assert abs(diff) < Z * np.hypot(A[0] * s[0], A[1] * s[1])
+
+
+@pytest.mark.parametrize("closed", ["sphere", "box"])
+def test_furnace_is_exact(closed):
+    """Closed, inward-facing, uniform E and ρ: every ray hits a front, so B = E / (1 − ρ)."""
+    if closed == "sphere":
+        m = sphere(2, radius=1.0, normalise=False)
+        m = from_arrays(m.vertices, m.faces[:, ::-1], normalise=False)  # front inwards
+    else:
+        m = room((2.0, 1.0, 1.5), subdivisions=3)
+    scene = make_scene([SceneObject("f", m, np.array([0.5, 0.3, 0.9]), np.array([1.0, 2.0, 0.5]))])
+    r = reference_solve(scene, rays_per_face=8, seed=0, tol=1e-10)
+    assert (r.hits >= 0).all()  # exact for any ray count
+    np.testing.assert_allclose(r.B, np.tile([2.0, 2.0 / 0.7, 5.0], (m.n_faces, 1)), rtol=1e-8)
+    np.testing.assert_allclose(r.noise, 0.0, atol=1e-9)  # every ray gathers the same B
+    assert r.converged
+
+
+def test_energy_balance_closed_and_open():
+    light = ceiling_light(size=(0.6, 0.6), height=0.95, center=(0.5, 0.5), subdivisions=1)
+    ball = sphere(1, radius=0.2, normalise=False)
+    ball = from_arrays(ball.vertices + np.array([0.4, 0.6, 0.25]), ball.faces, normalise=False)
+    closed = make_scene([
+        SceneObject("room", room((1.0, 1.0, 1.0), 3), np.array([0.7, 0.5, 0.3]), np.zeros(3)),
+        obj("light", light, e=5.0), obj("ball", ball, rho=0.6)])  # fmt: skip
+    r = reference_solve(closed, rays_per_face=512, seed=3)
+    bal = energy_balance(closed, r)
+    np.testing.assert_array_equal(bal["escaped"], 0.0)  # closed: nothing leaves
+    assert (bal["back"] > 0).all()  # the ceiling sees the light's back side
+    np.testing.assert_allclose(bal["absorbed"] + bal["back"], bal["emitted"], rtol=0.01)
+    scene = make_scene(PARALLEL)
+    r = reference_solve(scene, rays_per_face=4096, seed=4)
+    bal = energy_balance(scene, r)
+    assert (bal["escaped"] > 0.5 * bal["emitted"]).all()
+    total = bal["absorbed"] + bal["escaped"] + bal["back"]
+    np.testing.assert_allclose(total, bal["emitted"], rtol=0.01)
+
+
+def test_back_faces_absorb():
+    """Square b above the emitter but facing away: the emitter's rays end on its back."""
+    scene = make_scene([obj("a", square([0, 0, 0], [1, 0, 0], [0, 1, 0]), e=1.0, rho=0.5),
+                        obj("b", square([0, 0, 1], [1, 0, 0], [0, 1, 0]), rho=0.5)])  # fmt: skip
+    r = reference_solve(scene, rays_per_face=2048, seed=5)
+    np.testing.assert_array_equal(r.B, [[1.0] * 3, [1.0] * 3, [0.0] * 3, [0.0] * 3])
+    back = (r.hits[:2] == BACK).mean()
+    exact = f_parallel(1.0, 1.0)
+    assert abs(back - exact) < Z * np.sqrt(exact * (1 - exact) / (2 * 2048))
+    assert ((r.hits[:2] == BACK) | (r.hits[:2] == ESCAPED)).all()
+    assert (r.hits[2:] == ESCAPED).all()
+
+
+def test_deterministic_with_seed_and_threads():
+    scene = make_scene(PERPENDICULAR)
+    a = reference_solve(scene, rays_per_face=64, seed=7, threads=1)
+    b = reference_solve(scene, rays_per_face=64, seed=7, threads=2)
+    c = reference_solve(scene, rays_per_face=64, seed=8)
+    np.testing.assert_array_equal(a.hits, b.hits)
+    np.testing.assert_array_equal(a.B, b.B)
+    assert not np.array_equal(a.hits, c.hits)
+
+
+def test_noise_estimate_tracks_seed_spread():
+    """The per-face noise is of the size of the spread between independent seeds."""
+    scene = make_scene(PARALLEL)
+    runs = np.stack([reference_solve(scene, 256, seed=s).B for s in range(12)])
+    spread = runs.std(axis=0, ddof=1)[2:]  # the receiving square
+    noise = reference_solve(scene, 256, seed=99).noise[2:]
+    ratio = noise / spread
+    assert (ratio > 0.5).all() and (ratio < 4.0).all(), ratio
+
+
+def test_compare_known_norms():
+    R = np.ones((4, 3))
+    areas = np.array([1.0, 1.0, 2.0, 0.0])
+    e = np.zeros((4, 3))
+    e[0, 1] = 0.4  # green error on face 0
+    e[2] = [0.1, 0.1, 0.1]
+    e[3] = 100.0  # zero-area face: ignored
+    noise = np.full((4, 3), 0.05)
+    out = compare(R + e, R, areas, noise)
+    w = np.array([0.25, 0.25, 0.5])
+    np.testing.assert_allclose(out["L1_g"], 0.25 * 0.4 + 0.5 * 0.1)
+    np.testing.assert_allclose(out["L1_r"], 0.5 * 0.1)
+    np.testing.assert_allclose(out["L2_g"], np.sqrt(0.25 * 0.16 + 0.5 * 0.01))
+    np.testing.assert_allclose(out["Linf_g"], 0.4)
+    ey = np.array([0.4 * LUMA[1], 0.0, 0.1])
+    np.testing.assert_allclose(out["L1"], w @ ey)
+    np.testing.assert_allclose(out["L2_Y"], np.sqrt(w @ ey**2))
+    np.testing.assert_allclose(out["Linf"], 0.4 * LUMA[1])
+    np.testing.assert_allclose(out["noise_L2_r"], 0.05)
+    np.testing.assert_allclose(out["noise_L1"], 0.05 * LUMA.sum())
+    assert out["faces"] == 3
+    assert out["below_noise_L1"] is False and out["below_noise_Linf"] is False
+    half = compare(2 * (R + e), 2 * R, areas)  # relative norms are scale-invariant
+    np.testing.assert_allclose(half["L2_b"], out["L2_b"])
+    assert "noise_L1" not in half
+    table = as_table(out)
+    assert len(table) == 12
+    np.testing.assert_allclose(table.query("norm == 'L1' and channel == 'g'")["error"], 0.15)
+    same = compare(R, R, areas, noise)
+    assert same["L2"] == 0.0 and same["below_noise_L2"]
+
+
+def small_scene():
+    light = ceiling_light((0.4, 0.4), 0.95, (0.5, 0.5), 1)
+    walls = SceneObject("room", room((1.0, 1.0, 1.0), 2), np.full(3, 0.5), np.zeros(3))
+    return make_scene([walls, obj("light", light, e=4.0)])
+
+
+def test_outputs(tmp_path):
+    scene = small_scene()
+    r = reference_solve(scene, 32, seed=0)
+    paths = write_outputs(tmp_path, scene, r.B, r.noise, image=False)
+    assert {p.name for p in paths} == {"faces.csv", "room.ply", "light.ply"}
+    faces = pd.read_csv(tmp_path / "faces.csv")
+    assert list(faces["object"]) == ["room"] * 48 + ["light"] * 2
+    np.testing.assert_array_equal(faces["face"], [*range(48), 0, 1])
+    np.testing.assert_allclose(faces[["B_r", "B_g", "B_b"]], r.B)
+    np.testing.assert_allclose(faces[["noise_r", "noise_g", "noise_b"]], r.noise)
+    ply = trimesh.load(tmp_path / "room.ply", process=False)
+    colours = tone_map(scene, r.B)
+    np.testing.assert_array_equal(ply.visual.face_colors[:, :3], colours[:48])
+    np.testing.assert_allclose(ply.vertices, scene.objects[0].mesh.vertices, atol=1e-6)
+    order = np.argsort(r.B[:48, 0])
+    assert (np.diff(colours[:48, 0][order].astype(int)) >= 0).all()  # tone map is monotone
+    np.testing.assert_array_equal(colours[48:], 255)  # emitters saturate
+    img = render(scene, colours, width=32, height=24)
+    seen = {tuple(c) for c in img.reshape(-1, 3)}
+    assert seen <= {tuple(c) for c in colours} | {(40, 40, 40), (0, 0, 0)}
+    assert len(seen) > 3
+    assert list(faces_frame(scene, r.B).columns) == ["object", "face", "area", "B_r", "B_g", "B_b"]
+
+
+def test_cli_reference_and_compare(tmp_path, capsys):
+    scene_file = tmp_path / "s.toml"
+    scene_file.write_text(
+        '[[object]]\nname = "room"\nmesh = "procedural:room"\nreflectance = 0.5\nemission = 0.0\n'
+        "[object.params]\nsize = [1.0, 1.0, 1.0]\nsubdivisions = 2\n"
+        '[[object]]\nname = "light"\nmesh = "procedural:ceiling_light"\nreflectance = 0.0\n'
+        "emission = 4.0\n[object.params]\nsize = [0.4, 0.4]\nheight = 0.95\n"
+        "center = [0.5, 0.5]\nsubdivisions = 1\n"
+    )
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["reference", str(scene_file), "--rays", "16", "--out", str(a), "--no-image"]) == 0
+    assert main(["reference", str(scene_file), "--rays", "16", "--seed", "1", "--out", str(b),
+                 "--no-image"]) == 0  # fmt: skip
+    summary = pd.read_csv(a / "reference.csv")
+    assert summary["rays_per_face"][0] == 16 and bool(summary["converged"][0])
+    assert main(["compare", str(a), str(a), "--out", str(tmp_path / "self.csv")]) == 0
+    assert json.loads((tmp_path / "self.json").read_text())["L1"] == 0.0
+    assert main(["compare", str(b), str(a)]) == 0
+    res = json.loads((b / "compare.json").read_text())
+    assert 0 < res["L1"] < res["Linf"]
+    frame = pd.read_csv(a / "faces.csv")
+    frame.iloc[:-1].to_csv(tmp_path / "short.csv", index=False)
+    (tmp_path / "short").mkdir()
+    (tmp_path / "short.csv").rename(tmp_path / "short" / "faces.csv")
+    capsys.readouterr()
+    assert main(["compare", str(tmp_path / "short"), str(a)]) == 2
+    assert "faces.csv have 49 and 50 rows" in capsys.readouterr().err
+    frame.loc[3, "face"] = 99
+    (tmp_path / "swapped").mkdir()
+    frame.to_csv(tmp_path / "swapped" / "faces.csv", index=False)
+    assert main(["compare", str(tmp_path / "swapped"), str(a)]) == 2
+    assert "differ at row 3 (room face 99 vs room face 3)" in capsys.readouterr().err
+    assert main(["reference", str(tmp_path / "none.toml")]) == 2
