@@ -8,5 +8,6 @@ from experiments import (
     exceptions,  # noqa: F401
     fig56_57,  # noqa: F401
     fig60_62,  # noqa: F401
+    fig63_64,  # noqa: F401
     hierarchy,  # noqa: F401
 )

@@ -37,6 +37,9 @@ COLORS = {
     "projected_box": "tab:brown",
 }
 
+#: Colours by position for quantities without a fixed colour (actual, lower, upper, ...).
+PALETTE = ("tab:gray", "tab:blue", "tab:red", "tab:green", "tab:orange")
+
 BOUND_NAMES = {
     "upper": "upper − actual (sampled upper bound)",
     "lower": "actual − lower (SUPA lower bound)",
@@ -229,7 +232,7 @@ def plot_pa_surfaces(df: pd.DataFrame, title: str | None = None) -> Figure:
         items = quantities if q == "all" else [q]
         for qq in items:
             X, Y, Z = surfaces[qq]
-            c = COLORS.get(qq, "tab:gray")
+            c = COLORS.get(qq, PALETTE[quantities.index(qq) % len(PALETTE)])
             if q == "all" and qq != quantities[0]:
                 ax.plot_wireframe(X, Y, Z, color=c, lw=0.4, alpha=0.6, label=qq)
             else:

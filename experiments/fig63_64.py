@@ -1,0 +1,141 @@
+"""Figs. 63, 64: projected area over the sphere, ω·PA(ω), for a flat and a curved cup cluster.
+
+The clusters are Fig. 60's pair (:func:`experiments.fig60_62.choose_pair`):
+the small flat one ("cup bottom") and its less planar ancestor ("cup side").
+Directions are a latitude-longitude grid in each cluster's own box frame, so
+box z (its best-fit plane normal) is up in every plot. Actual = NUPA
+(unoccluded).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from experiments import common
+from experiments.fig60_62 import choose_pair
+from harness import plots, select
+from harness.config import Config, register_experiment
+from harness.report import qualitative
+
+
+@dataclass(frozen=True)
+class Fig63Params:
+    """Selection as in fig60_62; ``n_lat`` × ``n_lon`` grid; estimator names."""
+
+    min_faces: int = 32
+    ancestor_factor: float = 4.0
+    n_lat: int = 37
+    n_lon: int = 72
+    actual: str = "nupa"
+    lower: str = "supa"
+    upper: str = "upper_obb"
+
+
+def surfaces(m: common.Prepared, label: str, c: int, p: Fig63Params) -> pd.DataFrame:
+    """Tidy grid values of actual, lower and upper for cluster ``c`` (box-frame directions)."""
+    local = select.latlong_directions(p.n_lat, p.n_lon)
+    flat = local.reshape(-1, 3)
+    world = flat @ m.attrs.frame[c]  # rows of frame are the box axes
+    v = select.cluster_values(m.attrs, world, np.array([c]), (p.actual, p.lower, p.upper))
+    i, j = np.divmod(np.arange(len(flat)), local.shape[1])
+    names = {
+        p.actual: f"actual ({p.actual})",
+        p.lower: f"lower ({p.lower})",
+        p.upper: f"upper ({p.upper})",
+    }
+    return pd.concat(
+        [
+            pd.DataFrame(
+                {
+                    "model": m.spec,
+                    "cluster": c,
+                    "label": label,
+                    "i": i,
+                    "j": j,
+                    "x": flat[:, 0],
+                    "y": flat[:, 1],
+                    "z": flat[:, 2],
+                    "quantity": names[q],
+                    "estimator": q,
+                    "value": v[q][0],
+                }
+            )
+            for q in (p.actual, p.lower, p.upper)
+        ],
+        ignore_index=True,
+    )
+
+
+@register_experiment("fig63_64", Fig63Params)
+def run(config: Config) -> Path:
+    p: Fig63Params = config.params
+    rep = common.start(config, "Figs. 63, 64: projected area functions over the sphere")
+    skipped: list[str] = []
+    m = next(common.models(config, skipped, "fig63_64"), None)
+    common.skipped_note(rep, skipped)
+    if m is None:
+        rep.text("No model could be loaded.")
+        return rep.write()
+    flat, anc, _ = choose_pair(m, config, p.min_faces, p.ancestor_factor)
+    rep.text(
+        f"Model `{m.spec}` (the first of {', '.join(config.models)} found). Clusters: Fig. 60's "
+        f"pair by `harness.select` (small flat with ≥ {p.min_faces} faces; ancestor with ≥ "
+        f"{p.ancestor_factor:g}× the faces). Grid {p.n_lat} × {p.n_lon} in the cluster's box "
+        "frame; surfaces are ω·PA(ω), so a lobe's extent along ω is the projected area seen "
+        "from ω.\n\n" + common.tree_note([m])
+    )
+    rows = []
+    for stem, label, c, fig in (
+        ("fig63", "flat (cup bottom)", flat, "63"),
+        ("fig64", "curved (cup side)", anc, "64"),
+    ):
+        df = surfaces(m, label, c, p)
+        rep.csv(df, stem)
+        title = (
+            f"Fig. {fig}: {m.spec}, {label}: cluster {c}, {m.tree.sizes[c]} faces, "
+            f"depth {m.tree.depth[c]}"
+        )
+        rep.figure(plots.plot_pa_surfaces(df, title=title), stem, title)
+        wide = df.pivot_table(index=["i", "j"], columns="estimator", values="value")
+        A = float(m.attrs.A[c])
+        rows.append(
+            {
+                "figure": fig,
+                "cluster": c,
+                "faces": int(m.tree.sizes[c]),
+                "NUPA(−z)/A": float(m.attrs.nupa_obb[c, 5] / A),
+                "mean (actual − lower)/A": float((wide[p.actual] - wide[p.lower]).mean() / A),
+                "mean (upper − actual)/A": float((wide[p.upper] - wide[p.actual]).mean() / A),
+                "nesting violations": int(
+                    (
+                        (wide[p.lower] > wide[p.actual] + 1e-12 * A)
+                        | (wide[p.actual] > wide[p.upper] + 1e-12 * A)
+                    ).sum()
+                ),
+            }
+        )
+    s = pd.DataFrame(rows)
+    rep.table(s, "Fit of the bounds over the grid", csv="summary")
+    rep.claim(
+        "“The sixth lobe, corresponding to the sixth area sample, is non-existent, due to the "
+        "zero projected area behind this cluster. The final image … shows how closely the two "
+        "bounds enclose the actual projected area.” (Fig. 63)",
+        f"NUPA along −z / A = {s['NUPA(−z)/A'][0]:.3g}; {s['nesting violations'][0]} grid "
+        "directions where lower ≤ actual ≤ upper fails",
+        qualitative(
+            bool(s["NUPA(−z)/A"][0] < 0.01 and s["nesting violations"][0] == 0),
+            "no back lobe and nested" if s["NUPA(−z)/A"][0] < 0.01 else "a back lobe",
+        ),
+    )
+    lo, up = s["mean (actual − lower)/A"][1], s["mean (upper − actual)/A"][1]
+    rep.claim(
+        "“While the upper bound is much looser for this cluster, … the lower bound still gives "
+        "a surprisingly good fit to the function.” (Fig. 64)",
+        f"curved cluster: mean lower-bound error {lo:.4f}·A, upper-bound error {up:.4f}·A",
+        qualitative(bool(lo < up), f"lower error {up / lo:.1f}× smaller" if lo > 0 else "exact"),
+    )
+    return rep.write()
