@@ -68,7 +68,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     kwargs = {"norm": args.norm}
     if args.epsilon is not None:
         kwargs["epsilon"] = args.epsilon
-    result = solver.solve(scene, **kwargs)
+    result = solver.solve(scene, threads=args.threads, **kwargs)
     write_outputs(out, scene, result.B, image=not args.no_image, threads=args.threads)
     atomic_write_csv(out / "solve.csv", result.history)
     h = result.history
