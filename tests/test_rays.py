@@ -1,0 +1,109 @@
+"""The embreex ray backend: hits, distances, threading, and the multi-hit hygiene."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from harness.mesh import from_arrays
+from harness.procedural import grid, sphere
+from harness.rays import RayScene, launch_distance, multi_hit, step_distance
+
+
+def _square(z: float, size: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    h = size / 2
+    v = np.array([[-h, -h, z], [h, -h, z], [h, h, z], [-h, h, z]], float)
+    return v, np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def _stack(zs: list[float]):
+    """Horizontal unit squares (two triangles each) at the given heights, not normalised."""
+    vs, fs = [], []
+    for k, z in enumerate(zs):
+        v, f = _square(z)
+        vs.append(v)
+        fs.append(f + 4 * k)
+    return from_arrays(np.concatenate(vs), np.concatenate(fs), name="stack", normalise=False)
+
+
+def test_intersect_hit_distance_miss_and_tfar():
+    mesh = _stack([0.0])
+    with RayScene(mesh) as scene:
+        o = np.array([[0.1, 0.2, 1.0], [0.1, 0.2, 1.0], [3.0, 0.0, 1.0], [0.1, 0.2, 1.0]])
+        d = np.array([[0, 0, -1.0], [0, 0, 1.0], [0, 0, -1.0], [0, 0, -1.0]])
+        face, t = scene.intersect(o, d, tfar=np.array([10, 10, 10, 0.5]))
+        assert scene.rays_cast == 4
+    assert face[0] in (0, 1)
+    np.testing.assert_allclose(t[0], 1.0, rtol=1e-6)
+    np.testing.assert_array_equal(face[1:], [-1, -1, -1])
+    assert np.isinf(t[1:]).all()
+
+
+def test_thread_count_does_not_change_hits():
+    mesh = sphere(4)
+    rng = np.random.default_rng(1)
+    o = rng.uniform(-0.25, 0.25, (50_000, 3))  # inside the radius-0.5 sphere
+    d = rng.standard_normal((50_000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    with RayScene(mesh, threads=1) as s1, RayScene(mesh, threads=2) as s2:
+        f1, t1 = s1.intersect(o, d)
+        f2, t2 = s2.intersect(o, d)
+    assert (f1 >= 0).all()  # every ray from inside a closed sphere hits it
+    np.testing.assert_array_equal(f1, f2)
+    np.testing.assert_array_equal(t1, t2)
+
+
+def test_rays_leaving_a_convex_surface_do_not_hit_their_own_face():
+    mesh = sphere(3)
+    with RayScene(mesh) as scene:
+        hits, _, n, capped = multi_hit(
+            scene, mesh.centroids, mesh.normals, np.arange(mesh.n_faces),
+            launch_distance(mesh), step_distance(mesh),
+        )  # fmt: skip
+    assert (n == 0).all() and not capped.any()
+    assert (hits == -1).all()
+
+
+def test_multi_hit_lists_every_surface_in_order():
+    mesh = _stack([0.0, 0.1, 0.2, 0.3])
+    p = np.array([[0.05, 0.07, -1.0]])
+    with RayScene(mesh) as scene:
+        hits, dist, n, _ = multi_hit(scene, p, [0, 0, 1.0], -1, 0.0, step_distance(mesh))
+    assert n[0] == 4
+    np.testing.assert_array_equal(hits[0, :4] // 2, [0, 1, 2, 3])
+    np.testing.assert_allclose(dist[0, :4], [1.0, 1.1, 1.2, 1.3], rtol=1e-6)
+
+
+def test_recast_step_does_not_skip_closely_stacked_surfaces():
+    """Trap: surfaces 6e-7 apart (seen on the Buddha); a 2e-6·diagonal step skipped them."""
+    gap = 6e-7
+    mesh = _stack([0.0, gap, 0.3])
+    rng = np.random.default_rng(0)
+    p = np.column_stack([rng.uniform(-0.45, 0.45, (2000, 2)), np.full(2000, -0.5)])
+    with RayScene(mesh) as scene:
+        hits, _, n, _ = multi_hit(scene, p, [0, 0, 1.0], -1, 0.0, step_distance(mesh))
+        assert step_distance(mesh) < gap
+        np.testing.assert_array_equal(n, 3)
+        np.testing.assert_array_equal(hits[:, :3] // 2, np.tile([0, 1, 2], (2000, 1)))
+        # the step the trap describes does skip the second sheet on some rays
+        coarse = 2e-6 * np.sqrt(2.0 + 0.3**2)
+        _, _, n_coarse, _ = multi_hit(scene, p, [0, 0, 1.0], -1, 0.0, coarse)
+    assert (n_coarse < 3).any()
+
+
+def test_walk_is_cut_off_after_max_casts():
+    mesh = _stack([0.1 * k for k in range(8)])
+    p = np.array([[0.05, 0.07, -1.0]])
+    with RayScene(mesh) as scene:
+        _, _, n, capped = multi_hit(
+            scene, p, [0, 0, 1.0], -1, 0.0, step_distance(mesh), max_casts=3
+        )
+    assert n[0] == 3 and capped[0]
+
+
+@pytest.mark.parametrize("scale", [1e-4, 1e4])
+def test_launch_and_step_are_scale_free_on_normalised_meshes(scale):
+    base = grid(4, 4, bumps=0.01)
+    scaled = from_arrays(base.vertices * scale + 1e5, base.faces)
+    np.testing.assert_allclose(launch_distance(scaled), launch_distance(base), rtol=1e-6)
+    np.testing.assert_allclose(step_distance(scaled), step_distance(base), rtol=1e-6)

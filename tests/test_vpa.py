@@ -1,0 +1,393 @@
+"""Visible projected area: shared rays against the naive per-cluster oracle, analytic values,
+bounds, determinism, invariance, and the traps met on the real models."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from cluster_trees import median_split_tree
+from conftest import real_model_path
+
+from harness.attributes import compute_attributes
+from harness.directions import sphere_directions
+from harness.errors import HarnessError
+from harness.estimators import nupa, supa
+from harness.hierarchy import build_hierarchy
+from harness.mesh import from_arrays, load_mesh
+from harness.procedural import (
+    crinkled_sheet,
+    disc,
+    extrude_profile,
+    hemisphere,
+    sawtooth_sheet,
+    sphere,
+    teacup,
+)
+from harness.tree import from_merges
+from harness.vpa import lca_depths, naive_ray_count, sample_points, vpa, vpa_blocks, vpa_naive
+
+DIRS16 = sphere_directions(16)
+
+
+def _xz(theta_deg: float) -> np.ndarray:
+    """Unit direction in the x–z plane at angle theta from +z towards +x (y exactly 0)."""
+    t = np.radians(theta_deg)
+    return np.array([[np.sin(t), 0.0, np.cos(t)]])
+
+
+def _shared(mesh, tree, dirs, **kw):
+    parts = list(vpa_blocks(mesh, tree, dirs, **kw))
+    v = np.concatenate([p[1] for p in parts], axis=1)
+    n = np.concatenate([p[2] for p in parts], axis=1)
+    return v, n, sum(p[3] for p in parts)
+
+
+def assert_matches_naive(mesh, tree, dirs, **kw):
+    """Same visibility decisions as the per-cluster walks, sample by sample."""
+    v, n, rays = _shared(mesh, tree, dirs, **kw)
+    vn, nn, _ = vpa_naive(mesh, tree, dirs, **kw)
+    # Integer visible-sample counts agree exactly: one differing decision changes one count.
+    np.testing.assert_array_equal(n, nn)
+    # The sums differ only by summation order (+w/-w telescoping against direct sums).
+    np.testing.assert_allclose(v, vn, rtol=1e-12, atol=1e-14 * mesh.areas.sum())
+    np.testing.assert_array_equal(v[n == 0], 0.0)
+    np.testing.assert_array_equal(vn[nn == 0], 0.0)
+    return v, n, rays
+
+
+PROCEDURAL = {
+    "teacup": lambda: teacup(),
+    "sawtooth": lambda: sawtooth_sheet(teeth=4, segments=3),
+    "crinkled": lambda: crinkled_sheet(16, 16, amplitude=0.1),
+    "hemisphere": lambda: hemisphere(8, 24),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PROCEDURAL))
+@pytest.mark.parametrize("estimator,k", [("centroid", 1), ("stratified", 4)])
+def test_shared_rays_equal_naive_per_cluster(name, estimator, k):
+    mesh = PROCEDURAL[name]()
+    tree = build_hierarchy(mesh)
+    _v, n, rays = assert_matches_naive(mesh, tree, DIRS16, estimator=estimator, samples=k)
+    occluded = (n[tree.root] < n[: mesh.n_faces].sum(axis=0)).any()
+    assert occluded == (name != "hemisphere")  # seen from outside, a convex cap hides nothing
+    assert rays < naive_ray_count(mesh, tree, DIRS16, k)
+
+
+def test_shared_rays_equal_naive_on_median_split_tree():
+    mesh = teacup()
+    assert_matches_naive(mesh, median_split_tree(mesh), DIRS16)
+
+
+@pytest.mark.real
+def test_shared_rays_equal_naive_on_real_teacup():
+    mesh = load_mesh(real_model_path("teacup_newell_1040"))
+    assert_matches_naive(mesh, build_hierarchy(mesh), sphere_directions(9))
+
+
+@pytest.mark.real
+def test_shared_rays_equal_naive_on_a_crop_of_a_scan():
+    full = load_mesh(real_model_path("stanford_bunny_69k"))
+    # ~2,500 faces of the ear region: a ball around the topmost vertex
+    top = full.vertices[np.argmax(full.vertices[:, 1])]
+    keep = np.linalg.norm(full.centroids - top, axis=1) < 0.12
+    mesh = from_arrays(full.vertices, full.faces[keep], name="bunny_crop")
+    assert 1500 < mesh.n_faces < 5000
+    tree = build_hierarchy(mesh)
+    _, n, _ = assert_matches_naive(
+        mesh, tree, sphere_directions(4), estimator="stratified", samples=2
+    )
+    assert (n[tree.root] < n[: mesh.n_faces].sum(axis=0)).any()  # some occlusion happens
+
+
+# ------------------------------------------------------------------- analytic values
+
+
+def test_flat_disc_vpa_equals_supa_equals_area_cosine():
+    mesh = disc(4, 24, normalise=False)
+    tree = build_hierarchy(mesh)
+    dirs = sphere_directions(484)
+    v = vpa(mesh, tree, dirs, block=128)
+    at = compute_attributes(mesh, tree)
+    cos = np.clip(dirs[:, 2], 0, None)
+    np.testing.assert_allclose(v, at.A[:, None] * cos, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(v, supa(at, dirs), rtol=1e-12, atol=1e-15)
+
+
+def test_closed_sphere_root_vpa_tends_to_pi_r_squared():
+    """Centroid estimator on icospheres of radius 1: all front faces see out (convex), so the
+    root's VPA is the polyhedron's projected area, below πr² by O(h²): 4x fewer per level."""
+    dirs = sphere_directions(16)
+    errors = []
+    for sub in (2, 3, 4):
+        mesh = sphere(sub, normalise=False)
+        v = vpa(mesh, median_split_tree(mesh), dirs)
+        errors.append(np.abs(v[-1] / np.pi - 1.0).max())
+    assert errors[-1] < 2e-3
+    assert errors[0] / errors[1] > 3.0 and errors[1] / errors[2] > 3.0
+
+
+SAW = dict(teeth=4, pitch=1.0, height=0.5, width=2.0)
+
+
+def _sawtooth_exact(theta_deg: float) -> tuple[float, float]:
+    """Root (VPA, SUPA) of the plain sawtooth sheet in direction theta (x–z plane), closed form.
+
+    The profile runs over T teeth of pitch p and height h from (0, 0) to (L, 0), L = T·p;
+    ω = (sin θ, 0, cos θ). Seen along ω the front-most surface is a front-facing (falling or
+    rising) slope wherever the sheet is seen at all, so the visible length is the width of the
+    profile's projection onto s = x cos θ − z sin θ, and SUPA is W · (s(end) − s(start))⁺.
+    The path lies between the end-point lines (VPA = SUPA) iff every peak has s between
+    s(start) and s(end): h |tan θ| <= p / 2 (here |θ| <= 45°). Beyond that the first (or last)
+    peak sticks out and VPA − SUPA = W (h |sin θ| − (p/2) cos θ).
+    """
+    T, p, h, W = SAW["teeth"], SAW["pitch"], SAW["height"], SAW["width"]
+    t = np.radians(theta_deg)
+    xs = np.arange(2 * T + 1) * p / 2
+    zs = h * (np.arange(2 * T + 1) % 2)
+    proj = xs * np.cos(t) - zs * np.sin(t)
+    return W * (proj.max() - proj.min()), W * max(proj[-1] - proj[0], 0.0)
+
+
+@pytest.mark.parametrize("theta", [0.0, 20.0, -30.0, 45.0, -45.0])
+def test_sawtooth_vpa_equals_supa_inside_end_point_lines(theta):
+    mesh = sawtooth_sheet(**SAW, segments=3, normalise=False)
+    tree = build_hierarchy(mesh)
+    w = _xz(theta)
+    exact_vpa, exact_supa = _sawtooth_exact(theta)
+    np.testing.assert_allclose(exact_vpa, exact_supa, rtol=1e-12)
+    at = compute_attributes(mesh, tree)
+    for est, k in [("centroid", 1), ("stratified", 4)]:
+        v = vpa(mesh, tree, w, estimator=est, samples=k)
+        np.testing.assert_allclose(v[tree.root, 0], exact_vpa, rtol=1e-9)
+        np.testing.assert_allclose(v[tree.root], supa(at, w)[tree.root], rtol=1e-9)
+
+
+def test_sawtooth_side_on_vpa_exceeds_supa_and_the_half_tooth_end_case():
+    """Plain sheet side-on (θ = ±90°): the end-point lines coincide (Fig. 47c), SUPA = 0 but one
+    end slope is fully visible, VPA = h·W. With the half tooth (Fig. 41) the end points differ
+    in height: exactly side-on the whole path lies between the end-point lines, so
+    VPA = SUPA (h·W from −x; 0 from +x, where the back of the end wall hides everything);
+    a little above side-on from +x (θ = 80°) the first peak sticks out and VPA > SUPA."""
+    h, W = SAW["height"], SAW["width"]
+    for half, expect in [(False, {90.0: (h * W, 0.0), -90.0: (h * W, 0.0)}),
+                         (True, {90.0: (0.0, 0.0), -90.0: (h * W, h * W)})]:  # fmt: skip
+        mesh = sawtooth_sheet(**SAW, segments=3, half_tooth_end=half, normalise=False)
+        tree = build_hierarchy(mesh)
+        at = compute_attributes(mesh, tree)
+        for theta, (e_vpa, e_supa) in expect.items():
+            w = _xz(theta)
+            if not half:
+                np.testing.assert_allclose(_sawtooth_exact(theta), (e_vpa, e_supa), atol=1e-12)
+            v = vpa(mesh, tree, w, estimator="stratified", samples=4)[tree.root, 0]
+            np.testing.assert_allclose(v, e_vpa, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(supa(at, w)[tree.root, 0], e_supa, atol=1e-12)
+        if half:
+            w = _xz(80.0)
+            v = vpa(mesh, tree, w, estimator="stratified", samples=16)[tree.root, 0]
+            assert v > supa(at, w)[tree.root, 0] + 0.5
+
+
+def test_stratified_vpa_converges_on_a_partly_shadowed_sawtooth(capsys):
+    """θ = 62°: each falling slope but the last is partly shadowed by the next tooth; the root
+    VPA is W·((L − p/2) cos θ + h sin θ). Report error against K (shown with pytest -s)."""
+    theta = 62.0
+    mesh = sawtooth_sheet(**SAW, segments=2, normalise=False)
+    tree = build_hierarchy(mesh)
+    w = _xz(theta)
+    exact, supa_val = _sawtooth_exact(theta)
+    assert exact > supa_val
+    rows = []
+    for est, k in [("centroid", 1), ("stratified", 1), ("stratified", 4), ("stratified", 16),
+                   ("stratified", 64), ("stratified", 256)]:  # fmt: skip
+        v = vpa(mesh, tree, w, estimator=est, samples=k)[tree.root, 0]
+        rows.append((est, k, abs(v - exact) / exact))
+    with capsys.disabled():
+        print("\nsawtooth 62 deg: estimator, K, relative error of root VPA")
+        for r in rows:
+            print(f"  {r[0]:10s} {r[1]:4d} {r[2]:.2e}")
+    strat = [e for est, _, e in rows if est == "stratified"]
+    assert strat[-1] < 2e-3
+    assert strat[-1] < strat[0] / 10
+    assert strat[-1] < rows[0][2]  # better than the thesis's centroid estimator
+
+
+# ------------------------------------------------------------------- bounds and exactness
+
+
+def test_vpa_between_zero_and_nupa_and_exact_zero_when_nothing_visible():
+    mesh = teacup()
+    tree = build_hierarchy(mesh)
+    dirs = sphere_directions(64)
+    at = compute_attributes(mesh, tree)
+    for est, k in [("centroid", 1), ("stratified", 3)]:
+        v, n, _ = _shared(mesh, tree, dirs, estimator=est, samples=k)
+        assert (v >= 0).all()
+        assert (v <= nupa(at, dirs) * (1 + 1e-12) + 1e-15).all()
+        np.testing.assert_array_equal(v[n == 0], 0.0)
+        assert (v[n > 0] > 0).all()
+        assert (n == 0).any() and (n[tree.root] < n[: mesh.n_faces].sum(axis=0)).any()
+        # leaves are never occluded by themselves
+        np.testing.assert_allclose(v[: mesh.n_faces], nupa(at, dirs)[: mesh.n_faces], rtol=1e-12)
+
+
+def test_lca_depths_match_a_walk_to_the_root():
+    mesh = teacup()
+    tree = build_hierarchy(mesh)
+    rng = np.random.default_rng(0)
+    f, g = rng.integers(0, mesh.n_faces, (2, 500))
+    g = np.where(f == g, (g + 1) % mesh.n_faces, g)
+
+    def chain(x):
+        out = []
+        while x >= 0:
+            out.append(x)
+            x = tree.parent[x]
+        return out
+
+    expect = [
+        tree.depth[next(c for c in chain(a) if c in set(chain(b)))]
+        for a, b in zip(f, g, strict=False)
+    ]
+    np.testing.assert_array_equal(lca_depths(tree, f, g), expect)
+
+
+def test_stratified_points_lie_on_their_faces_and_cover_them_evenly():
+    mesh = disc(2, 8, normalise=False)
+    pts = sample_points(mesh, "stratified", 16, seed=3)
+    t = mesh.triangles
+    # barycentric coordinates of each sample in its own triangle
+    e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    rel = pts - t[:, None, 0]
+    m = np.stack([e1, e2], axis=2)[:, None]  # (F, 1, 3, 2)
+    bc = np.linalg.lstsq(m[0, 0], rel[0].T, rcond=None)[0].T
+    assert (bc >= -1e-12).all() and (bc.sum(axis=1) <= 1 + 1e-12).all()
+    np.testing.assert_allclose(
+        pts.mean(axis=1), mesh.centroids, atol=0.15 * np.sqrt(mesh.areas.max())
+    )
+    np.testing.assert_array_equal(pts, sample_points(mesh, "stratified", 16, seed=3))
+    assert not np.array_equal(pts, sample_points(mesh, "stratified", 16, seed=4))
+
+
+# ------------------------------------------------------------------- determinism, invariance
+
+
+def test_runs_and_thread_counts_give_identical_results():
+    mesh = teacup()
+    tree = build_hierarchy(mesh)
+    dirs = sphere_directions(36)
+    a = _shared(mesh, tree, dirs, estimator="stratified", samples=4, threads=2, block=7)
+    b = _shared(mesh, tree, dirs, estimator="stratified", samples=4, threads=2, block=7)
+    c = _shared(mesh, tree, dirs, estimator="stratified", samples=4, threads=1, block=36)
+    for x, y in [(a, b), (a, c)]:
+        np.testing.assert_array_equal(x[0], y[0])
+        np.testing.assert_array_equal(x[1], y[1])
+        assert x[2] == y[2]
+
+
+def _rotation(seed: int) -> np.ndarray:
+    q, r = np.linalg.qr(np.random.default_rng(seed).standard_normal((3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+@pytest.mark.parametrize(
+    "transform",
+    ["scale 1e-4", "scale 1e4", "translate 1e5", "rotate"],
+)
+def test_vpa_over_area_is_invariant_under_similarity_of_the_input(transform):
+    """Mesh normalises its input, so VPA/A moves only by rounding: |Δ(VPA/A)| <= 1e-8 (the
+    translation by 1e5 costs ~1e-11 of the normalised coordinates; grazing samples, whose
+    weight is tiny, may flip). Stratified jitter and generic directions keep rays off edges."""
+    base = teacup(normalise=False)
+    rng = np.random.default_rng(5)
+    dirs = rng.standard_normal((12, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    v, f = base.vertices, base.faces
+    dirs2 = dirs
+    if transform.startswith("scale"):
+        v2 = v * float(transform.split()[1])
+    elif transform.startswith("translate"):
+        v2 = v + 1e5
+    else:
+        rot = _rotation(2)
+        v2, dirs2 = v @ rot.T, dirs @ rot.T
+    m1 = from_arrays(v, f)
+    m2 = from_arrays(v2, f)
+    tree = build_hierarchy(m1)
+    a1 = compute_attributes(m1, tree).A[:, None]
+    a2 = compute_attributes(m2, tree).A[:, None]
+    r1 = vpa(m1, tree, dirs, estimator="stratified", samples=4) / a1
+    r2 = vpa(m2, tree, dirs2, estimator="stratified", samples=4) / a2
+    np.testing.assert_allclose(r2, r1, rtol=0, atol=1e-8)
+
+
+# ------------------------------------------------------------------- traps and input checks
+
+
+def test_grazing_directions_on_a_cad_like_flat_model_terminate():
+    """Trap: cos(π/2) ≈ 6e-17 made faces in planes x = const front-facing; their rays slid along
+    the plane and the multi-hit loop practically never ended. Snapped directions give the
+    axis-aligned result; the per-ray cast cap bounds the walk in any case."""
+    # an L-shaped extruded bracket, finely meshed: large coplanar faces in x, y, z planes
+    profile = np.array([[0, 0], [1, 0], [1, 0.2], [0.2, 0.2], [0.2, 1], [0, 1], [0, 0]], float)
+    fine = np.concatenate(
+        [np.linspace(a, b, 12, endpoint=False) for a, b in itertools.pairwise(profile)]
+    )
+    mesh = extrude_profile(np.vstack([fine, profile[-1:]]), 1.0, 12, "bracket")
+    tree = build_hierarchy(mesh)
+    ang = np.pi / 2
+    noisy = np.array(
+        [[np.cos(ang), 0.0, 1.0], [1.0, np.cos(ang), 0.0], [np.cos(ang), 1.0, np.cos(ang)]]
+    )
+    noisy /= np.linalg.norm(noisy, axis=1, keepdims=True)
+    assert (np.abs(noisy) > 0).sum() > 3  # the unsnapped components are there
+    clean = np.array([[0, 0, 1.0], [1.0, 0, 0], [0, 1.0, 0]])
+    v1, n1, rays = _shared(mesh, tree, noisy)
+    v2, n2, _ = _shared(mesh, tree, clean)
+    np.testing.assert_array_equal(n1, n2)
+    np.testing.assert_array_equal(v1, v2)
+    assert rays <= 3 * 2 * mesh.n_faces
+    # with the cap as the only guard, a walk still ends after max_casts
+    _shared(mesh, tree, clean, max_casts=2)
+
+
+def test_recast_step_keeps_a_sheet_6e7_above_another():
+    """Trap: a ray from the floor meets sheet A, then sheet B 6e-7 above it. B shares a deeper
+    cluster with the floor than A does, so the floor face is hidden in {floor, B} only if the
+    walk does not step over B (a 2e-6·diagonal step did on the Buddha)."""
+    gap = 6e-7
+    sq = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    verts = np.concatenate([np.column_stack([sq * s, np.full(4, z)])
+                            for s, z in [(1.0, -0.5), (0.8, 0.0), (0.8, gap)]])  # fmt: skip
+    faces = np.concatenate([np.array([[0, 1, 2], [0, 2, 3]]) + 4 * k for k in range(3)])
+    mesh = from_arrays(verts, faces, normalise=False)  # floor 0,1; A 2,3; B 4,5
+    # nodes 6 = floor, 7 = A, 8 = B, 9 = {floor, B}, 10 = all: LCA(floor, B) is the deeper one
+    tree = from_merges(6, [0, 2, 4, 6, 9], [1, 3, 5, 8, 7])
+    v, n, _ = _shared(mesh, tree, np.array([[0, 0, 1.0]]), estimator="stratified", samples=16)
+    _vn, nn, _ = vpa_naive(mesh, tree, np.array([[0, 0, 1.0]]), estimator="stratified", samples=16)
+    np.testing.assert_array_equal(n, nn)
+    # floor samples under the sheets (|x|, |y| < 0.4) are hidden in {floor, B}: 0.8² of 1.0
+    centre = np.abs(sample_points(mesh, "stratified", 16)[:2, :, :2]).max(axis=2) < 0.4
+    assert n[9, 0] == n[8, 0] + (~centre).sum()
+    np.testing.assert_allclose(v[9, 0] - v[8, 0], 1.0 * (~centre).mean(), rtol=1e-12)
+
+
+def test_bad_arguments_are_refused():
+    mesh = teacup()
+    tree = median_split_tree(mesh)
+    with pytest.raises(HarnessError, match="unknown estimator 'corner'"):
+        vpa(mesh, tree, DIRS16, estimator="corner")
+    with pytest.raises(HarnessError, match="centroid estimator takes samples=1"):
+        vpa(mesh, tree, DIRS16, samples=4)
+    with pytest.raises(HarnessError, match="samples must be a positive integer"):
+        vpa(mesh, tree, DIRS16, estimator="stratified", samples=0)
+    with pytest.raises(HarnessError, match=r"dirs must be a \(D, 3\) array"):
+        vpa(mesh, tree, np.zeros((4, 2)))
+    with pytest.raises(HarnessError, match="dirs must be unit vectors"):
+        vpa(mesh, tree, DIRS16 * 2)
+    small = from_arrays(mesh.vertices, mesh.faces[:4])
+    with pytest.raises(HarnessError, match="tree has 4 faces"):
+        vpa(mesh, median_split_tree(small), DIRS16)
