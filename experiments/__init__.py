@@ -9,5 +9,6 @@ from experiments import (
     fig56_57,  # noqa: F401
     fig60_62,  # noqa: F401
     fig63_64,  # noqa: F401
+    fig65,  # noqa: F401
     hierarchy,  # noqa: F401
 )
