@@ -658,6 +658,7 @@ def plot_sweep(
     matplotlib.figure.Figure
     """
     from matplotlib.figure import Figure
+    from matplotlib.ticker import NullLocator
 
     ys = [y] if isinstance(y, str) else list(y)
     missing = [c for c in [x, *ys, *group] if c not in frame.columns]
@@ -679,10 +680,14 @@ def plot_sweep(
             key = key if isinstance(key, tuple) else (key,)
             label = ", ".join(f"{g}={v}" for g, v in zip(group, key, strict=True)) or None
             ax.plot(xs, part[col].to_numpy(dtype=np.float64), marker="o", label=label)
-        if not numeric_x:
-            ax.set_xticks(range(len(categories)), categories, rotation=20)
         if logx and numeric_x:
             ax.set_xscale("log")
+        if numeric_x:  # a sweep has few x values: label exactly those
+            values = np.unique(data[x].to_numpy(dtype=np.float64))
+            ax.set_xticks(values, [f"{v:g}" for v in values])
+            ax.xaxis.set_minor_locator(NullLocator())
+        else:
+            ax.set_xticks(range(len(categories)), categories, rotation=20)
         if logy:
             ax.set_yscale("log")
         ax.set_xlabel(x)
