@@ -6,8 +6,9 @@ and of bumpy procedural grids of 100,352 faces (224x224, the size of the grid
 the original ``qcluster`` was timed on, chapter4-math.md §14) and 500,000
 faces (500x500), each in a fresh process, and writes
 ``results/bench_cluster/bench_cluster.csv``: model, faces, nodes, seconds
-(whole :func:`~harness.hierarchy.build_hierarchy` call, numba compilation
-excluded by a warm-up on a tiny mesh first), peak memory in MB as the delta
+(wall clock of the whole :func:`~harness.hierarchy.build_hierarchy` call,
+numba compilation excluded by a warm-up on a tiny mesh first), cpu_seconds
+(the same call's process CPU time: less noisy on a shared machine), peak memory in MB as the delta
 of the process's peak resident set size (``resource.getrusage`` ru_maxrss)
 across the build, max depth and mean leaf depth.
 """
@@ -48,9 +49,9 @@ def measure(spec: str, models: str | None) -> dict:
     mesh = _load(spec, models)
     _ = mesh.triangles, mesh.normals  # mesh intake is not part of the build
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     tree = build_hierarchy(mesh)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     s = tree_summary(tree)
     return {
@@ -58,6 +59,7 @@ def measure(spec: str, models: str | None) -> dict:
         "faces": mesh.n_faces,
         "nodes": s["nodes"],
         "seconds": seconds,
+        "cpu_seconds": cpu,
         "peak_rss_delta_mb": (rss1 - rss0) / 1024.0,  # ru_maxrss is in KiB on Linux
         "max_depth": s["max_depth"],
         "mean_leaf_depth": s["mean_leaf_depth"],
@@ -85,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
             row = pool.apply(measure, (spec, args.models))
         rows.append(row)
         print(
-            f"{row['model']}: {row['faces']} faces, {row['seconds']:.2f} s, "
+            f"{row['model']}: {row['faces']} faces, {row['seconds']:.2f} s "
+            f"({row['cpu_seconds']:.2f} s CPU), "
             f"{row['peak_rss_delta_mb']:.0f} MB, max depth {row['max_depth']}, "
             f"mean leaf depth {row['mean_leaf_depth']:.1f}",
             flush=True,

@@ -188,76 +188,89 @@ def _pair_cost(mom, tmp, a, b, shared, w_fit, w_orient, w_shape):
     return w_fit * fit + w_orient * orient + w_shape * shape
 
 
-# ---- addressable binary min-heap keyed by (key[item], item) -------------------------------
+# ---- addressable binary min-heap of (key, item), keys stored inline ----------------------
+# hk[h], hi[h]: key and item at heap position h; pos[item]: position of item (-1 if absent).
 
 
 @numba.njit(cache=True)
-def _less(key, i, j):
-    return key[i] < key[j] or (key[i] == key[j] and i < j)
+def _less(k1, i1, k2, i2):
+    return k1 < k2 or (k1 == k2 and i1 < i2)
 
 
 @numba.njit(cache=True)
-def _sift_up(heap, pos, key, h):
-    item = heap[h]
+def _sift_up(hk, hi, pos, h):
+    k, item = hk[h], hi[h]
     while h > 0:
         up = (h - 1) >> 1
-        other = heap[up]
-        if not _less(key, item, other):
+        if not _less(k, item, hk[up], hi[up]):
             break
-        heap[h] = other
-        pos[other] = h
+        hk[h], hi[h] = hk[up], hi[up]
+        pos[hi[h]] = h
         h = up
-    heap[h] = item
+    hk[h], hi[h] = k, item
     pos[item] = h
 
 
 @numba.njit(cache=True)
-def _sift_down(heap, pos, key, h, size):
-    item = heap[h]
+def _sift_down(hk, hi, pos, h, size):
+    k, item = hk[h], hi[h]
     while True:
         c = 2 * h + 1
         if c >= size:
             break
-        if c + 1 < size and _less(key, heap[c + 1], heap[c]):
+        if c + 1 < size and _less(hk[c + 1], hi[c + 1], hk[c], hi[c]):
             c += 1
-        child = heap[c]
-        if not _less(key, child, item):
+        if not _less(hk[c], hi[c], k, item):
             break
-        heap[h] = child
-        pos[child] = h
+        hk[h], hi[h] = hk[c], hi[c]
+        pos[hi[h]] = h
         h = c
-    heap[h] = item
+    hk[h], hi[h] = k, item
     pos[item] = h
 
 
 @numba.njit(cache=True)
-def _heap_remove(heap, pos, key, item, size):
+def _heap_remove(hk, hi, pos, item, size):
     """Remove ``item``; returns the new size."""
     h = pos[item]
     pos[item] = -1
     size -= 1
     if h != size:
-        last = heap[size]
-        heap[h] = last
-        pos[last] = h
-        _sift_down(heap, pos, key, h, size)
-        _sift_up(heap, pos, key, pos[last])
+        k_old = hk[h]
+        hk[h], hi[h] = hk[size], hi[size]
+        if _less(hk[h], hi[h], k_old, item):
+            _sift_up(hk, hi, pos, h)
+        else:
+            _sift_down(hk, hi, pos, h, size)
     return size
 
 
 @numba.njit(cache=True)
-def _heap_update(heap, pos, key, item, size):
+def _heap_set(hk, hi, pos, item, key, size):
+    """Change the key of ``item`` (in the heap) to ``key``."""
     h = pos[item]
-    _sift_up(heap, pos, key, h)
-    _sift_down(heap, pos, key, pos[item], size)
+    old = hk[h]
+    hk[h] = key
+    if _less(key, item, old, item):
+        _sift_up(hk, hi, pos, h)
+    else:
+        _sift_down(hk, hi, pos, h, size)
 
 
 @numba.njit(cache=True)
-def _heapify(heap, pos, key, size):
+def _heap_push(hk, hi, pos, item, key, size):
+    """Insert ``item``; returns the new size."""
+    hk[size], hi[size] = key, item
+    _sift_up(hk, hi, pos, size)
+    return size + 1
+
+
+@numba.njit(cache=True)
+def _heapify(hk, hi, pos, size):
     for h in range(size):
-        pos[heap[h]] = h
+        pos[hi[h]] = h
     for h in range(size // 2 - 1, -1, -1):
-        _sift_down(heap, pos, key, h, size)
+        _sift_down(hk, hi, pos, h, size)
 
 
 # ---- greedy contraction ------------------------------------------------------------------
@@ -295,18 +308,18 @@ def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape):
     mark = np.full(n_faces, -1, np.int64)
     mark_edge = np.empty(n_faces, np.int64)
     tmp = np.empty(_K)
-    cost = np.empty(n_edges)
+    hk = np.empty(n_edges)
     for e in range(n_edges):
-        cost[e] = _pair_cost(mom, tmp, eu[e], ev[e], elen[e], w_fit, w_orient, w_shape)
-    heap = np.arange(n_edges)
+        hk[e] = _pair_cost(mom, tmp, eu[e], ev[e], elen[e], w_fit, w_orient, w_shape)
+    hi = np.arange(n_edges)
     pos = np.empty(n_edges, np.int64)
     size = n_edges
-    _heapify(heap, pos, cost, size)
+    _heapify(hk, hi, pos, size)
 
     k = 0
     while size > 0:
-        e = heap[0]
-        size = _heap_remove(heap, pos, cost, e, size)
+        e = hi[0]
+        size = _heap_remove(hk, hi, pos, e, size)
         alive[e] = False
         a, b = eu[e], ev[e]
         left[k] = node[a]
@@ -332,7 +345,7 @@ def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape):
                         keep = mark_edge[other]
                         elen[keep] += elen[d]
                         alive[d] = False
-                        size = _heap_remove(heap, pos, cost, d, size)
+                        size = _heap_remove(hk, hi, pos, d, size)
                     else:
                         mark[other] = e
                         mark_edge[other] = d
@@ -349,8 +362,8 @@ def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape):
         while s != -1:
             d = s >> 1
             other = ev[d] if (s & 1) == 0 else eu[d]
-            cost[d] = _pair_cost(mom, tmp, a, other, elen[d], w_fit, w_orient, w_shape)
-            _heap_update(heap, pos, cost, d, size)
+            c = _pair_cost(mom, tmp, a, other, elen[d], w_fit, w_orient, w_shape)
+            _heap_set(hk, hi, pos, d, c, size)
             s = nxt[s]
 
     # Join the remaining roots, smallest total area first (ties: smaller node id).
@@ -362,30 +375,27 @@ def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape):
         area[i] = mom[roots[i], _SA]
         rnode[i] = node[roots[i]]
     order = np.argsort(rnode)  # heap items are ranks by node id, so ties break by id
-    key = np.empty(2 * n_roots)
     item_node = np.empty(2 * n_roots, np.int64)
-    for i in range(n_roots):
-        key[i] = area[order[i]]
-        item_node[i] = rnode[order[i]]
-    rheap = np.arange(2 * n_roots)
+    rk = np.empty(2 * n_roots)
+    ri = np.empty(2 * n_roots, np.int64)
     rpos = np.empty(2 * n_roots, np.int64)
+    for i in range(n_roots):
+        item_node[i] = rnode[order[i]]
+        rk[i] = area[order[i]]
+        ri[i] = i
     rsize = n_roots
-    _heapify(rheap, rpos, key, rsize)
+    _heapify(rk, ri, rpos, rsize)
     n_items = n_roots
     while rsize > 1:
-        i = rheap[0]
-        rsize = _heap_remove(rheap, rpos, key, i, rsize)
-        j = rheap[0]
-        rsize = _heap_remove(rheap, rpos, key, j, rsize)
+        i, ki = ri[0], rk[0]
+        rsize = _heap_remove(rk, ri, rpos, i, rsize)
+        j, kj = ri[0], rk[0]
+        rsize = _heap_remove(rk, ri, rpos, j, rsize)
         left[k] = item_node[i]
         right[k] = item_node[j]
         joined[k] = True
-        key[n_items] = key[i] + key[j]
         item_node[n_items] = n_faces + k
-        rheap[rsize] = n_items
-        rpos[n_items] = rsize
-        rsize += 1
-        _sift_up(rheap, rpos, key, rsize - 1)
+        rsize = _heap_push(rk, ri, rpos, n_items, ki + kj, rsize)
         n_items += 1
         k += 1
     return left, right, joined
