@@ -1,0 +1,498 @@
+"""Making links: sampled transfer, its bounds (chapter4-math.md §8) and which end to split (§9).
+
+A link joins two face clusters ``a < b`` (global node ids, disjoint subtrees)
+and carries both directions. It is evaluated from ``M`` sample pairs:
+
+* points ``y_k`` on ``a`` and ``x_k`` on ``b``, area-uniform on the clusters'
+  faces, from a randomly shifted R2 low-discrepancy sequence ``(u1, u2)`` per
+  end: the face by ``u1`` over the cumulative area of the cluster's contiguous
+  face range, the position in the face by ``u1``'s remainder and ``u2``
+  (``√``-map of the unit square onto the triangle), so a single face is
+  evenly covered too; ``b``'s sequence is visited in a random permutation so
+  the pairs are not aligned. Points on the surfaces, not in the boxes: a
+  closed object's box is full of interior points that would see nothing;
+* ``ω_k = (x_k − y_k)/r_k`` from ``a`` to ``b``;
+* every random number is a hash of (seed, a, b, k, dimension), so a link's
+  samples do not depend on when or in which batch it is made: results are
+  identical across runs, thread counts and refinement orders, and a link
+  made twice (e.g. with emission swapped) is made identically;
+* external visibility ``V_k`` by a ray ``y_k → x_k`` that ignores hits on the
+  faces of ``a`` and ``b`` themselves (their self-occlusion is the projected
+  areas' business, Eq. 63); a sample whose upper projected areas vanish at
+  either end needs no ray.
+
+Per sample, with ``g_k = 1/(π r_k²)``, the projected areas are bounded by
+SUPA below, ``lo_a = (S_a·ω_k)⁺``, ``lo_b = (S_b·(−ω_k))⁺``, and by the Eq. 52
+interpolation of the six box-capped samples above (``up``, at least ``lo``).
+
+* Transfer (vector radiosity, Eq. 39/42): the irradiance vector at ``b`` per
+  unit radiosity of ``a`` is ``T_ab = (1/M) Σ_k lo_a V_k g_k (−ω_k)``, so that
+  ``(B_a T_ab · S_b)⁺`` is the flux into ``b``; for two small planar faces this
+  is ``B_a A_a cosθ_a A_b cosθ_b V/(π r²)``, the point-to-point form factor
+  kernel. ``T_ba`` likewise with ``lo_b`` and ``+ω_k``. A direction whose
+  dot product with the receiver's ``S`` is not positive is clipped to zero
+  (§5: light from behind never cancels light from the front).
+* Bounds (Eq. 62, min/max over the Monte-Carlo samples, as §8 says for the
+  range of directions): ``Ḡ = max_k up_a up_b V̄_k g_k``, ``G̲ = min_k lo_a lo_b V̲_k g_k``;
+  ``V̲ = V̄ = V_k`` when all the link's rays agree, else ``[0, 1]`` for every
+  sample (a partly visible link). ``Ḡ − G̲`` (scene units²) is stored on the
+  link; ``B̃ (Ḡ − G̲)`` is the flux error of Eq. 61. Distances come from the
+  samples, not from nearest/farthest box points: with box distances every
+  pair of adjacent clusters (distance 0) has an infinite bound and would be
+  refined to single faces along every cluster boundary.
+* Attribution (Eqs. 64–65): ``e_a = (1/M) Σ_k (up_a − lo_a) ½(up_b + lo_b) V̄_k g_k``
+  and ``e_b`` likewise; the mean upper projected areas ``p_a, p_b`` serve the
+  "larger projected area" rule.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numba
+import numpy as np
+
+from harness.radiosity.volume import SceneNodes
+from harness.rays import RayScene, ray_origins
+
+log = logging.getLogger(__name__)
+
+MAX_CASTS = 64
+"""Casts per visibility ray (re-casts past the linked clusters' own faces) before it counts as
+visible."""
+
+_R2_1 = 0.7548776662466927
+_R2_2 = 0.5698402909980532
+"""The R2 low-discrepancy sequence's increments (Roberts 2018), 1/φ₂ and 1/φ₂²."""
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_G1 = np.uint64(0x9E3779B97F4A7C15)
+_G2 = np.uint64(0xC2B2AE3D27D4EB4F)
+
+
+@numba.njit(cache=True)
+def _mix(z):
+    z = (z ^ (z >> np.uint64(30))) * _M1
+    z = (z ^ (z >> np.uint64(27))) * _M2
+    return z ^ (z >> np.uint64(31))
+
+
+@numba.njit(cache=True)
+def _u01(seed, a, b, k):
+    """Uniform [0, 1) from a hash of (seed, a, b, k)."""
+    h = _mix(np.uint64(seed) * _G1 + np.uint64(a))
+    h = _mix(h ^ (np.uint64(b) * _G2))
+    h = _mix(h + np.uint64(k))
+    return float(h >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@numba.njit(cache=True)
+def _upper(frame, caps, c, dx, dy, dz):
+    acc = 0.0
+    for j in range(3):
+        t = frame[c, j, 0] * dx + frame[c, j, 1] * dy + frame[c, j, 2] * dz
+        if t > 0:
+            acc += t * caps[c, 2 * j]
+        elif t < 0:
+            acc -= t * caps[c, 2 * j + 1]
+    return acc
+
+
+@numba.njit(cache=True)
+def _point(c, u1, u2, gstart, gend, gorder, cum, tri, out):
+    """Area-uniform point on cluster c from (u1 stratified, u2); returns the face id."""
+    s0, e0 = gstart[c], gend[c]
+    base = cum[s0]
+    tot = cum[e0] - base
+    if tot > 1e-12 * max(abs(cum[e0]), 1e-300):
+        target = base + u1 * tot
+        lo, hi = s0, e0 - 1
+        while lo < hi:  # first p with cum[p + 1] > target
+            mid = (lo + hi) // 2
+            if cum[mid + 1] > target:
+                hi = mid
+            else:
+                lo = mid + 1
+        p = lo
+        da = cum[p + 1] - cum[p]
+        v = (target - cum[p]) / da if da > 0 else u2
+    else:  # tiny cluster relative to the cumulative sum's precision: uniform over its faces
+        x = u1 * (e0 - s0)
+        p = min(s0 + int(x), e0 - 1)
+        v = x - (p - s0)
+    v = min(max(v, 0.0), 1.0)
+    f = gorder[p]
+    sq = np.sqrt(v)
+    b1, b2 = sq * (1.0 - u2), sq * u2
+    b0 = 1.0 - b1 - b2
+    for k in range(3):
+        out[k] = b0 * tri[f, 0, k] + b1 * tri[f, 1, k] + b2 * tri[f, 2, k]
+    return f
+
+
+@numba.njit(cache=True)
+def sample_links(a, b, M, seed, S, A, frame, caps, gstart, gend, gorder, cum, tri, is_face):
+    """Sample points, directions and projected-area bounds of links (a[i], b[i]).
+
+    Returns
+    -------
+    y, x : (n, M, 3) float64
+        Sample points on a and b (scene units).
+    inv_pr2 : (n, M) float64
+        ``1/(π r²)``.
+    w : (n, M, 3) float64
+        Unit ``ω`` from a to b.
+    lo_a, up_a, lo_b, up_b : (n, M) float64
+    need : (n, M) bool
+        The sample's upper bound is non-zero at both ends (at either end for a link of two
+        single faces): it needs a ray.
+    """
+    n = len(a)
+    y = np.empty((n, M, 3))
+    x = np.empty((n, M, 3))
+    w = np.empty((n, M, 3))
+    inv_pr2 = np.zeros((n, M))
+    lo_a = np.zeros((n, M))
+    up_a = np.zeros((n, M))
+    lo_b = np.zeros((n, M))
+    up_b = np.zeros((n, M))
+    need = np.zeros((n, M), np.bool_)
+    perm = np.empty(M, np.int64)
+    for i in range(n):
+        ca, cb = a[i], b[i]
+        for k in range(M):
+            perm[k] = k
+        for k in range(M - 1, 0, -1):
+            j = int(_u01(seed, ca, cb, 4 * M + k) * (k + 1))
+            perm[k], perm[j] = perm[j], perm[k]
+        face_pair = is_face[ca] and is_face[cb]
+        tiny_a = 1e-12 * A[ca]
+        tiny_b = 1e-12 * A[cb]
+        sa1, sa2 = _u01(seed, ca, cb, 0), _u01(seed, ca, cb, 1)
+        sb1, sb2 = _u01(seed, ca, cb, 2), _u01(seed, ca, cb, 3)
+        for k in range(M):
+            u1 = (sa1 + k * _R2_1) % 1.0
+            u2 = (sa2 + k * _R2_2) % 1.0
+            v1 = (sb1 + perm[k] * _R2_1) % 1.0
+            v2 = (sb2 + perm[k] * _R2_2) % 1.0
+            _point(ca, u1, u2, gstart, gend, gorder, cum, tri, y[i, k])
+            _point(cb, v1, v2, gstart, gend, gorder, cum, tri, x[i, k])
+            dx = x[i, k, 0] - y[i, k, 0]
+            dy = x[i, k, 1] - y[i, k, 1]
+            dz = x[i, k, 2] - y[i, k, 2]
+            r2 = dx * dx + dy * dy + dz * dz
+            if r2 <= 0.0:
+                w[i, k, 0] = w[i, k, 1] = w[i, k, 2] = 0.0
+                continue
+            r = np.sqrt(r2)
+            dx, dy, dz = dx / r, dy / r, dz / r
+            w[i, k, 0], w[i, k, 1], w[i, k, 2] = dx, dy, dz
+            inv_pr2[i, k] = 1.0 / (np.pi * r2)
+            la = S[ca, 0] * dx + S[ca, 1] * dy + S[ca, 2] * dz
+            lb = -(S[cb, 0] * dx + S[cb, 1] * dy + S[cb, 2] * dz)
+            la = la if la > tiny_a else 0.0
+            lb = lb if lb > tiny_b else 0.0
+            ua = _upper(frame, caps, ca, dx, dy, dz)
+            ub = _upper(frame, caps, cb, -dx, -dy, -dz)
+            ua = max(ua if ua > tiny_a else 0.0, la)
+            ub = max(ub if ub > tiny_b else 0.0, lb)
+            lo_a[i, k], up_a[i, k], lo_b[i, k], up_b[i, k] = la, ua, lb, ub
+            if face_pair:  # Lambert's formula may see a part even when one end faces away
+                need[i, k] = ua > 0.0 or ub > 0.0
+            else:
+                need[i, k] = ua > 0.0 and ub > 0.0
+    return y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need
+
+
+@numba.njit(cache=True)
+def _lambert(tri, f, n_src, n_rcv, x, out):
+    """Irradiance vector at x per unit radiosity of triangle f (Lambert's formula).
+
+    The triangle is clipped to the half-space in front of the receiver plane through x
+    (normal ``n_rcv``); zero when x is behind the triangle (faces emit from the front).
+    ``out`` points from x towards the triangle, so ``out · n_rcv`` is the point-to-triangle
+    form factor.
+    """
+    out[0] = out[1] = out[2] = 0.0
+    side = 0.0
+    for k in range(3):
+        side += (x[k] - tri[f, 0, k]) * n_src[k]
+    if side <= 0.0:
+        return
+    poly = np.empty((4, 3))
+    m = 0
+    for i in range(3):
+        j = (i + 1) % 3
+        di = 0.0
+        dj = 0.0
+        for k in range(3):
+            di += (tri[f, i, k] - x[k]) * n_rcv[k]
+            dj += (tri[f, j, k] - x[k]) * n_rcv[k]
+        if di >= 0.0:
+            for k in range(3):
+                poly[m, k] = tri[f, i, k]
+            m += 1
+        if (di >= 0.0) != (dj >= 0.0):
+            s = di / (di - dj)
+            for k in range(3):
+                poly[m, k] = tri[f, i, k] + s * (tri[f, j, k] - tri[f, i, k])
+            m += 1
+    if m < 3:
+        return
+    R = np.empty((4, 3))
+    for i in range(m):
+        ln = 0.0
+        for k in range(3):
+            R[i, k] = poly[i, k] - x[k]
+            ln += R[i, k] * R[i, k]
+        ln = np.sqrt(ln)
+        if ln <= 0.0:
+            return
+        for k in range(3):
+            R[i, k] /= ln
+    vx = vy = vz = 0.0
+    for i in range(m):
+        j = (i + 1) % m
+        cx = R[i, 1] * R[j, 2] - R[i, 2] * R[j, 1]
+        cy = R[i, 2] * R[j, 0] - R[i, 0] * R[j, 2]
+        cz = R[i, 0] * R[j, 1] - R[i, 1] * R[j, 0]
+        sn = np.sqrt(cx * cx + cy * cy + cz * cz)
+        if sn <= 0.0:
+            continue
+        beta = np.arctan2(sn, R[i, 0] * R[j, 0] + R[i, 1] * R[j, 1] + R[i, 2] * R[j, 2])
+        vx += beta * cx / sn
+        vy += beta * cy / sn
+        vz += beta * cz / sn
+    sgn = 1.0 if vx * n_src[0] + vy * n_src[1] + vz * n_src[2] <= 0.0 else -1.0
+    c = sgn / (2.0 * np.pi)
+    out[0], out[1], out[2] = c * vx, c * vy, c * vz
+
+
+@numba.njit(cache=True)
+def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis, is_face,
+                 gstart, gorder, tri):  # fmt: skip
+    """Transfers, bound widths and attribution of links from their samples and rays.
+
+    A link between two single faces takes its transfers from Lambert's formula at
+    each sample point instead of the point-source form: ``T_ab`` is the mean over
+    ``x_k`` of the exact irradiance vector of triangle ``a`` (clipped to ``b``'s plane)
+    times ``V_k``, and ``T_ba`` likewise over ``y_k``. This removes the 1/r² spike of
+    adjacent faces (the variance that dominates a corner), and needs no other change:
+    such a link is never split.
+
+    Returns
+    -------
+    Tab, Tba : (n, 3) float64
+        Irradiance vector at b per unit radiosity of a, and the reverse (clipped).
+    gdiff : (n,) float64
+        ``Ḡ − G̲``.
+    e_a, e_b, p_a, p_b : (n,) float64
+        Attributed errors (Eq. 65) and mean upper projected areas.
+    """
+    n, M = inv_pr2.shape
+    Tab = np.zeros((n, 3))
+    Tba = np.zeros((n, 3))
+    gdiff = np.zeros(n)
+    e_a = np.zeros(n)
+    e_b = np.zeros(n)
+    p_a = np.zeros(n)
+    p_b = np.zeros(n)
+    vec = np.zeros(3)
+    for i in range(n):
+        n_need = 0
+        n_vis = 0
+        for k in range(M):
+            if need[i, k]:
+                n_need += 1
+                if vis[i, k]:
+                    n_vis += 1
+        partial = 0 < n_vis < n_need
+        qmax = 0.0
+        qmin = np.inf
+        for k in range(M):
+            g = inv_pr2[i, k]
+            v = 1.0 if (need[i, k] and vis[i, k]) else 0.0
+            vhi = 1.0 if partial else v
+            vlo = 0.0 if partial else v
+            la, ua, lb, ub = lo_a[i, k], up_a[i, k], lo_b[i, k], up_b[i, k]
+            qmax = max(qmax, ua * ub * vhi * g)
+            qmin = min(qmin, la * lb * vlo * g)
+            e_a[i] += (ua - la) * 0.5 * (ub + lb) * vhi * g
+            e_b[i] += (ub - lb) * 0.5 * (ua + la) * vhi * g
+            p_a[i] += ua
+            p_b[i] += ub
+            if v > 0.0:
+                for j in range(3):
+                    Tab[i, j] -= la * g * w[i, k, j]
+                    Tba[i, j] += lb * g * w[i, k, j]
+        gdiff[i] = max(qmax - qmin, 0.0)
+        ca, cb = a[i], b[i]
+        if is_face[ca] and is_face[cb] and A[ca] > 0 and A[cb] > 0:
+            fa, fb = gorder[gstart[ca]], gorder[gstart[cb]]
+            na = S[ca] / A[ca]
+            nb = S[cb] / A[cb]
+            for j in range(3):
+                Tab[i, j] = 0.0
+                Tba[i, j] = 0.0
+            for k in range(M):
+                if need[i, k] and vis[i, k]:
+                    _lambert(tri, fa, na, nb, x[i, k], vec)
+                    for j in range(3):
+                        Tab[i, j] += vec[j]
+                    _lambert(tri, fb, nb, na, y[i, k], vec)
+                    for j in range(3):
+                        Tba[i, j] += vec[j]
+        da = Tab[i, 0] * S[cb, 0] + Tab[i, 1] * S[cb, 1] + Tab[i, 2] * S[cb, 2]
+        db = Tba[i, 0] * S[ca, 0] + Tba[i, 1] * S[ca, 1] + Tba[i, 2] * S[ca, 2]
+        for j in range(3):
+            Tab[i, j] = Tab[i, j] / M if da > 0 else 0.0
+            Tba[i, j] = Tba[i, j] / M if db > 0 else 0.0
+        e_a[i] /= M
+        e_b[i] /= M
+        p_a[i] /= M
+        p_b[i] /= M
+    return Tab, Tba, gdiff, e_a, e_b, p_a, p_b
+
+
+@numba.njit(cache=True)
+def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vis, casts, last,
+             cap):  # fmt: skip
+    """One visibility round: hits on the linked clusters' faces re-cast, others block.
+
+    A repeated hit on the same face (a ray grazing it: float32 rounding keeps finding
+    it) doubles the step each time.
+    """
+    keep = np.empty(len(active), np.int64)
+    n_keep = 0
+    n_capped = 0
+    for j in range(len(active)):
+        i = active[j]
+        casts[i] += 1
+        f = face[j]
+        if f < 0:
+            vis[i] = True
+            continue
+        p = gpos[f]
+        a, b = ra[i], rb[i]
+        own = (gstart[a] <= p < gend[a]) or (gstart[b] <= p < gend[b])
+        if not own:
+            vis[i] = False
+            continue
+        if f == last[i]:
+            t_base[i] = t_base[i] + t[j] + step * 2.0 ** min(casts[i], 40)
+        else:
+            t_base[i] = t_base[i] + t[j] + step
+        last[i] = f
+        if t_base[i] >= dist[i]:
+            vis[i] = True
+            continue
+        if casts[i] >= cap:
+            vis[i] = True
+            n_capped += 1
+            continue
+        keep[n_keep] = i
+        n_keep += 1
+    return keep[:n_keep], n_capped
+
+
+def visibility(
+    rays: RayScene,
+    nodes: SceneNodes,
+    to_unit: tuple[np.ndarray, float],
+    y: np.ndarray,
+    x: np.ndarray,
+    ra: np.ndarray,
+    rb: np.ndarray,
+    step: float,
+) -> tuple[np.ndarray, int, int]:
+    """External visibility of segments y → x between clusters ra and rb.
+
+    Parameters
+    ----------
+    rays : RayScene
+        Over the scene's normalised mesh (primitive ids = combined face ids).
+    to_unit : (offset (3,), scale)
+        Scene units → normalised: ``(p − offset) / scale``.
+    y, x : (n, 3) float64
+        Segment ends, scene units.
+    ra, rb : (n,) int64
+        The linked clusters (their own faces never block).
+    step : float
+        Re-cast step past an ignored hit, normalised units.
+
+    Returns
+    -------
+    vis : (n,) bool
+    cast : int
+        Rays traced (re-casts included).
+    capped : int
+        Rays cut off after :data:`MAX_CASTS` casts (counted visible).
+    """
+    off, sc = to_unit
+    p = (y - off) / sc
+    d = (x - off) / sc - p
+    dist = np.linalg.norm(d, axis=1)
+    n = len(p)
+    vis = np.ones(n, bool)
+    ok = dist > 0
+    d[ok] /= dist[ok, None]
+    t_base = np.zeros(n)
+    casts = np.zeros(n, np.int64)
+    last = np.full(n, -1, np.int64)
+    active = np.nonzero(ok)[0]
+    cast = 0
+    capped = 0
+    while len(active):
+        o = np.empty((len(active), 3), np.float32)
+        ray_origins(p[active], d[active], t_base[active], o)
+        dd = np.ascontiguousarray(d[active], dtype=np.float32)
+        tf = np.ascontiguousarray(dist[active] - t_base[active], dtype=np.float32)
+        face, t = rays.cast32(o, dd, tf)
+        cast += len(active)
+        active, c = _advance(
+            active, face.astype(np.int64), t.astype(np.float64), ra, rb, nodes.gpos,
+            nodes.gstart, nodes.gend, t_base, dist, float(step), vis, casts, last, MAX_CASTS,
+        )  # fmt: skip
+        capped += c
+    return vis, cast, capped
+
+
+def make_links(
+    nodes: SceneNodes,
+    rays: RayScene,
+    to_unit: tuple[np.ndarray, float],
+    step: float,
+    a: np.ndarray,
+    b: np.ndarray,
+    M: int,
+    seed: int,
+) -> tuple[dict[str, np.ndarray], int]:
+    """Evaluate links (a[i], b[i]) with ``M`` samples each (module docstring).
+
+    Returns
+    -------
+    links : dict of arrays
+        ``a, b, Tab (n, 3), Tba (n, 3), gdiff, e_a, e_b, p_a, p_b``.
+    rays_cast : int
+    """
+    a = np.ascontiguousarray(a, dtype=np.int64)
+    b = np.ascontiguousarray(b, dtype=np.int64)
+    y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need = sample_links(
+        a, b, int(M), int(seed), nodes.S, nodes.A, nodes.frame, nodes.caps, nodes.gstart,
+        nodes.gend, nodes.gorder, nodes.cum_area, nodes.tri, nodes.is_face,
+    )  # fmt: skip
+    vis = np.zeros(need.shape, bool)
+    ii, kk = np.nonzero(need)
+    cast = 0
+    if len(ii):
+        v, cast, capped = visibility(rays, nodes, to_unit, y[ii, kk], x[ii, kk], a[ii], b[ii], step)
+        vis[ii, kk] = v
+        if capped:
+            log.warning("visibility: %d rays cut off after %d casts", capped, MAX_CASTS)
+    Tab, Tba, gdiff, e_a, e_b, p_a, p_b = finish_links(
+        nodes.S, nodes.A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis,
+        nodes.is_face, nodes.gstart, nodes.gorder, nodes.tri,
+    )  # fmt: skip
+    out = {"a": a, "b": b, "Tab": Tab, "Tba": Tba, "gdiff": gdiff}
+    out.update(e_a=e_a, e_b=e_b, p_a=p_a, p_b=p_b)
+    return out, cast

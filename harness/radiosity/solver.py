@@ -1,0 +1,563 @@
+"""Face cluster radiosity (chapter4-math.md §12): links, refinement, gather, push-pull.
+
+The algorithm, and the choices it makes (see also :mod:`harness.radiosity.links`
+for how a link is evaluated and :mod:`harness.radiosity.volume` for the node space):
+
+* **Start.** The only initial interaction is the top node's self-interaction.
+  A volume node's self-interaction is always expanded into its children's
+  self-interactions plus a link between the two children, and a link touching
+  a volume node is always split on that side (both volume: the larger box
+  diagonal), so volume nodes are never link endpoints. What reaches the face
+  clusters are object-root pairs and object-root self-interactions.
+* **Self-interaction of a face cluster** ``c`` is *unexpanded* while ``c`` is a
+  leaf of the solution: its interreflection is the internal form factor of
+  the leaf rule below, with error ``(F̄_int − F̲_int) B̃_c`` (irradiance;
+  Eqs. 69, 72). Expanding it makes ``self(left)``, ``self(right)`` and the
+  link ``(left, right)``. It is expanded when that error exceeds the
+  threshold, and always before a link is split at ``c`` (so an unexpanded
+  node never has links below it, and the unexpanded nodes reached from the
+  object roots are exactly the leaves of the solution). A single face has no
+  self-interaction.
+* **Refinement.** A link's error is ``(Ḡ − G̲) · max(B̃_a w_b, B̃_b w_a)`` with
+  ``B̃`` the channel mean of the current radiosity and the receiver weight
+  ``w`` of the norm (Table 3, on irradiance): L1 ``w = 1`` (flux, the BFA
+  metric), L2 ``w = 1/√A_r``, L∞ ``w = 1/A_r``. A self-interaction's error is
+  the same with ``Ḡ − G̲ = A_c (F̄_int − F̲_int)``. The threshold is
+  ``epsilon · P_E · n`` with ``P_E = Σ_f A_f Ē_f`` the scene's emitted power and
+  ``n = 1, 1/√A_tot, 1/A_tot`` for L1, L2, L∞ (``A_tot`` the scene's area): the
+  three norms agree on a receiver the size of the whole scene, so one epsilon
+  means a similar accuracy. A refined link is split at the end chosen by
+  ``subdivide``: ``"error"`` — the end with the larger attributed error
+  (Eqs. 64–65; when both attributed errors are below 1e-3 of ``Ḡ − G̲``,
+  i.e. both ends are flat and the error is the kernel's variation, the
+  larger mean upper projected area); ``"area"`` — the larger mean upper
+  projected area. A single face is never split (the other end is, if it can
+  be). Every iteration re-checks every link and every leaf's
+  self-interaction with the new radiosities.
+* **Gather.** ``I_own[b] += B_a ⊗ T_ab`` and ``I_own[a] += B_b ⊗ T_ba`` per link
+  and RGB channel (irradiance vectors, already clipped to the receiver's S).
+* **Push.** Top-down, a child's irradiance vector is its own plus its
+  parent's, the parent's added per channel only if it faces the child
+  (``I_parent · S_child > 0``; §5 clipping on push).
+* **Leaf radiosity** (§11), with the receiver's flux ``Φ = (I · S)⁺`` and
+  ``F_int = 1 − |S|/A`` (the SUPA bound, Eq. 69 — the value consistent with
+  the SUPA transfers, which let out exactly ``|S| B`` of a cluster's power):
+  ``leaf="thesis"`` ``B = E + ρ Φ / A_ext`` with ``A_ext = A (1 − F_int) = |S|``;
+  ``"balance"`` ``B = (E + ρ Φ / A) / (1 − ρ F_int)`` (power balance; conserves
+  energy exactly under SUPA transfers); ``"none"`` ``B = E + ρ Φ / A``.
+* **Pull.** ``B_parent = Σ B_c A_c / A_parent``. Iterate (Jacobi) until the
+  largest change of a node's radiosity is below ``tol`` times the largest
+  radiosity and no link or self-interaction was refined in the iteration.
+* **Per-face output.** The faces of a solution leaf ``c`` share its flux ``Φ``
+  in proportion to ``(I_c · a_f)⁺`` (the leaf's irradiance vector clipped by
+  each face's own normal, renormalised so that the faces receive exactly
+  ``Φ``), giving an external irradiance ``h_f``; then ``thesis``:
+  ``H_f = h_f A/A_ext``, ``balance``: ``B_f = (E + ρ h_f)/(1 − ρ F_int)``,
+  ``H_f = h_f + F_int B_f``, ``none``: ``H_f = h_f``; ``B_f = E + ρ H_f``. ``H`` is
+  the total irradiance (internal interreflection included), so the absorbed
+  power is ``Σ_f (1 − ρ_f) H_f A_f``. Area-averaging ``B_f`` over the leaf
+  gives the leaf's ``B``.
+* **Fine levels are touched only on demand.** Attributes exist for all nodes
+  (cheap sums), but links, rays and push-pull only where refinement went;
+  ``nodes_touched`` counts the distinct nodes that were ever a link endpoint,
+  a solution node or an expanded volume node.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+import pandas as pd
+
+from harness.errors import HarnessError
+from harness.radiosity.links import make_links
+from harness.radiosity.scene import Scene
+from harness.radiosity.volume import SceneNodes, build_nodes
+from harness.rays import RayScene, step_distance
+
+log = logging.getLogger(__name__)
+
+NORMS = ("L1", "L2", "Linf")
+SUBDIVIDE = ("error", "area")
+LEAF = ("thesis", "balance", "none")
+_LEAF_CODE = {"thesis": 0, "balance": 1, "none": 2}
+ATTRIBUTION_FLOOR = 1e-3
+"""Below this fraction of Ḡ − G̲ the attributed errors are ignored (the area rule decides)."""
+
+
+@dataclass(frozen=True, eq=False)
+class SolveResult:
+    """A converged face cluster radiosity solution.
+
+    Attributes
+    ----------
+    B : (F, 3) float64
+        Radiosity per combined face, RGB.
+    H : (F, 3) float64
+        Total irradiance per face (``B = E + ρ H``).
+    history : pandas.DataFrame
+        One row per iteration: iteration, links, links_made, nodes_touched, rays, seconds, change.
+    stats : dict
+        Totals and settings (links, nodes, rays, seconds, energy terms, ...).
+    leaf_of_face : (F,) int64
+        Global node id of the solution leaf containing each face.
+    """
+
+    B: np.ndarray
+    H: np.ndarray
+    history: pd.DataFrame
+    stats: dict = field(default_factory=dict)
+    leaf_of_face: np.ndarray | None = None
+
+
+def _check(norm: str, subdivide: str, leaf: str, epsilon: float, rays: int) -> None:
+    for name, value, valid in (
+        ("norm", norm, NORMS),
+        ("subdivide", subdivide, SUBDIVIDE),
+        ("leaf", leaf, LEAF),
+    ):
+        if value not in valid:
+            raise HarnessError(f"solve: {name} must be one of {', '.join(valid)}, got {value!r}")
+    if not (epsilon > 0 and np.isfinite(epsilon)):
+        raise HarnessError(f"solve: epsilon must be a positive number, got {epsilon!r}")
+    if int(rays) < 1:
+        raise HarnessError(f"solve: visibility_rays must be >= 1, got {rays!r}")
+
+
+@numba.njit(cache=True)
+def _gather(a, b, Tab, Tba, B, I):
+    for i in range(len(a)):
+        for ch in range(3):
+            ba = B[a[i], ch]
+            bb = B[b[i], ch]
+            for j in range(3):
+                I[b[i], ch, j] += ba * Tab[i, j]
+                I[a[i], ch, j] += bb * Tba[i, j]
+
+
+@numba.njit(cache=True)
+def _leaf_b(phi, E, rho, A, fint, mode):
+    if mode == 0:
+        aext = A * (1.0 - fint)
+        return E + rho * phi / aext if aext > 0 else E
+    if A <= 0:
+        return E
+    if mode == 1:
+        return (E + rho * phi / A) / (1.0 - rho * fint)
+    return E + rho * phi / A
+
+
+@numba.njit(cache=True)
+def _push_pull(sol, parent, left, right, expanded, is_volume, obj, S, A, fint, E, rho, Iown, Itot,
+               B, mode):  # fmt: skip
+    """Top-down push (clipped per channel), leaf radiosity, bottom-up pull over ``sol``.
+
+    ``sol`` lists the solution nodes in descending id order (parents first).
+    """
+    for c in sol:
+        p = parent[c]
+        for ch in range(3):
+            for j in range(3):
+                Itot[c, ch, j] = Iown[c, ch, j]
+        if p >= 0 and not is_volume[p]:
+            for ch in range(3):
+                d = Itot[p, ch, 0] * S[c, 0] + Itot[p, ch, 1] * S[c, 1] + Itot[p, ch, 2] * S[c, 2]
+                if d > 0:
+                    for j in range(3):
+                        Itot[c, ch, j] += Itot[p, ch, j]
+    for idx in range(len(sol) - 1, -1, -1):
+        c = sol[idx]
+        if expanded[c]:
+            l, r = left[c], right[c]
+            for ch in range(3):
+                if A[c] > 0:
+                    B[c, ch] = (B[l, ch] * A[l] + B[r, ch] * A[r]) / A[c]
+                else:
+                    B[c, ch] = 0.5 * (B[l, ch] + B[r, ch])
+        else:
+            o = obj[c]
+            for ch in range(3):
+                phi = Itot[c, ch, 0] * S[c, 0] + Itot[c, ch, 1] * S[c, 1] + Itot[c, ch, 2] * S[c, 2]
+                phi = max(phi, 0.0)
+                B[c, ch] = _leaf_b(phi, E[o, ch], rho[o, ch], A[c], fint[c], mode)
+
+
+@numba.njit(cache=True)
+def _face_output(leaves, gstart, gend, gorder, S, A, fint, obj, E, rho, an, areas, Itot, mode,
+                 Bf, Hf, leaf_of):  # fmt: skip
+    for c in leaves:
+        o = obj[c]
+        for ch in range(3):
+            phi = Itot[c, ch, 0] * S[c, 0] + Itot[c, ch, 1] * S[c, 1] + Itot[c, ch, 2] * S[c, 2]
+            phi = max(phi, 0.0)
+            sw = 0.0
+            for p in range(gstart[c], gend[c]):
+                f = gorder[p]
+                d = (
+                    Itot[c, ch, 0] * an[f, 0]
+                    + Itot[c, ch, 1] * an[f, 1]
+                    + Itot[c, ch, 2] * an[f, 2]
+                )
+                sw += max(d, 0.0)
+            e, r, fi = E[o, ch], rho[o, ch], fint[c]
+            aext = A[c] * (1.0 - fi)
+            for p in range(gstart[c], gend[c]):
+                f = gorder[p]
+                leaf_of[f] = c
+                d = (
+                    Itot[c, ch, 0] * an[f, 0]
+                    + Itot[c, ch, 1] * an[f, 1]
+                    + Itot[c, ch, 2] * an[f, 2]
+                )
+                h = 0.0
+                if sw > 0 and areas[f] > 0 and d > 0:
+                    h = phi * d / (sw * areas[f])
+                if mode == 0:
+                    H = h * A[c] / aext if aext > 0 else 0.0
+                    b = e + r * H
+                elif mode == 1:
+                    b = (e + r * h) / (1.0 - r * fi)
+                    H = h + fi * b
+                else:
+                    H = h
+                    b = e + r * H
+                Bf[f, ch] = b
+                Hf[f, ch] = H
+
+
+class _Solver:
+    """State of one solve (internal; see :func:`solve`)."""
+
+    def __init__(self, scene: Scene, nodes: SceneNodes, rays: RayScene, opts: dict) -> None:
+        self.scene, self.nodes, self.rays = scene, nodes, rays
+        self.M = int(opts["visibility_rays"])
+        self.seed = int(opts["seed"])
+        self.subdivide = opts["subdivide"]
+        N = nodes.n_nodes
+        m = scene.mesh
+        self.to_unit = (m.offset, float(m.scale))
+        self.step = step_distance(m)
+        E_obj = np.stack([o.emission for o in scene.objects]).astype(np.float64)
+        rho_obj = np.stack([o.reflectance for o in scene.objects]).astype(np.float64)
+        self.E_obj, self.rho_obj = E_obj, rho_obj
+        power = float((scene.areas * scene.emission.mean(axis=1)).sum())
+        a_tot = float(scene.areas.sum())
+        norm = opts["norm"]
+        self.thr = (
+            float(opts["epsilon"]) * power * {"L1": 1.0, "L2": a_tot**-0.5, "Linf": 1 / a_tot}[norm]
+        )
+        A = nodes.A
+        safe = np.where(A > 0, A, np.inf)
+        self.w = {"L1": np.ones(N), "L2": 1.0 / np.sqrt(safe), "Linf": 1.0 / safe}[norm]
+        self.w[nodes.is_volume] = 0.0
+        # Radiosity starts at the emission (uniform per object); volume nodes carry none.
+        self.B = np.zeros((N, 3))
+        cl = ~nodes.is_volume
+        self.B[cl] = E_obj[nodes.obj[cl]]
+        self.bm = self.B.mean(axis=1)
+        self.expanded = np.zeros(N, bool)
+        self.touched = np.zeros(N, bool)
+        self.force = np.zeros(N, bool)
+        self.Iown = np.zeros((N, 3, 3))
+        self.Itot = np.zeros((N, 3, 3))
+        self.links = {
+            "a": np.zeros(0, np.int64),
+            "b": np.zeros(0, np.int64),
+            "Tab": np.zeros((0, 3)),
+            "Tba": np.zeros((0, 3)),
+            "gdiff": np.zeros(0),
+            "side": np.zeros(0, np.int8),
+        }
+        self.rays_cast = 0
+        self.links_made = 0
+
+    # --- errors -------------------------------------------------------------------------
+    def link_error(self, a: np.ndarray, b: np.ndarray, gdiff: np.ndarray) -> np.ndarray:
+        return gdiff * np.maximum(self.bm[a] * self.w[b], self.bm[b] * self.w[a])
+
+    def self_error(self, c: np.ndarray) -> np.ndarray:
+        n = self.nodes
+        return (n.fint_hi[c] - n.fint_lo[c]) * n.A[c] * self.bm[c] * self.w[c]
+
+    def split_side(self, L: dict[str, np.ndarray]) -> np.ndarray:
+        """0: split a, 1: split b, -1: neither can be split."""
+        fa, fb = self.nodes.is_face[L["a"]], self.nodes.is_face[L["b"]]
+        by_area = L["p_b"] > L["p_a"]
+        if self.subdivide == "error":
+            attributed = (L["e_a"] + L["e_b"]) > ATTRIBUTION_FLOOR * L["gdiff"]
+            want_b = np.where(attributed, L["e_b"] > L["e_a"], by_area)
+        else:
+            want_b = by_area
+        want_b = np.where(fa, True, np.where(fb, False, want_b))
+        side = want_b.astype(np.int8)
+        side[fa & fb] = -1
+        return side
+
+    # --- structure ----------------------------------------------------------------------
+    def split(self, a: np.ndarray, b: np.ndarray, split_b: np.ndarray):
+        """Children pairs of links split at one end, and the split face clusters."""
+        n = self.nodes
+        c = np.where(split_b, b, a)
+        other = np.where(split_b, a, b)
+        kids = np.concatenate([n.left[c], n.right[c]])
+        oth = np.concatenate([other, other])
+        need = c[~n.is_volume[c]]
+        return np.minimum(kids, oth), np.maximum(kids, oth), need
+
+    def expand(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Expand the self-interactions of X that need it; returns new pairs and self checks."""
+        n = self.nodes
+        X = np.unique(X)
+        X = X[~self.expanded[X] & ~n.is_face[X]]
+        go = self.force[X] | n.is_volume[X] | (self.self_error(X) > self.thr)
+        self.force[X] = False
+        E = X[go]
+        if not len(E):
+            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
+        self.expanded[E] = True
+        self.touched[E] = True
+        l, r = n.left[E], n.right[E]
+        for kid in (l, r):
+            fresh = kid[~self.touched[kid]]
+            par = n.parent[fresh]
+            self.B[fresh] = self.B[par]
+            self.bm[fresh] = self.bm[par]
+            self.touched[kid] = True
+        return np.minimum(l, r), np.maximum(l, r), np.concatenate([l, r])
+
+    def refine(self, pa: np.ndarray, pb: np.ndarray, X: np.ndarray) -> int:
+        """Process pending pairs and self checks until nothing more is split; returns links made."""
+        n = self.nodes
+        made = 0
+        kept = []
+        while len(pa) or len(X):
+            if len(X):
+                na, nb, X = self.expand(X)
+                pa, pb = np.concatenate([pa, na]), np.concatenate([pb, nb])
+                continue
+            vol = n.is_volume[pa] | n.is_volume[pb]
+            new_a, new_b, forced = [], [], []
+            if vol.any():
+                va, vb = pa[vol], pb[vol]
+                diag_a = np.linalg.norm(n.box_hi[va] - n.box_lo[va], axis=1)
+                diag_b = np.linalg.norm(n.box_hi[vb] - n.box_lo[vb], axis=1)
+                split_b = np.where(
+                    n.is_volume[va] & n.is_volume[vb], diag_b > diag_a, n.is_volume[vb]
+                )
+                sa, sb, f = self.split(va, vb, split_b)
+                new_a.append(sa)
+                new_b.append(sb)
+                forced.append(f)
+            ea, eb = pa[~vol], pb[~vol]
+            if len(ea):
+                L, cast = make_links(
+                    n, self.rays, self.to_unit, self.step, ea, eb, self.M, self.seed
+                )
+                self.rays_cast += cast
+                made += len(ea)
+                self.touched[ea] = True
+                self.touched[eb] = True
+                side = self.split_side(L)
+                err = self.link_error(ea, eb, L["gdiff"])
+                go = (err > self.thr) & (side >= 0)
+                keep = ~go
+                kept.append(
+                    {
+                        "a": ea[keep],
+                        "b": eb[keep],
+                        "Tab": L["Tab"][keep],
+                        "Tba": L["Tba"][keep],
+                        "gdiff": L["gdiff"][keep],
+                        "side": side[keep],
+                    }
+                )
+                if go.any():
+                    sa, sb, f = self.split(ea[go], eb[go], side[go] == 1)
+                    new_a.append(sa)
+                    new_b.append(sb)
+                    forced.append(f)
+            pa = np.concatenate(new_a) if new_a else np.zeros(0, np.int64)
+            pb = np.concatenate(new_b) if new_b else np.zeros(0, np.int64)
+            if forced:
+                f = np.concatenate(forced)
+                f = f[~self.expanded[f]]
+                self.force[f] = True
+                X = f
+        if kept:
+            for k in self.links:
+                self.links[k] = np.concatenate([self.links[k], *(d[k] for d in kept)])
+        self.links_made += made
+        return made
+
+    def rerefine(self) -> int:
+        """Re-check every link and every leaf self-interaction with the current radiosity."""
+        n, L = self.nodes, self.links
+        err = self.link_error(L["a"], L["b"], L["gdiff"])
+        go = (err > self.thr) & (L["side"] >= 0)
+        pa = pb = np.zeros(0, np.int64)
+        X = np.zeros(0, np.int64)
+        if go.any():
+            sa, sb, f = self.split(L["a"][go], L["b"][go], L["side"][go] == 1)
+            for k in L:
+                L[k] = L[k][~go]
+            pa, pb = sa, sb
+            f = f[~self.expanded[f]]
+            self.force[f] = True
+            X = f
+        leaves = np.nonzero(self.touched & ~self.expanded & ~n.is_face & ~n.is_volume)[0]
+        X = np.concatenate([X, leaves])
+        return self.refine(pa, pb, X)
+
+    # --- solution -----------------------------------------------------------------------
+    def solution_nodes(self) -> np.ndarray:
+        return np.nonzero(self.touched & ~self.nodes.is_volume)[0][::-1].copy()
+
+    def sweep(self, mode: int) -> float:
+        """Gather, push-pull; returns the largest radiosity change relative to the largest B."""
+        n, L = self.nodes, self.links
+        sol = self.solution_nodes()
+        old = self.B[sol].copy()
+        self.Iown[sol] = 0.0
+        _gather(L["a"], L["b"], L["Tab"], L["Tba"], self.B, self.Iown)
+        _push_pull(
+            sol, n.parent, n.left, n.right, self.expanded, n.is_volume, n.obj, n.S, n.A,
+            n.fint_hi, self.E_obj, self.rho_obj, self.Iown, self.Itot, self.B, mode,
+        )  # fmt: skip
+        self.bm[sol] = self.B[sol].mean(axis=1)
+        new = self.B[sol]
+        scale = max(float(new.max()) if len(new) else 0.0, 1e-300)
+        return float(np.abs(new - old).max()) / scale if len(new) else 0.0
+
+    def faces(self, mode: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n, F = self.nodes, self.scene.n_faces
+        leaves = np.nonzero(self.touched & ~self.expanded & ~n.is_volume)[0]
+        Bf = np.zeros((F, 3))
+        Hf = np.zeros((F, 3))
+        leaf_of = np.full(F, -1, np.int64)
+        _face_output(
+            leaves, n.gstart, n.gend, n.gorder, n.S, n.A, n.fint_hi, n.obj, self.E_obj,
+            self.rho_obj, n.area_normals, self.scene.areas, self.Itot, mode, Bf, Hf, leaf_of,
+        )  # fmt: skip
+        return Bf, Hf, leaf_of
+
+
+def solve(
+    scene: Scene,
+    norm: str = "L1",
+    epsilon: float = 1e-3,
+    subdivide: str = "error",
+    leaf: str = "thesis",
+    visibility_rays: int = 16,
+    seed: int = 0,
+    max_iter: int = 50,
+    tol: float = 1e-4,
+    threads: int = 2,
+    nodes: SceneNodes | None = None,
+) -> SolveResult:
+    """Solve radiosity on a scene with face cluster hierarchical radiosity (module docstring).
+
+    Parameters
+    ----------
+    scene : Scene
+    norm : {"L1", "L2", "Linf"}
+        Error norm that drives refinement (Table 3).
+    epsilon : float
+        Refinement threshold relative to the scene's emitted power (see module docstring).
+    subdivide : {"error", "area"}
+        Which end of a link to split (§9).
+    leaf : {"thesis", "balance", "none"}
+        Leaf cluster radiosity rule (§11).
+    visibility_rays : int
+        Samples (and visibility rays) per link, ``M``.
+    seed : int
+        Seeds every link's samples (results do not depend on ``threads``).
+    max_iter : int
+        Most gather / push-pull / re-refine iterations.
+    tol : float
+        Convergence: largest radiosity change relative to the largest radiosity.
+    threads : int
+        Ray-tracing threads.
+    nodes : SceneNodes, optional
+        Prebuilt :func:`~harness.radiosity.volume.build_nodes` of ``scene`` (reuse across solves).
+
+    Returns
+    -------
+    SolveResult
+    """
+    _check(norm, subdivide, leaf, epsilon, visibility_rays)
+    t_start = time.perf_counter()
+    if nodes is None:
+        nodes = build_nodes(scene)
+    t_nodes = time.perf_counter() - t_start
+    mode = _LEAF_CODE[leaf]
+    opts = dict(
+        norm=norm, epsilon=epsilon, subdivide=subdivide, visibility_rays=visibility_rays, seed=seed
+    )
+    rows = []
+    with RayScene(scene.mesh, threads=threads) as rays:
+        st = _Solver(scene, nodes, rays, opts)
+        st.touched[nodes.root] = True
+        converged = False
+        change = np.inf
+        for it in range(int(max_iter)):
+            t0 = time.perf_counter()
+            rays_before = st.rays_cast
+            if it == 0:
+                st.force[nodes.root] = True
+                made = st.refine(
+                    np.zeros(0, np.int64), np.zeros(0, np.int64), np.array([nodes.root])
+                )
+            else:
+                made = st.rerefine()
+            change = st.sweep(mode)
+            rows.append(
+                {
+                    "iteration": it,
+                    "links": len(st.links["a"]),
+                    "links_made": made,
+                    "nodes_touched": int(st.touched.sum()),
+                    "rays": st.rays_cast - rays_before,
+                    "seconds": time.perf_counter() - t0,
+                    "change": change,
+                }
+            )
+            log.info("iteration %d: %s", it, rows[-1])
+            if it > 0 and made == 0 and change < tol:
+                converged = True
+                break
+        Bf, Hf, leaf_of = st.faces(mode)
+    if not converged:
+        log.warning("solve: no convergence after %d iterations (change %.3g)", max_iter, change)
+    A = scene.areas[:, None]
+    emitted = (A * scene.emission).sum(axis=0)
+    absorbed = (A * (1.0 - scene.reflectance) * Hf).sum(axis=0)
+    stats = {
+        "norm": norm,
+        "epsilon": float(epsilon),
+        "subdivide": subdivide,
+        "leaf": leaf,
+        "visibility_rays": int(visibility_rays),
+        "seed": int(seed),
+        "faces": scene.n_faces,
+        "nodes": nodes.n_nodes,
+        "nodes_touched": int(st.touched.sum()),
+        "links": len(st.links["a"]),
+        "links_made": st.links_made,
+        "solution_leaves": len(np.unique(leaf_of)),
+        "rays": st.rays_cast,
+        "iterations": len(rows),
+        "converged": converged,
+        "change": float(change),
+        "threshold": st.thr,
+        "seconds_nodes": t_nodes,
+        "seconds_hierarchy": nodes.seconds_hierarchy,
+        "seconds_attributes": nodes.seconds_attributes,
+        "seconds": time.perf_counter() - t_start,
+        "emitted": emitted.tolist(),
+        "absorbed": absorbed.tolist(),
+    }
+    return SolveResult(B=Bf, H=Hf, history=pd.DataFrame(rows), stats=stats, leaf_of_face=leaf_of)
