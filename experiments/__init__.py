@@ -11,4 +11,5 @@ from experiments import (
     fig63_64,  # noqa: F401
     fig65,  # noqa: F401
     hierarchy,  # noqa: F401
+    table4,  # noqa: F401
 )

@@ -37,7 +37,8 @@ import pandas as pd
 from harness.attributes import ClusterAttrs
 from harness.errors import HarnessError
 from harness.estimators import ESTIMATORS
-from harness.tree import ClusterTree
+from harness.mesh import Mesh, from_arrays
+from harness.tree import ClusterTree, from_merges
 
 
 def _estimator(name: str):
@@ -212,12 +213,13 @@ def largest_exceptions(clusters: pd.DataFrame, k: int, min_faces: int = 16) -> p
     Parameters
     ----------
     clusters : DataFrame
-        One row per cluster with columns ``cluster, n_faces, dx_max``.
+        One row per cluster with columns ``cluster, faces, dx_max`` (as
+        :func:`harness.pipeline.run_exceptions` returns).
     """
-    for col in ("cluster", "n_faces", "dx_max"):
+    for col in ("cluster", "faces", "dx_max"):
         if col not in clusters.columns:
             raise HarnessError(f"largest exceptions: clusters table lacks column {col!r}")
-    sub = clusters[(clusters["n_faces"] >= min_faces) & (clusters["dx_max"] > 0)]
+    sub = clusters[(clusters["faces"] >= min_faces) & (clusters["dx_max"] > 0)]
     return sub.sort_values(["dx_max", "cluster"], ascending=[False, True]).head(k)
 
 
@@ -227,3 +229,69 @@ def grown_ancestor(tree: ClusterTree, c: int, factor: float) -> int:
     while tree.parent[c] >= 0 and tree.sizes[c] < need:
         c = int(tree.parent[c])
     return int(c)
+
+
+def cluster_submesh(mesh: Mesh, face_ids: np.ndarray) -> tuple[Mesh, ClusterTree]:
+    """The faces of one cluster as a mesh of their own (same coordinates), with a chain tree.
+
+    The VPA counts self-occlusion only, so a cluster's VPA is the VPA of the
+    root of this sub-mesh: the cluster can be re-measured (another estimator,
+    per-face visibility) without tracing rays for the whole model.
+
+    Returns
+    -------
+    sub : Mesh
+        ``len(face_ids)`` faces in the given order, not re-normalised.
+    tree : ClusterTree
+        Faces merged one at a time; its root is the whole cluster.
+    """
+    ids = np.asarray(face_ids, dtype=np.int64)
+    used, inv = np.unique(mesh.faces[ids], return_inverse=True)
+    sub = from_arrays(
+        mesh.vertices[used], inv.reshape(-1, 3), name=f"{mesh.name}[cluster]", normalise=False
+    )
+    n = len(ids)
+    left = np.concatenate([[0], n + np.arange(n - 2)]) if n > 1 else np.zeros(0, np.int64)
+    right = np.arange(1, n)
+    return sub, from_merges(n, left, right)
+
+
+def cluster_vpa(
+    mesh: Mesh,
+    face_ids: np.ndarray,
+    dirs: np.ndarray,
+    estimator: str = "stratified",
+    samples: int = 16,
+    seed: int = 0,
+) -> np.ndarray:
+    """(D,) VPA of one cluster (its faces ``face_ids``) with :func:`harness.vpa.vpa`."""
+    from harness.vpa import vpa
+
+    sub, tree = cluster_submesh(mesh, face_ids)
+    d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+    return vpa(sub, tree, d, estimator=estimator, samples=samples, seed=seed, threads=1)[tree.root]
+
+
+def face_visibility(mesh: Mesh, face_ids: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """Which faces of a cluster count in its centroid-estimated VPA along ω.
+
+    A face counts when it faces ω (``a_f·ω > 0``) and the ray from its
+    centroid along ω hits no other face of the cluster (the thesis's
+    estimator, with :mod:`harness.rays` hygiene).
+
+    Returns
+    -------
+    (n,) bool, in the order of ``face_ids``.
+    """
+    from harness.rays import RayScene, launch_distance, multi_hit, step_distance
+
+    sub, _ = cluster_submesh(mesh, face_ids)
+    w = np.asarray(direction, dtype=np.float64).reshape(3)
+    w = w / np.linalg.norm(w)
+    front = sub.area_normals @ w > 0
+    with RayScene(sub, threads=1) as scene:
+        _, _, n_hits, _ = multi_hit(
+            scene, sub.centroids, w, np.arange(sub.n_faces), launch_distance(sub),
+            step_distance(sub), max_hits=1,
+        )  # fmt: skip
+    return front & (n_hits == 0)

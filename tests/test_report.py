@@ -175,7 +175,7 @@ def test_largest_exceptions_rule():
     )
     top = select.largest_exceptions(df, 2)
     assert top["cluster"].tolist() == [3, 5]
-    assert (top["n_faces"] >= 16).all()
+    assert (top["faces"] >= 16).all()
 
 
 def test_rms_errors_vanish_for_a_plane_and_upper_bound_holds():
