@@ -5,11 +5,13 @@ Each module registers ``run(config) -> Path`` with
 """
 
 from experiments import (
+    all,  # noqa: F401
     exceptions,  # noqa: F401
     fig56_57,  # noqa: F401
     fig60_62,  # noqa: F401
     fig63_64,  # noqa: F401
     fig65,  # noqa: F401
+    fig66,  # noqa: F401
     hierarchy,  # noqa: F401
     table4,  # noqa: F401
 )

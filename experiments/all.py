@@ -1,0 +1,66 @@
+"""``experiment = "all"``: run a list of configs in order and write one index report.
+
+The index (``<out>/index.md``) links every experiment's report, lists its
+verdicts (from its ``verdicts.json``) and how long it took.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+from tqdm.auto import tqdm
+
+from harness.config import EXPERIMENTS, Config, load_config, register_experiment
+from harness.io import atomic_write_text
+from harness.report import markdown_table, read_verdicts, write_run_info
+
+
+@dataclass(frozen=True)
+class AllParams:
+    """``configs``: config files to run, in order (paths relative to the working directory)."""
+
+    configs: tuple[str, ...] = ()
+
+
+@register_experiment("all", AllParams)
+def run(config: Config) -> Path:
+    p: AllParams = config.params
+    configs = [load_config(c) for c in p.configs]  # validate all before running any
+    out = Path(config.out)
+    write_run_info(config, out / config.name)
+    rows, sections = [], []
+    t_all = time.perf_counter()
+    for cfg in tqdm(configs, desc="all", unit="experiment"):
+        t0 = time.perf_counter()
+        _, fn = EXPERIMENTS[cfg.experiment]
+        report = Path(fn(cfg))
+        seconds = time.perf_counter() - t0
+        v = read_verdicts(report.parent)
+        rel = report.resolve().relative_to(out.resolve())
+        rows.append(
+            {
+                "experiment": cfg.name,
+                "report": f"[{rel}]({rel})",
+                "claims": len(v["verdicts"]),
+                "reproduced": sum(x[1].startswith("reproduced") for x in v["verdicts"]),
+                "seconds": round(seconds, 1),
+            }
+        )
+        lines = [f"## [{v['title']}]({rel})", ""]
+        lines += [f"* {claim} — **{res}**" for claim, res in v["verdicts"]]
+        sections.append("\n".join(lines))
+    total = time.perf_counter() - t_all
+    text = (
+        "# Chapter 4 reproduction: index\n\n"
+        f"{len(configs)} experiments in {total:.0f} s (wall clock).\n\n"
+        + markdown_table(pd.DataFrame(rows))
+        + "\n\n"
+        + "\n\n".join(sections)
+        + "\n"
+    )
+    path = out / "index.md"
+    atomic_write_text(path, text)
+    return path
