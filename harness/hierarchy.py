@@ -37,6 +37,17 @@ smaller-area root becomes the left child), and these nodes have
 ``joined = True``. Each component's faces therefore stay one subtree.
 
 Internal node ``F + k`` is the ``k``-th merge (:func:`harness.tree.from_merges`).
+
+**Ties and invariance.** Costs depend only on rotation-invariant quantities
+of the normalised mesh, so a rotated or scaled scan gives the same tree up to
+rounding; measured on a 3,000-face bunny crop and a bumpy grid, the trees are
+identical (tests/test_hierarchy.py). An exactly regular flat grid is
+different: its costs tie exactly, and the tie-break (lowest dual-edge id)
+then grows long two-cell-wide strips, because the shape cost compares with
+``max(γ₁, γ₂)`` and so makes absorbing a small piece into an elongated
+cluster cheap. Any perturbation (a rotation, heights of 1e-7) breaks the
+ties in a geometry-driven order and gives near-square clusters; the tree
+then depends on rounding (max depth 587–856 on a rotated 32x32 grid).
 """
 
 from __future__ import annotations
@@ -540,7 +551,12 @@ def cached_hierarchy(
     from harness.tree import load_tree
 
     key = content_key(
-        mesh.vertices, mesh.faces, weights.fit, weights.orientation, weights.shape, CODE_VERSION
+        mesh.vertices,
+        mesh.faces,
+        float(weights.fit),
+        float(weights.orientation),
+        float(weights.shape),
+        CODE_VERSION,
     )
     path = cache_path("hierarchy", key, ".npz", cache_dir)
     if path.is_file():

@@ -395,3 +395,51 @@ def test_content_key_distinguishes_values_types_and_shapes():
     assert content_key(x, HierarchyConfig()) == content_key(x.copy(), HierarchyConfig())
     with pytest.raises(TypeError, match="cannot hash a object"):
         content_key(object())
+
+
+# ---- command line and experiment ---------------------------------------------------------
+
+
+def test_cluster_command_writes_tree_sums_and_boxes(tmp_path, monkeypatch, capsys):
+    from harness.cli import main
+    from harness.tree import load_tree
+
+    monkeypatch.setenv("HARNESS_CACHE_DIR", str(tmp_path / "cache"))
+    out = tmp_path / "teacup.npz"
+    assert main(["cluster", "procedural:teacup", "--out", str(out), "--shape", "0.5"]) == 0
+    assert "cached: no" in capsys.readouterr().out
+    assert main(["cluster", "procedural:teacup", "--shape", "0.5"]) == 0
+    assert "cached: yes" in capsys.readouterr().out
+    mesh = procedural.teacup()
+    tree = build_hierarchy(mesh, HierarchyConfig(shape=0.5))
+    np.testing.assert_array_equal(load_tree(out).order, tree.order)
+    with np.load(out) as z:
+        np.testing.assert_allclose(z["A"], tree.range_sums(mesh.areas), rtol=1e-12)
+        np.testing.assert_allclose(z["S"], tree.range_sums(mesh.area_normals), atol=1e-12)
+        assert z["frame"].shape == (tree.n_nodes, 3, 3)
+        assert z["half_extents"].shape == z["center"].shape == (tree.n_nodes, 3)
+    assert main(["cluster", "procedural:teacup", "--out", str(tmp_path / "x.txt")]) == 2
+    assert "must be a .npz file" in capsys.readouterr().err
+
+
+def test_hierarchy_experiment_writes_table(tmp_path, monkeypatch):
+    import pandas as pd
+
+    import experiments  # noqa: F401  (registers the runners)
+    from harness.config import EXPERIMENTS, config_from_dict
+
+    monkeypatch.setenv("HARNESS_CACHE_DIR", str(tmp_path / "cache"))
+    raw = {
+        "experiment": "hierarchy",
+        "name": "h",
+        "out": str(tmp_path),
+        "models": ["procedural:teacup", "no_such_model_xyz"],
+    }
+    cfg = config_from_dict(raw)
+    out = EXPERIMENTS["hierarchy"][1](cfg)
+    df = pd.read_csv(out / "hierarchy.csv")
+    assert list(df["model"]) == ["procedural:teacup"]  # the missing model is skipped
+    assert df["nodes"][0] == 2 * 1012 - 1 and not df["cached"][0]
+    assert 0 < df["balance"][0] <= 1
+    df2 = pd.read_csv(EXPERIMENTS["hierarchy"][1](cfg) / "hierarchy.csv")
+    assert df2["cached"][0] and df2["max_depth"][0] == df["max_depth"][0]
