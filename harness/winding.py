@@ -617,6 +617,7 @@ def diagnose_exceptions(
     exceptions: pd.DataFrame,
     dirs: np.ndarray,
     samples: int = 2,
+    direction_column: str = "direction",
 ) -> pd.DataFrame:
     """Winding diagnosis of every bounds exception (cluster, direction) pair.
 
@@ -626,10 +627,14 @@ def diagnose_exceptions(
     tree : ClusterTree
     exceptions : DataFrame
         Columns ``cluster`` (node id) and ``direction`` (row of ``dirs``); other
-        columns (e.g. ``dx``) are kept.
+        columns (e.g. ``dx``) are kept. Rows of one cluster should be adjacent
+        (its boundary loops are computed once per run of rows).
     dirs : (D, 3) float
     samples : int
         Passed to :func:`diagnose`.
+    direction_column : str
+        Name of the direction-index column (e.g. ``dx_argmax`` for the
+        per-cluster table of :func:`harness.pipeline.run_exceptions`).
 
     Returns
     -------
@@ -640,7 +645,7 @@ def diagnose_exceptions(
         Areas are in normalised mesh units (divide by the cluster's area to
         compare with Δx).
     """
-    missing = [c for c in ("cluster", "direction") if c not in exceptions.columns]
+    missing = [c for c in ("cluster", direction_column) if c not in exceptions.columns]
     if missing:
         raise HarnessError(
             f"exceptions: missing column(s) {', '.join(missing)} "
@@ -648,7 +653,7 @@ def diagnose_exceptions(
         )
     d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
     cl = exceptions["cluster"].to_numpy(np.int64)
-    di = exceptions["direction"].to_numpy(np.int64)
+    di = exceptions[direction_column].to_numpy(np.int64)
     if len(cl) and (cl.min() < 0 or cl.max() >= tree.n_nodes):
         raise HarnessError(f"exceptions: cluster ids outside 0..{tree.n_nodes - 1}")
     if len(di) and (di.min() < 0 or di.max() >= len(d)):

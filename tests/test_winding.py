@@ -262,6 +262,9 @@ def test_diagnose_exceptions_adds_columns_per_pair():
     assert out["max_winding"].tolist() == [2, 0, 1]
     assert out["min_winding"].tolist() == [0, -2, 0]
     np.testing.assert_allclose(out["signed_area"], out["s_dot_w"], atol=1e-12)
+    renamed = ex.rename(columns={"direction": "dx_argmax"})
+    alt = diagnose_exceptions(m, tree, renamed, dirs, direction_column="dx_argmax")
+    np.testing.assert_array_equal(alt["max_winding"], out["max_winding"])
     with pytest.raises(HarnessError, match="missing column"):
         diagnose_exceptions(m, tree, ex.drop(columns="direction"), dirs)
     with pytest.raises(HarnessError, match="direction indices outside"):
