@@ -443,3 +443,13 @@ def test_hierarchy_experiment_writes_table(tmp_path, monkeypatch):
     assert 0 < df["balance"][0] <= 1
     df2 = pd.read_csv(EXPERIMENTS["hierarchy"][1](cfg) / "hierarchy.csv")
     assert df2["cached"][0] and df2["max_depth"][0] == df["max_depth"][0]
+
+
+def test_nonmanifold_edge_gives_no_dual_edge():
+    """Three triangles on one edge (a 'book' of three pages): no merges across it, so the
+    three faces are separate roots joined by area."""
+    v = np.array([[0, 0, 0], [0, 0, 1], [1, 0, 0.5], [0, 1, 0.5], [-1, -1, 0.5]], float)
+    m = from_arrays(v, np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]]))
+    assert len(dual_graph(m)[0]) == 0
+    t = build_hierarchy(m)
+    assert t.joined[3:].all() and t.n_nodes == 5
