@@ -291,10 +291,11 @@ def _heapify(hk, hi, pos, size):
 def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape):
     """Greedy dual-edge contraction, then Huffman joining of the remaining roots.
 
-    Clusters live in *slots* (the face id of their smallest face); the merged
-    cluster keeps the first endpoint's slot. Each slot has a singly linked list
-    of half-edge entries ``2e`` (endpoint ``eu[e]``) or ``2e + 1`` (``ev[e]``);
-    entries of dead edges are dropped when their list is next walked.
+    Clusters live in *slots* (the id of one of their faces); the merged cluster
+    keeps the slot of the contracted edge's first endpoint. Each slot has a
+    singly linked list of half-edge entries ``2e`` (endpoint ``eu[e]``) or
+    ``2e + 1`` (``ev[e]``); entries of dead edges are dropped when their list
+    is next walked. ``mom``, ``eu``, ``ev`` and ``elen`` are overwritten.
 
     Returns
     -------
