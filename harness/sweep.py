@@ -47,8 +47,19 @@ job function to a :class:`dask.distributed.Client` at ``scheduler``, or to a
 same file system at the same paths (shared storage): they read the models and
 the cache and write the job folders themselves, and must have ``harness``
 installed. ``HARNESS_*`` environment variables of the driver are passed to every
-job. A job's result depends only on its config (seeds are config values), not
-on the executor, the worker or the thread count.
+job, with the model search path and the cache folder made absolute (model files
+named by relative path in a config are relative to each worker's directory:
+use model names or absolute paths). A job's result depends only on its config
+(seeds are config values), not on the executor, the worker or the thread count.
+
+Interrupts and crashes: Ctrl-C cancels pending jobs; the local executor stops
+its running jobs at once (their folders are redone next time), while on Dask
+the running tasks finish on their workers (``done.json`` of any job that
+finished is kept). A local worker that dies (segfault, OOM kill) breaks the
+pool: the jobs still pending in that run are recorded ``failed``
+(``BrokenProcessPool``) and retried on the next run. On Dask a task whose
+worker died is rescheduled, and ``failed`` (``KilledWorker``) after three deaths.
+Do not run two drivers on one sweep folder at once.
 """
 
 from __future__ import annotations
@@ -312,8 +323,20 @@ def payload(job: Job, root: Path, imports: Sequence[str] = ("experiments",)) -> 
         "params": job.params,
         "config": config,
         "imports": list(imports),
-        "env": {k: v for k, v in os.environ.items() if k.startswith("HARNESS_")},
+        "env": job_environment(),
     }
+
+
+def job_environment() -> dict[str, str]:
+    """The driver's ``HARNESS_*`` variables for the jobs, with the model search path and
+    the cache root made absolute (a worker's working directory may differ)."""
+    from harness.cache import cache_root
+    from harness.models import search_path
+
+    env = {k: v for k, v in os.environ.items() if k.startswith("HARNESS_")}
+    env["HARNESS_MODEL_PATH"] = os.pathsep.join(str(p.resolve()) for p in search_path())
+    env["HARNESS_CACHE_DIR"] = str(cache_root().resolve())
+    return env
 
 
 def read_done(folder: str | Path, jid: str) -> dict[str, Any] | None:
@@ -393,15 +416,15 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
         out = run(cfg)
         out_dir = Path(out) if out is not None and Path(out).is_dir() else folder
         summary = read_job_summary(out_dir)
-        done.update(status="ok", error="", summary=summary)
+        done.update(status="ok", error="", summary=summary, summary_columns=list(summary))
     except Exception as exc:
-        log.warning("job %s failed: %s", job["id"], _one_line(exc))
+        log.info("job %s failed: %s", job["id"], _one_line(exc))
         atomic_write_text(folder / "error.txt", traceback.format_exc())
-        done.update(status="failed", error=_one_line(exc), summary={})
+        done.update(status="failed", error=_one_line(exc), summary={}, summary_columns=[])
     done["seconds"] = time.perf_counter() - t0
     done["finished"] = time.time()
     atomic_write_json(folder / "done.json", done)
-    return done
+    return json.loads(json.dumps(done, default=str))  # as read back from done.json
 
 
 def _cell(value: Any) -> Any:
@@ -415,7 +438,8 @@ def summary_frame(jobs: Sequence[Job], done: dict[str, dict[str, Any]]) -> pd.Da
     """One tidy row per finished job, in job order.
 
     Columns: ``job_id``, each swept key, ``status``, ``error``, ``seconds``,
-    then the jobs' summary columns (a name that clashes gets a ``result_`` prefix).
+    then the jobs' summary columns in the experiment's order (a name that clashes gets a
+    ``result_`` prefix; timing columns like ``result_seconds`` vary from run to run).
     """
     keys = list(jobs[0].params) if jobs else []
     rows = []
@@ -426,8 +450,9 @@ def summary_frame(jobs: Sequence[Job], done: dict[str, dict[str, Any]]) -> pd.Da
         row: dict[str, Any] = {"job_id": job.id}
         row.update({k: _cell(job.params[k]) for k in keys})
         row.update(status=d["status"], error=d.get("error", ""), seconds=d.get("seconds"))
-        for col, value in d.get("summary", {}).items():
-            row[col if col not in row else f"result_{col}"] = value
+        summary = d.get("summary", {})
+        for col in d.get("summary_columns", sorted(summary)):
+            row[col if col not in row else f"result_{col}"] = summary[col]
         rows.append(row)
     if not rows:
         return pd.DataFrame(columns=["job_id", *keys, *STATUS_COLUMNS])
@@ -450,6 +475,7 @@ def _failure(job: dict[str, Any], exc: BaseException) -> dict[str, Any]:
         "status": "failed",
         "error": _one_line(exc),
         "summary": {},
+        "summary_columns": [],
         "seconds": None,
         "finished": time.time(),
     }
@@ -500,8 +526,13 @@ def _run_dask(
         except (OSError, TimeoutError) as exc:
             raise HarnessError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
     else:
+        quiet = logging.INFO if log.isEnabledFor(logging.INFO) else logging.WARNING
         cluster = LocalCluster(
-            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            silence_logs=quiet,
         )
         client = Client(cluster)
     futures = []

@@ -203,6 +203,10 @@ def test_failing_job_recorded_others_finish_and_retried(tmp_path):
     stamp = (result.root / "jobs" / jobs[0].id / "stamp.json").read_text()
     again = run_sweep(sweep, workers=1, imports=PLUGIN)
     assert (again.skipped, again.ok, again.failed) == (2, 2, 1)
+    # Rows read back from done.json give the same table as rows fresh from the workers.
+    rerun = pd.read_csv(result.root / "summary.csv", keep_default_na=False)
+    pd.testing.assert_frame_equal(rerun.drop(columns="seconds"), summary.drop(columns="seconds"))
+    assert list(rerun.columns)[-2:] == ["score", "digest"]  # the experiment's column order
     assert [starts(log, j.id) for j in jobs] == [1, 2, 1]
     assert (result.root / "jobs" / jobs[0].id / "stamp.json").read_text() == stamp
     assert not hidden_files(result.root)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 
@@ -71,6 +72,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     if args.models:
         os.environ["HARNESS_MODEL_PATH"] = args.models
+    if args.executor == "dask" and not args.verbose:
+        import distributed  # noqa: F401  (sets its logger to INFO on import: every connection)
+
+        logging.getLogger("distributed").setLevel(logging.WARNING)
     sweep, imports = _load(args)
     n = len(expand(sweep))
     bar = tqdm(total=n, desc=sweep.name, unit="job", disable=not sys.stderr.isatty())
