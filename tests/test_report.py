@@ -169,7 +169,7 @@ def test_largest_exceptions_rule():
     df = pd.DataFrame(
         {
             "cluster": [1, 2, 3, 4, 5],
-            "n_faces": [8, 16, 40, 20, 30],
+            "faces": [8, 16, 40, 20, 30],
             "dx_max": [0.9, 0.1, 0.3, 0, 0.3],
         }
     )
@@ -198,3 +198,22 @@ def test_latlong_directions_closed_unit_grid():
     np.testing.assert_allclose(np.linalg.norm(g, axis=-1), 1.0)
     np.testing.assert_allclose(g[:, 0], g[:, -1], atol=1e-15)
     np.testing.assert_allclose(g[0, :, 2], 1.0)
+
+
+def test_cluster_submesh_vpa_matches_the_whole_model_engine():
+    """VPA is self-occlusion only: a cluster alone gives the same VPA as inside the model."""
+    from harness.procedural import teacup
+    from harness.vpa import vpa
+
+    mesh = teacup()
+    tree = build_hierarchy(mesh)
+    d = sphere_directions(9)
+    whole = vpa(mesh, tree, d, threads=1)
+    for c in (tree.root, int(select.minimal_clusters(tree, 40)[0])):
+        faces = tree.faces_of(c)
+        np.testing.assert_allclose(
+            select.cluster_vpa(mesh, faces, d, "centroid", 1), whole[c], rtol=1e-12, atol=1e-15
+        )
+        vis = select.face_visibility(mesh, faces, d[4])
+        seen = (mesh.area_normals[faces] @ d[4]).clip(0)[vis].sum()
+        np.testing.assert_allclose(seen, whole[c, 4], rtol=1e-12, atol=1e-15)
