@@ -1,7 +1,42 @@
-"""Reference radiosity on the input faces by Monte-Carlo gathering with fixed rays.
+"""Reference radiosity on the input faces: explicit direct light plus gathering of reflected light.
 
-For every face ``i`` of positive area, ``N`` rays leave stratified, area-uniform
-points on the face in cosine-weighted directions about its front normal. Each ray's
+The discrete radiosity equation ``B_i = E_i + ρ_i Σ_j F_ij B_j`` is split as
+``B_i = E_i + ρ_i (D_i + Σ_j F_ij (B_j − E_j))`` with the *direct* irradiance
+``D_i = Σ_j F_ij E_j`` from the emitters and the reflected rest, and each part gets
+its own low-noise estimator. Everything is traced in the scene's normalised mesh
+(radiosity is scale-invariant) with :class:`harness.rays.RayScene`.
+
+Direct term (``light_samples = M > 0``)
+---------------------------------------
+For receiver face ``i``, ``M`` stratified area-uniform points ``x_s`` on the face are
+paired at random with ``M`` stratified points ``y_s`` on the union of emitter faces
+(emitters chosen in proportion to area, pdf ``1 / A_L`` over the total emitter area
+``A_L``). Per pair, a control-variate estimate of the point irradiance::
+
+    D̂_s = Σ_j E_j F(x_s, j)  −  [y_s occluded] · E(y_s) k(x_s, y_s) A_L,
+    k(x, y) = cos⁺θ_x cos⁺θ_y / (π r²),
+
+where ``F(x, j)`` is the exact, unoccluded point-to-triangle form factor (Lambert's
+formula, ``(1/2π) Σ_edges γ_e n_x · ĉ_e``, on the emitter triangle clipped to the
+receiver's upper half-space, zero unless ``x`` is in front of the emitter). The second
+term is an unbiased estimate of the occluded part of the first, so ``D̂_s`` is unbiased
+for the point irradiance; it is exact (no noise at all) wherever the emitters are
+wholly visible or wholly hidden behind their own back sides, so noise is confined to
+partial shadow, and the near-singular kernel next to an emitter costs nothing unless it
+is also occluded. ``D_i`` is the mean of ``D̂_s``. Visibility is one shadow ray per pair
+with positive kernel, from ``x + ε n_x`` towards ``y + ε n_y`` stopping at ``1 −``
+:data:`SHADOW_EPSILON` of the segment (pbrt style); any hit except on the two end faces
+occludes (a back side blocks light too). The analytic sum costs ``M`` Lambert
+evaluations per receiver face and emitter face, fine for lights of up to a few thousand
+faces. In a closed convex furnace every face sees all others, so ``D_i = E`` to rounding.
+
+With ``light_samples = 0`` there is no direct term: the gather rays below gather the
+whole ``B`` of what they hit (plain Monte-Carlo gathering, far noisier with small lights).
+
+Reflected term (gathering on fixed hit sets)
+--------------------------------------------
+For every face ``i`` of positive area, ``N`` rays leave stratified, area-uniform points
+on the face in stratified cosine-weighted directions about its front normal. Each ray's
 first hit is recorded once (:attr:`ReferenceResult.hits`, ``(F, N)`` int32):
 
 * ``j >= 0`` — the ray reaches the *front* of face ``j`` (``d · n_j < 0``);
@@ -10,24 +45,28 @@ first hit is recorded once (:attr:`ReferenceResult.hits`, ``(F, N)`` int32):
   light is absorbed there and the ray gathers nothing.
 
 With cosine-weighted directions the fraction of rays from ``i`` reaching ``j`` is an
-unbiased estimate of the form factor ``F_ij``, so the discrete radiosity equation
-``B_i = E_i + ρ_i Σ_j F_ij B_j`` becomes ``B_i = E_i + ρ_i (1/N) Σ_k B[hit_ik]``,
-solved per RGB channel by Jacobi iteration on the fixed hit sets until the largest
-change is at most ``tol ×`` the largest radiosity. Zero-area faces cast no rays and
-get ``B = E``.
+unbiased estimate of ``F_ij``, so ``B_i = E_i + ρ_i (D_i + (1/N) Σ_k R[hit_ik])`` with
+``R = B − E`` (``R = B`` when ``light_samples = 0``), solved per RGB channel by Jacobi
+iteration on the fixed hit sets until the largest change is at most ``tol ×`` the largest
+radiosity. Zero-area faces cast no rays and get ``B = E``.
 
-Noise: the standard error of the mean of the gathered radiosities
-``B[hit_ik]`` over the face's ``N`` rays (sample std with ddof = 1, over √N), times
-``ρ_i``. It is the one-bounce noise of the final gather given the converged ``B``
-(noise carried in from other faces' estimates is not included; stratification makes
-the plain standard error conservative for the gather itself).
+Noise
+-----
+Per face, ``ρ_i √(σ_D² + σ_R²)``: ``σ_D`` is the standard error of ``D_i`` and ``σ_R``
+that of the gather mean of ``R[hit_ik]`` given the converged ``B``, both from the
+*collapsed-strata* estimator: samples are ordered by stratum (receiver-point cells for
+the direct term, direction cells for the gather) and ``var = (1/n²) Σ_pairs (f_a − f_b)²``
+over consecutive pairs of adjacent strata. Unlike the plain sample variance, which
+ignores stratification and overstates smooth integrands many times, this stays close to
+the true spread (it is still conservative in expectation). Noise carried in from other
+faces' estimates through the gather is not included (it averages over the many faces a
+face's rays hit).
 
-Rays are traced in the scene's normalised mesh (radiosity is scale-invariant) with
-:class:`harness.rays.RayScene`. Each starts :func:`launch_offset` (4 float32 ulps
-at the largest coordinate, ~2.4e-7) off its face *along the face normal*, and a hit
-on the ray's own face is re-cast from just past it. Not :func:`harness.rays.launch_distance`
-(1.8e-4 along the ray): in a 4 m room that is ~1.7 mm, and a teacup resting 1 mm above
-the floor then sends its downward rays out under the floor.
+Rays start :func:`launch_offset` (4 float32 ulps at the largest coordinate, ~2.4e-7) off
+their face *along the face normal*, and a gather ray hitting its own face is re-cast from
+just past it. Not :func:`harness.rays.launch_distance` (1.8e-4 along the ray): in a 4 m
+room that is ~1.7 mm, and a teacup resting 1 mm above the floor then sends its downward
+rays out under the floor.
 """
 
 from __future__ import annotations
@@ -53,6 +92,12 @@ LAUNCH_ULPS = 4.0
 """Launch offset along the normal, in float32 ulps at the mesh's largest coordinate."""
 MAX_RECASTS = 4
 """Re-casts of a ray that hit its own face (float32 rounding) before it counts as escaped."""
+SHADOW_EPSILON = 1e-4
+"""Shadow rays stop at ``1 − SHADOW_EPSILON`` of the way to the offset emitter point."""
+COS_EPSILON = 1e-9
+"""Cosines at most this count as zero in the kernel (coplanar faces up to rounding)."""
+LAMBERT_WARN = 1e10
+"""Log a warning above this many point-to-triangle form factor evaluations."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,11 +109,13 @@ class ReferenceResult:
     B : (F, 3) float64
         Radiosity per face (combined scene order), RGB, W/m².
     noise : (F, 3) float64
-        Standard error of ``B`` from the final gather (module docstring).
+        Standard error of ``B`` (module docstring).
     gathered : (F, 3) float64
-        Irradiance estimate ``H_i = (1/N) Σ_k B[hit_ik]`` (so ``B = E + ρ H``).
+        Irradiance estimate ``H_i = D_i + (1/N) Σ_k R[hit_ik]`` (so ``B = E + ρ H``).
+    direct : (F, 3) float64
+        Direct irradiance ``D_i`` from the emitters (zero when ``light_samples = 0``).
     hits : (F, N) int32
-        First-hit face of each ray, or :data:`ESCAPED` / :data:`BACK`.
+        First-hit face of each gather ray, or :data:`ESCAPED` / :data:`BACK`.
     iterations : int
         Jacobi iterations run.
     converged : bool
@@ -76,7 +123,9 @@ class ReferenceResult:
     change : float
         Last iteration's largest change relative to the largest radiosity.
     rays : int
-        Rays traced, re-casts included.
+        Rays traced: gather rays (re-casts included) and shadow rays.
+    light_samples : int
+        Direct-light samples per face ``M``.
     seconds : float
         Wall time of the whole solve.
     """
@@ -84,11 +133,13 @@ class ReferenceResult:
     B: np.ndarray
     noise: np.ndarray
     gathered: np.ndarray
+    direct: np.ndarray
     hits: np.ndarray
     iterations: int
     converged: bool
     change: float
     rays: int
+    light_samples: int
     seconds: float
 
 
@@ -97,17 +148,36 @@ def launch_offset(mesh: Mesh) -> float:
     return LAUNCH_ULPS * float(np.finfo(np.float32).eps) * float(np.abs(mesh.vertices).max())
 
 
-def _stratified_unit_square(rng: np.random.Generator, n_faces: int, n: int) -> np.ndarray:
+def _stratified_unit_square(
+    rng: np.random.Generator, n_faces: int, n: int, ordered: bool = False
+) -> np.ndarray:
     """(n_faces, n, 2) points in [0, 1)²: n jittered cells of an nx × ny grid per face.
 
     ``nx = ⌊√n⌋``, ``ny = ⌈n / nx⌉``; each face uses n of the nx·ny cells, chosen at
-    random, so every sample is still uniform on the square.
+    random, so every sample is still uniform on the square. Cell ``c`` is column
+    ``c // ny``, row ``c % ny``. ``ordered``: samples come in increasing cell order (so
+    consecutive samples lie in neighbouring cells); otherwise in random order.
     """
     nx = max(1, int(np.sqrt(n)))
     ny = -(-n // nx)
-    cells = rng.permuted(np.tile(np.arange(nx * ny), (n_faces, 1)), axis=1)[:, :n]
+    if ordered and nx * ny == n:
+        cells = np.broadcast_to(np.arange(n), (n_faces, n))
+    else:
+        cells = rng.permuted(np.tile(np.arange(nx * ny), (n_faces, 1)), axis=1)[:, :n]
+        if ordered:
+            cells = np.sort(cells, axis=1)
     jitter = rng.random((n_faces, n, 2))
     return np.stack([(cells // ny + jitter[..., 0]) / nx, (cells % ny + jitter[..., 1]) / ny], -1)
+
+
+def _on_triangles(triangles: np.ndarray, st: np.ndarray) -> np.ndarray:
+    """(B, n, 3) area-uniform points on (B, 3, 3) triangles from (B, n, 2) unit-square points."""
+    r = np.sqrt(st[..., 0])
+    a, b, c = 1.0 - r, r * (1.0 - st[..., 1]), r * st[..., 1]
+    t = triangles
+    return (
+        a[..., None] * t[:, None, 0] + b[..., None] * t[:, None, 1] + c[..., None] * t[:, None, 2]
+    )
 
 
 def sample_rays(
@@ -127,19 +197,16 @@ def sample_rays(
     Returns
     -------
     points : (B, n, 3) float64
+        In random stratum order.
     dirs : (B, n, 3) float64
-        Unit vectors with ``d · n > 0``, density ``cos θ / π``.
+        Unit vectors with ``d · n > 0``, density ``cos θ / π``, in direction-stratum
+        order (consecutive rays in neighbouring strata, for the noise estimate).
     """
-    st = _stratified_unit_square(rng, len(triangles), n)
-    r = np.sqrt(st[..., 0])
-    a, b, c = 1.0 - r, r * (1.0 - st[..., 1]), r * st[..., 1]
-    t = triangles
-    points = (
-        a[..., None] * t[:, None, 0] + b[..., None] * t[:, None, 1] + c[..., None] * t[:, None, 2]
-    )
-    uv = _stratified_unit_square(rng, len(triangles), n)
+    points = _on_triangles(triangles, _stratified_unit_square(rng, len(triangles), n))
+    uv = _stratified_unit_square(rng, len(triangles), n, ordered=True)
     rad, phi = np.sqrt(uv[..., 0]), 2.0 * np.pi * uv[..., 1]
     up = np.sqrt(np.maximum(0.0, 1.0 - uv[..., 0]))
+    t = triangles
     e1 = t[:, 1] - t[:, 0]
     e1 = e1 / np.linalg.norm(e1, axis=1, keepdims=True)
     e2 = np.cross(normals, e1)
@@ -202,6 +269,28 @@ def trace_first_hits(
     return hit.astype(np.int32), cast
 
 
+def _gather_hits(
+    rays: RayScene, mesh: Mesh, live: np.ndarray, n: int, rng: np.random.Generator
+) -> tuple[np.ndarray, int]:
+    """Fixed hit sets ``(F, n)`` of the faces ``live`` (others :data:`BACK`) and rays cast."""
+    tri, normals = mesh.triangles, mesh.normals
+    hits = np.full((mesh.n_faces, n), BACK, np.int32)
+    launch, step = launch_offset(mesh), step_distance(mesh)
+    block = max(1, RAYS_PER_BLOCK // n)
+    total = 0
+    for start in range(0, len(live), block):
+        faces = live[start : start + block]
+        points, dirs = sample_rays(tri[faces], normals[faces], n, rng)
+        points += launch * normals[faces, None]
+        own = np.repeat(faces, n)
+        h, cast = trace_first_hits(
+            rays, normals, points.reshape(-1, 3), dirs.reshape(-1, 3), own, step
+        )
+        hits[faces] = h.reshape(-1, n)
+        total += cast
+    return hits, total
+
+
 def trace_scene(
     scene: Scene, rays_per_face: int = 256, seed: int | np.random.Generator = 0, threads: int = 2
 ) -> tuple[np.ndarray, int]:
@@ -213,64 +302,245 @@ def trace_scene(
     rays : int
         Rays traced, re-casts included.
     """
-    rng = np.random.default_rng(seed)
-    mesh = scene.mesh
     n = int(rays_per_face)
     if n < 2:
         raise ValueError("rays_per_face must be >= 2 (the noise estimate needs two rays)")
-    tri, normals = mesh.triangles, mesh.normals
-    live = np.flatnonzero(scene.areas > 0)
-    hits = np.full((mesh.n_faces, n), BACK, np.int32)
-    launch, step = launch_offset(mesh), step_distance(mesh)
-    block = max(1, RAYS_PER_BLOCK // n)
-    total = 0
-    with RayScene(mesh, threads=threads) as rays:
-        for start in range(0, len(live), block):
-            faces = live[start : start + block]
-            points, dirs = sample_rays(tri[faces], normals[faces], n, rng)
-            points += launch * normals[faces, None]
-            own = np.repeat(faces, n)
-            h, cast = trace_first_hits(
-                rays, normals, points.reshape(-1, 3), dirs.reshape(-1, 3), own, step
-            )
-            hits[faces] = h.reshape(-1, n)
-            total += cast
-    return hits, total
+    rng = np.random.default_rng(seed)
+    with RayScene(scene.mesh, threads=threads) as rays:
+        return _gather_hits(rays, scene.mesh, np.flatnonzero(scene.areas > 0), n, rng)
 
 
 @numba.njit(cache=True)
-def _gather(hits, B, out):
-    """out[i] = (1/N) Σ_k B[hits[i, k]] (0 for negative hits); B, out (F, 3)."""
+def _triangle_form_factor(x, n, tri, buf):
+    """Unoccluded form factor from the point ``x`` (unit normal ``n``) to a triangle.
+
+    Lambert's formula on the triangle clipped to ``n · (p − x) >= 0``; ``buf`` is (4, 3)
+    scratch. Orientation-free (absolute value): the caller checks the emitter's side.
+    """
+    m = 0
+    for k in range(3):
+        hp = 0.0
+        hq = 0.0
+        for c in range(3):
+            hp += n[c] * (tri[k, c] - x[c])
+            hq += n[c] * (tri[(k + 1) % 3, c] - x[c])
+        if hp >= 0.0:
+            for c in range(3):
+                buf[m, c] = tri[k, c] - x[c]
+            m += 1
+        if (hp > 0.0 and hq < 0.0) or (hp < 0.0 and hq > 0.0):
+            t = hp / (hp - hq)
+            for c in range(3):
+                p = tri[k, c] - x[c]
+                buf[m, c] = p + t * (tri[(k + 1) % 3, c] - x[c] - p)
+            m += 1
+    if m < 3:
+        return 0.0
+    s = 0.0
+    for k in range(m):
+        a0, a1, a2 = buf[k, 0], buf[k, 1], buf[k, 2]
+        k1 = (k + 1) % m
+        b0, b1, b2 = buf[k1, 0], buf[k1, 1], buf[k1, 2]
+        c0 = a1 * b2 - a2 * b1
+        c1 = a2 * b0 - a0 * b2
+        c2 = a0 * b1 - a1 * b0
+        cn = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        if cn > 0.0:
+            gamma = np.arctan2(cn, a0 * b0 + a1 * b1 + a2 * b2)
+            s += gamma * (n[0] * c0 + n[1] * c1 + n[2] * c2) / cn
+    return abs(s) / (2.0 * np.pi)
+
+
+@numba.njit(cache=True)
+def point_form_factors(points, normals, own, etri, enorm, eface, emission, out):
+    """Unoccluded direct irradiance ``Σ_j E_j F(x, j)`` at points, exact per emitter triangle.
+
+    Parameters
+    ----------
+    points, normals : (n, 3) float64
+        Receiver points and their unit normals.
+    own : (n,) int64
+        Face each point lies on (an emitter face equal to it is skipped), or -1.
+    etri : (m, 3, 3) float64
+        Emitter triangles; ``enorm`` (m, 3) their unit front normals, ``eface`` (m,) int64
+        their face ids, ``emission`` (m, 3) their RGB exitance.
+    out : (n, 3) float64
+        Written with the irradiance; a point counts only in front of an emitter's plane.
+    """
+    buf = np.empty((4, 3))
+    for i in range(len(points)):
+        x = points[i]
+        s0 = s1 = s2 = 0.0
+        for j in range(len(etri)):
+            if eface[j] == own[i]:
+                continue
+            side = 0.0
+            for c in range(3):
+                side += enorm[j, c] * (x[c] - etri[j, 0, c])
+            if side <= 0.0:
+                continue
+            f = _triangle_form_factor(x, normals[i], etri[j], buf)
+            s0 += emission[j, 0] * f
+            s1 += emission[j, 1] * f
+            s2 += emission[j, 2] * f
+        out[i, 0] = s0
+        out[i, 1] = s1
+        out[i, 2] = s2
+
+
+@numba.njit(cache=True)
+def _pair_kernels(xp, xn, own, yp, yn, yface, ye, area, eps, ke, origins, dirs):
+    """Per pair: ``ke = E(y) k(x, y) A_L`` (0 if a cosine <= COS_EPSILON or y is on x's face)
+    and the shadow segment from ``x + eps n_x`` to ``y + eps n_y`` (origins, dirs (n, 3))."""
+    for i in range(len(xp)):
+        d0 = yp[i, 0] - xp[i, 0]
+        d1 = yp[i, 1] - xp[i, 1]
+        d2 = yp[i, 2] - xp[i, 2]
+        r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        cx = (xn[i, 0] * d0 + xn[i, 1] * d1 + xn[i, 2] * d2) / r
+        cy = -(yn[i, 0] * d0 + yn[i, 1] * d1 + yn[i, 2] * d2) / r
+        k = 0.0
+        if yface[i] != own[i] and cx > COS_EPSILON and cy > COS_EPSILON:
+            k = cx * cy / (np.pi * r * r) * area
+        for c in range(3):
+            ke[i, c] = k * ye[i, c]
+            origins[i, c] = xp[i, c] + eps * xn[i, c]
+            dirs[i, c] = yp[i, c] + eps * yn[i, c] - origins[i, c]
+
+
+@numba.njit(cache=True)
+def _pair_stderr(x, out):
+    """Collapsed-strata standard error of the mean over axis 1 of ``x`` (F, n, 3).
+
+    Consecutive samples (0, 1), (2, 3), … are in neighbouring strata:
+    ``var = (1/n²) Σ_pairs (x_a − x_b)²``, scaled by ``n / (2 · pairs)`` for odd ``n``.
+    """
+    F, n, _ = x.shape
+    pairs = n // 2
+    scale = n / (2.0 * pairs) / (n * n)
+    for i in range(F):
+        for c in range(3):
+            s = 0.0
+            for p in range(pairs):
+                d = x[i, 2 * p, c] - x[i, 2 * p + 1, c]
+                s += d * d
+            out[i, c] = np.sqrt(s * scale)
+
+
+def _emitters(scene: Scene) -> np.ndarray:
+    """Faces of positive area and emission."""
+    return np.flatnonzero((scene.emission.max(axis=1) > 0) & (scene.areas > 0))
+
+
+def direct_light(
+    rays: RayScene,
+    scene: Scene,
+    live: np.ndarray,
+    n: int,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Direct irradiance ``D`` from the emitters and its standard error (module docstring).
+
+    Parameters
+    ----------
+    rays : RayScene
+        Over ``scene.mesh``.
+    scene : Scene
+    live : (k,) int64
+        Receiver faces (positive area); the others get zero.
+    n : int
+        Sample pairs per receiver face, >= 2.
+    rng : Generator
+
+    Returns
+    -------
+    D, stderr : (F, 3) float64
+    shadow_rays : int
+    """
+    mesh = scene.mesh
+    F = mesh.n_faces
+    D = np.zeros((F, 3))
+    err = np.zeros((F, 3))
+    em = _emitters(scene)
+    if not len(em) or not len(live):
+        return D, err, 0
+    tri, normals, areas = mesh.triangles, mesh.normals, mesh.areas
+    etri = np.ascontiguousarray(tri[em])
+    enorm, eE = np.ascontiguousarray(normals[em]), np.ascontiguousarray(scene.emission[em])
+    cdf = np.cumsum(areas[em])
+    a_tot = float(cdf[-1])
+    if len(live) * n * len(em) > LAMBERT_WARN:
+        log.warning(
+            "reference: %d emitter faces × %d receiver points: the analytic direct term is slow",
+            len(em),
+            len(live) * n,
+        )
+    eps = launch_offset(mesh)
+    block = max(1, RAYS_PER_BLOCK // n)
+    shadow = 0
+    for start in range(0, len(live), block):
+        faces = live[start : start + block]
+        b = len(faces)
+        xp = _on_triangles(tri[faces], _stratified_unit_square(rng, b, n, ordered=True))
+        xp = xp.reshape(-1, 3)
+        st = _stratified_unit_square(rng, b, n).reshape(-1, 2)
+        t = st[:, 0] * a_tot
+        j = np.minimum(np.searchsorted(cdf, t, side="right"), len(em) - 1)
+        lo = cdf[j] - areas[em[j]]
+        u = np.clip((t - lo) / areas[em[j]], 0.0, np.nextafter(1.0, 0.0))
+        yp = _on_triangles(etri[j], np.stack([u, st[:, 1]], -1)[:, None])[:, 0]
+        own = np.repeat(faces, n)
+        xn = normals[own]
+        unocc = np.empty((b * n, 3))
+        point_form_factors(xp, xn, own, etri, enorm, em, eE, unocc)
+        ke = np.empty((b * n, 3))
+        origins, dirs = np.empty((b * n, 3)), np.empty((b * n, 3))
+        _pair_kernels(xp, xn, own, yp, enorm[j], em[j], eE[j], a_tot, eps, ke, origins, dirs)
+        test = np.flatnonzero(ke.max(axis=1) > 0)
+        hit, _ = rays.intersect(origins[test], dirs[test], 1.0 - SHADOW_EPSILON)
+        shadow += len(test)
+        blocked = (hit >= 0) & (hit != own[test]) & (hit != em[j[test]])
+        unocc[test[blocked]] -= ke[test[blocked]]
+        samples = unocc.reshape(b, n, 3)
+        D[faces] = samples.mean(axis=1)
+        e = np.empty((b, 3))
+        _pair_stderr(samples, e)
+        err[faces] = e
+    return D, err, shadow
+
+
+@numba.njit(cache=True)
+def _gather(hits, R, out):
+    """out[i] = (1/N) Σ_k R[hits[i, k]] (0 for negative hits); R, out (F, 3)."""
     F, N = hits.shape
     for i in range(F):
         s0 = s1 = s2 = 0.0
         for k in range(N):
             j = hits[i, k]
             if j >= 0:
-                s0 += B[j, 0]
-                s1 += B[j, 1]
-                s2 += B[j, 2]
+                s0 += R[j, 0]
+                s1 += R[j, 1]
+                s2 += R[j, 2]
         out[i, 0] = s0 / N
         out[i, 1] = s1 / N
         out[i, 2] = s2 / N
 
 
 @numba.njit(cache=True)
-def _gather_stderr(hits, B, out):
-    """Standard error of the mean of B[hits[i, k]] over k (ddof = 1); out (F, 3)."""
+def _gather_stderr(hits, R, out):
+    """Collapsed-strata standard error of the gather mean of R[hits[i, k]] (see _pair_stderr)."""
     F, N = hits.shape
+    pairs = N // 2
+    scale = N / (2.0 * pairs) / (N * N)
     for i in range(F):
         for c in range(3):
             s = 0.0
-            ss = 0.0
-            for k in range(N):
-                j = hits[i, k]
-                x = B[j, c] if j >= 0 else 0.0
-                s += x
-                ss += x * x
-            mean = s / N
-            var = max(0.0, (ss - N * mean * mean) / (N - 1))
-            out[i, c] = np.sqrt(var / N)
+            for p in range(pairs):
+                a = hits[i, 2 * p]
+                b = hits[i, 2 * p + 1]
+                d = (R[a, c] if a >= 0 else 0.0) - (R[b, c] if b >= 0 else 0.0)
+                s += d * d
+            out[i, c] = np.sqrt(s * scale)
 
 
 def jacobi(
@@ -279,8 +549,9 @@ def jacobi(
     reflectance: np.ndarray,
     tol: float = 1e-6,
     max_iter: int = 1000,
+    direct: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, int, bool, float]:
-    """Solve ``B = E + ρ · gather(B)`` on fixed hit sets by Jacobi iteration.
+    """Solve ``B = E + ρ (D + gather(B − E))`` (or ``B = E + ρ gather(B)``) on fixed hit sets.
 
     Parameters
     ----------
@@ -289,29 +560,36 @@ def jacobi(
     tol : float
         Stop when ``max |B_new − B| <= tol · max B_new``.
     max_iter : int
+    direct : (F, 3) float64, optional
+        Direct irradiance ``D``; then rays gather only the reflected part ``B − E``.
+        Without it rays gather all of ``B``.
 
     Returns
     -------
     B, gathered : (F, 3) float64
+        Radiosity and irradiance ``H`` (``B = E + ρ H``).
     iterations : int
     converged : bool
     change : float
         Last relative change.
     """
-    B = emission.astype(np.float64).copy()
-    H = np.zeros_like(B)
+    E = emission.astype(np.float64)
+    D = np.zeros_like(E) if direct is None else direct
+    base = E if direct is not None else np.zeros_like(E)
+    B = E.copy()
+    G = np.zeros_like(B)
     change, it = np.inf, 0
     while it < max_iter:
-        _gather(hits, B, H)
-        new = emission + reflectance * H
+        _gather(hits, B - base, G)
+        new = E + reflectance * (D + G)
         it += 1
         scale = float(np.abs(new).max())
         change = float(np.abs(new - B).max()) / scale if scale > 0 else 0.0
         B = new
         if change <= tol:
             break
-    _gather(hits, B, H)
-    return B, H, it, change <= tol, change
+    _gather(hits, B - base, G)
+    return B, D + G, it, change <= tol, change
 
 
 def reference_solve(
@@ -321,6 +599,7 @@ def reference_solve(
     tol: float = 1e-6,
     max_iter: int = 1000,
     threads: int = 2,
+    light_samples: int = 64,
 ) -> ReferenceResult:
     """Reference radiosity of every input face (module docstring).
 
@@ -328,37 +607,60 @@ def reference_solve(
     ----------
     scene : Scene
     rays_per_face : int
-        ``N`` >= 2.
+        Gather rays per face ``N`` >= 2.
     seed : int or Generator
-        Fixes every sample; results do not depend on ``threads``.
+        Fixes every sample; results do not depend on ``threads``. The gather rays and the
+        light samples use independent streams spawned from it.
     tol, max_iter : see :func:`jacobi`.
     threads : int
         Ray-tracing threads.
+    light_samples : int
+        Direct-light sample pairs per face ``M`` (0: plain gathering, else >= 2).
     """
     t0 = time.perf_counter()
-    hits, rays = trace_scene(scene, rays_per_face, seed, threads)
+    n, m = int(rays_per_face), int(light_samples)
+    if n < 2:
+        raise ValueError("rays_per_face must be >= 2 (the noise estimate needs two rays)")
+    if m == 1 or m < 0:
+        raise ValueError("light_samples must be 0 or >= 2 (the noise estimate needs two)")
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    gather_rng, light_rng = rng.spawn(2)
+    live = np.flatnonzero(scene.areas > 0)
+    with RayScene(scene.mesh, threads=threads) as rays:
+        hits, n_rays = _gather_hits(rays, scene.mesh, live, n, gather_rng)
+        if m:
+            D, D_err, shadow = direct_light(rays, scene, live, m, light_rng)
+        else:
+            D, D_err, shadow = None, np.zeros((scene.n_faces, 3)), 0
     B, H, iterations, converged, change = jacobi(
-        hits, scene.emission, scene.reflectance, tol, max_iter
+        hits, scene.emission, scene.reflectance, tol, max_iter, direct=D
     )
     if not converged:
         log.warning(
             "reference: no convergence after %d iterations (change %.3g)", iterations, change
         )
-    stderr = np.zeros_like(B)
-    _gather_stderr(hits, B, stderr)
+    G_err = np.zeros_like(B)
+    _gather_stderr(hits, B - scene.emission if m else B, G_err)
     seconds = time.perf_counter() - t0
     log.info(
-        "reference: %d faces, %d rays, %d iterations, %.1f s", len(B), rays, iterations, seconds
+        "reference: %d faces, %d gather + %d shadow rays, %d iterations, %.1f s",
+        len(B),
+        n_rays,
+        shadow,
+        iterations,
+        seconds,
     )
     return ReferenceResult(
         B=B,
-        noise=scene.reflectance * stderr,
+        noise=scene.reflectance * np.sqrt(D_err**2 + G_err**2),
         gathered=H,
+        direct=np.zeros_like(B) if D is None else D,
         hits=hits,
         iterations=iterations,
         converged=converged,
         change=change,
-        rays=rays,
+        rays=n_rays + shadow,
+        light_samples=m,
         seconds=seconds,
     )
 
