@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import signal
 import subprocess
@@ -329,3 +330,20 @@ def test_ctrl_c_stops_cleanly_keeping_finished_jobs(tmp_path):
         return False
 
     wait_for(group_gone, timeout=10)  # the workers were stopped, not orphaned
+
+
+@pytest.mark.parametrize(
+    "path", sorted((HERE.parent / "configs" / "sweeps").glob("*.toml")), ids=lambda p: p.stem
+)
+def test_shipped_sweep_configs_expand(path):
+    """Every configs/sweeps file is valid against its experiment's params, and plots a swept key."""
+    import experiments  # noqa: F401  (registers the experiment kinds)
+    from harness.config import EXPERIMENTS, read_toml
+
+    kind = read_toml(path)["experiment"]
+    if kind not in EXPERIMENTS:
+        pytest.skip(f"experiment {kind!r} not written yet")
+    sweep = load_sweep(path)
+    jobs = expand(sweep)
+    assert len(jobs) == math.prod(len(v) for v in sweep.axes.values())
+    assert sweep.plot is not None and sweep.plot.x in sweep.axes
