@@ -6,7 +6,9 @@ come after all face cluster nodes. Children ids are below their parent's
 within an object, so a descending sort of an object's nodes is a top-down order.
 
 * Face cluster hierarchy: :func:`harness.hierarchy.cached_hierarchy` of the
-  object's mesh *normalised* (so the tree does not depend on the scene's unit),
+  object's mesh *normalised* and rounded to 1e-10 (so the tree does not depend
+  on the scene's unit: exactly planar grids have cost ties, which rounding
+  noise from a rescale would otherwise break differently),
   attributes (:func:`harness.attributes.compute_attributes`) on the scene-unit
   mesh, for every node once (prefix/bottom-up sums: cheap; no rays).
 * Volume hierarchy: binary, over the object roots, by recursive median split:
@@ -160,9 +162,9 @@ def build_nodes(
     for o in scene.objects:
         m = o.mesh
         th = time.perf_counter()
-        tree, cached = cached_hierarchy(
-            from_arrays(m.vertices, m.faces, name=o.name), weights, cache_dir
-        )
+        unit = from_arrays(m.vertices, m.faces, name=o.name)
+        unit = from_arrays(np.round(unit.vertices, 10), m.faces, name=o.name, normalise=False)
+        tree, cached = cached_hierarchy(unit, weights, cache_dir)
         t_h += time.perf_counter() - th
         ta = time.perf_counter()
         attrs.append(compute_attributes(m, tree))

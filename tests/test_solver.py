@@ -1,0 +1,243 @@
+"""Face cluster radiosity solver: furnace, analytic form factors, energy, reciprocity, stress."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from harness.errors import HarnessError
+from harness.mesh import from_arrays
+from harness.procedural import grid, sphere
+from harness.radiosity.reference import hit_fractions, reference_solve, trace_scene
+from harness.radiosity.scene import SceneObject, make_scene, room, transform_mesh
+from harness.radiosity.solver import solve
+
+
+def obj(name, mesh, rho=0.0, emit=0.0):
+    return SceneObject(name, mesh, np.full(3, float(rho)), np.full(3, float(emit)))
+
+
+def square(n=2, z=0.0, flip=False, rotate=None, translate=None):
+    """Unit square [0,1]² at height z facing +z (or -z with flip), n×n quads."""
+    m = grid(n, n, 1.0, normalise=False)
+    return transform_mesh(m, 1.0, rotate, np.array([0.0, 0.0, z]) + (translate or 0.0), flip=flip)
+
+
+def received(scene, result, k):
+    """Flux into object k."""
+    lo, hi = scene.object_ranges[k]
+    return float((result.H[lo:hi, 0] * scene.areas[lo:hi]).sum())
+
+
+def escaped_power(scene, result, rays=512, seed=1):
+    """Power leaving faces on rays that escape or end on a back side (independent rays)."""
+    hits, _ = trace_scene(scene, rays, seed)
+    frac = hit_fractions(hits, np.zeros(scene.n_faces, np.int64), 1)
+    return float((scene.areas * result.B[:, 0] * (frac[:, 1] + frac[:, 2])).sum())
+
+
+def assert_energy(scene, result, closed, rtol=0.01):
+    emitted = result.stats["emitted"][0]
+    absorbed = result.stats["absorbed"][0]
+    lost = 0.0 if closed else escaped_power(scene, result)
+    np.testing.assert_allclose(absorbed + lost, emitted, rtol=rtol)
+
+
+@pytest.fixture(scope="module")
+def furnace_box():
+    return make_scene([obj("box", room((1.0, 1.0, 1.0), 2), rho=0.5, emit=1.0)])
+
+
+@pytest.mark.parametrize("leaf", ["thesis", "balance"])
+def test_furnace_box_every_face(furnace_box, leaf):
+    """Closed box, uniform E and ρ: B = E/(1 − ρ) = 2 on every face, and no power is lost."""
+    r = solve(furnace_box, epsilon=1e-5, visibility_rays=256, leaf=leaf)
+    np.testing.assert_allclose(r.B, 2.0, rtol=0.01)
+    assert_energy(furnace_box, r, closed=True, rtol=0.005)
+    assert r.stats["converged"]
+
+
+def test_furnace_sphere_balance():
+    """Closed inward sphere: curved clusters; the balance leaf rule keeps energy to 1%."""
+    s = transform_mesh(sphere(1, 1.0, normalise=False), flip=True)
+    scene = make_scene([obj("s", s, rho=0.5, emit=1.0)])
+    r = solve(scene, epsilon=1e-5, visibility_rays=128, leaf="balance")
+    np.testing.assert_allclose(r.B, 2.0, rtol=0.02)
+    np.testing.assert_allclose((r.B[:, 0] * scene.areas).sum() / scene.areas.sum(), 2.0, rtol=0.01)
+    assert_energy(scene, r, closed=True)
+
+
+def parallel_squares(n=2):
+    return make_scene([obj("a", square(n), emit=1.0), obj("b", square(n, z=1.0, flip=True))])
+
+
+def perpendicular_squares(n=2):
+    # b: rotated about x by 90° (x in [0,1], z in [0,1], y = 0) and flipped to face +y.
+    b = square(n, flip=True, rotate=np.array([90.0, 0.0, 0.0]))
+    return make_scene([obj("a", square(n), emit=1.0), obj("b", b)])
+
+
+@pytest.mark.parametrize(
+    ("make", "exact"), [(parallel_squares, 0.19982), (perpendicular_squares, 0.20004)]
+)
+def test_form_factor_closed_form(make, exact):
+    """Transfer between unit squares matches the closed form to 1.5% at a tight epsilon."""
+    scene = make(2)
+    np.testing.assert_allclose(scene.areas[: len(scene.areas) // 2].sum(), 1.0)
+    r = solve(scene, epsilon=1e-6, visibility_rays=128)
+    F = received(scene, r, 1) / 1.0
+    np.testing.assert_allclose(F, exact, rtol=0.015)
+
+
+def test_perpendicular_orientation():
+    """The emitter's back side emits nothing (faces are one-sided)."""
+    b = square(2, rotate=np.array([90.0, 0.0, 0.0]))  # faces -y: away from the emitter's square
+    scene = make_scene([obj("a", square(2), emit=1.0), obj("b", b)])
+    r = solve(scene, epsilon=1e-5, visibility_rays=32)
+    assert received(scene, r, 1) == 0.0
+
+
+def test_reciprocity():
+    """A_a F_ab = A_b F_ba for a small offset, tilted pair of squares."""
+    a = square(2)
+    b = square(2, z=0.7, flip=True, rotate=np.array([20.0, 0.0, 30.0]), translate=[0.4, 0.2, 0])
+    b = transform_mesh(b, 0.6)
+    f = []
+    for emit in ((1.0, 0.0), (0.0, 1.0)):
+        scene = make_scene([obj("a", a, emit=emit[0]), obj("b", b, emit=emit[1])])
+        r = solve(scene, epsilon=1e-5, visibility_rays=64)
+        f.append(received(scene, r, 1 - int(emit[1] > 0)))
+    assert f[0] > 0
+    np.testing.assert_allclose(f[0], f[1], rtol=0.02)
+
+
+@pytest.mark.parametrize("make", [parallel_squares, perpendicular_squares])
+def test_energy_open_scene(make):
+    """Open scene: emitted = absorbed + escaped (escape measured by independent rays)."""
+    scene = make(3)
+    scene = make_scene(
+        [SceneObject(o.name, o.mesh, np.full(3, 0.6), o.emission) for o in scene.objects]
+    )
+    r = solve(scene, epsilon=1e-5, visibility_rays=64)
+    assert_energy(scene, r, closed=False)
+
+
+def room_with_sphere(scale=1.0, subdivisions=3):
+    walls = transform_mesh(room((2.0, 2.0, 2.0), subdivisions), scale)
+    ball = transform_mesh(
+        sphere(2, 0.4, normalise=False), scale, None, scale * np.array([1, 1, 0.6])
+    )
+    light = transform_mesh(
+        square(1, z=1.99, flip=True, translate=[0.5, 0.5, 0]), scale
+    )  # 1 x 1 light facing down
+    return make_scene(
+        [obj("walls", walls, rho=0.6), obj("ball", ball, rho=0.7), obj("light", light, emit=5.0)]
+    )
+
+
+@pytest.fixture(scope="module")
+def room_scene():
+    return room_with_sphere()
+
+
+@pytest.fixture(scope="module")
+def room_reference(room_scene):
+    return reference_solve(room_scene, rays_per_face=256, seed=0)
+
+
+def l1_error(scene, B, ref):
+    w = scene.areas / scene.areas.sum()
+    return float((w * np.abs(B[:, 0] - ref.B[:, 0])).sum() / (w * ref.B[:, 0]).sum())
+
+
+def test_error_and_nodes_fall_with_epsilon(room_scene, room_reference):
+    """Tighter epsilon: smaller error against the reference, more nodes touched; loose epsilon
+    touches far fewer nodes than exist.
+
+    The energy kept grows with refinement (SUPA under-counts the convex sphere's clusters
+    as receivers, and every link within the threshold keeps its share): about 77% at
+    3e-2, 98% at 1e-4 (measured), asserted with margin."""
+    out = []
+    for eps, kept in ((3e-2, 0.3), (3e-3, 0.08), (1e-4, 0.03)):
+        r = solve(room_scene, epsilon=eps, visibility_rays=32, leaf="balance")
+        out.append((l1_error(room_scene, r.B, room_reference), r.stats["nodes_touched"]))
+        assert_energy(room_scene, r, closed=True, rtol=kept)
+    errors, touched = zip(*out, strict=True)
+    assert errors[0] > errors[1] > errors[2]
+    assert errors[2] < 0.05
+    assert touched[0] < touched[1] < touched[2]
+    assert touched[0] < 0.25 * r.stats["nodes"]
+    hist = r.history
+    assert list(hist.columns[:4]) == ["iteration", "links", "links_made", "nodes_touched"]
+    assert (np.diff(hist["nodes_touched"]) >= 0).all()
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1e3])
+def test_scale_invariance(scale):
+    """The same scene in millimetres or kilometres: the same radiosity."""
+    r1 = solve(room_with_sphere(1.0, 2), epsilon=1e-3, visibility_rays=16, leaf="balance")
+    rs = solve(room_with_sphere(scale, 2), epsilon=1e-3, visibility_rays=16, leaf="balance")
+    np.testing.assert_allclose(rs.B, r1.B, rtol=1e-3, atol=1e-6 * r1.B.max())
+
+
+def stress_scene(kind):
+    base = room((1.0, 1.0, 1.0), 2)
+    light = square(1, z=0.99, flip=True)
+    light = transform_mesh(light, 0.3, None, np.array([0.35, 0.35, 0.0]))
+    if kind == "grazing":
+        # A light standing vertically on the floor, its plane perpendicular to the floor.
+        light = transform_mesh(square(1), 0.4, np.array([90.0, 0.0, 0.0]), np.array([0.3, 0.5, 0]))
+        extra = []
+    elif kind == "coincident":
+        sq = transform_mesh(square(2), 0.4, None, np.array([0.3, 0.3, 1e-9]))
+        extra = [obj("s1", sq, rho=0.5), obj("s2", sq, rho=0.3)]
+    elif kind == "touching":
+        box = transform_mesh(room((1.0, 1.0, 1.0), 1), 0.3, None, np.array([0.2, 0.2, 0.0]))
+        box = transform_mesh(box, 1.0, flip=True)  # faces outward, resting on the floor
+        extra = [obj("box", box, rho=0.5)]
+    elif kind == "thin_small":
+        sliver = [[0.2, 0.2, 0.3], [0.8, 0.2, 0.3], [0.5, 0.2 + 1e-7, 0.3], [0.5, 0.5, 0.5]]
+        tiny = [[0.6, 0.6, 0.2], [0.6 + 1e-6, 0.6, 0.2], [0.6, 0.6 + 1e-6, 0.2]]
+        v = np.array([*sliver, *tiny])
+        f = np.array([[0, 1, 2], [0, 3, 1], [1, 3, 2], [4, 5, 6]])
+        extra = [obj("slivers", from_arrays(v, f, normalise=False), rho=0.5)]
+    else:
+        raise ValueError(kind)
+    return make_scene([obj("room", base, rho=0.5), obj("light", light, emit=3.0), *extra])
+
+
+@pytest.mark.parametrize(
+    ("kind", "rtol"),
+    [("grazing", 0.02), ("coincident", 0.15), ("touching", 0.1), ("thin_small", 0.02)],
+)
+def test_numerical_stress(kind, rtol):
+    """No NaN, no negative radiosity, and power balance kept on awkward geometry.
+
+    Known gap: coincident faces (two squares 1e-9 apart on the floor) and a box resting
+    on the floor lose 11% and 6% of the power (measured; neither the solver's visibility
+    rays nor the reference's escape rays can tell coincident surfaces apart); the
+    tolerance says so rather than hiding it.
+    """
+    scene = stress_scene(kind)
+    r = solve(scene, epsilon=1e-4, visibility_rays=32, leaf="balance")
+    assert np.isfinite(r.B).all() and np.isfinite(r.H).all()
+    assert (r.B >= 0).all() and (r.H >= 0).all()
+    assert_energy(scene, r, closed=False, rtol=rtol)
+
+
+def test_deterministic():
+    """Identical results across runs and thread counts."""
+    scene = parallel_squares(2)
+    a = solve(scene, epsilon=1e-4, visibility_rays=16, threads=1)
+    b = solve(scene, epsilon=1e-4, visibility_rays=16, threads=2)
+    np.testing.assert_array_equal(a.B, b.B)
+
+
+def test_bad_options():
+    scene = parallel_squares(1)
+    with pytest.raises(HarnessError, match="norm must be one of"):
+        solve(scene, norm="L3")
+    with pytest.raises(HarnessError, match="epsilon must be a positive"):
+        solve(scene, epsilon=0.0)
+    with pytest.raises(HarnessError, match="leaf must be one of"):
+        solve(scene, leaf="vpa")
