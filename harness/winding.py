@@ -32,7 +32,17 @@ What is exact and what is approximated
   quadrature of the covering indicator per sub-triangle; exact when the
   layer count is constant over every sub-triangle, as on a height field
   seen from above). The same points give an independent
-  check of the winding numbers: ``w(p) = front layers − back layers``.
+  check of the winding numbers (``w(p) = front layers − back layers``) and,
+  with each point's nearest layer, the visible projected area as the
+  estimators define it (the nearest face is front-facing), which differs
+  from the silhouette where a back face is nearest.
+
+Refinement of the thesis's rule. Per point, SUPA counts ``w`` and VPA counts
+1 if the nearest layer is front-facing, else 0. Where ``w ≤ 0`` SUPA counts
+no more than VPA; where ``w = 1`` they agree unless a back face is nearest.
+So ``S·ω − VPA ≤ Σ_{w≥2} (w − 1) α_j + area{w ≥ 1, nearest face back-facing}``:
+besides regions of ``w ≥ 2`` (the thesis's condition), a front-facing sheet
+covered by a back-facing one can also make SUPA exceed VPA.
 """
 
 from __future__ import annotations
@@ -351,14 +361,16 @@ def region_areas(loops_2d: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
 
 
 @numba.njit(cache=True)
-def _layer_counts(tri, sign, pts):
-    """Front (sign > 0) and back (sign < 0) projected triangles strictly containing each point."""
+def _layer_counts(tri, sign, depth, pts):
+    """Front (sign > 0) and back (sign < 0) projected triangles strictly containing each point,
+    and the sign of the one nearest the viewer (largest interpolated depth; 0 if none)."""
     n_t = tri.shape[0]
     n_p = pts.shape[0]
     front = np.zeros(n_p, np.int64)
     back = np.zeros(n_p, np.int64)
+    top = np.zeros(n_p, np.int64)
     if n_t == 0 or n_p == 0:
-        return front, back
+        return front, back, top
     lo_x, lo_y = tri[:, :, 0].min(), tri[:, :, 1].min()
     hi_x, hi_y = tri[:, :, 0].max(), tri[:, :, 1].max()
     g = max(1, min(512, int(np.sqrt(n_t))))
@@ -388,8 +400,10 @@ def _layer_counts(tri, sign, pts):
             for iy in range(c0[t, 2], c0[t, 3] + 1):
                 items[fill[ix * g + iy]] = t
                 fill[ix * g + iy] += 1
+    ef = np.empty(3)
     for p in range(n_p):
         px, py = pts[p, 0], pts[p, 1]
+        best = -np.inf
         ix = int((px - lo_x) / cw)
         iy = int((py - lo_y) / ch)
         if ix < 0 or iy < 0 or ix > g or iy > g:
@@ -403,7 +417,8 @@ def _layer_counts(tri, sign, pts):
             for k in range(3):
                 ax, ay = tri[t, k, 0], tri[t, k, 1]
                 bx, by = tri[t, (k + 1) % 3, 0], tri[t, (k + 1) % 3, 1]
-                if s * ((bx - ax) * (py - ay) - (by - ay) * (px - ax)) <= 0.0:
+                ef[k] = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+                if s * ef[k] <= 0.0:
                     inside = False
                     break
             if inside:
@@ -411,13 +426,20 @@ def _layer_counts(tri, sign, pts):
                     front[p] += 1
                 else:
                     back[p] += 1
-    return front, back
+                # Edge k's function is proportional to the barycentric of corner k + 2.
+                h = (ef[0] * depth[t, 2] + ef[1] * depth[t, 0] + ef[2] * depth[t, 1]) / (
+                    ef[0] + ef[1] + ef[2]
+                )
+                if h > best:
+                    best = h
+                    top[p] = s
+    return front, back, top
 
 
 def layer_counts(
-    triangles_2d: np.ndarray, signs: np.ndarray, points: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Number of front- and back-facing projected faces over each point.
+    triangles_2d: np.ndarray, signs: np.ndarray, depths: np.ndarray, points: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Front- and back-facing projected faces over each point, and which one is on top.
 
     Parameters
     ----------
@@ -425,6 +447,8 @@ def layer_counts(
         Projected faces.
     signs : (T,) int
         +1 front-facing (counter-clockwise), −1 back-facing, 0 ignored (edge-on).
+    depths : (T, 3) float
+        ``x·ω`` at each corner (larger is nearer the viewer).
     points : (P, 2) float
 
     Returns
@@ -432,10 +456,14 @@ def layer_counts(
     front, back : (P,) int64
         Faces strictly containing each point. By Stokes, ``front − back`` is
         the winding number of the faces' projected boundary around the point.
+    top : (P,) int64
+        Sign of the nearest face over each point (0 where none): the point
+        counts in the VPA exactly when it is +1.
     """
     tri = np.ascontiguousarray(np.asarray(triangles_2d, dtype=np.float64).reshape(-1, 3, 2))
+    dep = np.ascontiguousarray(np.asarray(depths, dtype=np.float64).reshape(-1, 3))
     pts = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 2))
-    return _layer_counts(tri, np.asarray(signs, dtype=np.int64), pts)
+    return _layer_counts(tri, np.asarray(signs, dtype=np.int64), dep, pts)
 
 
 def _subtriangle_barycentrics(n: int) -> np.ndarray:
@@ -509,6 +537,15 @@ class WindingDiagnosis:
     silhouette_area : float
         Area of the union of the projected faces (estimated, see module docstring);
         NaN when not estimated.
+    visible_area : float
+        Area where the face nearest the viewer is front-facing (estimated likewise):
+        the VPA as the estimators define it, ``∫ over the visible part of (n·ω)⁺``.
+        The thesis equates the VPA with the silhouette area, which also counts
+        points whose nearest face is back-facing.
+    covered_w_pos_area : float
+        Area (estimated) where ``w ≥ 1`` but the nearest face is back-facing. Since
+        ``S·ω − VPA ≤ Σ_{w≥2} (w − 1) α_j + covered_w_pos_area``, SUPA > VPA needs
+        ``has_w_ge_2`` or a positive ``covered_w_pos_area``.
     n_samples : int
         Sample points used for ``silhouette_area``.
     samples_disagree : int
@@ -529,6 +566,8 @@ class WindingDiagnosis:
     s_dot_w: float
     nonzero_area: float
     silhouette_area: float
+    visible_area: float
+    covered_w_pos_area: float
     n_samples: int
     samples_disagree: int
 
@@ -567,8 +606,10 @@ def diagnose(
         loops = cluster_boundary_loops(mesh, ids)
     basis = projection_basis(direction)
     w = np.cross(basis[0], basis[1])
-    v2 = mesh.vertices @ basis.T
-    loops_2d = [v2[lp] for lp in loops]
+    corners = mesh.faces[ids]
+    used = np.unique(corners)  # project only the cluster's vertices
+    v2 = mesh.vertices[used] @ basis.T
+    loops_2d = [v2[np.searchsorted(used, lp)] for lp in loops]
     values, areas = region_areas(loops_2d)
     a_tot = float(mesh.areas[ids].sum())
     real = areas > AREA_TOL * max(a_tot, 1e-300)
@@ -577,20 +618,24 @@ def diagnose(
     signed = float((values * areas).sum())
     ge2 = values >= 2
 
-    silhouette, n_pts, disagree = float("nan"), 0, 0
+    silhouette = visible = hidden = float("nan")
+    n_pts = disagree = 0
     if samples > 0 and len(ids):
-        tri = v2[mesh.faces[ids]]
+        tri = v2[np.searchsorted(used, corners)]
+        depth = mesh.vertices[corners] @ w
         proj = mesh.area_normals[ids] @ w  # signed projected areas
         sign = np.sign(np.where(np.abs(proj) > 1e-15 * mesh.areas[ids], proj, 0.0)).astype(np.int64)
         live = np.flatnonzero(sign != 0)
         bary = _subtriangle_barycentrics(samples)
         pts = np.einsum("sk,tkd->tsd", bary, tri[live]).reshape(-1, 2)
-        front, back = layer_counts(tri, sign, pts)
+        front, back, top = layer_counts(tri, sign, depth, pts)
         wind = winding_numbers(loops_2d, pts)
         disagree = int((wind != front - back).sum())
         cover = np.maximum(front + back, 1)
-        weight = np.repeat(np.abs(proj[live]) / len(bary), len(bary))
-        silhouette = float((weight / cover).sum())
+        weight = np.repeat(np.abs(proj[live]) / len(bary), len(bary)) / cover
+        silhouette = float(weight.sum())
+        visible = float(weight[top > 0].sum())
+        hidden = float(weight[(top < 0) & (wind >= 1)].sum())
         n_pts = len(pts)
     return WindingDiagnosis(
         direction=w,
@@ -606,6 +651,8 @@ def diagnose(
         s_dot_w=s_dot_w,
         nonzero_area=float(areas.sum()),
         silhouette_area=silhouette,
+        visible_area=visible,
+        covered_w_pos_area=hidden,
         n_samples=n_pts,
         samples_disagree=disagree,
     )
@@ -641,7 +688,8 @@ def diagnose_exceptions(
     DataFrame
         ``exceptions`` with columns added: ``max_winding``, ``min_winding``,
         ``has_w_ge_2``, ``area_w_ge_2``, ``signed_area``, ``s_dot_w``,
-        ``nonzero_area``, ``silhouette_area``, ``n_loops``, ``samples_disagree``.
+        ``nonzero_area``, ``silhouette_area``, ``visible_area``,
+        ``covered_w_pos_area``, ``n_loops``, ``samples_disagree``.
         Areas are in normalised mesh units (divide by the cluster's area to
         compare with Δx).
     """
@@ -669,6 +717,8 @@ def diagnose_exceptions(
             "s_dot_w",
             "nonzero_area",
             "silhouette_area",
+            "visible_area",
+            "covered_w_pos_area",
             "n_loops",
             "samples_disagree",
         )

@@ -231,7 +231,7 @@ def test_winding_equals_front_minus_back_layers_at_random_points():
         v2 = m.vertices @ uv.T
         sign = np.sign(m.area_normals @ d).astype(np.int64)
         pts = rng.uniform(v2.min(0), v2.max(0), size=(2000, 2))
-        front, back = layer_counts(v2[m.faces], sign, pts)
+        front, back, _ = layer_counts(v2[m.faces], sign, m.vertices[m.faces] @ d, pts)
         w = winding_numbers([v2[lp] for lp in loops], pts)
         np.testing.assert_array_equal(w, front - back)
 
@@ -269,3 +269,68 @@ def test_diagnose_exceptions_adds_columns_per_pair():
         diagnose_exceptions(m, tree, ex.drop(columns="direction"), dirs)
     with pytest.raises(HarnessError, match="direction indices outside"):
         diagnose_exceptions(m, tree, ex.assign(direction=[0, 1, 3]), dirs)
+
+
+def test_visible_area_is_the_front_nearest_area():
+    """Outward hemisphere: front faces of a convex dome are never hidden, so the VPA is the
+    NUPA, while the silhouette also counts the inside seen (back faces) through the rim."""
+    m = P.hemisphere(normalise=False)
+    ids = all_faces(m)
+    loops = cluster_boundary_loops(m, ids)
+    for d in random_dirs(4, 9):
+        d[2] = abs(d[2])
+        r = diagnose(m, ids, d, loops=loops, samples=3)
+        nupa = np.maximum(m.area_normals @ d, 0).sum()
+        np.testing.assert_allclose(r.visible_area, nupa, rtol=0.01)
+        assert r.visible_area <= r.silhouette_area
+    r = diagnose(m, ids, np.array([0.0, 0.0, -1.0]), loops=loops)  # from below: all inside
+    assert r.visible_area == 0.0 and r.covered_w_pos_area == 0.0
+
+
+def capped_fold():
+    """The fold plus a back-facing annulus above it: w ≤ 1 everywhere, yet SUPA > VPA = 0."""
+    f = P.overlapping_fold(turns=1.25, n_around=24, normalise=False)
+    profile = np.stack([np.linspace(0.4, 1.0, 4), np.zeros(4)], 1)
+    cap = P.revolve(profile, 24, name="cap", normalise=False)
+    v = np.concatenate([f.vertices, cap.vertices + np.array([0.0, 0.0, 1.0])])
+    faces = np.concatenate([f.faces, cap.faces[:, ::-1] + len(f.vertices)])
+    return from_arrays(v, faces, name="capped_fold", normalise=False)
+
+
+def test_supa_can_exceed_vpa_without_winding_two_when_a_back_face_covers():
+    m = capped_fold()
+    r = diagnose(m, all_faces(m), np.array([0.0, 0.0, 1.0]))
+    assert not r.has_w_ge_2 and r.max_winding == 1
+    assert r.visible_area == 0.0  # the cap, facing down, is nearest everywhere
+    assert r.s_dot_w > 0.1 * r.nonzero_area  # SUPA > VPA
+    np.testing.assert_allclose(r.covered_w_pos_area, r.nonzero_area, rtol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["fold", "capped", "hemisphere"])
+def test_refined_rule_bounds_supa_minus_vpa(name):
+    """S·ω − VPA ≤ Σ_{w≥2} (w − 1) α + area{w ≥ 1, back face nearest} (module docstring);
+    the sampled areas are estimates, so allow 2% of the cluster area."""
+    m = {
+        "fold": P.overlapping_fold(n_around=24, normalise=False),
+        "capped": capped_fold(),
+        "hemisphere": P.hemisphere(8, 24, normalise=False),
+    }[name]
+    ids = all_faces(m)
+    loops = cluster_boundary_loops(m, ids)
+    A = m.areas.sum()
+    for d in random_dirs(6, 4):
+        r = diagnose(m, ids, d, loops=loops)
+        over = float(np.sum(np.maximum(r.winding - 1, 0) * r.area))
+        assert max(r.s_dot_w, 0.0) - r.visible_area <= over + r.covered_w_pos_area + 0.02 * A
+
+
+def test_visible_area_agrees_with_the_ray_engine():
+    """Two independent VPAs of a self-occluding cluster: 2D layers vs traced rays."""
+    from harness.vpa import vpa
+
+    m = P.overlapping_fold(n_around=24, normalise=False)
+    tree = median_split_tree(m)
+    dirs = random_dirs(4, 13)
+    rays = vpa(m, tree, dirs, estimator="stratified", samples=16, threads=1)[tree.root]
+    ours = [diagnose(m, all_faces(m), d, samples=4).visible_area for d in dirs]
+    np.testing.assert_allclose(ours, rays, atol=0.02 * m.areas.sum())
