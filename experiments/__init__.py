@@ -13,5 +13,6 @@ from experiments import (
     fig65,  # noqa: F401
     fig66,  # noqa: F401
     hierarchy,  # noqa: F401
+    solve,  # noqa: F401
     table4,  # noqa: F401
 )

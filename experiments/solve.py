@@ -1,0 +1,73 @@
+"""``experiment = "solve"``: one face cluster radiosity solve, optionally scored vs a reference.
+
+Writes ``faces.csv`` (per-face radiosity), ``solve.csv`` (per-iteration history),
+``stats.json`` and, when ``reference`` names a reference ``faces.csv`` (or its
+folder, e.g. from ``harness reference``), ``error.csv`` with the L1 / L2 / L∞
+errors of :func:`harness.radiosity.compare.compare`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from harness.config import Config, register_experiment
+from harness.io import atomic_write_csv, atomic_write_json
+from harness.radiosity.compare import compare
+from harness.radiosity.output import read_faces_csv, write_faces_csv
+from harness.radiosity.scene import load_scene
+from harness.radiosity.solver import solve
+from harness.report import write_run_info
+
+
+@dataclass(frozen=True)
+class SolveParams:
+    """Scene file, solver settings (see :func:`harness.radiosity.solver.solve`), reference."""
+
+    scene: str = "configs/scenes/cornell.toml"
+    norm: str = "L1"
+    epsilon: float = 1e-3
+    subdivide: str = "error"
+    leaf: str = "thesis"
+    visibility_rays: int = 16
+    seed: int = 0
+    max_iter: int = 50
+    tol: float = 1e-4
+    threads: int = 2
+    reference: str = ""
+
+
+@register_experiment("solve", SolveParams)
+def run(config: Config) -> Path:
+    p: SolveParams = config.params
+    out = config.out_dir
+    scene = load_scene(p.scene)
+    write_run_info(config, out)
+    r = solve(
+        scene,
+        norm=p.norm,
+        epsilon=p.epsilon,
+        subdivide=p.subdivide,
+        leaf=p.leaf,
+        visibility_rays=p.visibility_rays,
+        seed=p.seed,
+        max_iter=p.max_iter,
+        tol=p.tol,
+        threads=p.threads,
+    )
+    path = write_faces_csv(out / "faces.csv", scene, r.B)
+    atomic_write_csv(out / "solve.csv", r.history)
+    atomic_write_json(out / "stats.json", r.stats)
+    if p.reference:
+        ref = read_faces_csv(p.reference)
+        B_ref = ref[["B_r", "B_g", "B_b"]].to_numpy()
+        noise = None
+        if {"noise_r", "noise_g", "noise_b"} <= set(ref.columns):
+            noise = ref[["noise_r", "noise_g", "noise_b"]].to_numpy()
+        err = compare(r.B, B_ref, scene.areas, noise)
+        row = {k: (float(v) if isinstance(v, float | np.floating) else v) for k, v in err.items()}
+        atomic_write_csv(out / "error.csv", pd.DataFrame([row]))
+    return path
