@@ -20,10 +20,16 @@ are accumulated bottom-up over the tree (each node = left + right) rather
 than as prefix-sum differences, so a small cluster's sum has a rounding error
 relative to its *own* magnitude, not to the whole model's; the moments are
 merged with the parallel-axis (Chan) formula about each cluster's own mean,
-so translating the model by 1e5 does not cancel digits. Degenerate
-eigenproblems (single face, flat, collinear, zero-area clusters) still give
-an orthonormal frame: ``numpy.linalg.eigh`` always returns orthonormal
-eigenvectors and the frame is re-orthonormalised afterwards.
+so translating the model by 1e5 does not cancel digits. The 3×3
+eigenproblems are solved in compiled code (closed-form eigenvalues of the
+scatter scaled by its largest entry; the eigenvector of the best-separated
+eigenvalue from the longest cross product of two rows of ``M − λI``, the
+middle one from the 2×2 problem in its orthogonal complement, the third by a
+cross product), so degenerate clusters (single face, flat, collinear,
+zero-area, repeated eigenvalues) still get an orthonormal frame, the same on
+every run; the frame is re-orthonormalised afterwards. Where eigenvalues tie
+the in-plane axes are any orthonormal pair of the eigenspace (deterministic,
+not canonical).
 """
 
 from __future__ import annotations
@@ -221,26 +227,163 @@ def _bottom_up_moments(tris, left, right):
     return mean, m2
 
 
-def _frames(m2: np.ndarray, S: np.ndarray) -> np.ndarray:
+@numba.njit(cache=True)
+def _eigen_frame(m, s, out):
+    """Frame rows (x, y, z) of one symmetric 3x3 scatter ``m`` into ``out`` (3, 3).
+
+    Eigenvalues in closed form (trigonometric) of ``m`` scaled by its largest
+    entry; the eigenvector of the best separated one (largest or smallest)
+    from cross products of rows of ``M − λI``, the other two by one Jacobi
+    rotation in its orthogonal complement, so the frame is orthonormal even
+    for repeated eigenvalues; a diagonal scatter gives world axes. z =
+    smallest-eigenvalue vector, x = largest.
+    """
+    big = 0.0
+    for i in range(3):
+        for k in range(3):
+            big = max(big, abs(m[i, k]))
+    x = (1.0, 0.0, 0.0)
+    z = (0.0, 0.0, 1.0)
+    if big > 0.0:
+        inv = 1.0 / big
+        a00, a01, a02 = m[0, 0] * inv, m[0, 1] * inv, m[0, 2] * inv
+        a11, a12, a22 = m[1, 1] * inv, m[1, 2] * inv, m[2, 2] * inv
+        a = (a00, a01, a02, a11, a12, a22)
+        off = a01 * a01 + a02 * a02 + a12 * a12
+        if off == 0.0:
+            x, z = _diagonal_axes(a00, a11, a22)
+        else:
+            q = (a00 + a11 + a22) / 3.0
+            b00, b11, b22 = a00 - q, a11 - q, a22 - q
+            p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * off) / 6.0)
+            c00 = b11 * b22 - a12 * a12
+            c01 = a01 * b22 - a12 * a02
+            c02 = a01 * a12 - b11 * a02
+            half_det = 0.5 * (b00 * c00 - a01 * c01 + a02 * c02) / (p * p * p)
+            half_det = min(max(half_det, -1.0), 1.0)
+            angle = np.arccos(half_det) / 3.0
+            if half_det >= 0.0:  # the largest eigenvalue is the best separated
+                x = _simple_vector(a, q + p * 2.0 * np.cos(angle))
+                _, z = _complement_pair(a, x)
+            else:
+                z = _simple_vector(a, q + p * 2.0 * np.cos(angle + 2.0 * np.pi / 3.0))
+                x, _ = _complement_pair(a, z)
+    # orientation: z·S >= 0; x's largest-magnitude component positive
+    if z[0] * s[0] + z[1] * s[1] + z[2] * s[2] < 0:
+        z = (-z[0], -z[1], -z[2])
+    j = 0
+    for k in range(1, 3):
+        if abs(x[k]) > abs(x[j]):
+            j = k
+    if x[j] < 0:
+        x = (-x[0], -x[1], -x[2])
+    # re-orthonormalise (Gram-Schmidt of x against z, y = z × x)
+    z = _unit(z)
+    xz = x[0] * z[0] + x[1] * z[1] + x[2] * z[2]
+    x = _unit((x[0] - xz * z[0], x[1] - xz * z[1], x[2] - xz * z[2]))
+    y = _unit(_cross(z, x))
+    for k in range(3):
+        out[0, k] = x[k]
+        out[1, k] = y[k]
+        out[2, k] = z[k]
+
+
+@numba.njit(cache=True)
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@numba.njit(cache=True)
+def _unit(v):
+    n = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    return (v[0] / n, v[1] / n, v[2] / n)
+
+
+@numba.njit(cache=True)
+def _diagonal_axes(d0, d1, d2):
+    """World axes (x, z) of a diagonal matrix: x the largest entry's, z the smallest's."""
+    d = (d0, d1, d2)
+    lo, hi = 0, 0
+    for k in range(1, 3):
+        if d[k] < d[lo]:
+            lo = k
+        if d[k] > d[hi]:
+            hi = k
+    if lo == hi:  # all equal
+        lo, hi = 2, 0
+    x = (1.0 if hi == 0 else 0.0, 1.0 if hi == 1 else 0.0, 1.0 if hi == 2 else 0.0)
+    z = (1.0 if lo == 0 else 0.0, 1.0 if lo == 1 else 0.0, 1.0 if lo == 2 else 0.0)
+    return x, z
+
+
+@numba.njit(cache=True)
+def _simple_vector(a, lam):
+    """Unit eigenvector of a simple eigenvalue: the longest cross product of rows of M − λI.
+
+    ``a`` = (a00, a01, a02, a11, a12, a22).
+    """
+    r0 = (a[0] - lam, a[1], a[2])
+    r1 = (a[1], a[3] - lam, a[4])
+    r2 = (a[2], a[4], a[5] - lam)
+    best = (0.0, 0.0, 0.0)
+    n2best = 0.0
+    for c in (_cross(r0, r1), _cross(r0, r2), _cross(r1, r2)):
+        n2 = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
+        if n2 > n2best:
+            n2best = n2
+            best = c
+    if n2best > 0.0:
+        n = np.sqrt(n2best)
+        return (best[0] / n, best[1] / n, best[2] / n)
+    return (0.0, 0.0, 1.0)  # M − λI of rank < 2: cannot happen for a simple eigenvalue
+
+
+@numba.njit(cache=True)
+def _complement_pair(a, w):
+    """The other two unit eigenvectors (larger eigenvalue's first), given the unit eigenvector w.
+
+    The matrix restricted to the plane orthogonal to ``w`` (basis u, v) is a
+    2x2 symmetric matrix; one Jacobi rotation diagonalises it. Its angle comes
+    from the matrix entries alone (not from the eigenvalues), so the pair is
+    accurate even when the two eigenvalues are close; when they are equal the
+    rotation is the identity.
+    """
+    a00, a01, a02, a11, a12, a22 = a
+    if abs(w[0]) > abs(w[1]):
+        inv = 1.0 / np.sqrt(w[0] * w[0] + w[2] * w[2])
+        u = (-w[2] * inv, 0.0, w[0] * inv)
+    else:
+        inv = 1.0 / np.sqrt(w[1] * w[1] + w[2] * w[2])
+        u = (0.0, w[2] * inv, -w[1] * inv)
+    v = _cross(w, u)
+    au = (
+        a00 * u[0] + a01 * u[1] + a02 * u[2],
+        a01 * u[0] + a11 * u[1] + a12 * u[2],
+        a02 * u[0] + a12 * u[1] + a22 * u[2],
+    )
+    av = (
+        a00 * v[0] + a01 * v[1] + a02 * v[2],
+        a01 * v[0] + a11 * v[1] + a12 * v[2],
+        a02 * v[0] + a12 * v[1] + a22 * v[2],
+    )
+    r00 = u[0] * au[0] + u[1] * au[1] + u[2] * au[2]
+    r01 = u[0] * av[0] + u[1] * av[1] + u[2] * av[2]
+    r11 = v[0] * av[0] + v[1] * av[1] + v[2] * av[2]
+    theta = 0.5 * np.arctan2(2.0 * r01, r00 - r11)  # (cos, sin): the larger eigenvalue's
+    ct, st = np.cos(theta), np.sin(theta)
+    big = (ct * u[0] + st * v[0], ct * u[1] + st * v[1], ct * u[2] + st * v[2])
+    small = (ct * v[0] - st * u[0], ct * v[1] - st * u[1], ct * v[2] - st * u[2])
+    return big, small
+
+
+@numba.njit(cache=True, parallel=True)
+def _frames(m2, S):
     """(C, 3, 3) orthonormal right-handed frames (rows x, y, z) from the corner scatter."""
-    scale = np.abs(m2).max(axis=(1, 2))
-    scale[scale == 0] = 1.0
-    # eigh on the scaled matrix: the eigenvectors do not change, tiny clusters stay well scaled.
-    _, vec = np.linalg.eigh(m2 / scale[:, None, None])
-    z = vec[:, :, 0]
-    x = vec[:, :, 2]
-    flip = np.einsum("ij,ij->i", z, S) < 0
-    z[flip] *= -1.0
-    # Canonical sign of x: its largest-magnitude component positive.
-    big = np.take_along_axis(x, np.abs(x).argmax(axis=1)[:, None], axis=1)
-    x *= np.where(big < 0, -1.0, 1.0)
-    # Re-orthonormalise (eigh is orthonormal to rounding; keep it exactly so for the bounds).
-    z /= np.linalg.norm(z, axis=1, keepdims=True)
-    x -= np.einsum("ij,ij->i", x, z)[:, None] * z
-    x /= np.linalg.norm(x, axis=1, keepdims=True)
-    y = np.cross(z, x)
-    y /= np.linalg.norm(y, axis=1, keepdims=True)
-    return np.ascontiguousarray(np.stack([x, y, z], axis=1))
+    n = m2.shape[0]
+    frame = np.empty((n, 3, 3))
+    for c in numba.prange(n):
+        _eigen_frame(m2[c], S[c], frame[c])
+    return frame
 
 
 @numba.njit(cache=True, parallel=True)
@@ -248,44 +391,55 @@ def _extents_and_samples(tris_ord, an_ord, start, end, frame, mean):
     """Per cluster: min/max of corner coordinates in its frame (about its mean) and box-axis NUPA.
 
     ``tris_ord`` (F, 3, 3) and ``an_ord`` (F, 3) are in tree order, so each
-    cluster's faces are the contiguous rows ``start[c]:end[c]``.
+    cluster's faces are the contiguous rows ``start[c]:end[c]``. Clusters are
+    dealt to the parallel chunks round-robin (cluster sizes grow with the id,
+    so contiguous chunks would leave one thread all the large ones); every
+    cluster is computed by one thread in one fixed order.
     """
     n = len(start)
     lo = np.empty((n, 3))
     hi = np.empty((n, 3))
-    P = np.zeros((n, 6))
-    for c in numba.prange(n):
-        ax = frame[c]
-        l0 = np.inf
-        l1 = np.inf
-        l2 = np.inf
-        h0 = -np.inf
-        h1 = -np.inf
-        h2 = -np.inf
-        p = np.zeros(6)
-        m0, m1, m2 = mean[c, 0], mean[c, 1], mean[c, 2]
-        for r in range(start[c], end[c]):
-            for j in range(3):
-                q0 = tris_ord[r, j, 0] - m0
-                q1 = tris_ord[r, j, 1] - m1
-                q2 = tris_ord[r, j, 2] - m2
-                u = ax[0, 0] * q0 + ax[0, 1] * q1 + ax[0, 2] * q2
-                v = ax[1, 0] * q0 + ax[1, 1] * q1 + ax[1, 2] * q2
-                w = ax[2, 0] * q0 + ax[2, 1] * q1 + ax[2, 2] * q2
-                l0 = min(l0, u)
-                h0 = max(h0, u)
-                l1 = min(l1, v)
-                h1 = max(h1, v)
-                l2 = min(l2, w)
-                h2 = max(h2, w)
-            for k in range(3):
-                s = ax[k, 0] * an_ord[r, 0] + ax[k, 1] * an_ord[r, 1] + ax[k, 2] * an_ord[r, 2]
-                if s > 0:
-                    p[2 * k] += s
-                else:
-                    p[2 * k + 1] -= s
-        lo[c, 0], lo[c, 1], lo[c, 2] = l0, l1, l2
-        hi[c, 0], hi[c, 1], hi[c, 2] = h0, h1, h2
-        for k in range(6):
-            P[c, k] = p[k]
+    P = np.empty((n, 6))
+    chunks = min(n, 64)
+    for i in numba.prange(chunks):
+        for c in range(i, n, chunks):
+            _cluster_box(tris_ord, an_ord, start[c], end[c], frame[c], mean[c], lo[c], hi[c], P[c])
     return lo, hi, P
+
+
+@numba.njit(cache=True)
+def _cluster_box(tris_ord, an_ord, r0, r1, ax, mean, lo, hi, p):
+    x0, x1, x2 = ax[0, 0], ax[0, 1], ax[0, 2]
+    y0, y1, y2 = ax[1, 0], ax[1, 1], ax[1, 2]
+    z0, z1, z2 = ax[2, 0], ax[2, 1], ax[2, 2]
+    m0, m1, m2 = mean[0], mean[1], mean[2]
+    l0 = l1 = l2 = np.inf
+    h0 = h1 = h2 = -np.inf
+    px = nx = py = ny = pz = nz = 0.0
+    for r in range(r0, r1):
+        for j in range(3):
+            q0 = tris_ord[r, j, 0] - m0
+            q1 = tris_ord[r, j, 1] - m1
+            q2 = tris_ord[r, j, 2] - m2
+            u = x0 * q0 + x1 * q1 + x2 * q2
+            v = y0 * q0 + y1 * q1 + y2 * q2
+            w = z0 * q0 + z1 * q1 + z2 * q2
+            l0 = min(l0, u)
+            h0 = max(h0, u)
+            l1 = min(l1, v)
+            h1 = max(h1, v)
+            l2 = min(l2, w)
+            h2 = max(h2, w)
+        a0, a1, a2 = an_ord[r, 0], an_ord[r, 1], an_ord[r, 2]
+        s = x0 * a0 + x1 * a1 + x2 * a2
+        px += s if s > 0 else 0.0
+        nx -= 0.0 if s > 0 else s
+        s = y0 * a0 + y1 * a1 + y2 * a2
+        py += s if s > 0 else 0.0
+        ny -= 0.0 if s > 0 else s
+        s = z0 * a0 + z1 * a1 + z2 * a2
+        pz += s if s > 0 else 0.0
+        nz -= 0.0 if s > 0 else s
+    lo[0], lo[1], lo[2] = l0, l1, l2
+    hi[0], hi[1], hi[2] = h0, h1, h2
+    p[0], p[1], p[2], p[3], p[4], p[5] = px, nx, py, ny, pz, nz

@@ -136,6 +136,62 @@ def test_far_translated_small_model_keeps_box_accuracy():
     np.testing.assert_allclose(far.frame[:, 2], near.frame[:, 2], atol=1e-4)
 
 
+def _scatter_cases():
+    """Symmetric PSD 3x3 matrices: random, flat, needle, repeated and near-repeated eigenvalues."""
+    rng = np.random.default_rng(11)
+    rot = np.linalg.qr(rng.standard_normal((400, 3, 3)))[0]
+    ev = rng.uniform(0, 1, (400, 3))
+    ev[:50, 0] = 0.0  # flat
+    ev[50:100, :2] = 0.0  # needle (rank 1)
+    ev[100:150, 1] = ev[100:150, 2]  # two largest equal
+    ev[150:200, 1] = ev[150:200, 0]  # two smallest equal
+    ev[200:250] = 0.7  # isotropic
+    ev[250:300, 1] = ev[250:300, 2] * (1 - 1e-9)  # near ties
+    ev[300:350] *= 10.0 ** rng.uniform(-12, 12, (50, 1))  # any scale
+    m = np.einsum("cij,cj,ckj->cik", rot, ev, rot)
+    diag = np.zeros((6, 3, 3))
+    for k, d in enumerate([(1, 2, 3), (3, 2, 1), (2, 2, 1), (1, 2, 2), (1, 1, 1), (0, 0, 0)]):
+        diag[k] = np.diag(d)
+    return np.concatenate([m, diag]), ev
+
+
+def test_frames_are_eigenvectors_and_agree_with_eigh():
+    """Compiled 3x3 eigen-solver vs LAPACK: same axes where the eigenvalues are apart."""
+    from harness.attributes import _frames
+
+    m, _ = _scatter_cases()
+    S = np.random.default_rng(12).standard_normal((len(m), 3))
+    f = _frames(m, S)
+    np.testing.assert_allclose(
+        np.einsum("cij,ckj->cik", f, f), np.broadcast_to(np.eye(3), f.shape), atol=1e-14
+    )
+    np.testing.assert_allclose(np.linalg.det(f), 1.0, atol=1e-14)
+    assert (np.einsum("ij,ij->i", f[:, 2], S) >= 0).all()
+    # each row is an eigenvector: residual of M v against its Rayleigh quotient
+    scale = np.maximum(np.abs(m).max(axis=(1, 2)), 1e-300)[:, None]
+    mv = np.einsum("cik,cjk->cji", m, f)
+    lam = np.einsum("cji,cji->cj", mv, f)
+    resid = np.linalg.norm(mv - lam[..., None] * f, axis=2) / scale
+    assert resid.max() < 1e-14
+    assert (lam[:, 2] <= lam[:, 1] + 1e-14 * scale[:, 0]).all()  # z: smallest
+    assert (lam[:, 1] <= lam[:, 0] + 1e-14 * scale[:, 0]).all()  # x: largest
+    w, vec = np.linalg.eigh(m)
+    gap = np.diff(w, axis=1) / scale
+    apart = (gap > 1e-3).all(axis=1)
+    assert apart.sum() > 150
+    np.testing.assert_allclose(
+        np.abs(np.einsum("ci,ci->c", f[:, 2], vec[:, :, 0]))[apart], 1, 1e-12
+    )
+    np.testing.assert_allclose(
+        np.abs(np.einsum("ci,ci->c", f[:, 0], vec[:, :, 2]))[apart], 1, 1e-12
+    )
+    # diagonal scatters (1,2,3), (3,2,1), (2,2,1), (1,2,2), (1,1,1), 0: world axes
+    np.testing.assert_array_equal(
+        np.abs(f[-6:, 2]), [[1, 0, 0], [0, 0, 1], [0, 0, 1], [1, 0, 0], [0, 0, 1], [0, 0, 1]]
+    )
+    np.testing.assert_array_equal(f, _frames(m, S))  # deterministic
+
+
 # --- directions ---------------------------------------------------------------------------
 
 
