@@ -76,11 +76,13 @@ import os
 import shutil
 import signal
 import socket
+import threading
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures import as_completed as futures_completed
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -464,6 +466,19 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+@contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Ignore SIGINT while processes are started (a no-op outside the main thread)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 OnDone = Callable[[dict[str, Any], dict[str, Any]], None]
 
 
@@ -527,13 +542,14 @@ def _run_dask(
             raise HarnessError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
     else:
         quiet = logging.INFO if log.isEnabledFor(logging.INFO) else logging.WARNING
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=":0",
-            silence_logs=quiet,
-        )
+        with _sigint_ignored():  # the spawned workers inherit it: Ctrl-C is the driver's
+            cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":0",
+                silence_logs=quiet,
+            )
         client = Client(cluster)
     futures = []
     try:
