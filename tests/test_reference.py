@@ -163,11 +163,12 @@ def test_back_faces_absorb():
                         obj("b", square([0, 0, 1], [1, 0, 0], [0, 1, 0]), rho=0.5)])  # fmt: skip
     r = reference_solve(scene, rays_per_face=2048, seed=5)
     np.testing.assert_array_equal(r.B, [[1.0] * 3, [1.0] * 3, [0.0] * 3, [0.0] * 3])
-    back = (r.hits[:2] == BACK).mean()
+    np.testing.assert_array_equal(r.direct, 0.0)  # a: coplanar emitters; b: a is behind it
+    a, b = r.hits[: r.offsets[2]], r.hits[r.offsets[2] :]
     exact = f_parallel(1.0, 1.0)
-    assert abs(back - exact) < Z * np.sqrt(exact * (1 - exact) / (2 * 2048))
-    assert ((r.hits[:2] == BACK) | (r.hits[:2] == ESCAPED)).all()
-    assert (r.hits[2:] == ESCAPED).all()
+    assert abs((a == BACK).mean() - exact) < Z * np.sqrt(exact * (1 - exact) / (2 * 2048))
+    assert ((a == BACK) | (a == ESCAPED)).all()
+    assert (b == ESCAPED).all()
 
 
 def test_deterministic_with_seed_and_threads():

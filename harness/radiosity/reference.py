@@ -35,9 +35,10 @@ whole ``B`` of what they hit (plain Monte-Carlo gathering, far noisier with smal
 
 Reflected term (gathering on fixed hit sets)
 --------------------------------------------
-For every face ``i`` of positive area, ``N`` rays leave stratified, area-uniform points
+For every face ``i`` of positive area, ``N_i`` rays leave stratified, area-uniform points
 on the face in stratified cosine-weighted directions about its front normal. Each ray's
-first hit is recorded once (:attr:`ReferenceResult.hits`, ``(F, N)`` int32):
+first hit is recorded once (:attr:`ReferenceResult.hits`, flat int32, face ``i``'s rays at
+``offsets[i]:offsets[i + 1]``):
 
 * ``j >= 0`` — the ray reaches the *front* of face ``j`` (``d · n_j < 0``);
 * :data:`ESCAPED` (-1) — the ray leaves the scene;
@@ -45,10 +46,17 @@ first hit is recorded once (:attr:`ReferenceResult.hits`, ``(F, N)`` int32):
   light is absorbed there and the ray gathers nothing.
 
 With cosine-weighted directions the fraction of rays from ``i`` reaching ``j`` is an
-unbiased estimate of ``F_ij``, so ``B_i = E_i + ρ_i (D_i + (1/N) Σ_k R[hit_ik])`` with
+unbiased estimate of ``F_ij``, so ``B_i = E_i + ρ_i (D_i + (1/N_i) Σ_k R[hit_ik])`` with
 ``R = B − E`` (``R = B`` when ``light_samples = 0``), solved per RGB channel by Jacobi
 iteration on the fixed hit sets until the largest change is at most ``tol ×`` the largest
 radiosity. Zero-area faces cast no rays and get ``B = E``.
+
+Ray counts: ``N_i = N k_i`` gather rays and ``M k_i`` light samples with the integer boost
+``k_i = clip(round((A_i / Ā)^(2/3)), 1, area_boost)`` (``Ā`` the mean face area). The
+comparison norms weight faces by area, and ``Σ_i A_i σ_i`` with ``σ_i ∝ 1/√N_i`` at a fixed
+total of rays is smallest for ``N_i ∝ A_i^(2/3)``; the floor of ``N`` keeps small faces (a
+detailed model in a room) as well sampled as without the boost. In a room with a 100k-face
+model the room's few large faces take ~16 times the rays for ~20% more rays in all.
 
 Noise
 -----
@@ -98,6 +106,8 @@ COS_EPSILON = 1e-9
 """Cosines at most this count as zero in the kernel (coplanar faces up to rounding)."""
 LAMBERT_WARN = 1e10
 """Log a warning above this many point-to-triangle form factor evaluations."""
+AREA_BOOST = 16
+"""Default cap on the per-face ray multiplier ``k_i`` (module docstring)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,11 +121,13 @@ class ReferenceResult:
     noise : (F, 3) float64
         Standard error of ``B`` (module docstring).
     gathered : (F, 3) float64
-        Irradiance estimate ``H_i = D_i + (1/N) Σ_k R[hit_ik]`` (so ``B = E + ρ H``).
+        Irradiance estimate ``H_i = D_i + (1/N_i) Σ_k R[hit_ik]`` (so ``B = E + ρ H``).
     direct : (F, 3) float64
         Direct irradiance ``D_i`` from the emitters (zero when ``light_samples = 0``).
-    hits : (F, N) int32
+    hits : (R,) int32
         First-hit face of each gather ray, or :data:`ESCAPED` / :data:`BACK`.
+    offsets : (F + 1,) int64
+        Face ``i``'s rays are ``hits[offsets[i]:offsets[i + 1]]``.
     iterations : int
         Jacobi iterations run.
     converged : bool
@@ -125,7 +137,7 @@ class ReferenceResult:
     rays : int
         Rays traced: gather rays (re-casts included) and shadow rays.
     light_samples : int
-        Direct-light samples per face ``M``.
+        Direct-light samples per face ``M`` (before the area boost).
     seconds : float
         Wall time of the whole solve.
     """
@@ -135,12 +147,18 @@ class ReferenceResult:
     gathered: np.ndarray
     direct: np.ndarray
     hits: np.ndarray
+    offsets: np.ndarray
     iterations: int
     converged: bool
     change: float
     rays: int
     light_samples: int
     seconds: float
+
+    @property
+    def counts(self) -> np.ndarray:
+        """(F,) int64 gather rays of each face."""
+        return np.diff(self.offsets)
 
 
 def launch_offset(mesh: Mesh) -> float:
@@ -269,36 +287,70 @@ def trace_first_hits(
     return hit.astype(np.int32), cast
 
 
+def ray_counts(areas: np.ndarray, n: int, area_boost: int = AREA_BOOST) -> np.ndarray:
+    """Samples per face ``n k_i`` with the area boost ``k_i`` (module docstring).
+
+    Parameters
+    ----------
+    areas : (F,) float
+    n : int
+        Samples of a face of at most the mean area.
+    area_boost : int
+        Largest ``k_i`` (1: ``n`` for every face).
+
+    Returns
+    -------
+    (F,) int64
+        0 for faces of zero area.
+    """
+    live = areas > 0
+    out = np.zeros(len(areas), np.int64)
+    if not live.any():
+        return out
+    k = np.rint((areas[live] / areas[live].mean()) ** (2.0 / 3.0))
+    out[live] = int(n) * np.clip(k, 1, max(1, int(area_boost))).astype(np.int64)
+    return out
+
+
+def _count_groups(counts: np.ndarray, block_rays: int):
+    """Yield ``(faces, c)``: blocks of faces sharing the positive count ``c``, in a fixed order."""
+    for c in np.unique(counts[counts > 0]):
+        faces = np.flatnonzero(counts == c)
+        block = max(1, block_rays // int(c))
+        for start in range(0, len(faces), block):
+            yield faces[start : start + block], int(c)
+
+
 def _gather_hits(
-    rays: RayScene, mesh: Mesh, live: np.ndarray, n: int, rng: np.random.Generator
-) -> tuple[np.ndarray, int]:
-    """Fixed hit sets ``(F, n)`` of the faces ``live`` (others :data:`BACK`) and rays cast."""
+    rays: RayScene, mesh: Mesh, counts: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Fixed hit sets: flat hits ``(R,)`` int32, offsets ``(F + 1,)`` and rays cast."""
     tri, normals = mesh.triangles, mesh.normals
-    hits = np.full((mesh.n_faces, n), BACK, np.int32)
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    hits = np.empty(offsets[-1], np.int32)
     launch, step = launch_offset(mesh), step_distance(mesh)
-    block = max(1, RAYS_PER_BLOCK // n)
     total = 0
-    for start in range(0, len(live), block):
-        faces = live[start : start + block]
+    for faces, n in _count_groups(counts, RAYS_PER_BLOCK):
         points, dirs = sample_rays(tri[faces], normals[faces], n, rng)
         points += launch * normals[faces, None]
         own = np.repeat(faces, n)
         h, cast = trace_first_hits(
             rays, normals, points.reshape(-1, 3), dirs.reshape(-1, 3), own, step
         )
-        hits[faces] = h.reshape(-1, n)
+        hits[offsets[faces, None] + np.arange(n)] = h.reshape(-1, n)
         total += cast
-    return hits, total
+    return hits, offsets, total
 
 
 def trace_scene(
     scene: Scene, rays_per_face: int = 256, seed: int | np.random.Generator = 0, threads: int = 2
 ) -> tuple[np.ndarray, int]:
-    """The fixed hit sets of every face (module docstring).
+    """The fixed hit sets of every face with ``N`` rays each (no area boost).
 
     Returns
     -------
     hits : (F, N) int32
+        Rows of zero-area faces are all :data:`BACK`.
     rays : int
         Rays traced, re-casts included.
     """
@@ -306,8 +358,12 @@ def trace_scene(
     if n < 2:
         raise ValueError("rays_per_face must be >= 2 (the noise estimate needs two rays)")
     rng = np.random.default_rng(seed)
+    counts = ray_counts(scene.areas, n, area_boost=1)
     with RayScene(scene.mesh, threads=threads) as rays:
-        return _gather_hits(rays, scene.mesh, np.flatnonzero(scene.areas > 0), n, rng)
+        flat, _, total = _gather_hits(rays, scene.mesh, counts, rng)
+    hits = np.full((scene.n_faces, n), BACK, np.int32)
+    hits[counts > 0] = flat.reshape(-1, n)
+    return hits, total
 
 
 @numba.njit(cache=True)
@@ -433,11 +489,7 @@ def _emitters(scene: Scene) -> np.ndarray:
 
 
 def direct_light(
-    rays: RayScene,
-    scene: Scene,
-    live: np.ndarray,
-    n: int,
-    rng: np.random.Generator,
+    rays: RayScene, scene: Scene, counts: np.ndarray, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """Direct irradiance ``D`` from the emitters and its standard error (module docstring).
 
@@ -446,10 +498,8 @@ def direct_light(
     rays : RayScene
         Over ``scene.mesh``.
     scene : Scene
-    live : (k,) int64
-        Receiver faces (positive area); the others get zero.
-    n : int
-        Sample pairs per receiver face, >= 2.
+    counts : (F,) int64
+        Sample pairs per receiver face (0: none, ``D = 0``; else >= 2).
     rng : Generator
 
     Returns
@@ -462,24 +512,22 @@ def direct_light(
     D = np.zeros((F, 3))
     err = np.zeros((F, 3))
     em = _emitters(scene)
-    if not len(em) or not len(live):
+    if not len(em) or not counts.any():
         return D, err, 0
     tri, normals, areas = mesh.triangles, mesh.normals, mesh.areas
     etri = np.ascontiguousarray(tri[em])
     enorm, eE = np.ascontiguousarray(normals[em]), np.ascontiguousarray(scene.emission[em])
     cdf = np.cumsum(areas[em])
     a_tot = float(cdf[-1])
-    if len(live) * n * len(em) > LAMBERT_WARN:
+    if counts.sum() * len(em) > LAMBERT_WARN:
         log.warning(
             "reference: %d emitter faces × %d receiver points: the analytic direct term is slow",
             len(em),
-            len(live) * n,
+            counts.sum(),
         )
     eps = launch_offset(mesh)
-    block = max(1, RAYS_PER_BLOCK // n)
     shadow = 0
-    for start in range(0, len(live), block):
-        faces = live[start : start + block]
+    for faces, n in _count_groups(counts, RAYS_PER_BLOCK):
         b = len(faces)
         xp = _on_triangles(tri[faces], _stratified_unit_square(rng, b, n, ordered=True))
         xp = xp.reshape(-1, 3)
@@ -510,41 +558,42 @@ def direct_light(
 
 
 @numba.njit(cache=True)
-def _gather(hits, R, out):
-    """out[i] = (1/N) Σ_k R[hits[i, k]] (0 for negative hits); R, out (F, 3)."""
-    F, N = hits.shape
-    for i in range(F):
+def _gather(hits, offsets, R, out):
+    """out[i] = mean of R[hits[k]] over face i's rays (0 for negative hits or no rays)."""
+    for i in range(len(offsets) - 1):
+        a, b = offsets[i], offsets[i + 1]
         s0 = s1 = s2 = 0.0
-        for k in range(N):
-            j = hits[i, k]
+        for k in range(a, b):
+            j = hits[k]
             if j >= 0:
                 s0 += R[j, 0]
                 s1 += R[j, 1]
                 s2 += R[j, 2]
-        out[i, 0] = s0 / N
-        out[i, 1] = s1 / N
-        out[i, 2] = s2 / N
+        n = max(1, b - a)
+        out[i, 0] = s0 / n
+        out[i, 1] = s1 / n
+        out[i, 2] = s2 / n
 
 
 @numba.njit(cache=True)
-def _gather_stderr(hits, R, out):
-    """Collapsed-strata standard error of the gather mean of R[hits[i, k]] (see _pair_stderr)."""
-    F, N = hits.shape
-    pairs = N // 2
-    scale = N / (2.0 * pairs) / (N * N)
-    for i in range(F):
+def _gather_stderr(hits, offsets, R, out):
+    """Collapsed-strata standard error of the gather mean of R[hits[k]] (see _pair_stderr)."""
+    for i in range(len(offsets) - 1):
+        a, n = offsets[i], offsets[i + 1] - offsets[i]
+        pairs = n // 2
         for c in range(3):
             s = 0.0
             for p in range(pairs):
-                a = hits[i, 2 * p]
-                b = hits[i, 2 * p + 1]
-                d = (R[a, c] if a >= 0 else 0.0) - (R[b, c] if b >= 0 else 0.0)
+                u = hits[a + 2 * p]
+                v = hits[a + 2 * p + 1]
+                d = (R[u, c] if u >= 0 else 0.0) - (R[v, c] if v >= 0 else 0.0)
                 s += d * d
-            out[i, c] = np.sqrt(s * scale)
+            out[i, c] = np.sqrt(s * n / (2.0 * pairs) / (n * n)) if pairs else 0.0
 
 
 def jacobi(
     hits: np.ndarray,
+    offsets: np.ndarray,
     emission: np.ndarray,
     reflectance: np.ndarray,
     tol: float = 1e-6,
@@ -555,7 +604,9 @@ def jacobi(
 
     Parameters
     ----------
-    hits : (F, N) int32
+    hits : (R,) int32
+    offsets : (F + 1,) int64
+        Face ``i``'s rays are ``hits[offsets[i]:offsets[i + 1]]``.
     emission, reflectance : (F, 3) float64
     tol : float
         Stop when ``max |B_new − B| <= tol · max B_new``.
@@ -580,7 +631,7 @@ def jacobi(
     G = np.zeros_like(B)
     change, it = np.inf, 0
     while it < max_iter:
-        _gather(hits, B - base, G)
+        _gather(hits, offsets, B - base, G)
         new = E + reflectance * (D + G)
         it += 1
         scale = float(np.abs(new).max())
@@ -588,7 +639,7 @@ def jacobi(
         B = new
         if change <= tol:
             break
-    _gather(hits, B - base, G)
+    _gather(hits, offsets, B - base, G)
     return B, D + G, it, change <= tol, change
 
 
@@ -600,6 +651,7 @@ def reference_solve(
     max_iter: int = 1000,
     threads: int = 2,
     light_samples: int = 64,
+    area_boost: int = AREA_BOOST,
 ) -> ReferenceResult:
     """Reference radiosity of every input face (module docstring).
 
@@ -607,7 +659,7 @@ def reference_solve(
     ----------
     scene : Scene
     rays_per_face : int
-        Gather rays per face ``N`` >= 2.
+        Gather rays ``N`` >= 2 of a face of at most the mean area.
     seed : int or Generator
         Fixes every sample; results do not depend on ``threads``. The gather rays and the
         light samples use independent streams spawned from it.
@@ -615,7 +667,10 @@ def reference_solve(
     threads : int
         Ray-tracing threads.
     light_samples : int
-        Direct-light sample pairs per face ``M`` (0: plain gathering, else >= 2).
+        Direct-light sample pairs ``M`` of a face of at most the mean area (0: plain
+        gathering, else >= 2).
+    area_boost : int
+        Largest per-face multiplier of ``N`` and ``M`` for large faces (1: none).
     """
     t0 = time.perf_counter()
     n, m = int(rays_per_face), int(light_samples)
@@ -625,22 +680,23 @@ def reference_solve(
         raise ValueError("light_samples must be 0 or >= 2 (the noise estimate needs two)")
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     gather_rng, light_rng = rng.spawn(2)
-    live = np.flatnonzero(scene.areas > 0)
+    counts = ray_counts(scene.areas, n, area_boost)
     with RayScene(scene.mesh, threads=threads) as rays:
-        hits, n_rays = _gather_hits(rays, scene.mesh, live, n, gather_rng)
+        hits, offsets, n_rays = _gather_hits(rays, scene.mesh, counts, gather_rng)
         if m:
-            D, D_err, shadow = direct_light(rays, scene, live, m, light_rng)
+            light = ray_counts(scene.areas, m, area_boost)
+            D, D_err, shadow = direct_light(rays, scene, light, light_rng)
         else:
             D, D_err, shadow = None, np.zeros((scene.n_faces, 3)), 0
     B, H, iterations, converged, change = jacobi(
-        hits, scene.emission, scene.reflectance, tol, max_iter, direct=D
+        hits, offsets, scene.emission, scene.reflectance, tol, max_iter, direct=D
     )
     if not converged:
         log.warning(
             "reference: no convergence after %d iterations (change %.3g)", iterations, change
         )
     G_err = np.zeros_like(B)
-    _gather_stderr(hits, B - scene.emission if m else B, G_err)
+    _gather_stderr(hits, offsets, B - scene.emission if m else B, G_err)
     seconds = time.perf_counter() - t0
     log.info(
         "reference: %d faces, %d gather + %d shadow rays, %d iterations, %.1f s",
@@ -656,6 +712,7 @@ def reference_solve(
         gathered=H,
         direct=np.zeros_like(B) if D is None else D,
         hits=hits,
+        offsets=offsets,
         iterations=iterations,
         converged=converged,
         change=change,
@@ -665,32 +722,42 @@ def reference_solve(
     )
 
 
-def hit_fractions(hits: np.ndarray, face_group: np.ndarray, n_groups: int) -> np.ndarray:
+def hit_fractions(
+    hits: np.ndarray, face_group: np.ndarray, n_groups: int, offsets: np.ndarray | None = None
+) -> np.ndarray:
     """Fraction of each face's rays ending in each group, plus escaped and back-hit columns.
 
     Parameters
     ----------
-    hits : (F, N) int
+    hits : (F, N) int, or (R,) int with ``offsets``
     face_group : (F,) int
         Group of each face (e.g. ``scene.face_object``), in ``0..n_groups-1``.
     n_groups : int
+    offsets : (F + 1,) int, optional
+        For flat ``hits``: face ``i``'s rays are ``hits[offsets[i]:offsets[i + 1]]``.
 
     Returns
     -------
     (F, n_groups + 2) float64
         Columns ``0..n_groups-1``: front hits on the group's faces (form factor
         estimates ``F_i,group``); column ``n_groups``: escaped; ``n_groups + 1``: back hits.
+        Faces without rays get zeros.
     """
-    F, N = hits.shape
+    if offsets is None:
+        F, N = hits.shape
+        offsets = np.arange(F + 1) * N
+    hits = np.ravel(hits)
+    F = len(offsets) - 1
+    counts = np.diff(offsets)
     col = np.where(
         hits >= 0,
         face_group[np.maximum(hits, 0)],
         np.where(hits == ESCAPED, n_groups, n_groups + 1),
     )
-    rows = np.repeat(np.arange(F), N)
+    rows = np.repeat(np.arange(F), counts)
     out = np.zeros((F, n_groups + 2))
-    np.add.at(out, (rows, col.ravel()), 1.0)
-    return out / N
+    np.add.at(out, (rows, col), 1.0)
+    return out / np.maximum(counts, 1)[:, None]
 
 
 def group_form_factors(
@@ -723,7 +790,7 @@ def energy_balance(scene: Scene, result: ReferenceResult) -> dict[str, np.ndarra
         (gathering and shooting estimates of the same form factors).
     """
     A = scene.areas[:, None]
-    frac = hit_fractions(result.hits, np.zeros(scene.n_faces, np.int64), 1)
+    frac = hit_fractions(result.hits, np.zeros(scene.n_faces, np.int64), 1, result.offsets)
     return {
         "emitted": (A * scene.emission).sum(axis=0),
         "absorbed": (A * (1.0 - scene.reflectance) * result.gathered).sum(axis=0),
