@@ -31,7 +31,10 @@ from __future__ import annotations
 
 import itertools
 import logging
+import threading
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from typing import TypeVar
 
 import numba
 import numpy as np
@@ -39,6 +42,8 @@ import numpy as np
 from harness.mesh import Mesh
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
+R = TypeVar("R")
 
 LAUNCH_OFFSET = 1.8e-4
 """Launch offset factor: rays start ``(1 + max|p|) · LAUNCH_OFFSET`` past their origin."""
@@ -89,6 +94,7 @@ class RayScene:
         # The first run commits the scene (BVH build); do it here, single-threaded.
         self._scene.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32), output=1)
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        self._lock = threading.Lock()
         self.rays_cast = 0
 
     def close(self) -> None:
@@ -103,8 +109,17 @@ class RayScene:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
+        """Run ``fn`` over ``items`` on the worker threads (in order, serially with one thread).
+
+        ``fn`` may call :meth:`cast32` with ``threaded=False``; results come back in order.
+        """
+        if self._pool is None or len(items) < 2:
+            return [fn(x) for x in items]
+        return list(self._pool.map(fn, items))
+
     def cast32(
-        self, origins: np.ndarray, dirs: np.ndarray, tfar: np.ndarray
+        self, origins: np.ndarray, dirs: np.ndarray, tfar: np.ndarray, threaded: bool = True
     ) -> tuple[np.ndarray, np.ndarray]:
         """Closest hits of float32 rays; ``tfar`` is overwritten with the hit distances.
 
@@ -113,6 +128,8 @@ class RayScene:
         origins, dirs : (n, 3) float32, C-contiguous
         tfar : (n,) float32, C-contiguous
             Largest accepted distance per ray; on return the hit distance (unchanged on a miss).
+        threaded : bool
+            Split the batch over the worker threads (False inside :meth:`map` workers).
 
         Returns
         -------
@@ -123,7 +140,8 @@ class RayScene:
         """
         n = len(origins)
         face = np.empty(n, np.int32)
-        self.rays_cast += n
+        with self._lock:
+            self.rays_cast += n
         if n == 0:
             return face, tfar
 
@@ -132,7 +150,7 @@ class RayScene:
             face[s] = out["primID"]
 
         parts = min(2 * self.threads, max(1, n // MIN_CHUNK))
-        if self._pool is None or parts == 1:
+        if self._pool is None or parts == 1 or not threaded:
             run(slice(0, n))
         else:
             cuts = np.linspace(0, n, parts + 1).astype(np.int64)

@@ -271,18 +271,19 @@ def naive_ray_count(mesh: Mesh, tree: ClusterTree, dirs: np.ndarray, samples: in
 # ---------------------------------------------------------------------------- shared walk
 
 
-@numba.njit(cache=True)
-def _front_pairs(af, order, dirs):
-    """(direction, face) pairs with ``a_f·ω > 0``, direction-major, faces in DFS order."""
+@numba.njit(cache=True, nogil=True)
+def _front_pairs(af, order, dirs, j0, j1):
+    """(direction, face) pairs with ``a_f·ω > 0`` for directions j0..j1-1, direction-major,
+    faces in DFS order."""
     n = 0
-    for j in range(len(dirs)):
+    for j in range(j0, j1):
         for i in range(len(order)):
             if _dot(af, order[i], dirs[j]) > 0.0:
                 n += 1
     pj = np.empty(n, np.int64)
     pf = np.empty(n, np.int64)
     n = 0
-    for j in range(len(dirs)):
+    for j in range(j0, j1):
         for i in range(len(order)):
             f = order[i]
             if _dot(af, f, dirs[j]) > 0.0:
@@ -292,34 +293,20 @@ def _front_pairs(af, order, dirs):
     return pj, pf
 
 
-@numba.njit(cache=True)
-def _expand(pj, pf, k):
-    n = len(pj) * k
-    rdir = np.empty(n, np.int64)
-    rface = np.empty(n, np.int64)
-    rsamp = np.empty(n, np.int64)
-    r = 0
-    for i in range(len(pj)):
-        for s in range(k):
-            rdir[r] = pj[i]
-            rface[r] = pf[i]
-            rsamp[r] = pf[i] * k + s
-            r += 1
-    return rdir, rface, rsamp
+@numba.njit(cache=True, nogil=True)
+def _init_rays(pj, pf, k, pts, rdirs, lo, hi, root, launch, rdir, rface, rsamp, tb, tex, r0, r1):
+    """Rays r0..r1-1 of the (pair, sample) list: ids, launch distance, exit of the root box."""
+    for r in range(r0, r1):
+        i = r // k
+        f = pf[i]
+        rdir[r] = pj[i]
+        rface[r] = f
+        rsamp[r] = f * k + r % k
+        tb[r] = launch
+        tex[r] = _box_exit(pts[rsamp[r]], rdirs[rdir[r]], lo[root], hi[root])
 
 
-@numba.njit(cache=True)
-def _init_walk(rsamp, rdir, node, pts, rdirs, lo, hi, launch):
-    n = len(rsamp)
-    t_base = np.full(n, launch)
-    texit = np.empty(n)
-    for r in range(n):
-        c = node[r]
-        texit[r] = _box_exit(pts[rsamp[r]], rdirs[rdir[r]], lo[c], hi[c])
-    return t_base, texit
-
-
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _prepare(active, rsamp, rdir, t_base, texit, pts, rdirs, pad, o32, d32, tf32):
     for a in range(len(active)):
         r = active[a]
@@ -332,12 +319,16 @@ def _prepare(active, rsamp, rdir, t_base, texit, pts, rdirs, pad, o32, d32, tf32
         tf32[a] = texit[r] - tb + pad
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _shared_round(
     active, face, t, rface, rsamp, rdir, t_base, last, nxt, texit, casts,
     pts, rdirs, lo, hi, depth, up, pos, st, lg, step, pad, max_casts,
 ):  # fmt: skip
-    """Advance every active ray by one cast; returns the still-active rays and the capped count."""
+    """Advance every active ray by one cast; returns the still-active rays and the capped count.
+
+    A ray continues only while it is inside the box of ``nxt``, the ancestor of its face at
+    depth d* + 1 (no later hit outside that box can raise d*).
+    """
     keep = np.empty(len(active), np.int64)
     n_keep = 0
     n_capped = 0
@@ -369,46 +360,74 @@ def _shared_round(
     return keep[:n_keep], n_capped
 
 
-@numba.njit(cache=True)
-def _accumulate(rface, rdir, nxt, parent, af, dirs, k, val, cnt):
-    for r in range(len(rface)):
+@numba.njit(cache=True, nogil=True)
+def _accumulate(rface, rdir, nxt, parent, af, dirs, k, val, cnt, j0, j1):
+    """Add each ray's ``+w`` at its leaf and ``−w`` at its hiding ancestor, directions j0..j1-1.
+
+    ``val``, ``cnt`` are (d, C); rays are direction-major, summed in ray order.
+    """
+    r = np.searchsorted(rdir, j0)
+    while r < len(rdir) and rdir[r] < j1:
         f, j = rface[r], rdir[r]
         w = _dot(af, f, dirs[j]) / k
-        val[f, j] += w
-        cnt[f, j] += 1
+        val[j, f] += w
+        cnt[j, f] += 1
         p = parent[nxt[r]]
         if p >= 0:
-            val[p, j] -= w
-            cnt[p, j] -= 1
+            val[j, p] -= w
+            cnt[j, p] -= 1
+        r += 1
 
 
-@numba.njit(cache=True)
-def _subtree_sums(val, cnt, left, right, n_faces):
-    for c in range(n_faces, len(left)):
-        a, b = left[c], right[c]
-        for j in range(val.shape[1]):
-            val[c, j] += val[a, j] + val[b, j]
-            cnt[c, j] += cnt[a, j] + cnt[b, j]
-    for c in range(len(left)):
-        for j in range(val.shape[1]):
-            if cnt[c, j] == 0 or val[c, j] < 0.0:
-                val[c, j] = 0.0
+@numba.njit(cache=True, nogil=True)
+def _subtree_sums(val, cnt, left, right, n_faces, j0, j1):
+    """Subtree sums of rows j0..j1-1 of (d, C) arrays, in place; VPA set to exactly 0 where
+    no sample is visible (and clipped at 0)."""
+    for j in range(j0, j1):
+        v, n = val[j], cnt[j]
+        for c in range(n_faces, len(left)):
+            a, b = left[c], right[c]
+            v[c] += v[a] + v[b]
+            n[c] += n[a] + n[b]
+        for c in range(len(left)):
+            if n[c] == 0 or v[c] < 0.0:
+                v[c] = 0.0
+
+
+def _split(n: int, parts: int) -> list[tuple[int, int]]:
+    """``parts`` contiguous ranges covering 0..n-1 (fewer when n is small)."""
+    cuts = np.linspace(0, n, max(1, min(parts, n)) + 1).astype(np.int64)
+    return [(int(a), int(b)) for a, b in itertools.pairwise(cuts)]
+
+
+def _pmap(scene, kernel, ranges, *args):
+    """``kernel(*args, lo, hi)`` for each range, on the scene's threads; results in order."""
+    return scene.map(lambda r: kernel(*args, *r), ranges)
 
 
 def _walk(scene, n, rsamp, rdir, t_base, texit, pts, rdirs, round_fn, extra, max_casts):
-    """Cast rounds over ``n`` rays until none is active; returns the number of capped rays."""
-    active = np.arange(n)
-    n_capped = 0
-    while len(active):
-        m = len(active)
-        o32 = np.empty((m, 3), np.float32)
-        d32 = np.empty((m, 3), np.float32)
-        tf32 = np.empty(m, np.float32)
-        _prepare(active, rsamp, rdir, t_base, texit, pts, rdirs, BOX_PAD, o32, d32, tf32)
-        face, t = scene.cast32(o32, d32, tf32)
-        active, capped = round_fn(active, face, t.astype(np.float64), *extra, max_casts)
-        n_capped += capped
-    return n_capped
+    """Walk ``n`` rays to the end, in contiguous parts on the scene's threads.
+
+    Each part alternates one serial embree cast with one compiled (GIL-free) round, so both
+    cores stay busy without a barrier per round. Rays are independent: the split does not
+    change any result. Returns the number of capped rays.
+    """
+
+    def run(bounds):
+        active = np.arange(bounds[0], bounds[1])
+        n_capped = 0
+        while len(active):
+            m = len(active)
+            o32 = np.empty((m, 3), np.float32)
+            d32 = np.empty((m, 3), np.float32)
+            tf32 = np.empty(m, np.float32)
+            _prepare(active, rsamp, rdir, t_base, texit, pts, rdirs, BOX_PAD, o32, d32, tf32)
+            face, t = scene.cast32(o32, d32, tf32, threaded=False)
+            active, capped = round_fn(active, face, t.astype(np.float64), *extra, max_casts)
+            n_capped += capped
+        return n_capped
+
+    return sum(scene.map(run, _split(n, max(1, min(4 * scene.threads, n // 4096)))))
 
 
 def vpa_blocks(
@@ -466,20 +485,24 @@ def vpa_blocks(
             sl = slice(j0, min(j0 + block, len(setup.dirs)))
             dblk = np.ascontiguousarray(setup.dirs[sl])
             rblk = np.ascontiguousarray(setup.rdirs[sl])
-            val = np.zeros((tr.n_nodes, len(dblk)))
-            cnt = np.zeros((tr.n_nodes, len(dblk)), np.int64)
-            pj, pf = _front_pairs(setup.af, tr.order, dblk)
+            val = np.zeros((len(dblk), tr.n_nodes))
+            cnt = np.zeros((len(dblk), tr.n_nodes), np.int64)
+            jparts = _split(len(dblk), scene.threads)
+            found = _pmap(scene, _front_pairs, jparts, setup.af, tr.order, dblk)
+            pj = np.concatenate([x[0] for x in found])
+            pf = np.concatenate([x[1] for x in found])
             before = scene.rays_cast
             n_capped = 0
             for p0 in range(0, len(pj), pairs_per_chunk):
-                rdir, rface, rsamp = _expand(
-                    pj[p0 : p0 + pairs_per_chunk], pf[p0 : p0 + pairs_per_chunk], setup.k
-                )
-                n = len(rdir)
+                cj, cf = pj[p0 : p0 + pairs_per_chunk], pf[p0 : p0 + pairs_per_chunk]
+                n = len(cj) * setup.k
+                rdir, rface, rsamp = (np.empty(n, np.int64) for _ in range(3))
+                t_base, texit = np.empty(n), np.empty(n)
+                _pmap(
+                    scene, _init_rays, _split(n, scene.threads), cj, cf, setup.k, setup.pts, rblk,
+                    setup.lo, setup.hi, tr.root, setup.launch, rdir, rface, rsamp, t_base, texit,
+                )  # fmt: skip
                 nxt = np.full(n, tr.root, np.int64)
-                t_base, texit = _init_walk(
-                    rsamp, rdir, nxt, setup.pts, rblk, setup.lo, setup.hi, setup.launch
-                )
                 last = np.full(n, -1, np.int64)
                 casts = np.zeros(n, np.int64)
                 extra = (
@@ -490,8 +513,11 @@ def vpa_blocks(
                     scene, n, rsamp, rdir, t_base, texit, setup.pts, rblk, _shared_round, extra,
                     max_casts,
                 )  # fmt: skip
-                _accumulate(rface, rdir, nxt, tr.parent, setup.af, dblk, float(setup.k), val, cnt)
-            _subtree_sums(val, cnt, tr.left, tr.right, tr.n_faces)
+                _pmap(
+                    scene, _accumulate, jparts, rface, rdir, nxt, tr.parent, setup.af, dblk,
+                    float(setup.k), val, cnt,
+                )  # fmt: skip
+            _pmap(scene, _subtree_sums, jparts, val, cnt, tr.left, tr.right, tr.n_faces)
             cast = scene.rays_cast - before
             if n_capped:
                 log.warning(
@@ -502,7 +528,7 @@ def vpa_blocks(
                 "%s: directions %d..%d, %d rays in %.2f s",
                 mesh.name, sl.start, sl.stop - 1, cast, time.perf_counter() - t0,
             )  # fmt: skip
-            yield sl, val, cnt, cast
+            yield sl, np.ascontiguousarray(val.T), np.ascontiguousarray(cnt.T), cast
 
 
 def vpa(
@@ -557,6 +583,17 @@ def _naive_rays(c0, c1, start, end, order, af, dirs, k):
 
 
 @numba.njit(cache=True)
+def _naive_start(rsamp, rdir, rclus, pts, rdirs, lo, hi, launch):
+    n = len(rsamp)
+    t_base = np.full(n, launch)
+    texit = np.empty(n)
+    for r in range(n):
+        c = rclus[r]
+        texit[r] = _box_exit(pts[rsamp[r]], rdirs[rdir[r]], lo[c], hi[c])
+    return t_base, texit
+
+
+@numba.njit(cache=True, nogil=True)
 def _naive_round(
     active, face, t, rclus, rface, t_base, last, hidden, texit, casts, start, end, pos,
     step, pad, max_casts,
@@ -637,7 +674,7 @@ def vpa_naive(
                 int(c0), int(c1), tr.start, tr.end, tr.order, setup.af, setup.dirs, setup.k
             )
             n = len(rclus)
-            t_base, texit = _init_walk(
+            t_base, texit = _naive_start(
                 rsamp, rdir, rclus, setup.pts, setup.rdirs, setup.lo, setup.hi, setup.launch
             )
             last = np.full(n, -1, np.int64)

@@ -231,6 +231,9 @@ def test_vpa_between_zero_and_nupa_and_exact_zero_when_nothing_visible():
         assert (n == 0).any() and (n[tree.root] < n[: mesh.n_faces].sum(axis=0)).any()
         # leaves are never occluded by themselves
         np.testing.assert_allclose(v[: mesh.n_faces], nupa(at, dirs)[: mesh.n_faces], rtol=1e-12)
+        if est == "centroid":
+            # bit for bit: a single face can never be a (SUPA - VPA > 0) exception
+            np.testing.assert_array_equal(v[: mesh.n_faces], supa(at, dirs)[: mesh.n_faces])
 
 
 def test_lca_depths_match_a_walk_to_the_root():
