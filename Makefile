@@ -10,7 +10,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e ".[test]"
 	touch $(STAMP)
 
-.PHONY: setup run test lint format bench
+.PHONY: setup run test lint format bench reproduce
 setup: $(STAMP)
 
 run: $(STAMP)
@@ -29,5 +29,12 @@ format: $(STAMP)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
+# Benchmarks write CSVs and plots under results/bench_*/ (real models via HARNESS_MODEL_PATH).
 bench: $(STAMP)
-	$(BIN)/harness bench all
+	$(BIN)/python -m experiments.bench_cluster
+	$(BIN)/python -m experiments.bench_pipeline
+	$(BIN)/python -m experiments.bench_vpa
+	$(BIN)/python -m experiments.bench_radiosity
+
+reproduce: $(STAMP)
+	$(BIN)/harness run configs/all.toml
