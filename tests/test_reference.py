@@ -4,6 +4,7 @@ one-sidedness, determinism; the comparison norms; outputs and the CLI."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -20,10 +21,11 @@ from harness.radiosity.reference import (
     ESCAPED,
     energy_balance,
     group_form_factors,
+    hit_fractions,
     reference_solve,
     trace_scene,
 )
-from harness.radiosity.scene import SceneObject, ceiling_light, make_scene, room
+from harness.radiosity.scene import SceneObject, ceiling_light, load_scene, make_scene, room
 
 Z = 3.29  # two-sided z-test at the 0.1% level; binomial σ is conservative under stratification
 
@@ -189,6 +191,140 @@ def test_noise_estimate_tracks_seed_spread():
     noise = reference_solve(scene, 256, seed=99).noise[2:]
     ratio = noise / spread
     assert (ratio > 0.5).all() and (ratio < 4.0).all(), ratio
+
+
+def f_corner(a, b, h):
+    """Howell B-3: element at distance h below a corner of a parallel a × b rectangle."""
+    x, y = a / h, b / h
+    sx, sy = np.sqrt(1 + x * x), np.sqrt(1 + y * y)
+    return (x / sx * np.arctan(y / sx) + y / sy * np.arctan(x / sy)) / (2 * np.pi)
+
+
+def f_point_rect(px, py, x0, x1, y0, y1, h):
+    """Element at (px, py) facing a parallel rectangle [x0, x1] × [y0, y1] at height h."""
+
+    def g(a, b):
+        return np.sign(a) * np.sign(b) * f_corner(np.abs(a), np.abs(b), h)
+
+    return g(x1 - px, y1 - py) - g(x0 - px, y1 - py) - g(x1 - px, y0 - py) + g(x0 - px, y0 - py)
+
+
+def face_average(scene, faces, f, k=64):
+    """Area average of f(x, y) over each face by a k × k midpoint rule (area-uniform map)."""
+    u, v = np.meshgrid((np.arange(k) + 0.5) / k, (np.arange(k) + 0.5) / k, indexing="ij")
+    r, v = np.sqrt(u.ravel()), v.ravel()
+    w = np.stack([1 - r, r * (1 - v), r * v], 1)  # (k², 3) barycentric
+    p = np.einsum("sk,fkd->fsd", w, scene.triangles[faces])
+    return f(p[..., 0], p[..., 1]).mean(axis=1)
+
+
+LIGHT_SIDE, LIGHT_HEIGHT = 0.4, 1.0
+
+
+def light_over_plane(occluded):
+    """A 0.4 × 0.4 light (E = 3) facing down at height 1 over a 2 × 2 plane (400 faces); with
+    ``occluded``, an opaque sheet at height 0.5 over x < 0 hides half the light from x = 0."""
+    a, h = LIGHT_SIDE, LIGHT_HEIGHT
+    objects = [
+        obj("light", square([-a / 2, -a / 2, h], [0, a, 0], [a, 0, 0]), e=3.0),
+        obj("plane", square([-1, -1, 0], [2, 0, 0], [0, 2, 0], n=20), rho=0.5),
+    ]
+    if occluded:
+        objects.append(obj("sheet", square([-3, -3, h / 2], [3, 0, 0], [0, 6, 0])))
+    return make_scene(objects)
+
+
+@pytest.mark.parametrize("occluded", [False, True], ids=["open", "half_occluded"])
+def test_direct_term_matches_point_to_rectangle_form_factor(occluded):
+    """D on the plane = E × the closed-form point-to-rectangle form factor, face-averaged.
+    Occluded: from (px, py) the sheet's edge (x = 0, z = h/2) hides the light's x < −px."""
+    a, h = LIGHT_SIDE, LIGHT_HEIGHT
+    scene = light_over_plane(occluded)
+    r = reference_solve(scene, rays_per_face=2, seed=11, light_samples=64)
+    lo, hi = scene.object_ranges[1]
+    faces = np.arange(lo, hi)
+    c = scene.centroids[faces]
+    near = faces[(np.abs(c[:, 0]) < 0.35) & (np.abs(c[:, 1]) < 0.35)]
+    x0 = (lambda px: np.clip(-px, -a / 2, a / 2)) if occluded else (lambda px: -a / 2)
+    exact = 3.0 * face_average(
+        scene, near, lambda px, py: f_point_rect(px, py, x0(px), a / 2, -a / 2, a / 2, h)
+    )
+    D, sigma = r.direct[near, 0], r.noise[near, 0] / 0.5
+    np.testing.assert_allclose(r.direct[near], np.repeat(D[:, None], 3, 1))  # grey
+    centre = f_point_rect(0.0, 0.0, x0(0.0), a / 2, -a / 2, a / 2, h)
+    if not occluded:
+        np.testing.assert_allclose(centre, 4 * f_corner(a / 2, a / 2, h))
+        assert (np.abs(D - exact) < Z * sigma + 1e-9).all()
+        assert (sigma < 0.01 * D).all()  # smooth integrand: stratification is nearly exact
+    else:
+        np.testing.assert_allclose(centre, 2 * f_corner(a / 2, a / 2, h))  # half by symmetry
+        penumbra = sigma > 0
+        assert penumbra.sum() > 0.5 * len(near)
+        assert abs((D - exact).sum()) < Z * np.sqrt((sigma**2).sum())  # no bias
+        assert np.median(np.abs(D - exact)[penumbra] / sigma[penumbra]) < 1.2  # N(0,1): 0.67
+        assert (np.abs(D - exact) < 0.1 * exact.max()).all()
+    np.testing.assert_allclose(r.B[near], 0.5 * r.direct[near])  # nothing else to gather
+
+
+def noise_and_spread(scene, seeds=12, **kw):
+    runs = [reference_solve(scene, seed=s, **kw) for s in range(seeds)]
+    spread = np.stack([r.B for r in runs]).std(axis=0, ddof=1)
+    return np.stack([r.noise for r in runs]).mean(axis=0), spread
+
+
+@pytest.mark.parametrize("case", ["penumbra", "room"])
+def test_noise_estimate_tracks_seed_spread_direct_and_indirect(case):
+    """Penumbra (direct term only) and a lit room (direct + gathered): the per-face noise is
+    of the size of the spread between seeds (median 0.7–2.5×, 90% of faces 0.5–4×)."""
+    if case == "penumbra":
+        scene = light_over_plane(True)
+        noise, spread = noise_and_spread(scene, rays_per_face=2, light_samples=16)
+    else:
+        scene = small_scene()
+        noise, spread = noise_and_spread(scene, rays_per_face=64, light_samples=16)
+    keep = spread[:, 0] > 0
+    ratio = noise[keep, 0] / spread[keep, 0]
+    assert keep.sum() > 40
+    assert 0.7 < np.median(ratio) < 2.5, np.quantile(ratio, [0.05, 0.5, 0.95])
+    assert np.mean((ratio > 0.5) & (ratio < 4.0)) > 0.9, np.quantile(ratio, [0.05, 0.5, 0.95])
+
+
+def test_explicit_light_agrees_with_plain_gathering_on_cornell():
+    """Independent estimators on the Cornell scene. Direct light: the new D (emitter form
+    factors and shadow rays) vs E × the fraction of plain cosine rays hitting the light, per
+    face and per object within their noise (binomial σ of the rays at the new D). Full
+    radiosity: emitter sampling + gathered reflection vs gathering everything, per object
+    within the combined noise inflated by 1/(1 − ρ_max) (the old estimator's per-face errors
+    add up coherently through the bounces); with 8x fewer rays the new noise is < 1/3."""
+    scene = load_scene(Path(__file__).parents[1] / "configs" / "scenes" / "cornell.toml")
+    old = reference_solve(scene, rays_per_face=256, seed=1, light_samples=0, area_boost=1)
+    new = reference_solve(scene, rays_per_face=32, seed=2, light_samples=32, area_boost=1)
+    k_light = scene.names.index("light")
+    n_obj = len(scene.objects)
+    frac = hit_fractions(old.hits, scene.face_object, n_obj, old.offsets)[:, k_light]
+    E = scene.emission[scene.face_object == k_light][0, 0]
+    d_new, s_new = new.direct[:, 0], new.noise[:, 0] / np.maximum(scene.reflectance[:, 0], 1e-12)
+    p = np.clip(d_new / E, 0.0, 1.0)  # the hit probability if both agree (score test)
+    d_old, s_old = E * frac, E * np.sqrt(p * (1 - p) / np.maximum(old.counts, 1))
+    receivers = scene.face_object != k_light
+    sigma = np.hypot(s_old, s_new)[receivers]
+    z = (d_new - d_old)[receivers] / np.where(sigma > 0, sigma, np.inf)
+    assert np.mean(np.abs(z) > Z) < 0.005 and np.sqrt(np.mean(z**2)) < 1.0
+    w = scene.areas
+    inflate = 1.0 / (1.0 - scene.reflectance.max())
+    for k in range(n_obj):
+        sel = scene.face_object == k
+        ww = w[sel] / w[sel].sum()
+        if k != k_light:
+            pooled = np.sqrt(ww**2 @ (s_old[sel] ** 2 + s_new[sel] ** 2))
+            assert abs(ww @ (d_new[sel] - d_old[sel])) < Z * pooled, scene.names[k]
+        pooled_b = inflate * np.sqrt(ww**2 @ (old.noise[sel] ** 2 + new.noise[sel] ** 2))
+        assert (np.abs(ww @ (new.B[sel] - old.B[sel])) <= Z * pooled_b + 1e-12).all()
+    a = compare(new.B, new.B, w, new.noise)
+    b = compare(old.B, old.B, w, old.noise)
+    assert a["noise_L1"] < b["noise_L1"] / 3, (a["noise_L1"], b["noise_L1"])  # 8x fewer rays
+    balance = energy_balance(scene, new)
+    np.testing.assert_allclose(balance["absorbed"] + balance["back"], balance["emitted"], rtol=0.01)
 
 
 def test_compare_known_norms():

@@ -28,7 +28,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("reference", help="Monte-Carlo reference radiosity on the input faces")
     p.add_argument("scene", metavar="SCENE", help="scene file (configs/scenes/*.toml)")
-    p.add_argument("--rays", type=int, default=256, help="rays per face (default 256)")
+    p.add_argument("--rays", type=int, default=256, help="gather rays per face (default 256)")
+    p.add_argument(
+        "--light-samples", type=int, default=64, help="direct-light samples per face (default 64)"
+    )
+    p.add_argument(
+        "--area-boost", type=int, default=16, help="max sample multiplier of large faces (16)"
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--tol", type=float, default=1e-6, help="Jacobi tolerance (default 1e-6)")
     p.add_argument("--out", help="output folder (default: results/reference/<scene name>)")
@@ -94,13 +100,27 @@ def cmd_reference(args: argparse.Namespace) -> int:
         raise HarnessError(f"--rays: need at least 2 rays per face, got {args.rays}")
     scene = _load(args)
     out = Path(args.out or Path("results/reference") / Path(args.scene).stem)
-    r = reference_solve(scene, args.rays, args.seed, args.tol, threads=args.threads)
+    if args.light_samples < 0 or args.light_samples == 1:
+        raise HarnessError(f"--light-samples: need 0 or at least 2, got {args.light_samples}")
+    if args.area_boost < 1:
+        raise HarnessError(f"--area-boost: need at least 1, got {args.area_boost}")
+    r = reference_solve(
+        scene,
+        args.rays,
+        args.seed,
+        args.tol,
+        threads=args.threads,
+        light_samples=args.light_samples,
+        area_boost=args.area_boost,
+    )
     write_outputs(out, scene, r.B, r.noise, image=not args.no_image, threads=args.threads)
     w = scene.areas / scene.areas.sum()
     row = {
         "scene": str(args.scene),
         "faces": scene.n_faces,
         "rays_per_face": args.rays,
+        "light_samples": args.light_samples,
+        "area_boost": args.area_boost,
         "seed": args.seed,
         "rays": r.rays,
         "iterations": r.iterations,

@@ -62,13 +62,14 @@ Noise
 -----
 Per face, ``ρ_i √(σ_D² + σ_R²)``: ``σ_D`` is the standard error of ``D_i`` and ``σ_R``
 that of the gather mean of ``R[hit_ik]`` given the converged ``B``, both from the
-*collapsed-strata* estimator: samples are ordered by stratum (receiver-point cells for
-the direct term, direction cells for the gather) and ``var = (1/n²) Σ_pairs (f_a − f_b)²``
-over consecutive pairs of adjacent strata. Unlike the plain sample variance, which
-ignores stratification and overstates smooth integrands many times, this stays close to
-the true spread (it is still conservative in expectation). Noise carried in from other
-faces' estimates through the gather is not included (it averages over the many faces a
-face's rays hit).
+*collapsed-strata* estimator: every stratified stream (receiver points and emitter
+points; ray origins and directions) is drawn so that samples ``2p, 2p + 1`` lie in
+neighbouring strata of each, and ``var = (1/n²) Σ_p (f_2p − f_2p+1)²``. Unlike the
+plain sample variance, which ignores stratification and overstates smooth integrands many
+times, this stays near the observed spread over seeds (median ratio ~1.4, conservative in
+expectation; a face whose samples all agree in one run, e.g. wholly lit, reports zero).
+Noise carried in from other faces' estimates through the gather is not included (it
+averages over the many faces a face's rays hit).
 
 Rays start :func:`launch_offset` (4 float32 ulps at the largest coordinate, ~2.4e-7) off
 their face *along the face normal*, and a gather ray hitting its own face is re-cast from
@@ -166,24 +167,31 @@ def launch_offset(mesh: Mesh) -> float:
     return LAUNCH_ULPS * float(np.finfo(np.float32).eps) * float(np.abs(mesh.vertices).max())
 
 
-def _stratified_unit_square(
-    rng: np.random.Generator, n_faces: int, n: int, ordered: bool = False
-) -> np.ndarray:
-    """(n_faces, n, 2) points in [0, 1)²: n jittered cells of an nx × ny grid per face.
+def _stratified_unit_square(rng: np.random.Generator, n_faces: int, n: int) -> np.ndarray:
+    """(n_faces, n, 2) points in [0, 1)²: n jittered cells of an nx × ny grid per face, in pairs.
 
-    ``nx = ⌊√n⌋``, ``ny = ⌈n / nx⌉``; each face uses n of the nx·ny cells, chosen at
-    random, so every sample is still uniform on the square. Cell ``c`` is column
-    ``c // ny``, row ``c % ny``. ``ordered``: samples come in increasing cell order (so
-    consecutive samples lie in neighbouring cells); otherwise in random order.
+    ``nx = ⌊√n⌋``, ``ny = ⌈n / nx⌉``; each face uses n of the nx·ny cells (a random subset
+    when ``nx·ny > n``), so every sample is still uniform on the square. Cell ``c`` is
+    column ``c // ny``, row ``c % ny``. The cells in increasing order are cut into
+    consecutive pairs (neighbouring cells); samples ``2p, 2p + 1`` are one pair, the pairs
+    in random order and each pair's two cells in random order (an odd last cell comes
+    last). Two streams drawn this way pair their samples at random, pair by pair, so
+    samples ``2p`` and ``2p + 1`` are neighbours in both: the collapsed-strata noise
+    estimate (module docstring) relies on it.
     """
     nx = max(1, int(np.sqrt(n)))
     ny = -(-n // nx)
-    if ordered and nx * ny == n:
+    if nx * ny == n:
         cells = np.broadcast_to(np.arange(n), (n_faces, n))
     else:
-        cells = rng.permuted(np.tile(np.arange(nx * ny), (n_faces, 1)), axis=1)[:, :n]
-        if ordered:
-            cells = np.sort(cells, axis=1)
+        cells = np.sort(rng.permuted(np.tile(np.arange(nx * ny), (n_faces, 1)), axis=1)[:, :n])
+    pairs = n // 2
+    first = 2 * rng.permuted(np.tile(np.arange(pairs), (n_faces, 1)), axis=1)
+    flip = rng.integers(0, 2, (n_faces, pairs))
+    order = np.full((n_faces, n), n - 1)
+    order[:, 0 : 2 * pairs : 2] = first + flip
+    order[:, 1 : 2 * pairs : 2] = first + 1 - flip
+    cells = np.take_along_axis(cells, order, axis=1)
     jitter = rng.random((n_faces, n, 2))
     return np.stack([(cells // ny + jitter[..., 0]) / nx, (cells % ny + jitter[..., 1]) / ny], -1)
 
@@ -215,13 +223,12 @@ def sample_rays(
     Returns
     -------
     points : (B, n, 3) float64
-        In random stratum order.
     dirs : (B, n, 3) float64
-        Unit vectors with ``d · n > 0``, density ``cos θ / π``, in direction-stratum
-        order (consecutive rays in neighbouring strata, for the noise estimate).
+        Unit vectors with ``d · n > 0``, density ``cos θ / π``. Rays ``2p, 2p + 1`` start
+        in neighbouring point strata and leave in neighbouring direction strata.
     """
     points = _on_triangles(triangles, _stratified_unit_square(rng, len(triangles), n))
-    uv = _stratified_unit_square(rng, len(triangles), n, ordered=True)
+    uv = _stratified_unit_square(rng, len(triangles), n)
     rad, phi = np.sqrt(uv[..., 0]), 2.0 * np.pi * uv[..., 1]
     up = np.sqrt(np.maximum(0.0, 1.0 - uv[..., 0]))
     t = triangles
@@ -529,7 +536,7 @@ def direct_light(
     shadow = 0
     for faces, n in _count_groups(counts, RAYS_PER_BLOCK):
         b = len(faces)
-        xp = _on_triangles(tri[faces], _stratified_unit_square(rng, b, n, ordered=True))
+        xp = _on_triangles(tri[faces], _stratified_unit_square(rng, b, n))
         xp = xp.reshape(-1, 3)
         st = _stratified_unit_square(rng, b, n).reshape(-1, 2)
         t = st[:, 0] * a_tot
