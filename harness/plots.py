@@ -355,13 +355,14 @@ def plot_ff_width_vs_depth(df: pd.DataFrame, title: str | None = None, bins: int
     ----------
     df : DataFrame
         Columns ``model, depth, width`` (one row per cluster; ``width`` =
-        ``F_int`` upper bound − lower bound, dimensionless in [0, 1]).
+        ``F_int`` upper bound − lower bound, dimensionless in [0, 1]; NaN rows,
+        from zero-area clusters, are left out).
     """
     _require(df, ["model", "depth", "width"], "plot_ff_width_vs_depth")
     models = list(dict.fromkeys(df["model"]))
     fig, axes = _grid(len(models), width=4.2, height=3.4, ncols=min(len(models), 4))
     for ax, model in zip(axes, models, strict=True):
-        s = df[df["model"] == model]
+        s = df[(df["model"] == model) & np.isfinite(df["width"])]  # zero-area clusters: NaN
         d = s["depth"].to_numpy(float)
         w = s["width"].to_numpy(float)
         h = ax.hist2d(

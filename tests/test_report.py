@@ -217,3 +217,10 @@ def test_cluster_submesh_vpa_matches_the_whole_model_engine():
         vis = select.face_visibility(mesh, faces, d[4])
         seen = (mesh.area_normals[faces] @ d[4]).clip(0)[vis].sum()
         np.testing.assert_allclose(seen, whole[c, 4], rtol=1e-12, atol=1e-15)
+
+
+def test_ff_width_plot_skips_zero_area_clusters():
+    df = pd.DataFrame({"model": "m", "depth": [0, 1, 1, 2], "width": [0.5, 0.2, np.nan, 0.1]})
+    fig = plots.plot_ff_width_vs_depth(df)
+    counts = fig.axes[0].collections[0].get_array()
+    assert np.nansum(np.asarray(counts, float)) == 3
