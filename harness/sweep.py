@@ -29,11 +29,14 @@ Layout of ``<out>/<sweep name>/`` (``out`` is ``--out``, else the config's ``out
     jobs/<id>/*.csv         whatever the experiment writes
     jobs/<id>/done.json     written last: status ok|failed, error, seconds, summary
 
-Summary convention: after the experiment's ``run(config)`` returns its output
-folder, the job reads the first row of ``summary.csv`` there, else of
-``table4.csv``; its numeric columns become the job's summary (and columns of
-the sweep's ``summary.csv``). An experiment without either file gives no
-summary columns.
+Summary convention: after the experiment's ``run(config)`` returns (its output
+folder; if it returns a file or None, the job folder is used), the job reads the
+first row of the first of :data:`SUMMARY_FILES` found there: ``summary.csv``
+(any experiment may write one), else ``table4.csv`` (``exceptions``), else
+``error.csv`` (``solve`` with a reference). Its numeric columns become the job's
+summary (and columns of the sweep's ``summary.csv``); an experiment with none of
+these files gives no summary columns. With several models per job only the first
+model's row is taken: sweep ``models = [["a"], ["b"]]`` instead.
 
 Restart: a job whose ``done.json`` says ``ok`` is skipped; any other job folder
 (no ``done.json``: interrupted; or ``failed``) is cleared and run again, so
@@ -97,7 +100,7 @@ from harness.io import atomic_write_csv, atomic_write_json, atomic_write_text
 log = logging.getLogger(__name__)
 
 #: Files tried, in order, for a job's scalar summary (first row, numeric columns).
-SUMMARY_FILES = ("summary.csv", "table4.csv")
+SUMMARY_FILES = ("summary.csv", "table4.csv", "error.csv")
 #: Top-level config keys that may be swept (sections and params use dotted keys).
 TOP_LEVEL_SWEEPABLE = ("models",)
 EXECUTORS = ("local", "dask")
