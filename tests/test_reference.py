@@ -404,6 +404,7 @@ def test_cli_reference_and_compare(tmp_path, capsys):
                  "--no-image"]) == 0  # fmt: skip
     summary = pd.read_csv(a / "reference.csv")
     assert summary["rays_per_face"][0] == 16 and bool(summary["converged"][0])
+    assert summary["light_samples"][0] == 64 and summary["area_boost"][0] == 16
     assert main(["compare", str(a), str(a), "--out", str(tmp_path / "self.csv")]) == 0
     assert json.loads((tmp_path / "self.json").read_text())["L1"] == 0.0
     assert main(["compare", str(b), str(a)]) == 0
@@ -422,3 +423,6 @@ def test_cli_reference_and_compare(tmp_path, capsys):
     assert main(["compare", str(tmp_path / "swapped"), str(a)]) == 2
     assert "differ at row 3 (room face 99 vs room face 3)" in capsys.readouterr().err
     assert main(["reference", str(tmp_path / "none.toml")]) == 2
+    capsys.readouterr()
+    assert main(["reference", str(scene_file), "--light-samples", "1"]) == 2
+    assert "--light-samples: need 0 or at least 2, got 1" in capsys.readouterr().err

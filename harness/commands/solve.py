@@ -98,12 +98,12 @@ def cmd_reference(args: argparse.Namespace) -> int:
 
     if args.rays < 2:
         raise HarnessError(f"--rays: need at least 2 rays per face, got {args.rays}")
-    scene = _load(args)
-    out = Path(args.out or Path("results/reference") / Path(args.scene).stem)
     if args.light_samples < 0 or args.light_samples == 1:
         raise HarnessError(f"--light-samples: need 0 or at least 2, got {args.light_samples}")
     if args.area_boost < 1:
         raise HarnessError(f"--area-boost: need at least 1, got {args.area_boost}")
+    scene = _load(args)
+    out = Path(args.out or Path("results/reference") / Path(args.scene).stem)
     r = reference_solve(
         scene,
         args.rays,
