@@ -174,6 +174,10 @@ def test_job_summary_convention(tmp_path):
     pd.DataFrame({"x": [2.5]}).to_csv(tmp_path / "summary.csv", index=False)
     assert read_job_summary(tmp_path) == {"x": 2.5}  # summary.csv wins
     assert read_job_summary(tmp_path / "nothing") == {}
+    solve = tmp_path / "solve"
+    solve.mkdir()
+    pd.DataFrame({"L1": [0.25], "below_noise_L1": [True]}).to_csv(solve / "error.csv", index=False)
+    assert read_job_summary(solve) == {"L1": 0.25}  # booleans are not summary columns
 
 
 def test_failing_job_recorded_others_finish_and_retried(tmp_path):
