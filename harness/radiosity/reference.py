@@ -56,7 +56,7 @@ Ray counts: ``N_i = N k_i`` gather rays and ``M k_i`` light samples with the int
 comparison norms weight faces by area, and ``Σ_i A_i σ_i`` with ``σ_i ∝ 1/√N_i`` at a fixed
 total of rays is smallest for ``N_i ∝ A_i^(2/3)``; the floor of ``N`` keeps small faces (a
 detailed model in a room) as well sampled as without the boost. In a room with a 100k-face
-model the room's few large faces take ~16 times the rays for ~20% more rays in all.
+model the room's 768 large faces take 16 times the rays for ~15% more rays in all.
 
 Noise
 -----
