@@ -44,7 +44,7 @@ failed jobs are retried on every run. Outputs are atomic (:mod:`harness.io`),
 so killing the sweep at any moment leaves only complete files.
 
 Executors: ``local`` runs jobs in a :class:`concurrent.futures.ProcessPoolExecutor`
-(spawn context: safe with numba and embree threads); ``dask`` submits the same
+(forkserver context, else spawn: safe with numba and embree threads); ``dask`` submits the same
 job function to a :class:`dask.distributed.Client` at ``scheduler``, or to a
 ``LocalCluster`` started and closed by the sweep. Dask workers must see the
 same file system at the same paths (shared storage): they read the models and
@@ -503,11 +503,22 @@ def _failure(job: dict[str, Any], exc: BaseException) -> dict[str, Any]:
     return done
 
 
-def _run_local(payloads: list[dict[str, Any]], workers: int, on_done: OnDone) -> None:
+def _local_context(imports: Sequence[str]) -> multiprocessing.context.BaseContext:
+    """A forkserver context preloading ``imports`` (workers start as forks of a fresh,
+    single-threaded server: no numba/embree threads inherited, no re-import per worker);
+    spawn where forkserver is not available."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["harness.sweep", *imports])  # used when the server starts
+    return ctx
+
+
+def _run_local(
+    payloads: list[dict[str, Any]], workers: int, on_done: OnDone, imports: Sequence[str]
+) -> None:
     pool = ProcessPoolExecutor(
-        max_workers=workers,
-        mp_context=multiprocessing.get_context("spawn"),
-        initializer=_ignore_sigint,
+        max_workers=workers, mp_context=_local_context(imports), initializer=_ignore_sigint
     )
     futures: dict[Future, dict[str, Any]] = {}
     try:
@@ -661,7 +672,7 @@ def run_sweep(
     write_summary()
     try:
         if todo and executor == "local":
-            _run_local(todo, workers, on_done)
+            _run_local(todo, workers, on_done, imports)
         elif todo:
             _run_dask(todo, workers, scheduler, on_done)
     finally:
