@@ -16,6 +16,8 @@ A job's id is a 12-hex-digit SHA-256 of its resolved config (sorted JSON of
 :meth:`Config.to_dict` without ``name``, ``out`` and ``source``): the same
 values give the same id whatever the order of keys or lists, and changing the
 base config changes every id (old results are never mistaken for new ones).
+The id hashes the config, not the code: after a code change that alters results,
+run into a new ``--out`` (each job's ``env.json`` records the git commit).
 
 Layout of ``<out>/<sweep name>/`` (``out`` is ``--out``, else the config's ``out``)::
 

@@ -23,8 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
             help="import MODULE first, here and in every worker (registers extra experiments)",
         )
 
-    q = ssub.add_parser("list", help="print the job ids and their parameters")
+    q = ssub.add_parser("list", help="print the job ids, their state and their parameters")
     common(q)
+    q.add_argument("--out", metavar="DIR", help="results folder (default: the config's out)")
     q.set_defaults(func=cmd_list)
 
     q = ssub.add_parser("run", help="run the jobs not finished yet (finished jobs are skipped)")
@@ -55,13 +56,16 @@ def _load(args: argparse.Namespace):
 
 
 def cmd_list(args: argparse.Namespace) -> int:
-    from harness.sweep import expand
+    from harness.sweep import expand, read_done, sweep_root
 
     sweep, _ = _load(args)
     jobs = expand(sweep)
-    print(f"{sweep.name}: {len(jobs)} jobs (experiment {sweep.experiment})")
+    root = sweep_root(sweep, args.out)
+    print(f"{sweep.name}: {len(jobs)} jobs (experiment {sweep.experiment}) in {root}")
     for job in jobs:
-        print(f"{job.id}  {json.dumps(job.params, default=str)}")
+        done = read_done(root / "jobs" / job.id, job.id)
+        state = done["status"] if done else "todo"
+        print(f"{job.id}  {state:<6}  {json.dumps(job.params, default=str)}")
     return 0
 
 
