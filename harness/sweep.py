@@ -535,10 +535,17 @@ def _run_local(
     except BaseException:
         for fut in futures:
             fut.cancel()
-        # Running jobs are stopped, not waited for: their folders have no done.json
-        # and are redone next time. (ProcessPoolExecutor has no public terminate.)
-        for proc in list(getattr(pool, "_processes", {}).values()):
+        # Running jobs are stopped, not waited for, and their partial folders removed
+        # (they are redone next time). ProcessPoolExecutor has no public terminate.
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        for proc in procs:
             proc.terminate()
+        for proc in procs:
+            proc.join(timeout=30)
+        for p in payloads:
+            folder = Path(p["folder"])
+            if folder.is_dir() and read_done(folder, p["id"]) is None:
+                shutil.rmtree(folder, ignore_errors=True)
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)

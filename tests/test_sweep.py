@@ -324,6 +324,8 @@ def test_ctrl_c_stops_cleanly_keeping_finished_jobs(tmp_path):
     assert 1 <= len(finished) < len(jobs)
     summary = pd.read_csv(root / "summary.csv")
     assert set(summary["job_id"]) == finished and (summary["status"] == "ok").all()
+    # Jobs stopped mid-run leave no partial folder (and no temporary file) behind.
+    assert {p.name for p in (root / "jobs").iterdir()} == finished
     assert not hidden_files(root)
 
     def group_gone() -> bool:
