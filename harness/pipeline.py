@@ -22,7 +22,7 @@ from harness.attributes import compute_attributes
 from harness.config import Config
 from harness.directions import sphere_directions
 from harness.errors import HarnessError
-from harness.estimators import ESTIMATORS
+from harness.estimators import ESTIMATORS, pack
 from harness.mesh import Mesh
 from harness.stats import ExceptionStats, threshold_label
 from harness.tree import ClusterTree
@@ -129,14 +129,22 @@ def run_exceptions(
         names = [*ESTIMATORS, *([f"vpa_{est}"] if est != "none" else [])]
         areas = {k: np.empty((C, D)) for k in names}
     rays = 0
+    # without areas to keep, the fused kernel computes the estimators inside the statistics
+    # (bit-identical to the per-estimator arrays, see harness.stats)
+    packed = pack(attrs) if areas is None else None
     bar = _progress(D, mesh.name, progress)
     for sl, vpa in _vpa_blocks(mesh, tree, dirs, config):
-        blocks = {name: f(attrs, dirs[sl]) for name, f in ESTIMATORS.items()}
+        block_vpa = None
         if vpa is not None:
-            blocks["vpa"], n_rays = vpa
+            block_vpa, n_rays = vpa
             rays += n_rays
-        stats.add(sl.start, blocks)
-        if areas is not None:
+        if packed is not None:
+            stats.add_estimators(sl.start, packed, dirs[sl], block_vpa)
+        else:
+            blocks = {name: f(attrs, dirs[sl]) for name, f in ESTIMATORS.items()}
+            if block_vpa is not None:
+                blocks["vpa"] = block_vpa
+            stats.add(sl.start, blocks)
             for name, arr in blocks.items():
                 areas[f"vpa_{est}" if name == "vpa" else name][:, sl] = arr
         bar.update(sl.stop - sl.start)

@@ -25,6 +25,15 @@ Definitions (chapter4-math.md §2, §13):
   are given: per cluster the number of directions with
   ``(lower − upper)/A > eps`` (a violation), the largest such excess, and the
   RMS over directions of ``(upper − lower)/A`` (the depth plots, Figs. 56/57).
+
+:meth:`ExceptionStats.add_estimators` is the fused path: it evaluates every
+estimator of :data:`harness.estimators.ESTIMATORS` for a block of directions
+inside the accumulation kernel (a tile of clusters at a time, parallel over
+tiles) instead of taking (C, d) arrays. Every value and every accumulation is
+the same floating-point operation in the same order as ``add`` fed with the
+public estimators, so the statistics are bit-identical to that path, and,
+since each cluster is accumulated by one thread in direction order, the same
+for any block size and thread count.
 """
 
 from __future__ import annotations
@@ -36,6 +45,7 @@ import numpy as np
 import pandas as pd
 
 from harness.config import StatsConfig
+from harness.estimators import TILE_VALUES, Packed, nupa_rows, tile_values
 
 #: (upper, lower) pairs checked and RMS-accumulated when both arrays are given.
 PAIRS: tuple[tuple[str, str], ...] = (
@@ -90,8 +100,22 @@ class ExceptionStats:
         self.dx_max = np.full(C, -np.inf)
         self.dx_argmax = np.full(C, -1, np.int64)
         self.has_dx = False
+        # one row per entry of PAIRS; ``pairs`` holds views of the rows in use, in PAIRS order
+        self._sumsq = np.zeros((len(PAIRS), C))
+        self._nviol = np.zeros((len(PAIRS), C), np.int64)
+        self._worst = np.zeros((len(PAIRS), C))
         self.pairs: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.seen = np.zeros(self.n_directions, bool)
+
+    def _mark(self, first: int, d: int) -> None:
+        if first < 0 or first + d > self.n_directions or self.seen[first : first + d].any():
+            raise ValueError(f"directions {first}..{first + d - 1} out of range or added twice")
+        self.seen[first : first + d] = True
+
+    def _use_pair(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if PAIRS[i] not in self.pairs:
+            self.pairs[PAIRS[i]] = (self._sumsq[i], self._nviol[i], self._worst[i])
+        return self.pairs[PAIRS[i]]
 
     def add(self, first: int, blocks: Mapping[str, np.ndarray]) -> None:
         """Accumulate one block of directions ``first .. first + d - 1``.
@@ -112,25 +136,67 @@ class ExceptionStats:
         (shape,) = shapes
         if shape[0] != len(self.A):
             raise ValueError(f"blocks have {shape[0]} clusters, expected {len(self.A)}")
-        d = shape[1]
-        if first < 0 or first + d > self.n_directions or self.seen[first : first + d].any():
-            raise ValueError(f"directions {first}..{first + d - 1} out of range or added twice")
-        self.seen[first : first + d] = True
+        self._mark(first, shape[1])
         if "supa" in arrays and "vpa" in arrays:
             self.has_dx = True
             _accumulate_dx(
                 arrays["supa"], arrays["vpa"], self.A, self._thr, first,
                 self.n_exc, self.dx_max, self.dx_argmax,
             )  # fmt: skip
-        for upper, lower in PAIRS:
+        for i, (upper, lower) in enumerate(PAIRS):
             if upper in arrays and lower in arrays:
-                if (upper, lower) not in self.pairs:
-                    C = len(self.A)
-                    self.pairs[upper, lower] = (np.zeros(C), np.zeros(C, np.int64), np.zeros(C))
-                sumsq, nviol, worst = self.pairs[upper, lower]
+                sumsq, nviol, worst = self._use_pair(i)
                 _accumulate_pair(
                     arrays[upper], arrays[lower], self.A, self.config.eps, sumsq, nviol, worst
                 )
+
+    def add_estimators(
+        self, first: int, packed: Packed, dirs: np.ndarray, vpa: np.ndarray | None = None
+    ) -> None:
+        """Accumulate one block, computing the estimators on the fly (the fused path).
+
+        Same result as ``add(first, {name: f(attrs, dirs) for name, f in
+        ESTIMATORS.items()} | {"vpa": vpa})``, bit for bit, without the (C, d)
+        estimator arrays.
+
+        Parameters
+        ----------
+        first : int
+            Index of the block's first direction in the full set.
+        packed : Packed
+            :func:`harness.estimators.pack` of the clusters' attributes.
+        dirs : (d, 3) float
+            The block's unit directions.
+        vpa : (C, d) float, optional
+            The block's VPA; without it only the unoccluded bound checks run.
+        """
+        dirs = np.ascontiguousarray(dirs, dtype=np.float64)
+        C = len(self.A)
+        if dirs.ndim != 2 or dirs.shape[1] != 3:
+            raise ValueError(f"dirs must be a (d, 3) array, got shape {dirs.shape}")
+        if packed.n_clusters != C:
+            raise ValueError(f"packed attributes have {packed.n_clusters} clusters, expected {C}")
+        d = len(dirs)
+        names = list(TILE_VALUES)
+        if vpa is not None:
+            vpa = np.ascontiguousarray(vpa, dtype=np.float64)
+            if vpa.shape != (C, d):
+                raise ValueError(f"vpa has shape {vpa.shape}, expected {(C, d)}")
+            names.append("vpa")
+            self.has_dx = True
+        self._mark(first, d)
+        use = [i for i, (u, lo) in enumerate(PAIRS) if u in names and lo in names]
+        for i in use:
+            self._use_pair(i)
+        rows = np.array(
+            [[names.index(PAIRS[i][0]), names.index(PAIRS[i][1]), i] for i in use], np.int64
+        ).reshape(-1, 3)
+        _fused_block(
+            packed.rows, nupa_rows(packed, dirs), vpa if vpa is not None else np.empty((0, 0)),
+            vpa is not None, dirs, self.A, rows, self._thr, self.config.eps,
+            first, self._sumsq, self._nviol, self._worst, self.n_exc, self.dx_max,
+            self.dx_argmax,
+        )  # fmt: skip
 
     @property
     def complete(self) -> bool:
@@ -235,3 +301,76 @@ def _accumulate_pair(upper, lower, A, eps, sumsq, nviol, worst):
                 nviol[c] += 1
                 if -x > worst[c]:
                     worst[c] = -x
+
+
+#: Clusters per tile of the fused kernel (its per-tile value buffer stays in L1).
+TILE = 128
+
+
+@numba.njit(cache=True, parallel=True)
+def _fused_block(
+    rows, nupa_t, vpa, has_vpa, dirs, A, pairs, thr, eps, first,
+    sumsq, nviol, worst, n_exc, dx_max, dx_argmax,
+):  # fmt: skip
+    """Estimators of one direction block, straight into the accumulators.
+
+    ``pairs`` rows are (upper value row, lower value row, accumulator row).
+    Tiles of clusters run in parallel; within a tile, directions in index
+    order, so every cluster's sums run in the order of :func:`_accumulate_pair`.
+    """
+    C = rows.shape[1]
+    d = dirs.shape[0]
+    n_pairs = pairs.shape[0]
+    n_tiles = (C + TILE - 1) // TILE
+    for tile in numba.prange(n_tiles):
+        c0 = tile * TILE
+        c1 = min(c0 + TILE, C)
+        m = c1 - c0
+        vals = np.empty((7, TILE))
+        for k in range(d):
+            tile_values(rows, nupa_t, k, dirs[k, 0], dirs[k, 1], dirs[k, 2], c0, c1, vals)
+            if has_vpa:
+                for i in range(m):
+                    vals[6, i] = vpa[c0 + i, k]
+            for p in range(n_pairs):
+                r = pairs[p, 2]
+                _tile_pair(
+                    vals[pairs[p, 0]], vals[pairs[p, 1]], A, eps, c0, m,
+                    sumsq[r], nviol[r], worst[r],
+                )  # fmt: skip
+            if has_vpa:
+                _tile_dx(vals[0], vals[6], A, thr, first + k, c0, m, n_exc, dx_max, dx_argmax)
+
+
+# The tile kernels take whole C-contiguous rows and an offset: on slices (numba's "A"
+# layout) LLVM vectorises the read-modify-write of ``worst`` with gathers and scatters,
+# which made them ten times slower.
+
+
+@numba.njit(cache=True)
+def _tile_pair(upper, lower, A, eps, c0, m, sumsq, nviol, worst):
+    """:func:`_accumulate_pair` for one direction and clusters ``c0 .. c0 + m - 1``."""
+    for i in range(m):
+        c = c0 + i
+        a = A[c]
+        x = (upper[i] - lower[i]) / a if a > 0 else 0.0
+        sumsq[c] += x * x
+        v = -x
+        hit = v > eps
+        nviol[c] += 1 if hit else 0
+        w = worst[c]
+        worst[c] = v if hit & (v > w) else w
+
+
+@numba.njit(cache=True)
+def _tile_dx(supa, vpa, A, thr, k, c0, m, n_exc, dx_max, dx_argmax):
+    """:func:`_accumulate_dx` for direction ``k`` and clusters ``c0 .. c0 + m - 1``."""
+    for i in range(m):
+        c = c0 + i
+        a = A[c]
+        x = (supa[i] - vpa[i]) / a if a > 0 else 0.0
+        for j in range(len(thr)):
+            n_exc[c, j] += 1 if x > thr[j] else 0
+        if x > dx_max[c]:
+            dx_max[c] = x
+            dx_argmax[c] = k

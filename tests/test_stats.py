@@ -203,3 +203,103 @@ def dataclasses_replace_dirs(cfg):
     from harness.config import DirectionsConfig
 
     return dataclasses.replace(cfg, directions=DirectionsConfig(count=500, method="stratified"))
+
+
+# --- the fused path ----------------------------------------------------------------------
+
+
+def _fused_vs_public(mesh, tree, dirs, block, with_vpa):
+    from harness.attributes import compute_attributes
+    from harness.estimators import ESTIMATORS, pack
+
+    at = compute_attributes(mesh, tree)
+    rng = np.random.default_rng(7)
+    D = len(dirs)
+    vpa = None
+    if with_vpa:  # between 0 and NUPA, some exactly SUPA, some above it: exceptions at all t
+        nu, su = ESTIMATORS["nupa"](at, dirs), ESTIMATORS["supa"](at, dirs)
+        vpa = np.where(rng.random(nu.shape) < 0.3, su, nu * rng.random(nu.shape))
+    public = ExceptionStats(at.A, at.n_faces, D, StatsConfig())
+    fused = ExceptionStats(at.A, at.n_faces, D, StatsConfig())
+    packed = pack(at)
+    for i in range(0, D, block):
+        sl = slice(i, min(i + block, D))
+        blocks = {name: f(at, dirs[sl]) for name, f in ESTIMATORS.items()}
+        if vpa is not None:
+            blocks["vpa"] = vpa[:, sl]
+        public.add(i, blocks)
+        fused.add_estimators(i, packed, dirs[sl], None if vpa is None else vpa[:, sl])
+    return public, fused
+
+
+@pytest.mark.parametrize("with_vpa", [False, True])
+def test_fused_statistics_bit_identical_to_public_estimators(with_vpa):
+    """Same operations in the same order: every statistic equal bit for bit, any block size."""
+    from cluster_trees import chain_tree, median_split_tree
+
+    from harness.directions import sphere_directions
+    from harness.mesh import from_arrays
+    from harness.procedural import teacup
+
+    dirs = np.concatenate(
+        [sphere_directions(100), np.eye(3), -np.eye(3), [[0.6, 0.8, 0.0], [0.0, -0.6, 0.8]]]
+    )
+    cup = teacup()
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0], [3, 0, 0], [5, 5, 5]], float)
+    f = np.array([[0, 1, 2], [0, 3, 4], [5, 5, 5], [1, 3, 2], [0, 2, 1]])  # zero-area faces
+    degenerate = from_arrays(v, f, normalise=False)
+    cases = [(cup, median_split_tree(cup)), (degenerate, chain_tree(len(f), 3))]
+    for mesh, tree in cases:
+        ref = None
+        for block in (1, 13, len(dirs)):
+            public, fused = _fused_vs_public(mesh, tree, dirs, block, with_vpa)
+            assert fused.complete
+            assert fused.summary() == public.summary()
+            pd.testing.assert_frame_equal(fused.clusters(), public.clusters(), check_exact=True)
+            pd.testing.assert_frame_equal(fused.bounds(), public.bounds(), check_exact=True)
+            if ref is None:
+                ref = fused.clusters()
+            pd.testing.assert_frame_equal(fused.clusters(), ref, check_exact=True)
+    if with_vpa:  # the synthetic VPA does exercise the exception counts and bound violations
+        s = public.summary()
+        assert s["n_gt_0.01"] > 0
+        assert public.bounds().set_index(["upper", "lower"]).loc[("vpa", "supa"), "violations"] > 0
+
+
+def test_fused_bad_input():
+    from cluster_trees import median_split_tree
+
+    from harness.attributes import compute_attributes
+    from harness.estimators import pack
+    from harness.procedural import grid
+
+    mesh = grid(3, 3)
+    at = compute_attributes(mesh, median_split_tree(mesh))
+    st = ExceptionStats(at.A, at.n_faces, 4)
+    d = np.eye(3)[:2]
+    with pytest.raises(ValueError, match="vpa has shape"):
+        st.add_estimators(0, pack(at), d, np.zeros((3, 2)))
+    st.add_estimators(0, pack(at), d)
+    with pytest.raises(ValueError, match="added twice"):
+        st.add_estimators(1, pack(at), d)
+    with pytest.raises(ValueError, match=r"dirs must be a \(d, 3\) array"):
+        st.add_estimators(2, pack(at), np.zeros((2, 2)))
+
+
+def test_pipeline_fused_equals_kept_areas_path():
+    """run_exceptions without areas (fused kernel) == with areas (public estimators)."""
+    from cluster_trees import median_split_tree
+
+    from harness.pipeline import run_exceptions
+    from harness.procedural import teacup
+
+    mesh = teacup(12)
+    tree = median_split_tree(mesh)
+    for est in ("none", "centroid"):
+        cfg = _config(est, 6, count=20)
+        s1, c1, a1 = run_exceptions(mesh, cfg, progress=False, tree=tree)
+        s2, c2, _ = run_exceptions(mesh, cfg, progress=False, tree=tree, keep_areas=True)
+        assert a1 is None
+        s1.pop("seconds"), s2.pop("seconds")
+        assert s1 == s2
+        pd.testing.assert_frame_equal(c1, c2, check_exact=True)
