@@ -14,7 +14,8 @@ Run ``.venv/bin/python -m experiments.bench_vpa [--models PATH] [--dirs 484]``. 
   rays, speed ratio, and whether the visible counts agree exactly.
 * ``error_vs_time.csv`` and ``error_vs_time.png``: centroid and stratified K = 1, 4, 16, 64
   against a stratified K = 256 reference on a 10–20k-face model: mean and 99th percentile
-  of |VPA − VPA_ref| / A over (cluster, direction) pairs, and seconds.
+  of |VPA − VPA_ref| / A over all (cluster, direction) pairs and over the pairs where the
+  reference sees self-occlusion (VPA < NUPA; elsewhere every estimator is exact), and seconds.
 
 Numba compilation is excluded by a warm-up on a small procedural mesh in each process.
 """
@@ -160,13 +161,17 @@ def naive_vs_shared(mesh, tree, dirs, threads: int) -> dict:
 def error_vs_time(mesh, tree, dirs, threads: int) -> pd.DataFrame:
     """Estimator error against a K = 256 stratified reference, and run time."""
     from harness.attributes import compute_attributes
+    from harness.estimators import nupa
     from harness.vpa import vpa
 
-    A = compute_attributes(mesh, tree).A[:, None]
-    big = tree.sizes[:, None] >= 16
+    attrs = compute_attributes(mesh, tree)
+    A = attrs.A[:, None]
+    big = np.broadcast_to(tree.sizes[:, None] >= 16, (tree.n_nodes, len(dirs)))
     t0 = time.perf_counter()
     ref = vpa(mesh, tree, dirs, estimator="stratified", samples=256, seed=99, threads=threads)
     t_ref = time.perf_counter() - t0
+    # pairs where the reference sees self-occlusion (elsewhere every estimator is exact)
+    occluded = ref < nupa(attrs, dirs) * (1 - 1e-9)
     rows = []
     for est, k in [("centroid", 1), *(("stratified", k) for k in (1, 4, 16, 64))]:
         t0 = time.perf_counter()
@@ -182,7 +187,10 @@ def error_vs_time(mesh, tree, dirs, threads: int) -> pd.DataFrame:
                 "seconds": sec,
                 "mean_err": float(err.mean()),
                 "p99_err": float(np.quantile(err, 0.99)),
-                "mean_err_16plus": float(err[np.broadcast_to(big, err.shape)].mean()),
+                "mean_err_16plus": float(err[big].mean()),
+                "occluded_pairs": int(occluded.sum()),
+                "mean_err_occluded": float(err[occluded].mean()),
+                "p99_err_occluded": float(np.quantile(err[occluded], 0.99)),
                 "reference_seconds": t_ref,
             }
         )
@@ -200,11 +208,12 @@ def plot_error(frame: pd.DataFrame, path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for est, g in frame.groupby("estimator"):
-        ax.loglog(g["seconds"], g["mean_err"], "o-" if est == "stratified" else "s", label=est)
-        for _, r in g.iterrows():
-            ax.annotate(f"K={r['samples']}", (r["seconds"], r["mean_err"]), fontsize=8)
+        y = g["mean_err_occluded"]
+        ax.loglog(g["seconds"], y, "o-" if est == "stratified" else "s", label=est)
+        for x, yy, k in zip(g["seconds"], y, g["samples"], strict=True):
+            ax.annotate(f"K={k}", (x, yy), fontsize=8)
     ax.set_xlabel("seconds (2 threads)")
-    ax.set_ylabel("mean |VPA − VPA(K=256)| / A")
+    ax.set_ylabel("mean |VPA − VPA(K=256)| / A, occluded pairs")
     ax.set_title(f"{frame['model'].iloc[0]}, {frame['directions'].iloc[0]} directions")
     ax.legend()
     fig.tight_layout()

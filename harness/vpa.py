@@ -240,7 +240,6 @@ class _Setup:
             sample_points(mesh, estimator, samples, seed).reshape(-1, 3)
         )
         self.af = np.ascontiguousarray(mesh.area_normals)
-        self.tree = tree
         self.pos = tree.position
         self.lo, self.hi = cluster_boxes(mesh, tree)
         self.launch = launch_distance(mesh)
@@ -364,40 +363,42 @@ def _shared_round(
 def _accumulate(rface, rdir, nxt, parent, af, dirs, k, val, cnt, j0, j1):
     """Add each ray's ``+w`` at its leaf and ``−w`` at its hiding ancestor, directions j0..j1-1.
 
-    ``val``, ``cnt`` are (d, C); rays are direction-major, summed in ray order.
+    ``val``, ``cnt`` are (C, d); rays are direction-major, summed in ray order.
     """
     r = np.searchsorted(rdir, j0)
     while r < len(rdir) and rdir[r] < j1:
         f, j = rface[r], rdir[r]
         w = _dot(af, f, dirs[j]) / k
-        val[j, f] += w
-        cnt[j, f] += 1
+        val[f, j] += w
+        cnt[f, j] += 1
         p = parent[nxt[r]]
         if p >= 0:
-            val[j, p] -= w
-            cnt[j, p] -= 1
+            val[p, j] -= w
+            cnt[p, j] -= 1
         r += 1
 
 
 @numba.njit(cache=True, nogil=True)
 def _subtree_sums(val, cnt, left, right, n_faces, j0, j1):
-    """Subtree sums of rows j0..j1-1 of (d, C) arrays, in place; VPA set to exactly 0 where
+    """Subtree sums of columns j0..j1-1 of (C, d) arrays, in place; VPA set to exactly 0 where
     no sample is visible (and clipped at 0)."""
-    for j in range(j0, j1):
-        v, n = val[j], cnt[j]
-        for c in range(n_faces, len(left)):
-            a, b = left[c], right[c]
-            v[c] += v[a] + v[b]
-            n[c] += n[a] + n[b]
-        for c in range(len(left)):
-            if n[c] == 0 or v[c] < 0.0:
-                v[c] = 0.0
+    for c in range(n_faces, len(left)):
+        a, b = left[c], right[c]
+        for j in range(j0, j1):
+            val[c, j] += val[a, j] + val[b, j]
+            cnt[c, j] += cnt[a, j] + cnt[b, j]
+    for c in range(len(left)):
+        for j in range(j0, j1):
+            if cnt[c, j] == 0 or val[c, j] < 0.0:
+                val[c, j] = 0.0
 
 
-def _split(n: int, parts: int) -> list[tuple[int, int]]:
-    """``parts`` contiguous ranges covering 0..n-1 (fewer when n is small)."""
-    cuts = np.linspace(0, n, max(1, min(parts, n)) + 1).astype(np.int64)
-    return [(int(a), int(b)) for a, b in itertools.pairwise(cuts)]
+def _split(n: int, parts: int, align: int = 1) -> list[tuple[int, int]]:
+    """Up to ``parts`` contiguous ranges covering 0..n-1, cut at multiples of ``align``."""
+    units = -(-n // align)
+    cuts = np.linspace(0, units, max(1, min(parts, units)) + 1).astype(np.int64) * align
+    cuts[-1] = n
+    return [(int(a), int(b)) for a, b in itertools.pairwise(cuts) if b > a]
 
 
 def _pmap(scene, kernel, ranges, *args):
@@ -423,7 +424,7 @@ def _walk(scene, n, rsamp, rdir, t_base, texit, pts, rdirs, round_fn, extra, max
             tf32 = np.empty(m, np.float32)
             _prepare(active, rsamp, rdir, t_base, texit, pts, rdirs, BOX_PAD, o32, d32, tf32)
             face, t = scene.cast32(o32, d32, tf32, threaded=False)
-            active, capped = round_fn(active, face, t.astype(np.float64), *extra, max_casts)
+            active, capped = round_fn(active, face, t, *extra, max_casts)
             n_capped += capped
         return n_capped
 
@@ -485,9 +486,10 @@ def vpa_blocks(
             sl = slice(j0, min(j0 + block, len(setup.dirs)))
             dblk = np.ascontiguousarray(setup.dirs[sl])
             rblk = np.ascontiguousarray(setup.rdirs[sl])
-            val = np.zeros((len(dblk), tr.n_nodes))
-            cnt = np.zeros((len(dblk), tr.n_nodes), np.int64)
-            jparts = _split(len(dblk), scene.threads)
+            val = np.zeros((tr.n_nodes, len(dblk)))
+            cnt = np.zeros((tr.n_nodes, len(dblk)), np.int64)
+            # column ranges per thread, 8 columns (one cache line of val) apart
+            jparts = _split(len(dblk), scene.threads, align=8)
             found = _pmap(scene, _front_pairs, jparts, setup.af, tr.order, dblk)
             pj = np.concatenate([x[0] for x in found])
             pf = np.concatenate([x[1] for x in found])
@@ -528,7 +530,7 @@ def vpa_blocks(
                 "%s: directions %d..%d, %d rays in %.2f s",
                 mesh.name, sl.start, sl.stop - 1, cast, time.perf_counter() - t0,
             )  # fmt: skip
-            yield sl, np.ascontiguousarray(val.T), np.ascontiguousarray(cnt.T), cast
+            yield sl, val, cnt, cast
 
 
 def vpa(

@@ -353,8 +353,9 @@ def test_grazing_directions_on_a_cad_like_flat_model_terminate():
     np.testing.assert_array_equal(n1, n2)
     np.testing.assert_array_equal(v1, v2)
     assert rays <= 3 * 2 * mesh.n_faces
-    # with the cap as the only guard, a walk still ends after max_casts
-    _shared(mesh, tree, clean, max_casts=2)
+    # with the cap as the only guard, every walk ends after max_casts casts
+    _, _, rays1 = _shared(mesh, tree, clean, max_casts=1)
+    assert rays1 == int((mesh.area_normals @ clean.T > 0).sum())
 
 
 def test_recast_step_keeps_a_sheet_6e7_above_another():
