@@ -29,7 +29,12 @@ interpolation of the six box-capped samples above (``up``, at least ``lo``).
   unit radiosity of ``a`` is ``T_ab = (1/M) Σ_k lo_a V_k g_k (−ω_k)``, so that
   ``(B_a T_ab · S_b)⁺`` is the flux into ``b``; for two small planar faces this
   is ``B_a A_a cosθ_a A_b cosθ_b V/(π r²)``, the point-to-point form factor
-  kernel. ``T_ba`` likewise with ``lo_b`` and ``+ω_k``. A direction whose
+  kernel. ``T_ba`` likewise with ``lo_b`` and ``+ω_k``. The kernel is capped per
+  sample, ``g_k ≤ M / A_a`` in ``T_ab`` (``M / A_b`` in ``T_ba``), so one sample's
+  share of the point form factor, ``lo_a g_k / M``, is at most 1: a sample pair
+  a hair apart on two adjacent clusters otherwise gives a tiny receiver many
+  times the source's radiosity (on ``room_buddha`` at ``epsilon = 3e-4``: L∞
+  error 23 → 3.4 times the mean, L1 unchanged, 0.3% of the power). A direction whose
   dot product with the receiver's ``S`` is not positive is clipped to zero
   (§5: light from behind never cancels light from the front).
 * Bounds (Eq. 62, min/max over the Monte-Carlo samples, as §8 says for the
@@ -307,6 +312,8 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
                 if vis[i, k]:
                     n_vis += 1
         partial = 0 < n_vis < n_need
+        cap_a = M / A[a[i]] if A[a[i]] > 0 else np.inf
+        cap_b = M / A[b[i]] if A[b[i]] > 0 else np.inf
         qmax = 0.0
         qmin = np.inf
         for k in range(M):
@@ -322,9 +329,11 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
             p_a[i] += ua
             p_b[i] += ub
             if v > 0.0:
+                ga = min(g, cap_a)
+                gb = min(g, cap_b)
                 for j in range(3):
-                    Tab[i, j] -= la * g * w[i, k, j]
-                    Tba[i, j] += lb * g * w[i, k, j]
+                    Tab[i, j] -= la * ga * w[i, k, j]
+                    Tba[i, j] += lb * gb * w[i, k, j]
         gdiff[i] = max(qmax - qmin, 0.0)
         ca, cb = a[i], b[i]
         if is_face[ca] and is_face[cb] and A[ca] > 0 and A[cb] > 0:

@@ -34,6 +34,16 @@ for how a link is evaluated and :mod:`harness.radiosity.volume` for the node spa
   projected area. A single face is never split (the other end is, if it can
   be). Every iteration re-checks every link and every leaf's
   self-interaction with the new radiosities.
+* **Independent oracle and transfer samples.** A link is evaluated twice
+  with independent sample sets (:func:`oracle_seed`, :func:`transfer_seed`):
+  the first gives its bounds ``Ḡ − G̲`` and the refinement decision, the second,
+  made only for kept links, its transfers. With one set, a link is kept
+  exactly when its samples happen to lie far apart (small ``Ḡ``, small
+  transfer) and split when they lie close: the kept links' transfers are
+  biased low. In the empty 4 × 4 × 3 room of ``room_buddha.toml`` at the
+  defaults this lost 11% of the power (absorbed / emitted 0.887 → 0.986), and
+  on ``room_buddha`` the L1 error against the reference fell from 9.4% to 5.7%
+  at ``epsilon = 1e-3`` (measured). It costs the kept links' rays once more.
 * **Gather.** ``I_own[b] += B_a ⊗ T_ab`` and ``I_own[a] += B_b ⊗ T_ba`` per link
   and RGB channel (irradiance vectors, already clipped to the receiver's S).
 * **Push.** Top-down, a child's irradiance vector is its own plus its
@@ -229,6 +239,16 @@ def _face_output(leaves, gstart, gend, gorder, S, A, fint, obj, E, rho, an, area
                 Hf[f, ch] = H
 
 
+def oracle_seed(seed: int) -> int:
+    """Seed of the samples that decide whether a link is refined (its bounds)."""
+    return 2 * int(seed)
+
+
+def transfer_seed(seed: int) -> int:
+    """Seed of the independent samples that estimate a kept link's transfer."""
+    return 2 * int(seed) + 1
+
+
 class _Solver:
     """State of one solve (internal; see :func:`solve`)."""
 
@@ -355,7 +375,7 @@ class _Solver:
             ea, eb = pa[~vol], pb[~vol]
             if len(ea):
                 L, cast = make_links(
-                    n, self.rays, self.to_unit, self.step, ea, eb, self.M, self.seed
+                    n, self.rays, self.to_unit, self.step, ea, eb, self.M, oracle_seed(self.seed)
                 )
                 self.rays_cast += cast
                 made += len(ea)
@@ -365,12 +385,17 @@ class _Solver:
                 err = self.link_error(ea, eb, L["gdiff"])
                 go = (err > self.thr) & (side >= 0)
                 keep = ~go
+                T, cast = make_links(
+                    n, self.rays, self.to_unit, self.step, ea[keep], eb[keep], self.M,
+                    transfer_seed(self.seed),
+                )  # fmt: skip
+                self.rays_cast += cast
                 kept.append(
                     {
                         "a": ea[keep],
                         "b": eb[keep],
-                        "Tab": L["Tab"][keep],
-                        "Tba": L["Tba"][keep],
+                        "Tab": T["Tab"],
+                        "Tba": T["Tba"],
                         "gdiff": L["gdiff"][keep],
                         "side": side[keep],
                     }
