@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.stats import spearmanr
 
 from experiments import common
 from harness import plots, select
@@ -55,7 +54,9 @@ def run(config: Config) -> Path:
         for bound in ("upper", "lower", "width"):
             frames.append(base.assign(bound=bound, rms=r[f"rms_{bound}"]))
         internal = (t.left >= 0) & ~t.joined
-        rho = spearmanr(t.depth[internal], r["rms_width"][internal]).statistic
+        rho = pd.Series(t.depth[internal]).corr(
+            pd.Series(r["rms_width"][internal]), method="spearman"
+        )
         top = internal & (t.depth <= p.top_levels)
         summary.append(
             {
