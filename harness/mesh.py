@@ -278,7 +278,7 @@ class MeshReport:
         if self.components > 1:
             out.append(
                 f"{self.components} connected components: clustered separately, "
-                "roots joined by area (see hierarchy.join_roots)"
+                "roots joined smallest-area first (harness.hierarchy, "Forests")"
             )
         return out
 
@@ -338,7 +338,8 @@ def check_mesh(mesh: Mesh) -> MeshReport:
 
     f = mesh.faces
     degenerate = int((mesh.areas <= 1e-14 * max(float(mesh.areas.max()), 1e-300)).sum())
-    dup = len(f) - len(np.unique(np.sort(f, axis=1), axis=0))
+    key = np.ascontiguousarray(np.sort(f, axis=1)).view(np.dtype((np.void, 24))).ravel()
+    dup = len(f) - len(np.unique(key))
     half = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)
     edges, half_edge, counts = edge_table(f)
     inv = half_edge.ravel()

@@ -8,11 +8,14 @@ Real models are never part of the project; point the search path at them.
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
 from harness.errors import HarnessError
-from harness.mesh import FORMATS, Mesh, load_mesh
+from harness.mesh import FORMATS, Mesh, check_mesh, load_mesh
+
+log = logging.getLogger(__name__)
 
 
 def search_path(models: str | None = None) -> list[Path]:
@@ -34,7 +37,7 @@ def find_model(spec: str, models: str | None = None) -> Path | None:
 
 
 def resolve_model(spec: str, models: str | None = None) -> Mesh:
-    """Load the model a spec names (see module docstring)."""
+    """Load the model a spec names (see module docstring); log its mesh-check warnings."""
     if spec.startswith("procedural:"):
         from harness.procedural import generate
 
@@ -43,4 +46,7 @@ def resolve_model(spec: str, models: str | None = None) -> Mesh:
     if path is None:
         where = ", ".join(str(p) for p in search_path(models))
         raise HarnessError(f"{spec}: model not found (searched {where}; set HARNESS_MODEL_PATH)")
-    return load_mesh(path)
+    mesh = load_mesh(path)
+    for line in check_mesh(mesh).warnings():
+        log.warning("%s: %s", mesh.name, line)
+    return mesh

@@ -20,9 +20,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
+    import logging
+
     from harness.mesh import check_mesh
     from harness.models import resolve_model
 
+    logging.getLogger("harness.models").setLevel(logging.ERROR)  # printed below instead
     meshes = [resolve_model(spec, args.models) for spec in args.meshes]
     for spec, mesh in zip(args.meshes, meshes, strict=True):
         r = check_mesh(mesh)
