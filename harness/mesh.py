@@ -278,7 +278,7 @@ class MeshReport:
         if self.components > 1:
             out.append(
                 f"{self.components} connected components: clustered separately, "
-                "roots joined smallest-area first (harness.hierarchy, "Forests")"
+                "roots joined smallest-area first (see harness.hierarchy, Forests)"
             )
         return out
 
