@@ -1,20 +1,27 @@
 """Benchmark of the face cluster radiosity solver on a room with a real ~100k-face model.
 
 Run ``HARNESS_MODEL_PATH=/work/shared/models .venv/bin/python -m experiments.bench_radiosity``
-(``--scene``, ``--rays`` for the reference, ``--eps`` list, ``--no-scaling``). Writes under
-``results/bench_radiosity/``:
+(``--scene``; ``--reference`` a reference folder, made once with ``harness reference`` and
+reused, computed there if missing; ``--eps-L1/--eps-L2/--eps-Linf`` lists; ``--no-sweep``,
+``--no-scaling``). Writes under ``results/bench_radiosity/``:
 
-* ``reference.csv``: the reference solve (:func:`harness.radiosity.reference.reference_solve`)
-  on the input faces: seconds, rays, and its own noise in L1 / L2 / L∞.
+* ``reference.csv``: the reference (:func:`harness.radiosity.reference.reference_solve`) on
+  the input faces: seconds, rays, and its own noise in L1 / L2 / L∞.
 * ``sweep.csv`` and ``error_vs_time.png``: for each norm (L1, L2, Linf) and subdivision rule
-  (error, area), a sweep of epsilon: solve seconds (hierarchies and attributes are built
-  once beforehand and reported in ``stats.json``; numba compilation is excluded by a
-  warm-up solve), links, rays, nodes touched, and the L1 / L2 / L∞ errors against the
-  reference; one curve per setting, the reference's time and noise marked.
+  (error, area), a sweep of epsilon (each norm its own list: one epsilon means a similar
+  accuracy only roughly, and L∞ refines tiny faces, so its list is coarse): solve seconds
+  (hierarchies and attributes are built once beforehand and reported in ``stats.json``;
+  numba compilation is excluded by a warm-up solve), links, rays, nodes touched, absorbed /
+  emitted power, and the L1 / L2 / L∞ errors against the reference; one curve per setting,
+  the reference's time and noise marked.
 * ``scaling.csv``: the same scene with the model decimated (fast-simplification) to ~10k
   faces, as is (~100k), and midpoint-subdivided twice (~1.6M), each in a fresh process:
-  hierarchy/attribute seconds, solve seconds at a fixed epsilon, nodes touched, peak
-  resident memory, and the fitted exponent of solve time against face count.
+  hierarchy/attribute seconds, solve seconds at a fixed epsilon (the solver's default),
+  nodes touched, peak resident memory, the L1 error at that epsilon and the fitted
+  exponent of solve time against face count. The error is against the 100k reference
+  for 100k and for 1.6M (flat subdivision keeps the surface: the children's
+  area-weighted mean radiosity is compared with their parent face's), and against a
+  reference made in the process for 10k (another surface).
 """
 
 from __future__ import annotations
@@ -82,18 +89,61 @@ def peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def one_size(scene_path: str, size: str, eps: float) -> dict:
+def _reference(scene, ref_dir: Path, rays: int):
+    """Saved reference faces (B, noise) and its seconds; computed and saved when missing."""
+    from harness.io import atomic_write_csv
+    from harness.radiosity.output import read_faces_csv, write_faces_csv
+
+    faces = ref_dir / "faces.csv"
+    if faces.is_file():
+        ref = read_faces_csv(faces)
+        if len(ref) != scene.n_faces or not np.allclose(ref["area"], scene.areas, rtol=1e-6):
+            raise SystemExit(f"{faces}: not a reference of {scene.source}")
+        info = pd.read_csv(ref_dir / "reference.csv").iloc[0]
+        B = ref[["B_r", "B_g", "B_b"]].to_numpy()
+        noise = ref[["noise_r", "noise_g", "noise_b"]].to_numpy()
+        return B, noise, float(info["seconds"]), int(info["rays"]), int(info["rays_per_face"])
+    from harness.radiosity.reference import reference_solve
+
+    r = reference_solve(scene, rays_per_face=rays, seed=0)
+    write_faces_csv(faces, scene, r.B, r.noise)
+    row = {"seconds": r.seconds, "rays": r.rays, "rays_per_face": rays}
+    atomic_write_csv(ref_dir / "reference.csv", pd.DataFrame([row]))
+    return r.B, r.noise, r.seconds, r.rays, rays
+
+
+def one_size(scene_path: str, size: str, eps: float, ref_dir: Path) -> dict:
     """Solve one scaling variant (called in a fresh process)."""
+    from harness.radiosity.compare import compare
+    from harness.radiosity.reference import reference_solve
     from harness.radiosity.scene import load_scene
     from harness.radiosity.solver import solve
     from harness.radiosity.volume import build_nodes
 
-    scene = variant(load_scene(scene_path), size)
+    base = load_scene(scene_path)
+    scene = variant(base, size)
     t0 = time.perf_counter()
     nodes = build_nodes(scene)
     t_nodes = time.perf_counter() - t0
     solve(scene, epsilon=0.1, nodes=nodes, max_iter=2)  # warm-up (numba, ray scene)
     r = solve(scene, epsilon=eps, nodes=nodes)
+    if size == "10k":
+        ref = reference_solve(scene, rays_per_face=256, seed=0)
+        err = compare(r.B, ref.B, scene.areas)
+    else:
+        B_ref = _reference(base, ref_dir, 256)[0]
+        B = r.B
+        if size == "1.6M":  # children of base face i are the faces i (mod model faces)
+            k = base.names.index(MODEL_OBJECT)
+            lo, hi = base.object_ranges[k]
+            slo, shi = scene.object_ranges[k]
+            parent = lo + (np.arange(shi - slo) % (hi - lo))
+            a = scene.areas[slo:shi]
+            sums = np.zeros((hi - lo, 3))
+            np.add.at(sums, parent - lo, a[:, None] * r.B[slo:shi])
+            area = np.bincount(parent - lo, weights=a, minlength=hi - lo)
+            B = np.concatenate([r.B[:slo], sums / area[:, None], r.B[shi:]])
+        err = compare(B, B_ref, base.areas)
     return {
         "size": size,
         "faces": scene.n_faces,
@@ -108,32 +158,33 @@ def one_size(scene_path: str, size: str, eps: float) -> dict:
         "links": r.stats["links"],
         "rays": r.stats["rays"],
         "absorbed_over_emitted": r.stats["absorbed"][1] / r.stats["emitted"][1],
+        "L1": err["L1"],
         "peak_rss_mb": peak_mb(),
     }
 
 
-def sweep(scene_path: str, rays: int, eps_list: list[float], out: Path) -> None:
+def sweep(scene_path: str, ref_dir: Path, rays: int, eps: dict[str, list[float]], out: Path):
     from harness.io import atomic_write_csv, atomic_write_json
     from harness.radiosity.compare import compare
-    from harness.radiosity.reference import reference_solve
     from harness.radiosity.scene import load_scene
     from harness.radiosity.solver import solve
     from harness.radiosity.volume import build_nodes
 
     scene = load_scene(scene_path)
+    B_ref, noise_ref, ref_seconds, ref_rays, ref_n = _reference(scene, ref_dir, rays)
     nodes = build_nodes(scene)
     solve(scene, epsilon=0.1, nodes=nodes, max_iter=2)  # warm-up
-    ref = reference_solve(scene, rays_per_face=rays, seed=0)
-    noise = compare(ref.B, ref.B, scene.areas, ref.noise)
+    noise = compare(B_ref, B_ref, scene.areas, noise_ref)
     atomic_write_csv(
         out / "reference.csv",
         pd.DataFrame(
             [
                 {
                     "faces": scene.n_faces,
-                    "rays_per_face": rays,
-                    "rays": ref.rays,
-                    "seconds": ref.seconds,
+                    "reference": str(ref_dir),
+                    "rays_per_face": ref_n,
+                    "rays": ref_rays,
+                    "seconds": ref_seconds,
                     **{f"noise_{k}": noise[f"noise_{k}"] for k in ("L1", "L2", "Linf")},
                 }
             ]
@@ -142,28 +193,29 @@ def sweep(scene_path: str, rays: int, eps_list: list[float], out: Path) -> None:
     rows = []
     for norm in ("L1", "L2", "Linf"):
         for rule in ("error", "area"):
-            for eps in eps_list:
-                r = solve(scene, norm=norm, epsilon=eps, subdivide=rule, nodes=nodes)
-                err = compare(r.B, ref.B, scene.areas)
+            for e in eps[norm]:
+                r = solve(scene, norm=norm, epsilon=e, subdivide=rule, nodes=nodes)
+                err = compare(r.B, B_ref, scene.areas)
                 rows.append(
                     {
                         "norm": norm,
                         "subdivide": rule,
-                        "epsilon": eps,
+                        "epsilon": e,
                         "seconds": r.stats["seconds"],
                         "links": r.stats["links"],
                         "rays": r.stats["rays"],
                         "nodes_touched": r.stats["nodes_touched"],
                         "nodes": r.stats["nodes"],
                         "iterations": r.stats["iterations"],
+                        "absorbed_over_emitted": r.stats["absorbed"][1] / r.stats["emitted"][1],
                         "L1": err["L1"],
                         "L2": err["L2"],
                         "Linf": err["Linf"],
                     }
                 )
                 logging.info("%s", rows[-1])
+                atomic_write_csv(out / "sweep.csv", pd.DataFrame(rows))
     df = pd.DataFrame(rows)
-    atomic_write_csv(out / "sweep.csv", df)
     atomic_write_json(
         out / "stats.json",
         {
@@ -173,7 +225,7 @@ def sweep(scene_path: str, rays: int, eps_list: list[float], out: Path) -> None:
             "seconds_attributes": nodes.seconds_attributes,
         },
     )
-    plot(df, ref.seconds, noise["noise_L1"], out / "error_vs_time.png")
+    plot(df, ref_seconds, noise["noise_L1"], out / "error_vs_time.png")
 
 
 def plot(df: pd.DataFrame, ref_seconds: float, ref_noise: float, path: Path) -> None:
@@ -202,23 +254,31 @@ def plot(df: pd.DataFrame, ref_seconds: float, ref_noise: float, path: Path) -> 
 
 
 def main(argv: list[str] | None = None) -> int:
+    from harness.radiosity.solver import DEFAULT_EPSILON
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default=SCENE)
-    ap.add_argument("--rays", type=int, default=256, help="reference rays per face")
-    ap.add_argument("--eps", type=float, nargs="+", default=[3e-2, 1e-2, 3e-3, 1e-3, 3e-4])
-    ap.add_argument("--scaling-eps", type=float, default=1e-3)
+    ap.add_argument("--reference", default=str(OUT / "reference"), help="reference folder")
+    ap.add_argument("--rays", type=int, default=256, help="reference rays per face (if missing)")
+    ap.add_argument("--eps-L1", type=float, nargs="+", default=[1e-3, 3e-4, 1e-4, 3e-5])
+    ap.add_argument("--eps-L2", type=float, nargs="+", default=[3e-2, 1e-2, 3e-3])
+    ap.add_argument("--eps-Linf", type=float, nargs="+", default=[3.0, 1.0, 0.3])
+    ap.add_argument("--scaling-eps", type=float, default=DEFAULT_EPSILON)
     ap.add_argument("--no-sweep", action="store_true")
     ap.add_argument("--no-scaling", action="store_true")
     ap.add_argument("--sizes", nargs="+", default=["10k", "100k", "1.6M"])
     ap.add_argument("--one", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    ref_dir = Path(args.reference)
     if args.one:
-        print(json.dumps(one_size(args.scene, args.one, args.scaling_eps)))
+        print(json.dumps(one_size(args.scene, args.one, args.scaling_eps, ref_dir)))
         return 0
     OUT.mkdir(parents=True, exist_ok=True)
+    ref_dir.mkdir(parents=True, exist_ok=True)
     if not args.no_sweep:
-        sweep(args.scene, args.rays, args.eps, OUT)
+        eps = {"L1": args.eps_L1, "L2": args.eps_L2, "Linf": args.eps_Linf}
+        sweep(args.scene, ref_dir, args.rays, eps, OUT)
     if not args.no_scaling:
         from harness.io import atomic_write_csv
 
@@ -226,6 +286,7 @@ def main(argv: list[str] | None = None) -> int:
         for size in args.sizes:
             cmd = [sys.executable, "-m", "experiments.bench_radiosity", "--scene", args.scene]
             cmd += ["--one", size, "--scaling-eps", str(args.scaling_eps)]
+            cmd += ["--reference", str(ref_dir)]
             res = subprocess.run(cmd, capture_output=True, text=True, check=True)
             rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
             logging.info("%s", rows[-1])

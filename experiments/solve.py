@@ -19,7 +19,7 @@ from harness.io import atomic_write_csv, atomic_write_json
 from harness.radiosity.compare import compare
 from harness.radiosity.output import read_faces_csv, write_faces_csv
 from harness.radiosity.scene import load_scene
-from harness.radiosity.solver import solve
+from harness.radiosity.solver import DEFAULT_EPSILON, DEFAULT_RAYS, solve
 from harness.report import write_run_info
 
 
@@ -29,10 +29,10 @@ class SolveParams:
 
     scene: str = "configs/scenes/cornell.toml"
     norm: str = "L1"
-    epsilon: float = 1e-3
+    epsilon: float = DEFAULT_EPSILON
     subdivide: str = "error"
     leaf: str = "thesis"
-    visibility_rays: int = 16
+    visibility_rays: int = DEFAULT_RAYS
     seed: int = 0
     max_iter: int = 50
     tol: float = 1e-4

@@ -10,7 +10,7 @@ from harness.mesh import from_arrays
 from harness.procedural import grid, sphere
 from harness.radiosity.reference import hit_fractions, reference_solve, trace_scene
 from harness.radiosity.scene import SceneObject, make_scene, room, transform_mesh
-from harness.radiosity.solver import solve
+from harness.radiosity.solver import DEFAULT_EPSILON, solve
 
 
 def obj(name, mesh, rho=0.0, emit=0.0):
@@ -154,11 +154,13 @@ def test_error_and_nodes_fall_with_epsilon(room_scene, room_reference):
     """Tighter epsilon: smaller error against the reference, more nodes touched; loose epsilon
     touches far fewer nodes than exist.
 
-    The energy kept grows with refinement (SUPA under-counts the convex sphere's clusters
-    as receivers, and every link within the threshold keeps its share): about 77% at
-    3e-2, 98% at 1e-4 (measured), asserted with margin."""
+    The energy kept grows with refinement: SUPA, the receiver's lower bound, misses the
+    light that reaches a curved cluster's faces from directions at or behind its mean
+    plane (S·ω ≤ 0), while the visibility rays to the walls behind it are blocked, so that
+    light is lost; only refinement makes the sphere's clusters flat enough. Measured:
+    84% kept at 3e-2, 96.7% at 3e-3, 98.1% at 1e-4; asserted with margin."""
     out = []
-    for eps, kept in ((3e-2, 0.3), (3e-3, 0.08), (1e-4, 0.03)):
+    for eps, kept in ((3e-2, 0.2), (3e-3, 0.05), (1e-4, 0.025)):
         r = solve(room_scene, epsilon=eps, visibility_rays=32, leaf="balance")
         out.append((l1_error(room_scene, r.B, room_reference), r.stats["nodes_touched"]))
         assert_energy(room_scene, r, closed=True, rtol=kept)
@@ -170,6 +172,26 @@ def test_error_and_nodes_fall_with_epsilon(room_scene, room_reference):
     hist = r.history
     assert list(hist.columns[:4]) == ["iteration", "links", "links_made", "nodes_touched"]
     assert (np.diff(hist["nodes_touched"]) >= 0).all()
+
+
+def empty_room():
+    light = transform_mesh(square(2, z=1.99, flip=True), 0.5, None, np.array([0.75, 0.75, 0.0]))
+    return make_scene(
+        [obj("walls", room((2.0, 2.0, 2.0), 6), rho=0.6), obj("light", light, emit=5.0)]
+    )
+
+
+@pytest.mark.parametrize(("eps", "rtol"), [(1e-3, 0.025), (DEFAULT_EPSILON, 0.01)])
+def test_energy_empty_room(eps, rtol):
+    """Closed room of flat walls at 16 samples per link: absorbed = emitted.
+
+    Pins the independent oracle and transfer samples: with one sample set a link is
+    kept when its samples happen to lie far apart, and the kept transfers are biased low
+    (measured: 94.0% kept at 1e-3, 97.3% at 3e-4; with independent sets 98.6%, 99.2%).
+    """
+    scene = empty_room()
+    r = solve(scene, epsilon=eps, visibility_rays=16)
+    assert_energy(scene, r, closed=True, rtol=rtol)
 
 
 @pytest.mark.parametrize("scale", [1e-3, 1e3])
@@ -214,9 +236,11 @@ def test_numerical_stress(kind, rtol):
     """No NaN, no negative radiosity, and power balance kept on awkward geometry.
 
     Known gap: coincident faces (two squares 1e-9 apart on the floor) and a box resting
-    on the floor lose 11% and 6% of the power (measured; neither the solver's visibility
-    rays nor the reference's escape rays can tell coincident surfaces apart); the
-    tolerance says so rather than hiding it.
+    on the floor lose 10% and 5% of the power (measured at epsilon 1e-4, 32 samples; a
+    visibility ray to a point on one of two coincident surfaces is blocked by the other
+    or not at float32 rounding, so light aimed at the pair is lost, and neither the
+    solver's rays nor the escape rays can tell the surfaces apart); the tolerance says so
+    rather than hiding it. Grazing light and slivers keep 99.1%.
     """
     scene = stress_scene(kind)
     r = solve(scene, epsilon=1e-4, visibility_rays=32, leaf="balance")
