@@ -9,7 +9,8 @@ reused, computed there if missing; ``--eps-L1/--eps-L2/--eps-Linf`` lists; ``--n
   the input faces: seconds, rays, and its own noise in L1 / L2 / L∞.
 * ``sweep.csv`` and ``error_vs_time.png``: for each norm (L1, L2, Linf) and subdivision rule
   (error, area), a sweep of epsilon (each norm its own list: one epsilon means a similar
-  accuracy only roughly, and L∞ refines tiny faces, so its list is coarse): solve seconds
+  accuracy only roughly, and L∞ refines tiny faces, so its list is coarse: at 0.3 one
+  iteration made 2.2M links and 77M rays in 213 s): solve seconds
   (hierarchies and attributes are built once beforehand and reported in ``stats.json``;
   numba compilation is excluded by a warm-up solve), links, rays, nodes touched, absorbed /
   emitted power, and the L1 / L2 / L∞ errors against the reference; one curve per setting,
@@ -262,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rays", type=int, default=256, help="reference rays per face (if missing)")
     ap.add_argument("--eps-L1", type=float, nargs="+", default=[1e-3, 3e-4, 1e-4, 3e-5])
     ap.add_argument("--eps-L2", type=float, nargs="+", default=[3e-2, 1e-2, 3e-3])
-    ap.add_argument("--eps-Linf", type=float, nargs="+", default=[3.0, 1.0, 0.3])
+    ap.add_argument("--eps-Linf", type=float, nargs="+", default=[3.0, 2.0, 1.0])
     ap.add_argument("--scaling-eps", type=float, default=DEFAULT_EPSILON)
     ap.add_argument("--no-sweep", action="store_true")
     ap.add_argument("--no-scaling", action="store_true")
