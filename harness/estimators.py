@@ -19,7 +19,7 @@ only O(C·D) allocation.
 All dot products are written out in compiled code in one fixed order, so
 ``supa`` and ``nupa`` of a single-face cluster are bit-identical.
 
-The fused path (:func:`pack`, :func:`nupa_rows`, :func:`tile_values`) computes
+The fused path (:func:`pack`, :func:`packed_nupa`, :func:`cluster_values`) computes
 the same numbers with the same floating-point operations in the same order
 (the scalar helpers below are shared), for the statistics kernel of
 :meth:`harness.stats.ExceptionStats.add_estimators`, which never builds the
@@ -100,8 +100,8 @@ def _pos(s):
 def _lobe(acc, t, pp, pm):
     """One axis of Eq. 49: ``acc + t·P(+e)`` if t > 0, ``acc + (−t)·P(−e)`` if t < 0.
 
-    Written without branches (so tiles of clusters vectorise): the other term
-    adds +0.0, which leaves the non-negative ``acc`` bit for bit unchanged.
+    Written without branches (so loops over directions vectorise): the other
+    term adds +0.0, which leaves the non-negative ``acc`` bit for bit unchanged.
     """
     acc = acc + (t if t > 0 else 0.0) * pp
     return acc + (-t if t < 0 else 0.0) * pm
@@ -181,7 +181,7 @@ def _projected_box(frame, side, dirs):
 
 #: Rows of :attr:`Packed.rows`.
 _S, _FRAME, _OBB, _BOX, _WORLD, _SIDE = 0, 3, 12, 18, 24, 30
-#: Value rows filled by :func:`tile_values`, in this order (then ``vpa`` if given).
+#: Value rows of :func:`cluster_values` (``nupa`` from :func:`nupa`), then ``vpa`` if given.
 TILE_VALUES = ("supa", "nupa", "upper_obb", "upper_obb_box", "upper_aabb", "projected_box")
 
 
@@ -194,13 +194,12 @@ class Packed:
     rows : (33, C) float64
         S (3), frame x, y, z rows (9), ``nupa_obb`` (6), the capped samples of
         :func:`upper_obb_box` (6), ``nupa_world`` (6), side areas (3).
-    an_t : (3, F) float64
-        Face area normals, one row per component.
+    face_area_normals : (F, 3) float64
     left, right : (C,) int64
     """
 
     rows: np.ndarray
-    an_t: np.ndarray
+    face_area_normals: np.ndarray
     left: np.ndarray
     right: np.ndarray
 
@@ -210,7 +209,7 @@ class Packed:
 
 
 def pack(attrs: ClusterAttrs) -> Packed:
-    """Lay out ``attrs`` for :func:`nupa_rows` and :func:`tile_values` (O(C), once per model)."""
+    """Lay out ``attrs`` for :func:`cluster_values` (O(C), once per model)."""
     capped = np.minimum(attrs.nupa_obb, np.repeat(attrs.side_areas, 2, axis=1))
     rows = np.concatenate(
         [attrs.S, attrs.frame.reshape(-1, 9), attrs.nupa_obb, capped, attrs.nupa_world,
@@ -218,64 +217,61 @@ def pack(attrs: ClusterAttrs) -> Packed:
     )  # fmt: skip
     return Packed(
         rows=np.ascontiguousarray(rows.T),
-        an_t=np.ascontiguousarray(attrs.face_area_normals.T),
+        face_area_normals=attrs.face_area_normals,
         left=attrs.left,
         right=attrs.right,
     )
 
 
-def nupa_rows(packed: Packed, dirs: np.ndarray) -> np.ndarray:
-    """:func:`nupa` direction-major: (d, C) float64, bit-identical to ``nupa(attrs, dirs).T``."""
-    return _nupa_rows(packed.an_t, packed.left, packed.right, _dirs(dirs))
-
-
-@numba.njit(cache=True, parallel=True)
-def _nupa_rows(an_t, left, right, dirs):
-    n_leaves = an_t.shape[1]
-    n, d = len(left), dirs.shape[0]
-    out = np.empty((d, n))
-    for k in numba.prange(d):
-        w0, w1, w2 = dirs[k, 0], dirs[k, 1], dirs[k, 2]
-        row = out[k]
-        for f in range(n_leaves):
-            row[f] = _pos(an_t[0, f] * w0 + an_t[1, f] * w1 + an_t[2, f] * w2)
-        for c in range(n_leaves, n):
-            row[c] = row[left[c]] + row[right[c]]
-    return out
+def packed_nupa(packed: Packed, dirs: np.ndarray) -> np.ndarray:
+    """:func:`nupa` from the packed layout: the same (C, d) float64 array."""
+    return _nupa(packed.face_area_normals, packed.left, packed.right, _dirs(dirs))
 
 
 @numba.njit(cache=True)
-def tile_values(rows, nupa_t, k, w0, w1, w2, c0, c1, vals):
-    """Every estimator of clusters ``c0..c1-1`` along ``ω = (w0, w1, w2)``.
+def cluster_values(rows, c, dirs_t, vals):
+    """SUPA and the four upper bounds of cluster ``c`` along every direction of a block.
+
+    The same operations, in the same order, as the public estimators.
 
     Parameters
     ----------
     rows : (33, C) float
         :attr:`Packed.rows`.
-    nupa_t : (d, C) float
-        :func:`nupa_rows` of the block; ``k`` is ω's row in it.
-    vals : (>= 6, >= c1 - c0) float
-        Output: rows in :data:`TILE_VALUES` order, column ``c - c0``.
+    c : int
+        Cluster id.
+    dirs_t : (3, d) float
+        The block's directions, one row per component.
+    vals : (>= 6, d) float
+        Output rows in :data:`TILE_VALUES` order; row 1 (``nupa``) is left untouched.
     """
-    for i in range(c1 - c0):
-        c = c0 + i
-        vals[0, i] = _pos(rows[_S, c] * w0 + rows[_S + 1, c] * w1 + rows[_S + 2, c] * w2)
-        vals[1, i] = nupa_t[k, c]
-        obb = 0.0
-        box = 0.0
+    s0, s1, s2 = rows[_S, c], rows[_S + 1, c], rows[_S + 2, c]
+    f00, f01, f02 = rows[_FRAME, c], rows[_FRAME + 1, c], rows[_FRAME + 2, c]
+    f10, f11, f12 = rows[_FRAME + 3, c], rows[_FRAME + 4, c], rows[_FRAME + 5, c]
+    f20, f21, f22 = rows[_FRAME + 6, c], rows[_FRAME + 7, c], rows[_FRAME + 8, c]
+    o0, o1, o2 = rows[_OBB, c], rows[_OBB + 1, c], rows[_OBB + 2, c]
+    o3, o4, o5 = rows[_OBB + 3, c], rows[_OBB + 4, c], rows[_OBB + 5, c]
+    b0, b1, b2 = rows[_BOX, c], rows[_BOX + 1, c], rows[_BOX + 2, c]
+    b3, b4, b5 = rows[_BOX + 3, c], rows[_BOX + 4, c], rows[_BOX + 5, c]
+    g0, g1, g2 = rows[_WORLD, c], rows[_WORLD + 1, c], rows[_WORLD + 2, c]
+    g3, g4, g5 = rows[_WORLD + 3, c], rows[_WORLD + 4, c], rows[_WORLD + 5, c]
+    e0, e1, e2 = rows[_SIDE, c], rows[_SIDE + 1, c], rows[_SIDE + 2, c]
+    d0, d1, d2 = dirs_t[0], dirs_t[1], dirs_t[2]
+    v_supa, v_obb, v_box, v_world, v_pbox = vals[0], vals[2], vals[3], vals[4], vals[5]
+    for k in range(len(d0)):
+        w0, w1, w2 = d0[k], d1[k], d2[k]
+        v_supa[k] = _pos(s0 * w0 + s1 * w1 + s2 * w2)
+        t0 = f00 * w0 + f01 * w1
+        t0 += f02 * w2
+        t1 = f10 * w0 + f11 * w1
+        t1 += f12 * w2
+        t2 = f20 * w0 + f21 * w1
+        t2 += f22 * w2
+        v_obb[k] = _lobe(_lobe(_lobe(0.0, t0, o0, o1), t1, o2, o3), t2, o4, o5)
+        v_box[k] = _lobe(_lobe(_lobe(0.0, t0, b0, b1), t1, b2, b3), t2, b4, b5)
+        v_world[k] = _lobe(_lobe(_lobe(0.0, w0, g0, g1), w1, g2, g3), w2, g4, g5)
         pbox = 0.0
-        for j in range(3):
-            f = _FRAME + 3 * j
-            t = rows[f, c] * w0 + rows[f + 1, c] * w1
-            t += rows[f + 2, c] * w2
-            obb = _lobe(obb, t, rows[_OBB + 2 * j, c], rows[_OBB + 2 * j + 1, c])
-            box = _lobe(box, t, rows[_BOX + 2 * j, c], rows[_BOX + 2 * j + 1, c])
-            pbox += abs(t) * rows[_SIDE + j, c]
-        world = 0.0
-        world = _lobe(world, w0, rows[_WORLD, c], rows[_WORLD + 1, c])
-        world = _lobe(world, w1, rows[_WORLD + 2, c], rows[_WORLD + 3, c])
-        world = _lobe(world, w2, rows[_WORLD + 4, c], rows[_WORLD + 5, c])
-        vals[2, i] = obb
-        vals[3, i] = box
-        vals[4, i] = world
-        vals[5, i] = pbox
+        pbox += abs(t0) * e0
+        pbox += abs(t1) * e1
+        pbox += abs(t2) * e2
+        v_pbox[k] = pbox

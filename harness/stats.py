@@ -28,8 +28,8 @@ Definitions (chapter4-math.md §2, §13):
 
 :meth:`ExceptionStats.add_estimators` is the fused path: it evaluates every
 estimator of :data:`harness.estimators.ESTIMATORS` for a block of directions
-inside the accumulation kernel (a tile of clusters at a time, parallel over
-tiles) instead of taking (C, d) arrays. Every value and every accumulation is
+inside the accumulation kernel (parallel over chunks of clusters) instead of
+taking (C, d) arrays. Every value and every accumulation is
 the same floating-point operation in the same order as ``add`` fed with the
 public estimators, so the statistics are bit-identical to that path, and,
 since each cluster is accumulated by one thread in direction order, the same
@@ -45,7 +45,7 @@ import numpy as np
 import pandas as pd
 
 from harness.config import StatsConfig
-from harness.estimators import TILE_VALUES, Packed, nupa_rows, tile_values
+from harness.estimators import TILE_VALUES, Packed, cluster_values, packed_nupa
 
 #: (upper, lower) pairs checked and RMS-accumulated when both arrays are given.
 PAIRS: tuple[tuple[str, str], ...] = (
@@ -191,9 +191,10 @@ class ExceptionStats:
         rows = np.array(
             [[names.index(PAIRS[i][0]), names.index(PAIRS[i][1]), i] for i in use], np.int64
         ).reshape(-1, 3)
+        nupa = packed_nupa(packed, dirs)
         _fused_block(
-            packed.rows, nupa_rows(packed, dirs), vpa if vpa is not None else np.empty((0, 0)),
-            vpa is not None, dirs, self.A, rows, self._thr, self.config.eps,
+            packed.rows, nupa, vpa if vpa is not None else np.empty((0, 0)),
+            vpa is not None, np.ascontiguousarray(dirs.T), self.A, rows, self._thr, self.config.eps,
             first, self._sumsq, self._nviol, self._worst, self.n_exc, self.dx_max,
             self.dx_argmax,
         )  # fmt: skip
@@ -303,74 +304,75 @@ def _accumulate_pair(upper, lower, A, eps, sumsq, nviol, worst):
                     worst[c] = -x
 
 
-#: Clusters per tile of the fused kernel (its per-tile value buffer stays in L1).
-TILE = 128
+#: Clusters per parallel chunk of the fused kernel.
+CHUNK = 256
 
 
 @numba.njit(cache=True, parallel=True)
 def _fused_block(
-    rows, nupa_t, vpa, has_vpa, dirs, A, pairs, thr, eps, first,
+    rows, nupa, vpa, has_vpa, dirs_t, A, pairs, thr, eps, first,
     sumsq, nviol, worst, n_exc, dx_max, dx_argmax,
 ):  # fmt: skip
     """Estimators of one direction block, straight into the accumulators.
 
-    ``pairs`` rows are (upper value row, lower value row, accumulator row).
-    Tiles of clusters run in parallel; within a tile, directions in index
-    order, so every cluster's sums run in the order of :func:`_accumulate_pair`.
+    ``pairs`` rows are (upper value, lower value, accumulator row), values in
+    :data:`~harness.estimators.TILE_VALUES` order then ``vpa``. Chunks of
+    clusters run in parallel. Per cluster: all values of the block (a loop
+    over directions that vectorises), then per pair the scaled differences
+    (vectorised divisions) and their sums in direction order with the
+    accumulators in registers: the operations and order of
+    :func:`_accumulate_pair` and :func:`_accumulate_dx`.
     """
     C = rows.shape[1]
-    d = dirs.shape[0]
+    d = dirs_t.shape[1]
     n_pairs = pairs.shape[0]
-    n_tiles = (C + TILE - 1) // TILE
-    for tile in numba.prange(n_tiles):
-        c0 = tile * TILE
-        c1 = min(c0 + TILE, C)
-        m = c1 - c0
-        vals = np.empty((7, TILE))
-        for k in range(d):
-            tile_values(rows, nupa_t, k, dirs[k, 0], dirs[k, 1], dirs[k, 2], c0, c1, vals)
+    n_thr = len(thr)
+    for chunk in numba.prange((C + CHUNK - 1) // CHUNK):
+        vals = np.empty((7, d))
+        xs = np.empty(d)
+        for c in range(chunk * CHUNK, min(C, (chunk + 1) * CHUNK)):
+            cluster_values(rows, c, dirs_t, vals)
+            vals[1, :] = nupa[c]
             if has_vpa:
-                for i in range(m):
-                    vals[6, i] = vpa[c0 + i, k]
+                vals[6, :] = vpa[c]
+            a = A[c]
             for p in range(n_pairs):
+                _scaled_diff(vals[pairs[p, 0]], vals[pairs[p, 1]], a, xs)
                 r = pairs[p, 2]
-                _tile_pair(
-                    vals[pairs[p, 0]], vals[pairs[p, 1]], A, eps, c0, m,
-                    sumsq[r], nviol[r], worst[r],
-                )  # fmt: skip
+                s = sumsq[r, c]
+                nv = nviol[r, c]
+                w = worst[r, c]
+                for k in range(d):
+                    x = xs[k]
+                    s += x * x
+                    if -x > eps:
+                        nv += 1
+                        if -x > w:
+                            w = -x
+                sumsq[r, c] = s
+                nviol[r, c] = nv
+                worst[r, c] = w
             if has_vpa:
-                _tile_dx(vals[0], vals[6], A, thr, first + k, c0, m, n_exc, dx_max, dx_argmax)
-
-
-# The tile kernels take whole C-contiguous rows and an offset: on slices (numba's "A"
-# layout) LLVM vectorises the read-modify-write of ``worst`` with gathers and scatters,
-# which made them ten times slower.
-
-
-@numba.njit(cache=True)
-def _tile_pair(upper, lower, A, eps, c0, m, sumsq, nviol, worst):
-    """:func:`_accumulate_pair` for one direction and clusters ``c0 .. c0 + m - 1``."""
-    for i in range(m):
-        c = c0 + i
-        a = A[c]
-        x = (upper[i] - lower[i]) / a if a > 0 else 0.0
-        sumsq[c] += x * x
-        v = -x
-        hit = v > eps
-        nviol[c] += 1 if hit else 0
-        w = worst[c]
-        worst[c] = v if hit & (v > w) else w
+                _scaled_diff(vals[0], vals[6], a, xs)
+                m = dx_max[c]
+                am = dx_argmax[c]
+                for k in range(d):
+                    x = xs[k]
+                    for j in range(n_thr):
+                        if x > thr[j]:
+                            n_exc[c, j] += 1
+                    if x > m:
+                        m = x
+                        am = first + k
+                dx_max[c] = m
+                dx_argmax[c] = am
 
 
 @numba.njit(cache=True)
-def _tile_dx(supa, vpa, A, thr, k, c0, m, n_exc, dx_max, dx_argmax):
-    """:func:`_accumulate_dx` for direction ``k`` and clusters ``c0 .. c0 + m - 1``."""
-    for i in range(m):
-        c = c0 + i
-        a = A[c]
-        x = (supa[i] - vpa[i]) / a if a > 0 else 0.0
-        for j in range(len(thr)):
-            n_exc[c, j] += 1 if x > thr[j] else 0
-        if x > dx_max[c]:
-            dx_max[c] = x
-            dx_argmax[c] = k
+def _scaled_diff(upper, lower, a, out):
+    """``out[k] = (upper[k] − lower[k]) / a`` (0 where ``a`` is 0), as the accumulators do."""
+    if a > 0:
+        for k in range(len(out)):
+            out[k] = (upper[k] - lower[k]) / a
+    else:
+        out[:] = 0.0
