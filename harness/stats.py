@@ -354,15 +354,17 @@ def _fused_block(
                 worst[r, c] = w
             if has_vpa:
                 _scaled_diff(vals[0], vals[6], a, xs)
+                for j in range(n_thr):  # integer counts: any order, vectorises
+                    t = thr[j]
+                    cnt = 0
+                    for k in range(d):
+                        cnt += 1 if xs[k] > t else 0
+                    n_exc[c, j] += cnt
                 m = dx_max[c]
                 am = dx_argmax[c]
                 for k in range(d):
-                    x = xs[k]
-                    for j in range(n_thr):
-                        if x > thr[j]:
-                            n_exc[c, j] += 1
-                    if x > m:
-                        m = x
+                    if xs[k] > m:
+                        m = xs[k]
                         am = first + k
                 dx_max[c] = m
                 dx_argmax[c] = am
