@@ -102,7 +102,11 @@ def run_exceptions(
         and ``viol_max_<upper>_<lower>`` per bound check, rays, seconds.
     clusters : DataFrame
         One row per cluster (:meth:`ExceptionStats.clusters` plus model,
-        depth and the argmax direction's xyz).
+        depth and the argmax direction's xyz), including ``supa_sum`` and
+        (with a VPA estimator) ``vpa_sum``, the sums over all directions that
+        give the internal form factors
+        (:func:`harness.formfactor.internal_form_factors`) without a second
+        ray pass.
     areas : dict or None
         With ``keep_areas``: ``directions (D, 3)``, ``order``, ``start``,
         ``end`` and one (C, D) array per estimator (``vpa_<estimator>``).

@@ -25,6 +25,9 @@ Definitions (chapter4-math.md §2, §13):
   are given: per cluster the number of directions with
   ``(lower − upper)/A > eps`` (a violation), the largest such excess, and the
   RMS over directions of ``(upper − lower)/A`` (the depth plots, Figs. 56/57).
+* ``supa_sum``, ``vpa_sum``: per cluster ``Σ_k SUPA(ω_k)`` and ``Σ_k VPA(ω_k)``
+  over the directions, summed in direction order (the quadratures of the
+  internal form factors, :func:`harness.formfactor.internal_form_factors`).
 
 :meth:`ExceptionStats.add_estimators` is the fused path: it evaluates every
 estimator of :data:`harness.estimators.ESTIMATORS` for a block of directions
@@ -100,6 +103,9 @@ class ExceptionStats:
         self.dx_max = np.full(C, -np.inf)
         self.dx_argmax = np.full(C, -1, np.int64)
         self.has_dx = False
+        self.supa_sum = np.zeros(C)
+        self.vpa_sum = np.zeros(C)
+        self.has_sum = {"supa": False, "vpa": False}
         # one row per entry of PAIRS; ``pairs`` holds views of the rows in use, in PAIRS order
         self._sumsq = np.zeros((len(PAIRS), C))
         self._nviol = np.zeros((len(PAIRS), C), np.int64)
@@ -137,6 +143,10 @@ class ExceptionStats:
         if shape[0] != len(self.A):
             raise ValueError(f"blocks have {shape[0]} clusters, expected {len(self.A)}")
         self._mark(first, shape[1])
+        for name, total in (("supa", self.supa_sum), ("vpa", self.vpa_sum)):
+            if name in arrays:
+                self.has_sum[name] = True
+                _accumulate_sum(arrays[name], total)
         if "supa" in arrays and "vpa" in arrays:
             self.has_dx = True
             _accumulate_dx(
@@ -184,6 +194,8 @@ class ExceptionStats:
                 raise ValueError(f"vpa has shape {vpa.shape}, expected {(C, d)}")
             names.append("vpa")
             self.has_dx = True
+            self.has_sum["vpa"] = True
+        self.has_sum["supa"] = True
         self._mark(first, d)
         use = [i for i, (u, lo) in enumerate(PAIRS) if u in names and lo in names]
         for i in use:
@@ -196,7 +208,7 @@ class ExceptionStats:
             packed.rows, nupa, vpa if vpa is not None else np.empty((0, 0)),
             vpa is not None, np.ascontiguousarray(dirs.T), self.A, rows, self._thr, self.config.eps,
             first, self._sumsq, self._nviol, self._worst, self.n_exc, self.dx_max,
-            self.dx_argmax,
+            self.dx_argmax, self.supa_sum, self.vpa_sum,
         )  # fmt: skip
 
     @property
@@ -205,7 +217,10 @@ class ExceptionStats:
         return bool(self.seen.all())
 
     def clusters(self) -> pd.DataFrame:
-        """One row per cluster: faces, area, Δx_max and argmax, exception counts, checks, RMS."""
+        """One row per cluster: faces, area, Δx_max and argmax, exception counts, sums, checks, RMS.
+
+        ``supa_sum`` / ``vpa_sum`` appear once SUPA / VPA values were added.
+        """
         cols: dict[str, np.ndarray] = {
             "cluster": np.arange(len(self.A)),
             "faces": self.n_faces,
@@ -216,6 +231,9 @@ class ExceptionStats:
             cols["dx_argmax"] = self.dx_argmax
             for j, t in enumerate(self.config.thresholds):
                 cols[f"n_exc_gt_{threshold_label(t)}"] = self.n_exc[:, j]
+        for name, total in (("supa", self.supa_sum), ("vpa", self.vpa_sum)):
+            if self.has_sum[name]:
+                cols[f"{name}_sum"] = total
         n = max(int(self.seen.sum()), 1)
         for (upper, lower), (sumsq, nviol, worst) in self.pairs.items():
             cols[f"rms_{upper}_{lower}"] = np.sqrt(sumsq / n)
@@ -291,6 +309,16 @@ def _accumulate_dx(supa, vpa, A, thr, first, n_exc, dx_max, dx_argmax):
 
 
 @numba.njit(cache=True)
+def _accumulate_sum(values, total):
+    C, d = values.shape
+    for c in range(C):
+        s = total[c]
+        for k in range(d):
+            s += values[c, k]
+        total[c] = s
+
+
+@numba.njit(cache=True)
 def _accumulate_pair(upper, lower, A, eps, sumsq, nviol, worst):
     C, d = upper.shape
     for c in range(C):
@@ -311,7 +339,7 @@ CHUNK = 256
 @numba.njit(cache=True, parallel=True)
 def _fused_block(
     rows, nupa, vpa, has_vpa, dirs_t, A, pairs, thr, eps, first,
-    sumsq, nviol, worst, n_exc, dx_max, dx_argmax,
+    sumsq, nviol, worst, n_exc, dx_max, dx_argmax, supa_sum, vpa_sum,
 ):  # fmt: skip
     """Estimators of one direction block, straight into the accumulators.
 
@@ -321,7 +349,7 @@ def _fused_block(
     over directions that vectorises), then per pair the scaled differences
     (vectorised divisions) and their sums in direction order with the
     accumulators in registers: the operations and order of
-    :func:`_accumulate_pair` and :func:`_accumulate_dx`.
+    :func:`_accumulate_pair`, :func:`_accumulate_dx` and :func:`_accumulate_sum`.
     """
     C = rows.shape[1]
     d = dirs_t.shape[1]
@@ -335,6 +363,15 @@ def _fused_block(
             vals[1, :] = nupa[c]
             if has_vpa:
                 vals[6, :] = vpa[c]
+            s = supa_sum[c]
+            for k in range(d):
+                s += vals[0, k]
+            supa_sum[c] = s
+            if has_vpa:
+                s = vpa_sum[c]
+                for k in range(d):
+                    s += vals[6, k]
+                vpa_sum[c] = s
             a = A[c]
             for p in range(n_pairs):
                 _scaled_diff(vals[pairs[p, 0]], vals[pairs[p, 1]], a, xs)

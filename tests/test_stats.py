@@ -178,6 +178,8 @@ def test_pipeline_centroid_vpa_consistent():
     assert s["n_gt_0"] == int((dx > 1e-12).sum())
     np.testing.assert_allclose(c["dx_max"], dx.max(axis=1))
     np.testing.assert_allclose(s["pct_internal_gt_0"], 100 * (dx[mesh.n_faces :] > 1e-12).mean())
+    np.testing.assert_array_equal(c["vpa_sum"], np.cumsum(a["vpa_centroid"], axis=1)[:, -1])
+    np.testing.assert_array_equal(c["supa_sum"], np.cumsum(a["supa"], axis=1)[:, -1])
 
 
 def test_cli_bad_input(tmp_path):
@@ -260,10 +262,32 @@ def test_fused_statistics_bit_identical_to_public_estimators(with_vpa):
             if ref is None:
                 ref = fused.clusters()
             pd.testing.assert_frame_equal(fused.clusters(), ref, check_exact=True)
+            _check_sums(mesh, tree, dirs, fused.clusters(), with_vpa)
     if with_vpa:  # the synthetic VPA does exercise the exception counts and bound violations
         s = public.summary()
         assert s["n_gt_0.01"] > 0
         assert public.bounds().set_index(["upper", "lower"]).loc[("vpa", "supa"), "violations"] > 0
+
+
+def _check_sums(mesh, tree, dirs, clusters, with_vpa):
+    """supa_sum / vpa_sum are the direction-order sums of the public per-direction values."""
+    from harness.attributes import compute_attributes
+    from harness.estimators import supa
+
+    su = supa(compute_attributes(mesh, tree), dirs)
+    # a sequential sum (cumsum) in direction order is the same operation, bit for bit
+    np.testing.assert_array_equal(clusters["supa_sum"], np.cumsum(su, axis=1)[:, -1])
+    np.testing.assert_allclose(clusters["supa_sum"], su.sum(axis=1), rtol=1e-12, atol=1e-15)
+    assert ("vpa_sum" in clusters.columns) == with_vpa
+
+
+def test_known_sums():
+    cl = run(2).clusters()
+    np.testing.assert_allclose(cl["supa_sum"], SUPA.sum(axis=1), rtol=1e-15)
+    np.testing.assert_allclose(cl["vpa_sum"], VPA.sum(axis=1), rtol=1e-15)
+    st = ExceptionStats(A, NF, 5)
+    st.add(0, {"nupa": NUPA, "upper_obb": UPPER})
+    assert "supa_sum" not in st.clusters().columns and "vpa_sum" not in st.clusters().columns
 
 
 def test_fused_bad_input():
@@ -303,3 +327,4 @@ def test_pipeline_fused_equals_kept_areas_path():
         s1.pop("seconds"), s2.pop("seconds")
         assert s1 == s2
         pd.testing.assert_frame_equal(c1, c2, check_exact=True)
+        assert ("vpa_sum" in c1.columns) == (est != "none") and "supa_sum" in c1.columns
