@@ -125,34 +125,34 @@ class Scene:
         return np.arange(self.n_faces, dtype=np.int64) - self.object_ranges[self.face_object, 0]
 
     @cached_property
+    def scene_mesh(self) -> Mesh:
+        """All faces as one :class:`Mesh` in scene units (not normalised)."""
+        return from_arrays(self.vertices, self.faces, name="scene", normalise=False)
+
+    @property
     def triangles(self) -> np.ndarray:
         """(F, 3, 3) float64 corner coordinates, scene units."""
-        return self.vertices[self.faces]
+        return self.scene_mesh.triangles
 
-    @cached_property
+    @property
     def area_normals(self) -> np.ndarray:
         """(F, 3) float64 area-weighted normals, scene units."""
-        t = self.triangles
-        return 0.5 * np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        return self.scene_mesh.area_normals
 
-    @cached_property
+    @property
     def areas(self) -> np.ndarray:
         """(F,) float64 face areas, scene units²."""
-        return np.linalg.norm(self.area_normals, axis=1)
+        return self.scene_mesh.areas
 
-    @cached_property
+    @property
     def normals(self) -> np.ndarray:
         """(F, 3) float64 unit normals; zero for degenerate faces."""
-        a = self.areas
-        out = np.zeros_like(self.area_normals)
-        ok = a > 0
-        out[ok] = self.area_normals[ok] / a[ok, None]
-        return out
+        return self.scene_mesh.normals
 
-    @cached_property
+    @property
     def centroids(self) -> np.ndarray:
         """(F, 3) float64 face centres, scene units."""
-        return self.triangles.mean(axis=1)
+        return self.scene_mesh.centroids
 
     @cached_property
     def reflectance(self) -> np.ndarray:
