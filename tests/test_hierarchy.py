@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import real_model_path
 
 from harness import procedural
 from harness.cache import cache_path, content_key
@@ -18,7 +19,6 @@ from harness.hierarchy import (
     smallest_eigenvalue_sym3,
 )
 from harness.mesh import Mesh, from_arrays, load_mesh
-from harness.models import find_model
 from harness.tree import ClusterTree
 
 
@@ -60,10 +60,7 @@ def shape_stats(mesh: Mesh, tree: ClusterTree, lo: int = 32, hi: int = 128):
 
 @pytest.fixture(scope="module")
 def bunny_crop():
-    path = find_model("stanford_bunny_69k")
-    if path is None:
-        pytest.skip("stanford_bunny_69k not on the model search path (HARNESS_MODEL_PATH)")
-    m = load_mesh(path, normalise=False)
+    m = load_mesh(real_model_path("stanford_bunny_69k"), normalise=False)
     d = np.linalg.norm(m.centroids - m.centroids[1000], axis=1)
     return m.vertices, m.faces[np.sort(np.argsort(d)[:3000])]
 

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import real_model_path
 
 from harness.errors import HarnessError
 from harness.mesh import check_mesh, from_arrays
-from harness.models import find_model
 from harness.radiosity.scene import (
     SceneObject,
     ceiling_light,
@@ -178,8 +178,7 @@ def test_shipped_scenes_load():
 @pytest.mark.parametrize(("name", "model"), [("room_buddha", "happy_buddha_100k"),
                                              ("room_bunny", "stanford_bunny_69k")])  # fmt: skip
 def test_real_scenes_sit_in_the_room(name, model):
-    if find_model(model) is None:
-        pytest.skip(f"{model} not on HARNESS_MODEL_PATH")
+    real_model_path(model)
     scene = load_scene(SCENES / f"{name}.toml")
     statue = scene.objects[-1].mesh
     lo, hi = statue.vertices.min(axis=0), statue.vertices.max(axis=0)

@@ -347,8 +347,7 @@ def test_shipped_sweep_configs_expand(path):
     from harness.config import EXPERIMENTS, read_toml
 
     kind = read_toml(path)["experiment"]
-    if kind not in EXPERIMENTS:
-        pytest.skip(f"experiment {kind!r} not written yet")
+    assert kind in EXPERIMENTS, f"{path.name}: experiment {kind!r} is not registered"
     sweep = load_sweep(path)
     jobs = expand(sweep)
     assert len(jobs) == math.prod(len(v) for v in sweep.axes.values())
