@@ -47,7 +47,16 @@ class ExceptionsParams:
 
 
 def check_config(config: Config) -> None:
-    """Reject settings the pipeline cannot run, with one-line messages."""
+    """Reject settings the pipeline cannot run, with one-line messages naming the config file."""
+    try:
+        _check_settings(config)
+    except HarnessError as exc:
+        if config.source and not str(exc).startswith(config.source):
+            raise HarnessError(f"{config.source}: {exc}") from None
+        raise
+
+
+def _check_settings(config: Config) -> None:
     v = config.vpa
     if v.estimator not in VPA_ESTIMATORS:
         raise HarnessError(
