@@ -75,10 +75,13 @@ def start(config: Config, title: str) -> Report:
     return Report(config.out_dir, title)
 
 
-def skipped_note(report: Report, skipped: list[str]) -> None:
-    """Say which models were skipped (if any)."""
+def skipped_note(report: Report, skipped: list[str], loaded: bool = True) -> bool:
+    """Say which models were skipped (if any) and whether none loaded; returns ``loaded``."""
     if skipped:
         report.text("**Skipped models:** " + "; ".join(skipped) + ".")
+    if not loaded:
+        report.text("No model could be loaded.")
+    return loaded
 
 
 def tree_note(items: list[Prepared]) -> str:

@@ -76,9 +76,7 @@ def run(config: Config) -> Path:
     rep = common.start(config, "Figs. 63, 64: projected area functions over the sphere")
     skipped: list[str] = []
     m = next(common.models(config, skipped, "fig63_64"), None)
-    common.skipped_note(rep, skipped)
-    if m is None:
-        rep.text("No model could be loaded.")
+    if not common.skipped_note(rep, skipped, m is not None):
         return rep.write()
     flat, anc, _ = choose_pair(m, config, p.min_faces, p.ancestor_factor)
     rep.text(

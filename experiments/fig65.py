@@ -71,9 +71,7 @@ def run(config: Config) -> Path:
                 }
             )
         done.append(m)
-    common.skipped_note(rep, skipped)
-    if not frames:
-        rep.text("No model could be loaded.")
+    if not common.skipped_note(rep, skipped, bool(frames)):
         return rep.write()
     df = pd.concat(frames, ignore_index=True)
     df["estimator"] = f"actual {p.actual}"

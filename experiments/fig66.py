@@ -47,9 +47,7 @@ def run(config: Config) -> Path:
     rep = common.start(config, "Fig. 66: the largest SUPA/VPA exceptions")
     skipped: list[str] = []
     m = next(common.models(config, skipped, "fig66"), None)
-    common.skipped_note(rep, skipped)
-    if m is None:
-        rep.text("No model could be loaded.")
+    if not common.skipped_note(rep, skipped, m is not None):
         return rep.write()
     dirs = common.directions(config)
     src = Path(p.clusters_csv)

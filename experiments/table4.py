@@ -306,9 +306,7 @@ def run(config: Config) -> Path:
             ff["model"] = m.spec
             ffs.append(ff)
         done.append(m)
-    common.skipped_note(rep, skipped)
-    if not summaries:
-        rep.text("No model could be loaded.")
+    if not common.skipped_note(rep, skipped, bool(summaries)):
         return rep.write()
     table = table4_frame(summaries, thr)
     rep.csv(table, "table4")
