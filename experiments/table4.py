@@ -3,30 +3,28 @@
 Per model: :func:`harness.pipeline.run_exceptions` (the streamed Table 4
 statistics) with the centroid estimator, and optionally the stratified one on
 a subset of models. Then the winding-number diagnosis
-(:func:`harness.winding.diagnose`) of every cluster with an exception at the
-largest threshold, at its worst direction, with a re-measurement by a
-converging estimator on the cluster alone (:func:`harness.select.cluster_vpa`):
-all such clusters of at least ``min_faces`` faces and a seeded random sample
-of the smaller ones (plus a sample of the clusters whose exceptions are all
-below the largest threshold), see :func:`diagnosis_sample`. The internal form
-factor bounds (:func:`harness.formfactor.internal_form_factors`) use the
-per-cluster VPA and SUPA sums of the same pass.
+(:func:`harness.winding.diagnose_exceptions`) of every cluster with an
+exception, at its worst direction: the exact areas of the regions of winding
+≥ 2, the front-facing area covered by a back-facing sheet and the converged
+VPA of the cluster alone, from which :func:`classify` says which mechanism
+accounts for the excess at each threshold. The internal form factor bounds
+(:func:`harness.formfactor.internal_form_factors`) use the per-cluster VPA and
+SUPA sums of the same pass.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
+import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from tqdm.auto import tqdm
 
 from experiments import common
-from harness import plots, select
+from harness import plots
 from harness.config import Config, VpaConfig, register_experiment
 from harness.errors import HarnessError
 from harness.formfactor import internal_form_factors, summarize_form_factors
@@ -35,7 +33,7 @@ from harness.pipeline import run_exceptions, table4_frame
 from harness.report import verdict
 from harness.stats import threshold_label
 from harness.tree import ClusterTree
-from harness.winding import diagnose_exceptions
+from harness.winding import BATCH_FLOATS, BATCH_INTS, diagnose_exceptions
 
 #: The thesis's Table 4 (percentages at Δx > 0, 0.001, 0.01; avg. max; largest max ≥ 16 faces).
 THESIS = {
@@ -44,12 +42,10 @@ THESIS = {
     "isis_94k": ("Isis", (0.24, 0.18, 0.05), 0.0015, 0.068),
 }
 
-#: Strata of :func:`diagnosis_sample`: exceptions at the largest threshold on clusters of
-#: ≥ min_faces faces (all diagnosed), on smaller clusters (sampled), and clusters whose
-#: exceptions are all at or below the largest threshold (sampled).
-STRATA = ("exc_big", "exc_small", "below")
-#: (cluster, direction) pairs per task of the diagnosis pool.
-CHUNK = 32
+log = logging.getLogger(__name__)
+
+#: Classes of :func:`classify`, in the order they are tried.
+CLASSES = ("w_ge_2", "covered", "artifact", "neither")
 
 
 @dataclass(frozen=True)
@@ -57,121 +53,31 @@ class Table4Params:
     """Extra estimators, diagnosis and form-factor settings.
 
     ``stratified_models`` also run with ``[vpa] estimator = "stratified"`` and
-    ``stratified_samples`` per face. The winding diagnosis and a
-    ``converge_samples``-per-face stratified VPA run on every cluster with an
-    exception at the largest threshold and ≥ ``min_faces`` faces, on
-    ``sample_small`` random smaller ones and on ``sample_below`` random
-    clusters with exceptions only at or below the largest threshold (all of a
-    stratum when it is smaller; seeded by ``sample_seed``), each at its worst
-    direction, in ``diagnose_workers`` processes (1 = in this process; the
-    results do not depend on it). ``form_factors`` adds the internal form
-    factor bounds from the main pass's sums.
+    ``stratified_samples`` per face. The winding diagnosis runs on every
+    cluster with an exception at the smallest threshold, at its worst
+    direction, with the VPA of the cluster alone re-estimated from
+    ``converge_samples`` points per face (``converge_samples_small`` on
+    clusters of fewer than ``min_faces`` faces, which are cheap and noisier;
+    both square numbers); ``converge_tol`` (a fraction of the cluster's area)
+    is that estimate's resolution, see :func:`classify`. ``form_factors`` adds
+    the internal form factor bounds from the main pass's sums.
     """
 
     stratified_models: tuple[str, ...] = ()
     stratified_samples: int = 4
     min_faces: int = 16
-    sample_small: int = 500
-    sample_below: int = 500
-    sample_seed: int = 0
     converge_samples: int = 16
-    diagnose_workers: int = 2
+    converge_samples_small: int = 64
+    converge_tol: float = 0.002
     form_factors: bool = True
     rel_tol: float = 0.25
 
 
-def diagnosis_sample(
-    clusters: pd.DataFrame,
-    thresholds: tuple[float, ...],
-    min_faces: int,
-    sample_small: int,
-    sample_below: int,
-    rng: np.random.Generator | int,
-) -> pd.DataFrame:
-    """The (cluster, worst direction) pairs to diagnose, by stratum, with sampling weights.
-
-    Parameters
-    ----------
-    clusters : DataFrame
-        :func:`harness.pipeline.run_exceptions`'s per-cluster table of one
-        model (``cluster``, ``faces``, ``dx_max``, ``dx_argmax``,
-        ``n_exc_gt_<t>``).
-    thresholds : tuple of float
-        The ``[stats]`` thresholds; strata use the smallest and largest.
-    min_faces : int
-        Clusters with an exception at the largest threshold and at least this
-        many faces are all taken (``exc_big``).
-    sample_small, sample_below : int
-        Sample sizes (without replacement; the whole stratum if smaller) of
-        ``exc_small`` (an exception at the largest threshold, fewer faces) and
-        ``below`` (an exception at the smallest threshold, none at the largest).
-    rng : Generator or int
-        Seed of the samples.
-
-    Returns
-    -------
-    DataFrame
-        ``cluster``, ``direction`` (``dx_argmax``), ``faces``, ``dx``
-        (``dx_max``), ``stratum``, ``population`` (clusters in the stratum),
-        ``weight`` (population / diagnosed in the stratum); ordered by stratum
-        then cluster id.
-    """
-    if sample_small < 0 or sample_below < 0:
-        raise HarnessError(
-            f"table4: sample sizes must be >= 0, got {sample_small} and {sample_below}"
-        )
-    rng = np.random.default_rng(rng)
-    lo, hi = (threshold_label(t) for t in (min(thresholds), max(thresholds)))
-    top = clusters[f"n_exc_gt_{hi}"].to_numpy() > 0
-    low = clusters[f"n_exc_gt_{lo}"].to_numpy() > 0
-    big = clusters["faces"].to_numpy() >= min_faces
-    frames = []
-    for name, mask, n in (
-        ("exc_big", top & big, None),
-        ("exc_small", top & ~big, sample_small),
-        ("below", low & ~top, sample_below),
-    ):
-        ids = np.flatnonzero(mask)
-        pop = len(ids)
-        if n is not None and n < pop:
-            ids = np.sort(rng.choice(ids, n, replace=False))
-        sub = clusters.iloc[ids]
-        frames.append(
-            pd.DataFrame(
-                {
-                    "cluster": sub["cluster"].to_numpy(np.int64),
-                    "direction": sub["dx_argmax"].to_numpy(np.int64),
-                    "faces": sub["faces"].to_numpy(np.int64),
-                    "dx": sub["dx_max"].to_numpy(),
-                    "stratum": name,
-                    "population": pop,
-                    "weight": pop / max(len(ids), 1),
-                }
-            )
-        )
-    return pd.concat(frames, ignore_index=True)
-
-
-_WORKER: tuple | None = None
-
-
-def _init_worker(mesh: Mesh, tree: ClusterTree, dirs: np.ndarray, samples: int) -> None:
-    global _WORKER
-    _WORKER = (mesh, tree, dirs, samples)
-
-
-def _worker_chunk(pairs: pd.DataFrame) -> pd.DataFrame:
-    return _diagnose_chunk(*_WORKER, pairs)
-
-
-def _diagnose_chunk(mesh, tree, dirs, samples, pairs: pd.DataFrame) -> pd.DataFrame:
-    """Winding diagnosis and the converged VPA of each pair (each pair on its own)."""
-    diag = diagnose_exceptions(mesh, tree, pairs, dirs, samples=0)
-    diag["vpa_converged"] = [
-        select.cluster_vpa(mesh, tree.faces_of(int(c)), dirs[[k]], "stratified", samples)[0]
-        for c, k in zip(pairs["cluster"], pairs["direction"], strict=True)
-    ]
-    return diag
+def _side(samples: int) -> int:
+    n = math.isqrt(max(samples, 0))
+    if samples < 1 or n * n != samples:
+        raise HarnessError(f"table4: converge samples must be a square number >= 1, got {samples}")
+    return n
 
 
 def diagnose_pairs(
@@ -180,94 +86,131 @@ def diagnose_pairs(
     pairs: pd.DataFrame,
     dirs: np.ndarray,
     converge_samples: int = 16,
-    workers: int = 1,
-    desc: str = "diagnose",
+    converge_samples_small: int = 64,
+    min_faces: int = 16,
 ) -> pd.DataFrame:
-    """:func:`~harness.winding.diagnose_exceptions` plus ``vpa_converged`` per pair.
+    """:func:`~harness.winding.diagnose_exceptions` of each pair, sampled per cluster size.
 
-    ``vpa_converged`` is :func:`harness.select.cluster_vpa` (stratified,
-    ``converge_samples`` per face, seed 0) of the cluster alone along the
-    pair's direction. ``workers`` > 1 spreads chunks of pairs over that many
-    processes; every pair is computed on its own, so the result is the same.
-    Rows come back in the order of ``pairs``.
+    Pairs (``cluster``, ``direction``, ``faces``) of clusters with at least
+    ``min_faces`` faces use ``converge_samples`` points per face, smaller
+    ones ``converge_samples_small``; ``vpa_layers`` is then the converged VPA
+    of the cluster alone. Rows come back in the order of ``pairs``.
     """
-    if workers < 1:
-        raise HarnessError(f"table4: diagnose_workers must be >= 1, got {workers}")
-    if pairs.empty:
-        return diagnose_exceptions(mesh, tree, pairs, dirs, samples=0).assign(vpa_converged=[])
-    # biggest clusters first so the pool's last tasks are short; rows restored afterwards
-    order = np.argsort(-pairs["faces"].to_numpy(), kind="stable")
-    chunks = [pairs.iloc[order[i : i + CHUNK]] for i in range(0, len(order), CHUNK)]
-    bar = tqdm(total=len(pairs), desc=desc, unit="exc", leave=False)
-    parts = []
-    if workers == 1:
-        for ch in chunks:
-            parts.append(_diagnose_chunk(mesh, tree, dirs, converge_samples, ch))
-            bar.update(len(ch))
-    else:
-        with ProcessPoolExecutor(
-            workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_init_worker,
-            initargs=(mesh, tree, dirs, converge_samples),
-        ) as pool:
-            for part in pool.map(_worker_chunk, chunks):
-                parts.append(part)
-                bar.update(len(part))
-    bar.close()
+    big = pairs["faces"].to_numpy() >= min_faces
+    parts = [
+        diagnose_exceptions(mesh, tree, pairs[mask], dirs, samples=_side(k))
+        for mask, k in ((big, converge_samples), (~big, converge_samples_small))
+    ]
     return pd.concat(parts).loc[pairs.index]
 
 
+def classify(diag: pd.DataFrame, thresholds: tuple[float, ...], tol: float) -> pd.DataFrame:
+    """Which mechanism accounts for each diagnosed exception, per threshold.
+
+    With ``e = (SUPA − VPA_conv)`` the excess left under the converged VPA
+    (``vpa_layers``) and ``A`` the cluster's area, ``S·ω − VPA ≤
+    Σ_{w≥2}(w − 1)α + covered`` (:mod:`harness.winding`) says what geometry can
+    produce it. For a pair with an exception at threshold t (``exc_gt_<t>``,
+    the centroid estimator's Δx > t):
+
+    * ``artifact``: ``e/A ≤ t + tol`` — under the converged VPA the pair is no
+      exception at this threshold (within the estimate's resolution ``tol``);
+    * ``w_ge_2``: else, if ``Σ_{w≥2}(w − 1)α ≥ e − tol·A`` — the thesis's
+      regions alone are large enough to account for the excess;
+    * ``covered``: else, if ``Σ_{w≥2}(w − 1)α + covered ≥ e − tol·A`` — it takes
+      the front-facing w ≥ 1 area under a back-facing sheet as well;
+    * ``neither``: else.
+
+    Returns
+    -------
+    DataFrame
+        ``diag`` with ``excess_converged`` (e), ``dx_converged`` (e/A) and
+        ``class_gt_<t>`` per threshold (empty where no exception).
+    """
+    supa = np.maximum(diag["s_dot_w"].to_numpy(), 0.0)
+    area = diag["area"].to_numpy()
+    e = supa - diag["vpa_layers"].to_numpy()
+    over = diag["excess_w_ge_2"].to_numpy()
+    cov = diag["covered_w_pos_area"].to_numpy()
+    out = diag.assign(excess_converged=e, dx_converged=e / area)
+    slack = e - tol * area
+    for t in thresholds:
+        cls = np.select(
+            [e / area <= t + tol, over >= slack, over + cov >= slack],
+            ["artifact", "w_ge_2", "covered"],
+            "neither",
+        )
+        lab = threshold_label(t)
+        out[f"class_gt_{lab}"] = np.where(diag[f"exc_gt_{lab}"], cls, "")
+    return out
+
+
 def _diagnosis(m: common.Prepared, clusters, dirs, p: Table4Params, config: Config):
-    pairs = diagnosis_sample(
-        clusters, config.stats.thresholds, p.min_faces, p.sample_small, p.sample_below,
-        p.sample_seed,
-    )  # fmt: skip
-    diag = diagnose_pairs(
-        m.mesh, m.tree, pairs, dirs, p.converge_samples, p.diagnose_workers, f"{m.spec} diagnose"
+    thr = config.stats.thresholds
+    sub = clusters[clusters[f"n_exc_gt_{threshold_label(min(thr))}"].to_numpy() > 0]
+    pairs = pd.DataFrame(
+        {
+            "cluster": sub["cluster"].to_numpy(np.int64),
+            "direction": sub["dx_argmax"].to_numpy(np.int64),
+            "faces": sub["faces"].to_numpy(np.int64),
+            "dx": sub["dx_max"].to_numpy(),
+            "area": m.attrs.A[sub["cluster"].to_numpy(np.int64)],
+            **{
+                f"exc_gt_{t}": sub[f"n_exc_gt_{t}"].to_numpy() > 0
+                for t in map(threshold_label, thr)
+            },
+        }
     )
-    cl = diag["cluster"].to_numpy(np.int64)
-    supa = np.einsum("ij,ij->i", m.attrs.S[cl], dirs[diag["direction"].to_numpy(np.int64)])
-    diag["dx_converged"] = (np.maximum(supa, 0) - diag["vpa_converged"]) / m.attrs.A[cl]
-    diag["disappears"] = diag["dx_converged"] <= config.stats.eps
-    diag["neither"] = ~diag["has_w_ge_2"] & ~diag["disappears"]
+    diag = diagnose_pairs(
+        m.mesh, m.tree, pairs, dirs, p.converge_samples, p.converge_samples_small, p.min_faces
+    )
+    diag = classify(diag, thr, p.converge_tol)
+    # Re-estimate with 16x the points the pairs whose excess no mechanism accounts for
+    # (a sampled VPA a little low is the only way the bound's inequality can fail).
+    redo = (diag.filter(like="class_gt_") == "neither").any(axis=1).to_numpy()
+    diag["refined"] = redo
+    if redo.any():
+        fine = diagnose_pairs(
+            m.mesh, m.tree, pairs[redo], dirs, 16 * p.converge_samples,
+            16 * p.converge_samples_small, p.min_faces,
+        )  # fmt: skip
+        cols = [*BATCH_FLOATS, *BATCH_INTS]
+        diag.loc[redo, cols] = fine[cols].to_numpy()
+        diag = classify(diag, thr, p.converge_tol)
+    log.info("%s: %d exception clusters diagnosed, %d refined", m.spec, len(diag), redo.sum())
     diag.insert(0, "model", m.spec)
     return diag
 
 
-def diagnosis_fractions(diag: pd.DataFrame, top: str, low: str) -> pd.DataFrame:
-    """Per model: fractions with w ≥ 2 / gone / neither, by stratum and weighted per scope.
+def diagnosis_fractions(diag: pd.DataFrame, thresholds: tuple[float, ...]) -> pd.DataFrame:
+    """Per model and threshold: the share of exception clusters in each class of :func:`classify`.
 
-    Rows per model: one per stratum (plain fractions of the diagnosed pairs)
-    and one per scope, ``Δx > top`` (``exc_big`` + ``exc_small``) and
-    ``Δx > low`` (all strata), each a stratum-weighted estimate over every
-    cluster of the scope (exact where a stratum was diagnosed in full).
+    Also, for comparison with the thesis's rule read as presence only, the
+    share with any region of w ≥ 2 (``w_ge_2_present``), and magnitudes: the
+    medians of Δx, of the converged Δx and of the two mechanisms' areas over
+    the cluster's area.
     """
     rows = []
-    flags = ("has_w_ge_2", "disappears", "neither")
     for model, g in diag.groupby("model", sort=False):
-        groups = [(s, g[g["stratum"] == s]) for s in STRATA]
-        for s, sub in groups:
-            if len(sub):
-                rows.append(
-                    {"model": model, "scope": s, "clusters": int(sub["population"].iloc[0]),
-                     "diagnosed": len(sub), **{f: 100 * sub[f].mean() for f in flags},
-                     "median_dx": sub["dx"].median(),
-                     "median_dx_converged": sub["dx_converged"].median()}
-                )  # fmt: skip
-        for scope, names in ((f"Δx > {top}", STRATA[:2]), (f"Δx > {low}", STRATA)):
-            sub = g[g["stratum"].isin(names)]
-            if len(sub) == 0 or (low == top and names == STRATA):
+        for t in thresholds:
+            lab = threshold_label(t)
+            sub = g[g[f"class_gt_{lab}"] != ""]
+            if sub.empty:
                 continue
-            w = sub["weight"].to_numpy()
+            cls = sub[f"class_gt_{lab}"]
             rows.append(
-                {"model": model, "scope": scope,
-                 "clusters": int(sub.groupby("stratum")["population"].first().sum()),
-                 "diagnosed": len(sub),
-                 **{f: 100 * float((w * sub[f]).sum() / w.sum()) for f in flags},
-                 "median_dx": sub["dx"].median(),
-                 "median_dx_converged": sub["dx_converged"].median()}
-            )  # fmt: skip
+                {
+                    "model": model,
+                    "threshold": t,
+                    "clusters": len(sub),
+                    **{c: 100 * float((cls == c).mean()) for c in CLASSES},
+                    "w_ge_2_present": 100 * float(sub["has_w_ge_2"].mean()),
+                    "median_dx": sub["dx"].median(),
+                    "median_dx_converged": sub["dx_converged"].median(),
+                    "median_excess_w_ge_2": (sub["excess_w_ge_2"] / sub["area"]).median(),
+                    "median_covered": (sub["covered_w_pos_area"] / sub["area"]).median(),
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -423,59 +366,61 @@ def run(config: Config) -> Path:
         "the diagnosis below re-measures the exceptions with a converging estimator."
     )
     diag = pd.concat(diags, ignore_index=True)
-    top, low = (threshold_label(t) for t in (max(thr), min(thr)))
     rep.heading("Winding-number diagnosis of the exceptions")
     if diag.empty:
         rep.text("No exceptions to diagnose.")
     else:
         rep.csv(diag, "diagnosis")
-        frac = diagnosis_fractions(diag, top, low)
+        frac = diagnosis_fractions(diag, thr)
         rep.text(
-            f"Scope: every cluster with an exception (Δx > {top}), at its worst direction "
-            f"(the direction of its Δx_max), diagnosed in full when it has ≥ {p.min_faces} "
-            f"faces (`exc_big`); of the smaller ones (`exc_small`) a uniform random sample of "
-            f"{p.sample_small}, and of the clusters whose exceptions are all at or below "
-            f"{top} (`below`, 0 < Δx_max ≤ {top} roughly) a sample of {p.sample_below} "
-            f"(numpy default_rng({p.sample_seed}) per model, without replacement; a whole "
-            "stratum when smaller). Diagnosing every exception cluster does not fit the "
-            "time budget (measured on happy_buddha_100k: ~4 ms per cluster of < 16 faces, "
-            "~39,000 clusters with Δx > 0.01). The scope rows weight each stratum by "
-            "clusters / diagnosed, so they estimate the fractions over all the scope's "
-            "clusters. Per pair: winding numbers of the projected boundary "
-            "(`has_w_ge_2`: a region of w ≥ 2), and Δx re-measured with the stratified "
-            f"VPA, K={p.converge_samples} samples per face, on the cluster alone "
-            f"(`disappears`: Δx ≤ {config.stats.eps:g} then, an estimator artifact)."
+            f"Scope: every cluster with an exception (Δx > {labels[0]}), at its worst direction "
+            "(the direction of its Δx_max); a cluster counts at threshold t when its Δx_max > t. "
+            "Per pair: the exact areas α of the projected boundary's regions of each winding "
+            "number w (Eq. 51), and, from sample points on every face "
+            f"({p.converge_samples} per face on clusters of ≥ {p.min_faces} faces, "
+            f"{p.converge_samples_small} on smaller ones), the area where w ≥ 1 but the "
+            "nearest layer is back-facing (`covered`) and the VPA of the cluster alone "
+            "(converged; the excess left is e = SUPA − VPA). Since S·ω − VPA ≤ "
+            "Σ_{w≥2}(w−1)α + covered, a class is given only when the mechanism's area "
+            "accounts for e, within the converged estimate's resolution "
+            f"{p.converge_tol:g}·A: `artifact` e/A ≤ t + {p.converge_tol:g} (the exception "
+            "goes with the converged VPA); else `w_ge_2` Σ_{w≥2}(w−1)α ≥ e − tol·A; else "
+            "`covered` (adding the covered area) ≥ e − tol·A; else `neither`. "
+            "Pairs left `neither` are re-estimated once with 16× the points per face "
+            "(`refined`) and classified again. `w_ge_2_present` is the share with any region "
+            "of w ≥ 2 (the rule read as presence only)."
         )
         rep.table(
             frac.rename(
                 columns={
-                    "has_w_ge_2": "w ≥ 2 (%)",
-                    "disappears": f"gone with K={p.converge_samples} (%)",
+                    "w_ge_2": "w ≥ 2 (%)",
+                    "covered": "covered (%)",
+                    "artifact": "artifact (%)",
                     "neither": "neither (%)",
-                    "median_dx": "median Δx (diagnosed)",
+                    "w_ge_2_present": "w ≥ 2 present (%)",
+                    "median_dx": "median Δx",
                     "median_dx_converged": "median Δx converged",
+                    "median_excess_w_ge_2": "median Σ(w−1)α/A",
+                    "median_covered": "median covered/A",
                 }
             ),
-            "Exceptions per model: by stratum, then the weighted estimates per scope",
+            "Exception clusters per model and threshold, by the mechanism that accounts for them",
             csv="diagnosis_summary",
         )
-        scope = frac[frac["scope"] == f"Δx > {top}"]
-        w = scope["clusters"].to_numpy(float)
-        pct = {
-            f: float((w * scope[f]).sum() / w.sum())
-            for f in ("has_w_ge_2", "disappears", "neither")
-        }
+        top = frac[frac["threshold"] == max(thr)]
+        n = top["clusters"].to_numpy(float)
+        pct = {c: float((n * top[c]).sum() / n.sum()) for c in (*CLASSES, "w_ge_2_present")}
         rep.claim(
             "“The lower bound may only be violated when a cluster's projected boundary has "
             "regions with a winding number greater than one.” (§4.3.3, Eq. 51)",
-            f"over the {int(w.sum())} clusters with Δx > {top} (all models, weighted "
-            f"estimate from {int(scope['diagnosed'].sum())} diagnosed): "
-            f"{pct['has_w_ge_2']:.1f} % have a w ≥ 2 region; {pct['disappears']:.1f} % vanish "
-            f"with the converging estimator; {pct['neither']:.1f} % neither",
-            "reproduced (every exception is explained)"
-            if pct["neither"] == 0
-            else f"differs ({pct['neither']:.1f} % unexplained: estimator noise beyond K="
-            f"{p.converge_samples} or boundary-winding edge cases)",
+            f"over all {int(n.sum())} clusters with Δx > {labels[-1]} (all models): "
+            f"{pct['w_ge_2']:.1f} % accounted for by w ≥ 2 regions, {pct['covered']:.1f} % need "
+            f"a front region under a back-facing sheet, {pct['artifact']:.1f} % go with the "
+            f"converged VPA, {pct['neither']:.1f} % neither ({pct['w_ge_2_present']:.1f} % have "
+            "some w ≥ 2 region)",
+            "differs: w ≥ 2 is not necessary (a covered front region also violates the bound)"
+            if pct["covered"] > 0
+            else "reproduced",
         )
     if ffs:
         ff = pd.concat(ffs, ignore_index=True)

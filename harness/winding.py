@@ -363,12 +363,12 @@ def region_areas(loops_2d: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
 @numba.njit(cache=True)
 def _layer_counts(tri, sign, depth, pts):
     """Front (sign > 0) and back (sign < 0) projected triangles strictly containing each point,
-    and the sign of the one nearest the viewer (largest interpolated depth; 0 if none)."""
+    and the one nearest the viewer (largest interpolated depth; -1 if none)."""
     n_t = tri.shape[0]
     n_p = pts.shape[0]
     front = np.zeros(n_p, np.int64)
     back = np.zeros(n_p, np.int64)
-    top = np.zeros(n_p, np.int64)
+    top = np.full(n_p, -1, np.int64)
     if n_t == 0 or n_p == 0:
         return front, back, top
     lo_x, lo_y = tri[:, :, 0].min(), tri[:, :, 1].min()
@@ -432,7 +432,7 @@ def _layer_counts(tri, sign, depth, pts):
                 )
                 if h > best:
                     best = h
-                    top[p] = s
+                    top[p] = t
     return front, back, top
 
 
@@ -463,7 +463,9 @@ def layer_counts(
     tri = np.ascontiguousarray(np.asarray(triangles_2d, dtype=np.float64).reshape(-1, 3, 2))
     dep = np.ascontiguousarray(np.asarray(depths, dtype=np.float64).reshape(-1, 3))
     pts = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 2))
-    return _layer_counts(tri, np.asarray(signs, dtype=np.int64), dep, pts)
+    sg = np.asarray(signs, dtype=np.int64)
+    front, back, top = _layer_counts(tri, sg, dep, pts)
+    return front, back, np.where(top >= 0, sg[np.maximum(top, 0)], 0)
 
 
 def _subtriangle_barycentrics(n: int) -> np.ndarray:
@@ -658,6 +660,167 @@ def diagnose(
     )
 
 
+#: Per-pair float results of :func:`_diagnose_batch`, in column order.
+BATCH_FLOATS = (
+    "s_dot_w",
+    "signed_area",
+    "nonzero_area",
+    "area_w_ge_2",
+    "excess_w_ge_2",
+    "silhouette_area",
+    "visible_area",
+    "covered_w_pos_area",
+    "vpa_layers",
+)
+#: Per-pair integer results of :func:`_diagnose_batch`, in column order.
+BATCH_INTS = ("max_winding", "min_winding", "n_boundary_edges", "n_samples")
+
+
+@numba.njit(cache=True)
+def _boundary_segments(fv, n_v):
+    """Directed edges (src, dst) of the algebraic boundary of faces ``fv`` (n, 3), with
+    multiplicity, ordered by their undirected key (see :func:`_boundary_edges`)."""
+    m = 3 * fv.shape[0]
+    key = np.empty(m, np.int64)
+    sgn = np.empty(m, np.int64)
+    for i in range(fv.shape[0]):
+        for k in range(3):
+            a, b = fv[i, k], fv[i, (k + 1) % 3]
+            lo, hi = min(a, b), max(a, b)
+            key[3 * i + k] = lo * n_v + hi
+            sgn[3 * i + k] = 1 if a < b else -1
+    order = np.argsort(key, kind="mergesort")
+    src = np.empty(m, np.int64)
+    dst = np.empty(m, np.int64)
+    n_out = 0
+    j = 0
+    while j < m:
+        kk = key[order[j]]
+        net = 0
+        while j < m and key[order[j]] == kk:
+            net += sgn[order[j]]
+            j += 1
+        lo, hi = kk // n_v, kk % n_v
+        for _ in range(abs(net)):
+            src[n_out], dst[n_out] = (lo, hi) if net > 0 else (hi, lo)
+            n_out += 1
+    return src[:n_out], dst[:n_out]
+
+
+@numba.njit(cache=True)
+def _diagnose_one(vertices, faces, area_normals, areas, ids, frame, bary, out_f, out_i):
+    """One pair of :func:`_diagnose_batch`: fill ``out_f`` (BATCH_FLOATS) and ``out_i``."""
+    u, v, w = frame[0], frame[1], frame[2]
+    n = ids.shape[0]
+    fv = np.empty((n, 3), np.int64)
+    a_tot = 0.0
+    s_dot_w = 0.0
+    proj = np.empty(n)
+    for i in range(n):
+        f = ids[i]
+        fv[i] = faces[f]
+        a_tot += areas[f]
+        proj[i] = area_normals[f, 0] * w[0] + area_normals[f, 1] * w[1] + area_normals[f, 2] * w[2]
+        s_dot_w += proj[i]
+    out_f[0] = s_dot_w
+    # Exact region areas of the projected algebraic boundary.
+    src, dst = _boundary_segments(fv, vertices.shape[0])
+    n_e = src.shape[0]
+    p0 = np.empty((n_e, 2))
+    p1 = np.empty((n_e, 2))
+    for e in range(n_e):
+        for d, ax in ((0, u), (1, v)):
+            p0[e, d] = vertices[src[e], 0] * ax[0] + vertices[src[e], 1] * ax[1]
+            p0[e, d] += vertices[src[e], 2] * ax[2]
+            p1[e, d] = vertices[dst[e], 0] * ax[0] + vertices[dst[e], 1] * ax[1]
+            p1[e, d] += vertices[dst[e], 2] * ax[2]
+    signed = nonzero = ge2 = over = 0.0
+    w_max = w_min = 0
+    if n_e:
+        reg = _slab_areas(p0, p1)
+        tol = AREA_TOL * max(a_tot, 1e-300)
+        for k in range(reg.shape[0]):
+            wk = k - n_e
+            if wk == 0 or not reg[k] > tol:
+                continue
+            signed += wk * reg[k]
+            nonzero += reg[k]
+            w_max, w_min = max(w_max, wk), min(w_min, wk)
+            if wk >= 2:
+                ge2 += reg[k]
+                over += (wk - 1) * reg[k]
+    out_f[1], out_f[2], out_f[3], out_f[4] = signed, nonzero, ge2, over
+    out_i[0], out_i[1], out_i[2] = w_max, w_min, n_e
+    k_s = bary.shape[0]
+    if k_s == 0 or n == 0:
+        return
+    # Layers over sample points (k_s per face, on every face that is not edge-on).
+    tri = np.empty((n, 3, 2))
+    depth = np.empty((n, 3))
+    sign = np.zeros(n, np.int64)
+    n_live = 0
+    for i in range(n):
+        for c in range(3):
+            x = vertices[fv[i, c]]
+            tri[i, c, 0] = x[0] * u[0] + x[1] * u[1] + x[2] * u[2]
+            tri[i, c, 1] = x[0] * v[0] + x[1] * v[1] + x[2] * v[2]
+            depth[i, c] = x[0] * w[0] + x[1] * w[1] + x[2] * w[2]
+        if abs(proj[i]) > 1e-15 * areas[ids[i]]:
+            sign[i] = 1 if proj[i] > 0 else -1
+            n_live += 1
+    pts = np.empty((n_live * k_s, 2))
+    owner = np.empty(n_live * k_s, np.int64)
+    q = 0
+    for i in range(n):
+        if sign[i] == 0:
+            continue
+        for s in range(k_s):
+            for d in range(2):
+                pts[q, d] = bary[s, 0] * tri[i, 0, d] + bary[s, 1] * tri[i, 1, d]
+                pts[q, d] += bary[s, 2] * tri[i, 2, d]
+            owner[q] = i
+            q += 1
+    front, back, top = _layer_counts(tri, sign, depth, pts)
+    sil = vis = cov = vpa = 0.0
+    for q in range(pts.shape[0]):
+        i = owner[q]
+        wt = abs(proj[i]) / k_s / max(front[q] + back[q], 1)
+        ts = sign[top[q]] if top[q] >= 0 else 0
+        sil += wt
+        if ts > 0:
+            vis += wt
+        elif ts < 0 and front[q] - back[q] >= 1:
+            cov += wt
+        if sign[i] > 0 and top[q] == i:
+            vpa += proj[i] / k_s
+    out_f[5], out_f[6], out_f[7], out_f[8] = sil, vis, cov, vpa
+    out_i[3] = pts.shape[0]
+
+
+@numba.njit(cache=True, parallel=True)
+def _diagnose_batch(
+    vertices, faces, area_normals, areas, order, start, end, nodes, frames, bary, n_t
+):
+    """Winding regions and sampled layers of many (cluster, direction) pairs, threads over pairs.
+
+    Each pair is computed by the same sequential code whichever thread runs it, so the
+    results do not depend on the thread count ``n_t``. ``frames`` (P, 3, 3): rows u, v, ω.
+    """
+    n_p = nodes.shape[0]
+    out_f = np.full((n_p, 9), np.nan)  # BATCH_FLOATS
+    out_i = np.zeros((n_p, 4), np.int64)  # BATCH_INTS
+    sizes = end[nodes] - start[nodes]
+    by_size = np.argsort(-sizes)  # biggest first, dealt round-robin to balance the threads
+    for t in numba.prange(n_t):
+        for k in range(t, n_p, n_t):
+            p = by_size[k]
+            c = nodes[p]
+            ids = order[start[c] : end[c]]
+            _diagnose_one(vertices, faces, area_normals, areas, ids, frames[p], bary,
+                          out_f[p], out_i[p])  # fmt: skip
+    return out_f, out_i
+
+
 def diagnose_exceptions(
     mesh: Mesh,
     tree: ClusterTree,
@@ -666,7 +829,11 @@ def diagnose_exceptions(
     samples: int = 2,
     direction_column: str = "direction",
 ) -> pd.DataFrame:
-    """Winding diagnosis of every bounds exception (cluster, direction) pair.
+    """Winding diagnosis of many (cluster, direction) pairs, compiled and threaded.
+
+    The same quantities as :func:`diagnose` without chaining the boundary into
+    loops (the region areas need only its directed edges), plus the VPA of
+    the cluster alone estimated from the same sample points.
 
     Parameters
     ----------
@@ -674,11 +841,11 @@ def diagnose_exceptions(
     tree : ClusterTree
     exceptions : DataFrame
         Columns ``cluster`` (node id) and ``direction`` (row of ``dirs``); other
-        columns (e.g. ``dx``) are kept. Rows of one cluster should be adjacent
-        (its boundary loops are computed once per run of rows).
+        columns (e.g. ``dx``) are kept.
     dirs : (D, 3) float
     samples : int
-        Passed to :func:`diagnose`.
+        Each projected face is split into ``samples²`` sub-triangles, one point
+        in each (as in :func:`diagnose`); 0 skips the sampled columns (NaN).
     direction_column : str
         Name of the direction-index column (e.g. ``dx_argmax`` for the
         per-cluster table of :func:`harness.pipeline.run_exceptions`).
@@ -687,11 +854,14 @@ def diagnose_exceptions(
     -------
     DataFrame
         ``exceptions`` with columns added: ``max_winding``, ``min_winding``,
-        ``has_w_ge_2``, ``area_w_ge_2``, ``signed_area``, ``s_dot_w``,
-        ``nonzero_area``, ``silhouette_area``, ``visible_area``,
-        ``covered_w_pos_area``, ``n_loops``, ``samples_disagree``.
-        Areas are in normalised mesh units (divide by the cluster's area to
-        compare with Δx).
+        ``has_w_ge_2``, ``area_w_ge_2``, ``excess_w_ge_2`` (Σ_{w≥2} (w − 1) α_j,
+        exact), ``signed_area``, ``s_dot_w``, ``nonzero_area``,
+        ``silhouette_area``, ``visible_area``, ``covered_w_pos_area`` (as in
+        :class:`WindingDiagnosis`), ``vpa_layers`` (the stratified VPA of the
+        cluster alone: Σ over front faces of a_f·ω × the fraction of the face's
+        sample points on which it is the nearest layer; converges to the VPA
+        as ``samples`` grows), ``n_boundary_edges``, ``n_samples``. Areas are
+        in normalised mesh units (divide by the cluster's area to compare with Δx).
     """
     missing = [c for c in ("cluster", direction_column) if c not in exceptions.columns]
     if missing:
@@ -699,6 +869,8 @@ def diagnose_exceptions(
             f"exceptions: missing column(s) {', '.join(missing)} "
             f"(have {', '.join(map(str, exceptions.columns))})"
         )
+    if samples < 0:
+        raise HarnessError(f"samples must be >= 0, got {samples}")
     d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
     cl = exceptions["cluster"].to_numpy(np.int64)
     di = exceptions[direction_column].to_numpy(np.int64)
@@ -706,33 +878,23 @@ def diagnose_exceptions(
         raise HarnessError(f"exceptions: cluster ids outside 0..{tree.n_nodes - 1}")
     if len(di) and (di.min() < 0 or di.max() >= len(d)):
         raise HarnessError(f"exceptions: direction indices outside 0..{len(d) - 1}")
-    cols = {
-        k: []
-        for k in (
-            "max_winding",
-            "min_winding",
-            "has_w_ge_2",
-            "area_w_ge_2",
-            "signed_area",
-            "s_dot_w",
-            "nonzero_area",
-            "silhouette_area",
-            "visible_area",
-            "covered_w_pos_area",
-            "n_loops",
-            "samples_disagree",
-        )
-    }
-    loops_of: dict[int, list[np.ndarray]] = {}
-    for c, k in zip(cl, di, strict=True):
-        faces = tree.faces_of(int(c))
-        if int(c) not in loops_of:
-            loops_of = {int(c): cluster_boundary_loops(mesh, faces)}  # rows grouped by cluster
-        r = diagnose(mesh, faces, d[k], samples=samples, loops=loops_of[int(c)])
-        for name in cols:
-            cols[name].append(getattr(r, name))
+    frames = np.zeros((len(d), 3, 3))
+    for k in np.unique(di):
+        uv = projection_basis(d[k])
+        frames[k] = [uv[0], uv[1], np.cross(uv[0], uv[1])]
+    bary = _subtriangle_barycentrics(samples) if samples else np.zeros((0, 3))
+    out_f, out_i = _diagnose_batch(
+        mesh.vertices, mesh.faces, mesh.area_normals, mesh.areas, tree.order, tree.start,
+        tree.end, cl, np.ascontiguousarray(frames[di]), np.ascontiguousarray(bary),
+        numba.get_num_threads(),
+    )  # fmt: skip
     out = exceptions.copy()
-    for name, vals in cols.items():
-        out[name] = np.asarray(vals)
-    log.info("diagnosed %d exceptions, %d with w >= 2", len(out), int(np.sum(cols["has_w_ge_2"])))
+    for j, name in enumerate(BATCH_INTS):
+        out[name] = out_i[:, j]
+    for j, name in enumerate(BATCH_FLOATS):
+        out[name] = out_f[:, j]
+    out["has_w_ge_2"] = out["max_winding"] >= 2
+    if not samples:
+        out["n_samples"] = 0
+    log.info("diagnosed %d exceptions, %d with w >= 2", len(out), int(out["has_w_ge_2"].sum()))
     return out

@@ -1,4 +1,4 @@
-"""Table 4 experiment pieces on a small procedural model: diagnosis scope, form factors."""
+"""Table 4 experiment pieces on a small procedural model: diagnosis, classes, form factors."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from experiments.table4 import diagnose_pairs, diagnosis_fractions, diagnosis_sample
+from experiments.table4 import CLASSES, classify, diagnose_pairs, diagnosis_fractions
 from harness.config import Config, DirectionsConfig, StatsConfig, VpaConfig
 from harness.directions import sphere_directions
 from harness.errors import HarnessError
@@ -34,53 +34,71 @@ def cup():
     return mesh, tree, clusters, sphere_directions(64, "stratified")
 
 
-def test_scope_every_big_exception_cluster_and_seeded_samples(cup):
-    _, _, cl, _ = cup
-    top, low, big = cl["n_exc_gt_0.01"] > 0, cl["n_exc_gt_0"] > 0, cl["faces"] >= 4
-    pop = {"exc_big": top & big, "exc_small": top & ~big, "below": low & ~top}
-    assert all(m.sum() > 5 for m in pop.values())  # the model exercises every stratum
-    pairs = diagnosis_sample(cl, THR, 4, 5, 1000, rng=3)
-    by = dict(tuple(pairs.groupby("stratum")))
-    # every cluster with an exception and >= 4 faces, and the whole (smaller) below stratum
-    for s in ("exc_big", "below"):
-        np.testing.assert_array_equal(by[s]["cluster"], np.flatnonzero(pop[s]))
-        assert (by[s]["weight"] == 1).all()
-    small = by["exc_small"]
-    assert len(small) == 5 and pop["exc_small"][small["cluster"]].all()
-    np.testing.assert_allclose(small["weight"] * len(small), pop["exc_small"].sum())
-    # each at its worst direction
-    np.testing.assert_array_equal(pairs["direction"], cl["dx_argmax"][pairs["cluster"]])
-    pd.testing.assert_frame_equal(pairs, diagnosis_sample(cl, THR, 4, 5, 1000, rng=3))
-    other = diagnosis_sample(cl, THR, 4, 5, 1000, rng=4)
-    assert not np.array_equal(other["cluster"], pairs["cluster"])
-    with pytest.raises(HarnessError, match="sample sizes must be >= 0"):
-        diagnosis_sample(cl, THR, 4, -1, 0, rng=0)
+def _pairs(cl, area):
+    sub = cl[cl["n_exc_gt_0"] > 0]
+    return pd.DataFrame(
+        {
+            "cluster": sub["cluster"].to_numpy(np.int64),
+            "direction": sub["dx_argmax"].to_numpy(np.int64),
+            "faces": sub["faces"].to_numpy(np.int64),
+            "dx": sub["dx_max"].to_numpy(),
+            "area": area[sub["cluster"].to_numpy(np.int64)],
+            **{f"exc_gt_{t:g}": sub[f"n_exc_gt_{t:g}"].to_numpy() > 0 for t in THR},
+        }
+    )
 
 
-def test_diagnosis_same_with_a_process_pool_and_weighted_fractions(cup):
+def test_diagnose_pairs_samples_by_cluster_size_and_keeps_row_order(cup):
     mesh, tree, cl, dirs = cup
-    pairs = diagnosis_sample(cl, THR, 4, 6, 6, rng=0)
-    one = diagnose_pairs(mesh, tree, pairs, dirs, 4, workers=1)
-    two = diagnose_pairs(mesh, tree, pairs, dirs, 4, workers=2)
-    pd.testing.assert_frame_equal(one, two, check_exact=True)
-    np.testing.assert_array_equal(one["cluster"], pairs["cluster"])
-    # Eq. 51 on every diagnosed pair
-    np.testing.assert_allclose(one["signed_area"], one["s_dot_w"], atol=1e-9)
-    assert (one["vpa_converged"] >= 0).all()
-    d = one.assign(
-        model="cup",
-        dx_converged=0.0,
-        disappears=one["cluster"] % 2 == 0,
-        neither=~one["has_w_ge_2"] & (one["cluster"] % 2 == 1),
+    pairs = _pairs(cl, tree.range_sums(mesh.areas)).sample(frac=1.0, random_state=1)
+    diag = diagnose_pairs(mesh, tree, pairs, dirs, 4, 16, min_faces=8)
+    np.testing.assert_array_equal(diag["cluster"], pairs["cluster"])
+    big = diag["faces"] >= 8
+    live = mesh.area_normals @ dirs.T != 0  # faces not edge-on along each direction
+    assert big.any() and (~big).any()
+    for mask, k in ((big, 4), (~big, 16)):
+        sub = diag[mask]
+        n_live = [
+            live[tree.faces_of(c), d].sum()
+            for c, d in zip(sub["cluster"], sub["direction"], strict=True)
+        ]
+        np.testing.assert_array_equal(sub["n_samples"], k * np.asarray(n_live))
+    # Eq. 51 on every pair, and the refined bound with the converged VPA (2% slack)
+    np.testing.assert_allclose(diag["signed_area"], diag["s_dot_w"], atol=1e-12)
+    e = np.maximum(diag["s_dot_w"], 0) - diag["vpa_layers"]
+    assert (e <= diag["excess_w_ge_2"] + diag["covered_w_pos_area"] + 0.02 * diag["area"]).all()
+    with pytest.raises(HarnessError, match="square number"):
+        diagnose_pairs(mesh, tree, pairs, dirs, 8, 16)
+
+
+def test_classify_by_magnitude_not_presence():
+    d = pd.DataFrame(
+        {
+            "area": 1.0,
+            "dx": [0.05, 0.05, 0.05, 0.05, 0.05, 0.0005],
+            "s_dot_w": [1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
+            # converged excess e = 0.03 except the artifact (0.0005)
+            "vpa_layers": [0.97, 0.97, 0.97, 0.9995, 0.97, 0.9995],
+            "excess_w_ge_2": [0.05, 0.01, 0.01, 0.05, 0.005, 0.0],
+            "covered_w_pos_area": [0.0, 0.03, 0.0, 0.0, 0.0, 0.0],
+            **{f"exc_gt_{t:g}": [True] * 5 + [t < 0.001] for t in THR},
+        }
     )
-    fr = diagnosis_fractions(d, "0.01", "0").set_index("scope")
-    sub = d[d["stratum"] != "below"]
-    w = sub["weight"]
-    np.testing.assert_allclose(
-        fr.loc["Δx > 0.01", "neither"], 100 * (w * sub["neither"]).sum() / w.sum()
-    )
-    assert fr.loc["Δx > 0", "clusters"] == pairs.groupby("stratum")["population"].first().sum()
-    assert fr.loc["exc_big", "diagnosed"] == (pairs["stratum"] == "exc_big").sum()
+    out = classify(d, THR, tol=0.002)
+    # w≥2 large enough / needs the covered area / w≥2 present but too small / gone when
+    # converged / w≥2 present but too small again; last: artifact below the resolution
+    assert out["class_gt_0"].tolist() == [
+        "w_ge_2", "covered", "neither", "artifact", "neither", "artifact"
+    ]  # fmt: skip
+    assert out["class_gt_0.01"].tolist()[-1] == ""
+    # at threshold 0.03 + tol the converged excess (0.03) is no exception any more
+    at = classify(d.assign(**{"exc_gt_0.029": d["dx"] > 0.029}), (0.029,), tol=0.002)
+    assert at["class_gt_0.029"].tolist() == ["artifact"] * 5 + [""]
+    np.testing.assert_allclose(out["dx_converged"][:3], 0.03)
+    fr = diagnosis_fractions(out.assign(model="m", has_w_ge_2=out["excess_w_ge_2"] > 0), THR)
+    np.testing.assert_allclose(fr[list(CLASSES)].sum(axis=1), 100.0)
+    assert fr["clusters"].tolist() == [6, 5, 5]
+    np.testing.assert_allclose(fr.loc[0, "w_ge_2_present"], 500 / 6)
 
 
 def test_form_factors_from_the_pass_sums_equal_a_second_pass(cup):

@@ -334,3 +334,111 @@ def test_visible_area_agrees_with_the_ray_engine():
     rays = vpa(m, tree, dirs, estimator="stratified", samples=16, threads=1)[tree.root]
     ours = [diagnose(m, all_faces(m), d, samples=4).visible_area for d in dirs]
     np.testing.assert_allclose(ours, rays, atol=0.02 * m.areas.sum())
+
+
+# --- the compiled batch diagnosis -------------------------------------------------
+
+
+def stacked_sheets():
+    """Two front-facing 2 × 1 sheets (z = 0, 0.5) under a back-facing unit sheet (z = 1).
+
+    Seen from +z: on x ∈ [0, 1] w = 2 − 1 = 1 with the back sheet nearest (covered
+    area 1); on x ∈ [1, 2] w = 2 with a front sheet nearest (Σ (w − 1) α = 1).
+    S·ω = 2 + 2 − 1 = 3 and VPA = 1, so SUPA − VPA = 2 = 1 + 1 exactly. Every
+    triangle lies in one of the two regions, so the sampled areas are exact too.
+    """
+    verts, faces = [], []
+
+    def sheet(x0: int, x1: int, z: float, back: bool) -> None:
+        for x in range(x0, x1):
+            b = len(verts)
+            verts.extend([[x, 0, z], [x + 1, 0, z], [x + 1, 1, z], [x, 1, z]])
+            quad = [[b, b + 1, b + 2], [b, b + 2, b + 3]]
+            faces.extend([q[::-1] for q in quad] if back else quad)
+
+    sheet(0, 2, 0.0, False)
+    sheet(0, 2, 0.5, False)
+    sheet(0, 1, 1.0, True)
+    return from_arrays(np.array(verts, float), np.array(faces), name="stacked", normalise=False)
+
+
+def _batch(mesh, samples, dirs):
+    tree = median_split_tree(mesh)
+    ex = pd.DataFrame({"cluster": tree.root, "direction": np.arange(len(dirs))})
+    return diagnose_exceptions(mesh, tree, ex, dirs, samples=samples)
+
+
+def test_second_mechanism_front_region_under_a_back_sheet_analytic_areas():
+    out = _batch(stacked_sheets(), 3, np.array([[0.0, 0.0, 1.0]])).iloc[0]
+    assert out["max_winding"] == 2 and out["min_winding"] == 0
+    np.testing.assert_allclose(out["s_dot_w"], 3.0, rtol=1e-12)
+    np.testing.assert_allclose(out["signed_area"], 3.0, rtol=1e-12)
+    np.testing.assert_allclose(out["excess_w_ge_2"], 1.0, rtol=1e-12)
+    np.testing.assert_allclose(out["covered_w_pos_area"], 1.0, rtol=1e-12)
+    np.testing.assert_allclose(out["vpa_layers"], 1.0, rtol=1e-12)
+    np.testing.assert_allclose(out["visible_area"], 1.0, rtol=1e-12)
+    # SUPA − VPA is the sum of the two mechanisms, and neither alone suffices.
+    excess = out["s_dot_w"] - out["vpa_layers"]
+    np.testing.assert_allclose(excess, out["excess_w_ge_2"] + out["covered_w_pos_area"])
+    assert excess > out["excess_w_ge_2"] + 0.5 and excess > out["covered_w_pos_area"] + 0.5
+
+
+def test_fold_excess_fully_accounted_for_by_the_w2_region():
+    """Fig. 50 fold from above: every point's nearest layer faces the viewer, so the VPA is
+    the annulus and SUPA − VPA is exactly the w = 2 sector's area (no covered area)."""
+    m = P.overlapping_fold(turns=1.25, n_around=24, normalise=False)
+    out = _batch(m, 4, np.array([[0.0, 0.0, 1.0]])).iloc[0]
+    assert out["covered_w_pos_area"] == 0.0
+    np.testing.assert_allclose(out["vpa_layers"], out["nonzero_area"], rtol=1e-9)
+    np.testing.assert_allclose(out["s_dot_w"] - out["vpa_layers"], out["excess_w_ge_2"], rtol=1e-9)
+    np.testing.assert_allclose(out["excess_w_ge_2"], 0.25 * out["nonzero_area"], rtol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["fold", "capped", "stacked", "hemisphere"])
+def test_batch_agrees_with_the_loop_based_diagnosis(name):
+    """Unchained boundary edges (compiled) vs chained loops (Python): same regions and
+    samples; and the refined bound with the batch's own VPA on random directions."""
+    m = {
+        "fold": P.overlapping_fold(n_around=24, normalise=False),
+        "capped": capped_fold(),
+        "stacked": stacked_sheets(),
+        "hemisphere": P.hemisphere(8, 24, normalise=False),
+    }[name]
+    dirs = random_dirs(6, 21)
+    out = _batch(m, 3, dirs)
+    A = m.areas.sum()
+    for d, r in zip(dirs, out.itertuples(), strict=True):
+        ref = diagnose(m, all_faces(m), d, samples=3)
+        assert (r.max_winding, r.min_winding) == (ref.max_winding, ref.min_winding)
+        for k in ("s_dot_w", "signed_area", "nonzero_area", "area_w_ge_2", "silhouette_area",
+                  "visible_area", "covered_w_pos_area"):  # fmt: skip
+            np.testing.assert_allclose(getattr(r, k), getattr(ref, k), rtol=1e-9, atol=1e-12 * A)
+        over = float(np.sum(np.maximum(ref.winding - 1, 0) * ref.area))
+        np.testing.assert_allclose(r.excess_w_ge_2, over, rtol=1e-9, atol=1e-12 * A)
+        assert max(r.s_dot_w, 0.0) - r.vpa_layers <= over + r.covered_w_pos_area + 0.02 * A
+
+
+def test_batch_vpa_converges_to_the_ray_engine_and_ignores_thread_count():
+    import numba
+
+    from harness.vpa import vpa
+
+    m = P.overlapping_fold(n_around=24, normalise=False)
+    tree = median_split_tree(m)
+    dirs = random_dirs(4, 13)
+    rays = vpa(m, tree, dirs, estimator="stratified", samples=64, threads=1)[tree.root]
+    ex = pd.DataFrame({"cluster": tree.root, "direction": np.arange(len(dirs))})
+    ours = diagnose_exceptions(m, tree, ex, dirs, samples=8)
+    np.testing.assert_allclose(ours["vpa_layers"], rays, atol=0.01 * m.areas.sum())
+    previous = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        one = diagnose_exceptions(m, tree, ex, dirs, samples=8)
+    finally:
+        numba.set_num_threads(previous)
+    pd.testing.assert_frame_equal(one, ours, check_exact=True)
+    none = diagnose_exceptions(m, tree, ex, dirs, samples=0)
+    assert none["vpa_layers"].isna().all() and (none["n_samples"] == 0).all()
+    np.testing.assert_array_equal(none["excess_w_ge_2"], ours["excess_w_ge_2"])
+    with pytest.raises(HarnessError, match="samples must be >= 0"):
+        diagnose_exceptions(m, tree, ex, dirs, samples=-1)
