@@ -29,7 +29,7 @@ def received(scene, result, k):
     return float((result.H[lo:hi, 0] * scene.areas[lo:hi]).sum())
 
 
-def escaped_power(scene, result, rays=512, seed=1):
+def escaped_power(scene, result, rays=4096, seed=1):
     """Power leaving faces on rays that escape or end on a back side (independent rays)."""
     hits, _ = trace_scene(scene, rays, seed)
     frac = hit_fractions(hits, np.zeros(scene.n_faces, np.int64), 1)
@@ -204,8 +204,7 @@ def test_scale_invariance(scale):
 
 def stress_scene(kind):
     base = room((1.0, 1.0, 1.0), 2)
-    light = square(1, z=0.99, flip=True)
-    light = transform_mesh(light, 0.3, None, np.array([0.35, 0.35, 0.0]))
+    light = transform_mesh(square(1, flip=True), 0.3, None, np.array([0.35, 0.35, 0.99]))
     if kind == "grazing":
         # A light standing vertically on the floor, its plane perpendicular to the floor.
         light = transform_mesh(square(1), 0.4, np.array([90.0, 0.0, 0.0]), np.array([0.3, 0.5, 0]))
@@ -230,23 +229,35 @@ def stress_scene(kind):
 
 @pytest.mark.parametrize(
     ("kind", "rtol"),
-    [("grazing", 0.02), ("coincident", 0.15), ("touching", 0.1), ("thin_small", 0.02)],
+    [("grazing", 0.02), ("coincident", 0.01), ("touching", 0.01), ("thin_small", 0.01)],
 )
 def test_numerical_stress(kind, rtol):
     """No NaN, no negative radiosity, and power balance kept on awkward geometry.
 
-    Known gap: coincident faces (two squares 1e-9 apart on the floor) and a box resting
-    on the floor lose 10% and 5% of the power (measured at epsilon 1e-4, 32 samples; a
-    visibility ray to a point on one of two coincident surfaces is blocked by the other
-    or not at float32 rounding, so light aimed at the pair is lost, and neither the
-    solver's rays nor the escape rays can tell the surfaces apart); the tolerance says so
-    rather than hiding it. Grazing light and slivers keep 99.1%.
+    Coincident squares (1e-9 above the floor, below float32 resolution) and a box resting
+    on the floor: the coincidence rule (the later object lies on top; hits within the
+    re-cast step of a ray's end do not count) gives the light to exactly one of them, and
+    the escape rays resolve coincident hits by the same rule. Measured at epsilon 1e-4,
+    32 samples: 99.7% (coincident), 99.6% (touching), 99.1% (grazing), 99.6% (slivers,
+    whose two slanted faces are the front and back of one sheet).
     """
     scene = stress_scene(kind)
     r = solve(scene, epsilon=1e-4, visibility_rays=32, leaf="balance")
     assert np.isfinite(r.B).all() and np.isfinite(r.H).all()
     assert (r.B >= 0).all() and (r.H >= 0).all()
     assert_energy(scene, r, closed=False, rtol=rtol)
+
+
+def test_coincident_one_takes_the_light():
+    """Of two identical squares 1e-9 above the floor, the later object takes all the light,
+    the earlier one none, and the pair gets what one square alone would (sample noise)."""
+    scene = stress_scene("coincident")
+    r = solve(scene, epsilon=1e-4, visibility_rays=32, leaf="balance")
+    assert received(scene, r, 2) == 0.0
+    alone = make_scene([*stress_scene("coincident").objects[:2], scene.objects[3]])
+    ra = solve(alone, epsilon=1e-4, visibility_rays=32, leaf="balance")
+    assert received(scene, r, 3) > 0
+    np.testing.assert_allclose(received(scene, r, 3), received(alone, ra, 2), rtol=0.03)
 
 
 def test_deterministic():

@@ -18,8 +18,21 @@ and carries both directions. It is evaluated from ``M`` sample pairs:
   made twice (e.g. with emission swapped) is made identically;
 * external visibility ``V_k`` by a ray ``y_k → x_k`` that ignores hits on the
   faces of ``a`` and ``b`` themselves (their self-occlusion is the projected
-  areas' business, Eq. 63); a sample whose upper projected areas vanish at
-  either end needs no ray.
+  areas' business, Eq. 63) and hits within the re-cast step (``1e-7`` of the
+  scene diagonal, :func:`harness.rays.step_distance`) of either end; a sample
+  whose upper projected areas vanish at either end needs no ray. What lies at an
+  end point, within that distance, is decided in float64 by the coincidence rule
+  of :mod:`harness.radiosity.volume`: a sample point that a later object's
+  coincident face covers (:func:`~harness.radiosity.volume.on_faces`) receives
+  nothing, but still sends.
+  Rays cannot order surfaces that close (float32 rounding picks one of them at
+  random, differently for a ray that ends at the pair and one that leaves it), so
+  coincident surfaces all lost part of the light, or all took it; with the rule
+  exactly one takes it. A covered point sends: the face's radiosity is uniform
+  over the face, and its power ``B A`` leaves it whole (the cover's back
+  absorbs nothing the face did not receive). So ``T_ab`` uses ``V_k`` times
+  "``x_k`` uncovered" and ``T_ba`` ``V_k`` times "``y_k`` uncovered"; they differ
+  only at coincident faces.
 
 Per sample, with ``g_k = 1/(π r_k²)``, the projected areas are bounded by
 SUPA below, ``lo_a = (S_a·ω_k)⁺``, ``lo_b = (S_b·(−ω_k))⁺``, and by the Eq. 52
@@ -57,7 +70,7 @@ import logging
 import numba
 import numpy as np
 
-from harness.radiosity.volume import SceneNodes
+from harness.radiosity.volume import SceneNodes, on_faces
 from harness.rays import RayScene, ray_origins
 
 log = logging.getLogger(__name__)
@@ -151,6 +164,8 @@ def sample_links(a, b, M, seed, S, A, frame, caps, gstart, gend, gorder, cum, tr
     need : (n, M) bool
         The sample's upper bound is non-zero at both ends (at either end for a link of two
         single faces): it needs a ray.
+    fy, fx : (n, M) int64
+        Combined face id of each sample point.
     """
     n = len(a)
     y = np.empty((n, M, 3))
@@ -162,6 +177,8 @@ def sample_links(a, b, M, seed, S, A, frame, caps, gstart, gend, gorder, cum, tr
     lo_b = np.zeros((n, M))
     up_b = np.zeros((n, M))
     need = np.zeros((n, M), np.bool_)
+    fy = np.zeros((n, M), np.int64)
+    fx = np.zeros((n, M), np.int64)
     perm = np.empty(M, np.int64)
     for i in range(n):
         ca, cb = a[i], b[i]
@@ -180,8 +197,8 @@ def sample_links(a, b, M, seed, S, A, frame, caps, gstart, gend, gorder, cum, tr
             u2 = (sa2 + k * _R2_2) % 1.0
             v1 = (sb1 + perm[k] * _R2_1) % 1.0
             v2 = (sb2 + perm[k] * _R2_2) % 1.0
-            _point(ca, u1, u2, gstart, gend, gorder, cum, tri, y[i, k])
-            _point(cb, v1, v2, gstart, gend, gorder, cum, tri, x[i, k])
+            fy[i, k] = _point(ca, u1, u2, gstart, gend, gorder, cum, tri, y[i, k])
+            fx[i, k] = _point(cb, v1, v2, gstart, gend, gorder, cum, tri, x[i, k])
             dx = x[i, k, 0] - y[i, k, 0]
             dy = x[i, k, 1] - y[i, k, 1]
             dz = x[i, k, 2] - y[i, k, 2]
@@ -206,7 +223,7 @@ def sample_links(a, b, M, seed, S, A, frame, caps, gstart, gend, gorder, cum, tr
                 need[i, k] = ua > 0.0 or ub > 0.0
             else:
                 need[i, k] = ua > 0.0 and ub > 0.0
-    return y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need
+    return y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, fy, fx
 
 
 @numba.njit(cache=True)
@@ -274,8 +291,8 @@ def _lambert(tri, f, n_src, n_rcv, x, out):
 
 
 @numba.njit(cache=True)
-def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis, is_face,
-                 gstart, gorder, tri):  # fmt: skip
+def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis_ab, vis_ba,
+                 is_face, gstart, gorder, tri):  # fmt: skip
     """Transfers, bound widths and attribution of links from their samples and rays.
 
     A link between two single faces takes its transfers from Lambert's formula at
@@ -284,6 +301,10 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
     times ``V_k``, and ``T_ba`` likewise over ``y_k``. This removes the 1/r² spike of
     adjacent faces (the variance that dominates a corner), and needs no other change:
     such a link is never split.
+
+    ``vis_ab`` is the visibility of the light from ``a`` to ``b``, ``vis_ba`` the reverse
+    (they differ only at coincident faces, module docstring); the bounds take a sample as
+    partly visible when the two differ.
 
     Returns
     -------
@@ -305,22 +326,26 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
     vec = np.zeros(3)
     for i in range(n):
         n_need = 0
-        n_vis = 0
+        n_any = 0
+        n_all = 0
         for k in range(M):
             if need[i, k]:
                 n_need += 1
-                if vis[i, k]:
-                    n_vis += 1
-        partial = 0 < n_vis < n_need
+                if vis_ab[i, k] or vis_ba[i, k]:
+                    n_any += 1
+                if vis_ab[i, k] and vis_ba[i, k]:
+                    n_all += 1
+        partial = n_any > 0 and n_all < n_need
         cap_a = M / A[a[i]] if A[a[i]] > 0 else np.inf
         cap_b = M / A[b[i]] if A[b[i]] > 0 else np.inf
         qmax = 0.0
         qmin = np.inf
         for k in range(M):
             g = inv_pr2[i, k]
-            v = 1.0 if (need[i, k] and vis[i, k]) else 0.0
-            vhi = 1.0 if partial else v
-            vlo = 0.0 if partial else v
+            vab = 1.0 if (need[i, k] and vis_ab[i, k]) else 0.0
+            vba = 1.0 if (need[i, k] and vis_ba[i, k]) else 0.0
+            vhi = 1.0 if partial else max(vab, vba)
+            vlo = 0.0 if partial else min(vab, vba)
             la, ua, lb, ub = lo_a[i, k], up_a[i, k], lo_b[i, k], up_b[i, k]
             qmax = max(qmax, ua * ub * vhi * g)
             qmin = min(qmin, la * lb * vlo * g)
@@ -328,12 +353,11 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
             e_b[i] += (ub - lb) * 0.5 * (ua + la) * vhi * g
             p_a[i] += ua
             p_b[i] += ub
-            if v > 0.0:
-                ga = min(g, cap_a)
-                gb = min(g, cap_b)
-                for j in range(3):
-                    Tab[i, j] -= la * ga * w[i, k, j]
-                    Tba[i, j] += lb * gb * w[i, k, j]
+            ga = min(g, cap_a) * vab
+            gb = min(g, cap_b) * vba
+            for j in range(3):
+                Tab[i, j] -= la * ga * w[i, k, j]
+                Tba[i, j] += lb * gb * w[i, k, j]
         gdiff[i] = max(qmax - qmin, 0.0)
         ca, cb = a[i], b[i]
         if is_face[ca] and is_face[cb] and A[ca] > 0 and A[cb] > 0:
@@ -344,10 +368,11 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
                 Tab[i, j] = 0.0
                 Tba[i, j] = 0.0
             for k in range(M):
-                if need[i, k] and vis[i, k]:
+                if need[i, k] and vis_ab[i, k]:
                     _lambert(tri, fa, na, nb, x[i, k], vec)
                     for j in range(3):
                         Tab[i, j] += vec[j]
+                if need[i, k] and vis_ba[i, k]:
                     _lambert(tri, fb, nb, na, y[i, k], vec)
                     for j in range(3):
                         Tba[i, j] += vec[j]
@@ -416,6 +441,10 @@ def visibility(
 ) -> tuple[np.ndarray, int, int]:
     """External visibility of segments y → x between clusters ra and rb.
 
+    Hits within ``step`` of either end do not count (module docstring): a ray runs from
+    ``step`` past ``y`` to ``step`` short of ``x``; a segment of at most ``2 step`` is
+    visible.
+
     Parameters
     ----------
     rays : RayScene
@@ -427,7 +456,7 @@ def visibility(
     ra, rb : (n,) int64
         The linked clusters (their own faces never block).
     step : float
-        Re-cast step past an ignored hit, normalised units.
+        Re-cast step past an ignored hit and end tolerance, normalised units.
 
     Returns
     -------
@@ -445,22 +474,23 @@ def visibility(
     vis = np.ones(n, bool)
     ok = dist > 0
     d[ok] /= dist[ok, None]
-    t_base = np.zeros(n)
+    end = dist - step
+    t_base = np.full(n, float(step))
     casts = np.zeros(n, np.int64)
     last = np.full(n, -1, np.int64)
-    active = np.nonzero(ok)[0]
+    active = np.nonzero(end > t_base)[0]
     cast = 0
     capped = 0
     while len(active):
         o = np.empty((len(active), 3), np.float32)
         ray_origins(p[active], d[active], t_base[active], o)
         dd = np.ascontiguousarray(d[active], dtype=np.float32)
-        tf = np.ascontiguousarray(dist[active] - t_base[active], dtype=np.float32)
+        tf = np.ascontiguousarray(end[active] - t_base[active], dtype=np.float32)
         face, t = rays.cast32(o, dd, tf)
         cast += len(active)
         active, c = _advance(
             active, face.astype(np.int64), t.astype(np.float64), ra, rb, nodes.gpos,
-            nodes.gstart, nodes.gend, t_base, dist, float(step), vis, casts, last, MAX_CASTS,
+            nodes.gstart, nodes.gend, t_base, end, float(step), vis, casts, last, MAX_CASTS,
         )  # fmt: skip
         capped += c
     return vis, cast, capped
@@ -486,7 +516,7 @@ def make_links(
     """
     a = np.ascontiguousarray(a, dtype=np.int64)
     b = np.ascontiguousarray(b, dtype=np.int64)
-    y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need = sample_links(
+    y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, fy, fx = sample_links(
         a, b, int(M), int(seed), nodes.S, nodes.A, nodes.frame, nodes.caps, nodes.gstart,
         nodes.gend, nodes.gorder, nodes.cum_area, nodes.tri, nodes.is_face,
     )  # fmt: skip
@@ -498,8 +528,14 @@ def make_links(
         vis[ii, kk] = v
         if capped:
             log.warning("visibility: %d rays cut off after %d casts", capped, MAX_CASTS)
+    vis_ab, vis_ba = vis, vis
+    if len(nodes.cover_idx):
+        cov = (nodes.cover_ptr, nodes.cover_idx, nodes.tri, nodes.coincident_tol)
+        cov_x = on_faces(x.reshape(-1, 3), fx.ravel(), *cov).reshape(vis.shape) >= 0
+        cov_y = on_faces(y.reshape(-1, 3), fy.ravel(), *cov).reshape(vis.shape) >= 0
+        vis_ab, vis_ba = vis & ~cov_x, vis & ~cov_y
     Tab, Tba, gdiff, e_a, e_b, p_a, p_b = finish_links(
-        nodes.S, nodes.A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis,
+        nodes.S, nodes.A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis_ab, vis_ba,
         nodes.is_face, nodes.gstart, nodes.gorder, nodes.tri,
     )  # fmt: skip
     out = {"a": a, "b": b, "Tab": Tab, "Tba": Tba, "gdiff": gdiff}

@@ -89,6 +89,7 @@ import numpy as np
 
 from harness.mesh import Mesh
 from harness.radiosity.scene import Scene
+from harness.radiosity.volume import coincident_faces, coincident_tol, on_faces
 from harness.rays import RayScene, step_distance
 
 log = logging.getLogger(__name__)
@@ -251,8 +252,15 @@ def trace_first_hits(
     dirs: np.ndarray,
     own: np.ndarray,
     step: float,
+    coincident: Coincident | None = None,
 ) -> tuple[np.ndarray, int]:
     """First face each ray reaches, with front/back classification.
+
+    With ``coincident``, the hit is resolved by the coincidence rule of
+    :mod:`harness.radiosity.volume` (rays cannot order faces that close): a hit on
+    a face's back where a twin (the same sheet's other side) lies is a front hit on
+    the twin, and a front hit on a face where a later object's face covers it is a
+    hit on the cover.
 
     Parameters
     ----------
@@ -265,6 +273,8 @@ def trace_first_hits(
         Face each ray leaves; a hit on it is re-cast from just past the hit.
     step : float
         Re-cast step, normalised units.
+    coincident : Coincident, optional
+        The scene's coincident faces, normalised units (:func:`coincident_of`).
 
     Returns
     -------
@@ -275,6 +285,7 @@ def trace_first_hits(
     """
     n = len(points)
     t_base = np.zeros(n)
+    t_hit = np.zeros(n)
     hit = np.full(n, ESCAPED, np.int64)
     todo = np.arange(n)
     cast = 0
@@ -282,6 +293,7 @@ def trace_first_hits(
         face, t = rays.intersect(points[todo] + t_base[todo, None] * dirs[todo], dirs[todo])
         cast += len(todo)
         hit[todo] = face
+        t_hit[todo] = t_base[todo] + t
         again = face == own[todo]
         t_base[todo[again]] += t[again] + step
         hit[todo[again]] = ESCAPED
@@ -290,8 +302,39 @@ def trace_first_hits(
             break
     front = hit >= 0
     cosines = np.einsum("ij,ij->i", dirs[front], normals[hit[front]])
-    hit[np.flatnonzero(front)[cosines >= 0]] = BACK
+    back = np.flatnonzero(front)[cosines >= 0]
+    if coincident is not None:
+        c = coincident
+        at = points + t_hit[:, None] * dirs
+        twin = on_faces(at[back], hit[back], c.twin_ptr, c.twin_idx, c.tri, c.tol)
+        hit[back[twin >= 0]] = twin[twin >= 0]
+        back = back[twin < 0]
+        fr = np.flatnonzero(hit >= 0)
+        fr = np.setdiff1d(fr, back, assume_unique=True)
+        top = on_faces(at[fr], hit[fr], c.cover_ptr, c.cover_idx, c.tri, c.tol)
+        hit[fr[top >= 0]] = top[top >= 0]
+    hit[back] = BACK
     return hit.astype(np.int32), cast
+
+
+@dataclass(frozen=True, eq=False)
+class Coincident:
+    """A scene's coincident faces (:func:`harness.radiosity.volume.coincident_faces`)."""
+
+    tri: np.ndarray
+    cover_ptr: np.ndarray
+    cover_idx: np.ndarray
+    twin_ptr: np.ndarray
+    twin_idx: np.ndarray
+    tol: float
+
+
+def coincident_of(scene: Scene) -> Coincident:
+    """Coincident faces of a scene in its normalised mesh's units (where rays are traced)."""
+    m = scene.mesh
+    tri = np.ascontiguousarray(m.triangles)
+    tol = coincident_tol(m.vertices)
+    return Coincident(tri, *coincident_faces(tri, m.normals, scene.face_object, tol), tol)
 
 
 def ray_counts(areas: np.ndarray, n: int, area_boost: int = AREA_BOOST) -> np.ndarray:
@@ -329,7 +372,11 @@ def _count_groups(counts: np.ndarray, block_rays: int):
 
 
 def _gather_hits(
-    rays: RayScene, mesh: Mesh, counts: np.ndarray, rng: np.random.Generator
+    rays: RayScene,
+    mesh: Mesh,
+    counts: np.ndarray,
+    rng: np.random.Generator,
+    coincident: Coincident | None = None,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """Fixed hit sets: flat hits ``(R,)`` int32, offsets ``(F + 1,)`` and rays cast."""
     tri, normals = mesh.triangles, mesh.normals
@@ -342,7 +389,7 @@ def _gather_hits(
         points += launch * normals[faces, None]
         own = np.repeat(faces, n)
         h, cast = trace_first_hits(
-            rays, normals, points.reshape(-1, 3), dirs.reshape(-1, 3), own, step
+            rays, normals, points.reshape(-1, 3), dirs.reshape(-1, 3), own, step, coincident
         )
         hits[offsets[faces, None] + np.arange(n)] = h.reshape(-1, n)
         total += cast
@@ -367,7 +414,7 @@ def trace_scene(
     rng = np.random.default_rng(seed)
     counts = ray_counts(scene.areas, n, area_boost=1)
     with RayScene(scene.mesh, threads=threads) as rays:
-        flat, _, total = _gather_hits(rays, scene.mesh, counts, rng)
+        flat, _, total = _gather_hits(rays, scene.mesh, counts, rng, coincident_of(scene))
     hits = np.full((scene.n_faces, n), BACK, np.int32)
     hits[counts > 0] = flat.reshape(-1, n)
     return hits, total
@@ -496,9 +543,16 @@ def _emitters(scene: Scene) -> np.ndarray:
 
 
 def direct_light(
-    rays: RayScene, scene: Scene, counts: np.ndarray, rng: np.random.Generator
+    rays: RayScene,
+    scene: Scene,
+    counts: np.ndarray,
+    rng: np.random.Generator,
+    coincident: Coincident | None = None,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """Direct irradiance ``D`` from the emitters and its standard error (module docstring).
+
+    With ``coincident``, a receiver point that a later object's coincident face covers
+    gets none (the cover takes the light; :mod:`harness.radiosity.volume`).
 
     Parameters
     ----------
@@ -508,6 +562,7 @@ def direct_light(
     counts : (F,) int64
         Sample pairs per receiver face (0: none, ``D = 0``; else >= 2).
     rng : Generator
+    coincident : Coincident, optional
 
     Returns
     -------
@@ -556,6 +611,10 @@ def direct_light(
         shadow += len(test)
         blocked = (hit >= 0) & (hit != own[test]) & (hit != em[j[test]])
         unocc[test[blocked]] -= ke[test[blocked]]
+        if coincident is not None:
+            c = coincident
+            under = on_faces(xp, own, c.cover_ptr, c.cover_idx, c.tri, c.tol) >= 0
+            unocc[under] = 0.0
         samples = unocc.reshape(b, n, 3)
         D[faces] = samples.mean(axis=1)
         e = np.empty((b, 3))
@@ -688,11 +747,12 @@ def reference_solve(
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     gather_rng, light_rng = rng.spawn(2)
     counts = ray_counts(scene.areas, n, area_boost)
+    coincident = coincident_of(scene)
     with RayScene(scene.mesh, threads=threads) as rays:
-        hits, offsets, n_rays = _gather_hits(rays, scene.mesh, counts, gather_rng)
+        hits, offsets, n_rays = _gather_hits(rays, scene.mesh, counts, gather_rng, coincident)
         if m:
             light = ray_counts(scene.areas, m, area_boost)
-            D, D_err, shadow = direct_light(rays, scene, light, light_rng)
+            D, D_err, shadow = direct_light(rays, scene, light, light_rng, coincident)
         else:
             D, D_err, shadow = None, np.zeros((scene.n_faces, 3)), 0
     B, H, iterations, converged, change = jacobi(

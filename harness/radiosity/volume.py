@@ -19,6 +19,12 @@ within an object, so a descending sort of an object's nodes is a top-down order.
 * Global face order: object ``o``'s faces appear in its tree order, shifted to
   combined face ids, objects one after another; node ``n`` covers positions
   ``gstart[n]:gend[n]`` (volume nodes: empty range).
+* Coincident faces (:func:`coincident_faces`): where faces of two objects lie
+  in one plane within :data:`COINCIDENT` of the scene diagonal, facing the same
+  way, and overlap, the later object in the scene lies on top: it *covers* the
+  earlier one's faces there. Rays cannot order such faces (float32 rounding
+  picks one at random, differently for every ray), so the solver decides by
+  this rule instead (:mod:`harness.radiosity.links`).
 """
 
 from __future__ import annotations
@@ -27,7 +33,9 @@ import logging
 import time
 from dataclasses import dataclass
 
+import numba
 import numpy as np
+from scipy.spatial import cKDTree
 
 from harness.attributes import compute_attributes
 from harness.config import HierarchyConfig
@@ -36,6 +44,10 @@ from harness.mesh import from_arrays
 from harness.radiosity.scene import Scene
 
 log = logging.getLogger(__name__)
+
+COINCIDENT = 1e-7
+"""Faces whose planes agree within this fraction of the scene diagonal are coincident (the
+ray re-cast step, :data:`harness.rays.STEP`, is the same fraction)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,6 +94,12 @@ class SceneNodes:
     tri : (F, 3, 3) float64
         Face corners by combined face id, scene units.
     area_normals : (F, 3) float64
+    cover_ptr : (F + 1,) int64
+    cover_idx : (K,) int64
+        Faces that may cover face ``f`` (:func:`coincident_faces`):
+        ``cover_idx[cover_ptr[f]:cover_ptr[f + 1]]``.
+    coincident_tol : float
+        Coincidence distance, scene units.
     """
 
     n_cluster_nodes: int
@@ -109,6 +127,9 @@ class SceneNodes:
     cum_area: np.ndarray
     tri: np.ndarray
     area_normals: np.ndarray
+    cover_ptr: np.ndarray
+    cover_idx: np.ndarray
+    coincident_tol: float
     seconds_hierarchy: float = 0.0
     seconds_attributes: float = 0.0
 
@@ -137,6 +158,150 @@ def internal_form_factor_bounds(
     lo = np.clip(1.0 - caps.sum(axis=1) / safe, 0.0, 1.0)
     lo = np.minimum(lo, hi)
     return np.where(A > 0, lo, 0.0), np.where(A > 0, hi, 0.0)
+
+
+PARALLEL = 1e-4
+"""Unit normals closer than this are candidates for coincident faces (then checked by plane
+distance)."""
+
+
+def coincident_faces(
+    tri: np.ndarray, normals: np.ndarray, face_object: np.ndarray, tol: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Candidate coincident faces: covers (same facing, a later object) and twins (facing back).
+
+    Two faces are candidates when their unit normals agree within :data:`PARALLEL`
+    (opposite normals for twins; a k-d tree over the normals), the three corners of
+    one lie within ``tol`` of the other's plane, and their bounding boxes grown by
+    ``tol`` overlap. Whether a given point lies on a candidate is decided per point
+    (:func:`on_faces`).
+
+    * A *cover* of face ``f`` faces the same way and belongs to a later object
+      than ``f``'s: where it lies on ``f``, it is on top (module docstring).
+    * A *twin* of ``f`` faces the other way (any object, also ``f``'s own): the
+      two are the front and back of one sheet; a ray reaching ``f``'s back there
+      reaches the twin's front.
+
+    Parameters
+    ----------
+    tri : (F, 3, 3) float
+    normals : (F, 3) float
+        Unit normals (zero for degenerate faces, which are never candidates).
+    face_object : (F,) int
+    tol : float
+        Coincidence distance, the units of ``tri``.
+
+    Returns
+    -------
+    cover_ptr, cover_idx, twin_ptr, twin_idx : int64
+        CSR lists: the covers of face ``f`` are ``cover_idx[cover_ptr[f]:cover_ptr[f + 1]]``
+        in increasing face id, likewise the twins.
+    """
+    F = len(tri)
+    lo, hi = tri.min(axis=1), tri.max(axis=1)
+    live = np.flatnonzero(np.linalg.norm(normals, axis=1) > 0.5)
+    nl = normals[live]
+    obj = face_object[live]
+
+    def pairs_of(mine: np.ndarray, other: np.ndarray, sign: float) -> np.ndarray:
+        if not len(mine) or not len(other):
+            return np.zeros((0, 2), np.int64)
+        hits = cKDTree(nl[mine]).query_ball_tree(cKDTree(sign * nl[other]), PARALLEL)
+        n_hit = np.array([len(h) for h in hits], np.int64)
+        f = np.repeat(live[mine], n_hit)
+        g = live[other[np.concatenate([np.asarray(h, np.int64) for h in hits])]]
+        return np.stack([f, g], axis=1)
+
+    everything = np.arange(len(live))
+    covers = [pairs_of(np.flatnonzero(obj == o), np.flatnonzero(obj > o), 1.0)
+              for o in np.unique(obj)[:-1]]  # fmt: skip
+    twins = [pairs_of(everything, everything, -1.0)]
+
+    def csr(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        p = np.concatenate([np.zeros((0, 2), np.int64), *parts])
+        f, g = p[:, 0], p[:, 1]
+        keep = (f != g) & np.all((lo[f] <= hi[g] + tol) & (lo[g] <= hi[f] + tol), axis=1)
+        p, f, g = p[keep], f[keep], g[keep]
+        # Corners of one within tol of the other's plane (either way round).
+        d_fg = np.abs(np.einsum("pkj,pj->pk", tri[f] - tri[g][:, None, 0], normals[g])).max(1)
+        d_gf = np.abs(np.einsum("pkj,pj->pk", tri[g] - tri[f][:, None, 0], normals[f])).max(1)
+        p = p[np.minimum(d_fg, d_gf) <= tol]
+        p = p[np.lexsort((p[:, 1], p[:, 0]))]
+        ptr = np.zeros(F + 1, np.int64)
+        np.add.at(ptr, p[:, 0] + 1, 1)
+        return np.cumsum(ptr), np.ascontiguousarray(p[:, 1], dtype=np.int64)
+
+    return (*csr(covers), *csr(twins))
+
+
+@numba.njit(cache=True)
+def on_faces(points, faces, ptr, idx, tri, tol):
+    """The last candidate face (highest id) that each point lies on, or -1.
+
+    Parameters
+    ----------
+    points : (n, 3) float64
+        Points on (or near) their faces.
+    faces : (n,) int64
+        The face of each point (-1: none, result -1).
+    ptr, idx : int64
+        CSR candidate lists per face (:func:`coincident_faces`).
+    tri : (F, 3, 3) float64
+        In the units of ``points``.
+    tol : float
+        A point lies on a candidate when within ``tol`` of its plane and inside it (edges
+        included).
+
+    Returns
+    -------
+    (n,) int64
+    """
+    n = len(faces)
+    out = np.full(n, -1, np.int64)
+    nrm = np.empty(3)
+    for i in range(n):
+        f = faces[i]
+        if f < 0:
+            continue
+        for q in range(ptr[f], ptr[f + 1]):
+            g = idx[q]
+            e1 = tri[g, 1] - tri[g, 0]
+            e2 = tri[g, 2] - tri[g, 0]
+            nrm[0] = e1[1] * e2[2] - e1[2] * e2[1]
+            nrm[1] = e1[2] * e2[0] - e1[0] * e2[2]
+            nrm[2] = e1[0] * e2[1] - e1[1] * e2[0]
+            ln = np.sqrt(nrm[0] ** 2 + nrm[1] ** 2 + nrm[2] ** 2)
+            if ln <= 0.0:
+                continue
+            h = 0.0
+            for k in range(3):
+                h += (points[i, k] - tri[g, 0, k]) * nrm[k] / ln
+            if abs(h) > tol:
+                continue
+            inside = True
+            for j in range(3):
+                a0 = tri[g, j]
+                a1 = tri[g, (j + 1) % 3]
+                ex, ey, ez = a1[0] - a0[0], a1[1] - a0[1], a1[2] - a0[2]
+                px = points[i, 0] - a0[0]
+                py = points[i, 1] - a0[1]
+                pz = points[i, 2] - a0[2]
+                cx = ey * pz - ez * py
+                cy = ez * px - ex * pz
+                cz = ex * py - ey * px
+                if cx * nrm[0] + cy * nrm[1] + cz * nrm[2] < 0.0:
+                    inside = False
+                    break
+            if inside:
+                out[i] = g
+    return out
+
+
+def coincident_tol(vertices: np.ndarray) -> float:
+    """:data:`COINCIDENT` times the diagonal of the vertices' bounding box."""
+    if not len(vertices):
+        return 0.0
+    return COINCIDENT * float(np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0)))
 
 
 def _median_split(centres: np.ndarray, ids: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -238,6 +403,11 @@ def build_nodes(
     gpos = np.empty_like(gorder)
     gpos[gorder] = np.arange(len(gorder))
     cum_area = np.concatenate([[0.0], np.cumsum(scene.areas[gorder])])
+    tri = np.ascontiguousarray(scene.triangles)
+    tol = coincident_tol(scene.vertices)
+    cover_ptr, cover_idx, _, _ = coincident_faces(tri, scene.normals, scene.face_object, tol)
+    if len(cover_idx):
+        log.info("%d face pairs of different objects may cover each other", len(cover_idx))
     log.info(
         "nodes: %d face cluster nodes, %d volume nodes in %.2f s",
         n_cl,
@@ -268,8 +438,11 @@ def build_nodes(
         gorder=gorder,
         gpos=gpos,
         cum_area=cum_area,
-        tri=np.ascontiguousarray(scene.triangles),
+        tri=tri,
         area_normals=np.ascontiguousarray(scene.area_normals),
+        cover_ptr=cover_ptr,
+        cover_idx=cover_idx,
+        coincident_tol=tol,
         seconds_hierarchy=t_h,
         seconds_attributes=t_a,
     )
