@@ -25,6 +25,8 @@ Definitions (chapter4-math.md §2, §13):
   are given: per cluster the number of directions with
   ``(lower − upper)/A > eps`` (a violation), the largest such excess, and the
   RMS over directions of ``(upper − lower)/A`` (the depth plots, Figs. 56/57).
+  These gaps are computed as ``(upper − lower) · (1/A)`` (within an ulp of the
+  quotient; the divisions were 40% of the fused kernel), Δx as the quotient.
 * ``supa_sum``, ``vpa_sum``: per cluster ``Σ_k SUPA(ω_k)`` and ``Σ_k VPA(ω_k)``
   over the directions, summed in direction order (the quadratures of the
   internal form factors, :func:`harness.formfactor.internal_form_factors`).
@@ -322,9 +324,9 @@ def _accumulate_sum(values, total):
 def _accumulate_pair(upper, lower, A, eps, sumsq, nviol, worst):
     C, d = upper.shape
     for c in range(C):
-        a = A[c]
+        inv = _inverse(A[c])
         for k in range(d):
-            x = (upper[c, k] - lower[c, k]) / a if a > 0 else 0.0
+            x = (upper[c, k] - lower[c, k]) * inv
             sumsq[c] += x * x
             if -x > eps:
                 nviol[c] += 1
@@ -373,8 +375,9 @@ def _fused_block(
                     s += vals[6, k]
                 vpa_sum[c] = s
             a = A[c]
+            inv = _inverse(a)
             for p in range(n_pairs):
-                _scaled_diff(vals[pairs[p, 0]], vals[pairs[p, 1]], a, xs)
+                _scaled_gap(vals[pairs[p, 0]], vals[pairs[p, 1]], inv, xs)
                 r = pairs[p, 2]
                 s = sumsq[r, c]
                 nv = nviol[r, c]
@@ -405,6 +408,20 @@ def _fused_block(
                         am = first + k
                 dx_max[c] = m
                 dx_argmax[c] = am
+
+
+@numba.njit(cache=True)
+def _inverse(a):
+    """``1 / a`` for a cluster area, 0 for a zero area (its gaps count as 0)."""
+    return 1.0 / a if a > 0 else 0.0
+
+
+@numba.njit(cache=True)
+def _scaled_gap(upper, lower, inv, out):
+    """``out[k] = (upper[k] − lower[k]) · inv`` (a multiply: the bound checks' gaps; the
+    divisions were most of the fused kernel's time)."""
+    for k in range(len(out)):
+        out[k] = (upper[k] - lower[k]) * inv
 
 
 @numba.njit(cache=True)
