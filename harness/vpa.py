@@ -22,9 +22,10 @@ ray leaves the axis-aligned box of the ancestor at depth ``d* + 1`` (no later
 hit can be inside it; the box also bounds each cast's ``tfar``).
 
 Nothing costs O(depth) per (sample, direction): faces lie in DFS order, so
-``depth(LCA(f, g))`` is a range minimum over the LCA depths of neighbouring
-leaves (sparse table, O(1)); a sample adds ``+w`` at its leaf and ``−w`` at its
-ancestor at depth ``d*`` (binary lifting), and one bottom-up pass per
+``LCA(f, g)`` and its depth are a range minimum over the splits between
+neighbouring leaves (sparse table, O(1)), and the ancestor of ``f`` at depth
+``d* + 1`` is the LCA's child on ``f``'s side; a sample adds ``+w`` at its leaf
+and ``−w`` at that ancestor's parent, and one bottom-up pass per
 direction turns these into subtree sums. An integer visible-sample count is
 carried the same way and VPA is set to exactly 0 where it is 0 (otherwise the
 ``±1e-18`` residue of ``+w − w`` reads as a false exception). Sums run in a
@@ -51,7 +52,7 @@ import numpy as np
 from harness.errors import HarnessError
 from harness.mesh import Mesh
 from harness.rays import MAX_CASTS, RayScene, launch_distance, step_distance
-from harness.tree import ClusterTree, ancestor_at_depth, ancestor_table
+from harness.tree import ClusterTree
 
 log = logging.getLogger(__name__)
 
@@ -154,10 +155,28 @@ def cluster_boxes(mesh: Mesh, tree: ClusterTree, pad: float = BOX_PAD):
 
 @numba.njit(cache=True)
 def _lca_table(left, right, end, depth, n_faces):
+    """Sparse table for range minima over the DFS-neighbour splits, packed ``depth << 32 | m``.
+
+    Split ``m`` (0 <= m < F - 1) lies between the leaves at DFS positions ``m`` and
+    ``m + 1``; it belongs to the internal node whose left child ends there
+    (``node_at[m]``) and carries that node's depth. The minimum over splits
+    ``i..j-1`` is the LCA of the leaves at ``i < j``: the packed value gives its
+    depth and, as only one split of the range has that depth, the node itself.
+
+    Returns
+    -------
+    st : (K, max(F - 1, 1)) int64
+    lg : (F + 1,) int64
+        ``floor(log2)`` table.
+    node_at : (max(F - 1, 1),) int64
+    """
     m = max(n_faces - 1, 1)
     adj = np.zeros(m, np.int64)
+    node_at = np.zeros(m, np.int64)
     for c in range(n_faces, len(left)):
-        adj[end[left[c]] - 1] = depth[c]
+        split = end[left[c]] - 1
+        adj[split] = (depth[c] << 32) | split
+        node_at[split] = c
     levels = 1
     while (1 << levels) <= m:
         levels += 1
@@ -171,11 +190,12 @@ def _lca_table(left, right, end, depth, n_faces):
     lg = np.zeros(n_faces + 1, np.int64)
     for i in range(2, n_faces + 1):
         lg[i] = lg[i // 2] + 1
-    return st, lg
+    return st, lg, node_at
 
 
 @numba.njit(cache=True)
-def _lca_depth(st, lg, pos, f, g):
+def _lca_split(st, lg, pos, f, g):
+    """Packed ``depth << 32 | split`` of the LCA of distinct leaves ``f``, ``g``, in O(1)."""
     i, j = pos[f], pos[g]
     if i > j:
         i, j = j, i
@@ -183,8 +203,18 @@ def _lca_depth(st, lg, pos, f, g):
     return min(st[k, i], st[k, j - (1 << k)])
 
 
-def lca_depths(tree: ClusterTree, f: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """Depth of the lowest common ancestor of face pairs (distinct faces), in O(1) each.
+@numba.njit(cache=True)
+def _deciding(st, lg, node_at, left, right, pos, f, g):
+    """``depth(LCA(f, g))`` and the LCA's child on ``f``'s side (f's ancestor one deeper)."""
+    lca = _lca_split(st, lg, pos, f, g)
+    split = lca & 0xFFFFFFFF
+    node = node_at[split]
+    return lca >> 32, left[node] if pos[f] <= split else right[node]
+
+
+def lca_and_child(tree: ClusterTree, f: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Depth of the lowest common ancestor of face pairs (distinct faces), and the ancestor of
+    ``f`` one level deeper (the LCA's child containing ``f``), in O(1) each.
 
     Parameters
     ----------
@@ -192,18 +222,21 @@ def lca_depths(tree: ClusterTree, f: np.ndarray, g: np.ndarray) -> np.ndarray:
 
     Returns
     -------
-    (n,) int64
+    depth : (n,) int64
+    child : (n,) int64
     """
-    st, lg = _lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
-    return _lca_depths(st, lg, tree.position, np.asarray(f, np.int64), np.asarray(g, np.int64))
+    st, lg, node_at = _lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
+    f, g = np.asarray(f, np.int64), np.asarray(g, np.int64)
+    return _lca_depths(st, lg, node_at, tree.left, tree.right, tree.position, f, g)
 
 
 @numba.njit(cache=True)
-def _lca_depths(st, lg, pos, f, g):
-    out = np.empty(len(f), np.int64)
+def _lca_depths(st, lg, node_at, left, right, pos, f, g):
+    depth = np.empty(len(f), np.int64)
+    child = np.empty(len(f), np.int64)
     for i in range(len(f)):
-        out[i] = _lca_depth(st, lg, pos, f[i], g[i])
-    return out
+        depth[i], child[i] = _deciding(st, lg, node_at, left, right, pos, f[i], g[i])
+    return depth, child
 
 
 @numba.njit(cache=True)
@@ -321,7 +354,7 @@ def _prepare(active, rsamp, rdir, t_base, texit, pts, rdirs, pad, o32, d32, tf32
 @numba.njit(cache=True, nogil=True)
 def _shared_round(
     active, face, t, rface, rsamp, rdir, t_base, last, nxt, texit, casts,
-    pts, rdirs, lo, hi, depth, up, pos, st, lg, step, pad, max_casts,
+    pts, rdirs, lo, hi, depth, left, right, node_at, pos, st, lg, step, pad, max_casts,
 ):  # fmt: skip
     """Advance every active ray by one cast; returns the still-active rays and the capped count.
 
@@ -341,9 +374,8 @@ def _shared_round(
         th = t_base[r] + t[a]
         if g != f and g != last[r]:
             last[r] = g
-            d = _lca_depth(st, lg, pos, f, g)
+            d, c = _deciding(st, lg, node_at, left, right, pos, f, g)
             if d >= depth[nxt[r]]:
-                c = ancestor_at_depth(up, depth, f, d + 1)
                 nxt[r] = c
                 if c == f:
                     continue
@@ -476,8 +508,7 @@ def vpa_blocks(
     """
     setup = _Setup(mesh, tree, dirs, estimator, samples, seed)
     tr = tree
-    up = ancestor_table(tr.parent, tr.depth)
-    st, lg = _lca_table(tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
+    st, lg, node_at = _lca_table(tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
     block = max(1, int(block))
     pairs_per_chunk = max(1, MAX_RAYS // setup.k)
     with RayScene(mesh, threads) as scene:
@@ -509,7 +540,8 @@ def vpa_blocks(
                 casts = np.zeros(n, np.int64)
                 extra = (
                     rface, rsamp, rdir, t_base, last, nxt, texit, casts, setup.pts, rblk,
-                    setup.lo, setup.hi, tr.depth, up, setup.pos, st, lg, setup.step, BOX_PAD,
+                    setup.lo, setup.hi, tr.depth, tr.left, tr.right, node_at, setup.pos, st, lg,
+                    setup.step, BOX_PAD,
                 )  # fmt: skip
                 n_capped += _walk(
                     scene, n, rsamp, rdir, t_base, texit, setup.pts, rblk, _shared_round, extra,

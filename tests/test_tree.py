@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from harness.errors import HarnessError
-from harness.tree import ancestor_at_depth, ancestor_table, from_merges, load_tree
+from harness.tree import from_merges, load_tree
 
 
 def _chain(n):
@@ -54,13 +54,3 @@ def test_save_load_round_trip(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"nope")
     with pytest.raises(HarnessError, match="not a cluster tree"):
         load_tree(tmp_path / "bad.npz")
-
-
-def test_ancestor_at_depth_matches_walking_up():
-    t = _chain(40)
-    up = ancestor_table(t.parent, t.depth)
-    for c in [0, 5, 17, 39, 50, t.root]:
-        walk = c
-        for d in range(t.depth[c], -1, -1):
-            assert ancestor_at_depth(up, t.depth, c, d) == walk
-            walk = t.parent[walk]

@@ -26,7 +26,7 @@ from harness.procedural import (
     teacup,
 )
 from harness.tree import from_merges
-from harness.vpa import lca_depths, naive_ray_count, sample_points, vpa, vpa_blocks, vpa_naive
+from harness.vpa import lca_and_child, naive_ray_count, sample_points, vpa, vpa_blocks, vpa_naive
 
 DIRS16 = sphere_directions(16)
 
@@ -236,7 +236,7 @@ def test_vpa_between_zero_and_nupa_and_exact_zero_when_nothing_visible():
             np.testing.assert_array_equal(v[: mesh.n_faces], supa(at, dirs)[: mesh.n_faces])
 
 
-def test_lca_depths_match_a_walk_to_the_root():
+def test_lca_depths_and_children_match_a_walk_to_the_root():
     mesh = teacup()
     tree = build_hierarchy(mesh)
     rng = np.random.default_rng(0)
@@ -250,11 +250,11 @@ def test_lca_depths_match_a_walk_to_the_root():
             x = tree.parent[x]
         return out
 
-    expect = [
-        tree.depth[next(c for c in chain(a) if c in set(chain(b)))]
-        for a, b in zip(f, g, strict=False)
-    ]
-    np.testing.assert_array_equal(lca_depths(tree, f, g), expect)
+    lca = [next(c for c in chain(a) if c in set(chain(b))) for a, b in zip(f, g, strict=True)]
+    child = [chain(a)[chain(a).index(c) - 1] for a, c in zip(f, lca, strict=True)]
+    depth, got = lca_and_child(tree, f, g)
+    np.testing.assert_array_equal(depth, tree.depth[lca])
+    np.testing.assert_array_equal(got, child)
 
 
 def test_stratified_points_lie_on_their_faces_and_cover_them_evenly():
