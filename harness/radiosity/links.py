@@ -105,7 +105,11 @@ def _u01(seed, a, b, k):
 
 
 @numba.njit(cache=True)
-def _upper(frame, caps, c, dx, dy, dz):
+def upper_area(frame, caps, c, dx, dy, dz):
+    """Upper projected area of node ``c`` towards ``(dx, dy, dz)`` times its length (Eq. 52).
+
+    The six capped OBB-axis samples interpolated by the direction's components.
+    """
     acc = 0.0
     for j in range(3):
         t = frame[c, j, 0] * dx + frame[c, j, 1] * dy + frame[c, j, 2] * dz
@@ -214,8 +218,8 @@ def sample_links(a, b, M, seed, S, A, frame, caps, gstart, gend, gorder, cum, tr
             lb = -(S[cb, 0] * dx + S[cb, 1] * dy + S[cb, 2] * dz)
             la = la if la > tiny_a else 0.0
             lb = lb if lb > tiny_b else 0.0
-            ua = _upper(frame, caps, ca, dx, dy, dz)
-            ub = _upper(frame, caps, cb, -dx, -dy, -dz)
+            ua = upper_area(frame, caps, ca, dx, dy, dz)
+            ub = upper_area(frame, caps, cb, -dx, -dy, -dz)
             ua = max(ua if ua > tiny_a else 0.0, la)
             ub = max(ub if ub > tiny_b else 0.0, lb)
             lo_a[i, k], up_a[i, k], lo_b[i, k], up_b[i, k] = la, ua, lb, ub
@@ -292,7 +296,7 @@ def _lambert(tri, f, n_src, n_rcv, x, out):
 
 @numba.njit(cache=True)
 def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis_ab, vis_ba,
-                 is_face, gstart, gorder, tri):  # fmt: skip
+                 hid_a, hid_b, fy, fx, an, is_face, gstart, gorder, tri):  # fmt: skip
     """Transfers, bound widths and attribution of links from their samples and rays.
 
     A link between two single faces takes its transfers from Lambert's formula at
@@ -309,7 +313,10 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
     Returns
     -------
     Tab, Tba : (n, 3) float64
-        Irradiance vector at b per unit radiosity of a, and the reverse (clipped).
+        Irradiance vector at b per unit radiosity of a, and the reverse (zero where the
+        flux is).
+    Kab, Kba : (n,) float64
+        Flux into b per unit radiosity of a, and the reverse (module docstring).
     gdiff : (n,) float64
         ``Ḡ − G̲``.
     e_a, e_b, p_a, p_b : (n,) float64
@@ -318,6 +325,8 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
     n, M = inv_pr2.shape
     Tab = np.zeros((n, 3))
     Tba = np.zeros((n, 3))
+    Kab = np.zeros(n)
+    Kba = np.zeros(n)
     gdiff = np.zeros(n)
     e_a = np.zeros(n)
     e_b = np.zeros(n)
@@ -358,6 +367,17 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
             for j in range(3):
                 Tab[i, j] -= la * ga * w[i, k, j]
                 Tba[i, j] += lb * gb * w[i, k, j]
+            # Receiver's share: its area times the cosine at the sample's own face, if
+            # that face is the receiver's first one along the ray.
+            fxk, fyk = fx[i, k], fy[i, k]
+            cx = -(an[fxk, 0] * w[i, k, 0] + an[fxk, 1] * w[i, k, 1] + an[fxk, 2] * w[i, k, 2])
+            cy = an[fyk, 0] * w[i, k, 0] + an[fyk, 1] * w[i, k, 1] + an[fyk, 2] * w[i, k, 2]
+            nx = np.sqrt(an[fxk, 0] ** 2 + an[fxk, 1] ** 2 + an[fxk, 2] ** 2)
+            ny = np.sqrt(an[fyk, 0] ** 2 + an[fyk, 1] ** 2 + an[fyk, 2] ** 2)
+            if cx > 0.0 and nx > 0.0 and not hid_b[i, k]:
+                Kab[i] += la * ga * A[b[i]] * cx / nx
+            if cy > 0.0 and ny > 0.0 and not hid_a[i, k]:
+                Kba[i] += lb * gb * A[a[i]] * cy / ny
         gdiff[i] = max(qmax - qmin, 0.0)
         ca, cb = a[i], b[i]
         if is_face[ca] and is_face[cb] and A[ca] > 0 and A[cb] > 0:
@@ -376,22 +396,30 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
                     _lambert(tri, fb, nb, na, y[i, k], vec)
                     for j in range(3):
                         Tba[i, j] += vec[j]
-        da = Tab[i, 0] * S[cb, 0] + Tab[i, 1] * S[cb, 1] + Tab[i, 2] * S[cb, 2]
-        db = Tba[i, 0] * S[ca, 0] + Tba[i, 1] * S[ca, 1] + Tba[i, 2] * S[ca, 2]
+        if is_face[ca] and is_face[cb] and A[ca] > 0 and A[cb] > 0:
+            Kab[i] = max(Tab[i, 0] * S[cb, 0] + Tab[i, 1] * S[cb, 1] + Tab[i, 2] * S[cb, 2], 0.0)
+            Kba[i] = max(Tba[i, 0] * S[ca, 0] + Tba[i, 1] * S[ca, 1] + Tba[i, 2] * S[ca, 2], 0.0)
+        Kab[i] /= M
+        Kba[i] /= M
         for j in range(3):
-            Tab[i, j] = Tab[i, j] / M if da > 0 else 0.0
-            Tba[i, j] = Tba[i, j] / M if db > 0 else 0.0
+            Tab[i, j] = Tab[i, j] / M if Kab[i] > 0 else 0.0
+            Tba[i, j] = Tba[i, j] / M if Kba[i] > 0 else 0.0
         e_a[i] /= M
         e_b[i] /= M
         p_a[i] /= M
         p_b[i] /= M
-    return Tab, Tba, gdiff, e_a, e_b, p_a, p_b
+    return Tab, Tba, Kab, Kba, gdiff, e_a, e_b, p_a, p_b
 
 
 @numba.njit(cache=True)
-def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vis, casts, last,
-             cap):  # fmt: skip
+def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vis, self_a,
+             self_b, p, d, py, px, ny, nx, casts, last, cap):  # fmt: skip
     """One visibility round: hits on the linked clusters' faces re-cast, others block.
+
+    A hit on ``ra``'s (``rb``'s) faces more than ``step`` off the plane of the ray's
+    start (end) face is recorded in ``self_a`` (``self_b``): that end is hidden by its own
+    cluster (a hit in the end's plane is a coplanar neighbour, or float32 rounding of a
+    grazing ray).
 
     A repeated hit on the same face (a ray grazing it: float32 rounding keeps finding
     it) doubles the step each time.
@@ -406,12 +434,24 @@ def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vi
         if f < 0:
             vis[i] = True
             continue
-        p = gpos[f]
+        q = gpos[f]
         a, b = ra[i], rb[i]
-        own = (gstart[a] <= p < gend[a]) or (gstart[b] <= p < gend[b])
-        if not own:
+        in_a = gstart[a] <= q < gend[a]
+        in_b = gstart[b] <= q < gend[b]
+        if not (in_a or in_b):
             vis[i] = False
             continue
+        th = t_base[i] + t[j]
+        off_a = 0.0
+        off_b = 0.0
+        for k in range(3):
+            h = p[i, k] + th * d[i, k]
+            off_a += (h - py[i, k]) * ny[i, k]
+            off_b += (h - px[i, k]) * nx[i, k]
+        if in_a and abs(off_a) > step:
+            self_a[i] = True
+        if in_b and abs(off_b) > step:
+            self_b[i] = True
         if f == last[i]:
             t_base[i] = t_base[i] + t[j] + step * 2.0 ** min(casts[i], 40)
         else:
@@ -438,7 +478,9 @@ def visibility(
     ra: np.ndarray,
     rb: np.ndarray,
     step: float,
-) -> tuple[np.ndarray, int, int]:
+    ny: np.ndarray,
+    nx: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
     """External visibility of segments y → x between clusters ra and rb.
 
     Hits within ``step`` of either end do not count (module docstring): a ray runs from
@@ -457,10 +499,15 @@ def visibility(
         The linked clusters (their own faces never block).
     step : float
         Re-cast step past an ignored hit and end tolerance, normalised units.
+    ny, nx : (n, 3) float64
+        Unit normals of the faces ``y`` and ``x`` lie on.
 
     Returns
     -------
     vis : (n,) bool
+    self_a, self_b : (n,) bool
+        The ray crossed a face of ``ra`` (``rb``) on its way: the end on that cluster is
+        hidden by its own cluster's faces from the other end.
     cast : int
         Rays traced (re-casts included).
     capped : int
@@ -468,10 +515,13 @@ def visibility(
     """
     off, sc = to_unit
     p = (y - off) / sc
-    d = (x - off) / sc - p
+    q = (x - off) / sc
+    d = q - p
     dist = np.linalg.norm(d, axis=1)
     n = len(p)
     vis = np.ones(n, bool)
+    self_a = np.zeros(n, bool)
+    self_b = np.zeros(n, bool)
     ok = dist > 0
     d[ok] /= dist[ok, None]
     end = dist - step
@@ -490,10 +540,11 @@ def visibility(
         cast += len(active)
         active, c = _advance(
             active, face.astype(np.int64), t.astype(np.float64), ra, rb, nodes.gpos,
-            nodes.gstart, nodes.gend, t_base, end, float(step), vis, casts, last, MAX_CASTS,
+            nodes.gstart, nodes.gend, t_base, end, float(step), vis, self_a, self_b, p, d, p, q,
+            ny, nx, casts, last, MAX_CASTS,
         )  # fmt: skip
         capped += c
-    return vis, cast, capped
+    return vis, self_a, self_b, cast, capped
 
 
 def make_links(
@@ -511,7 +562,7 @@ def make_links(
     Returns
     -------
     links : dict of arrays
-        ``a, b, Tab (n, 3), Tba (n, 3), gdiff, e_a, e_b, p_a, p_b``.
+        ``a, b, Tab (n, 3), Tba (n, 3), Kab, Kba, gdiff, e_a, e_b, p_a, p_b``.
     rays_cast : int
     """
     a = np.ascontiguousarray(a, dtype=np.int64)
@@ -521,11 +572,20 @@ def make_links(
         nodes.gend, nodes.gorder, nodes.cum_area, nodes.tri, nodes.is_face,
     )  # fmt: skip
     vis = np.zeros(need.shape, bool)
+    hid_a = np.zeros(need.shape, bool)
+    hid_b = np.zeros(need.shape, bool)
     ii, kk = np.nonzero(need)
     cast = 0
     if len(ii):
-        v, cast, capped = visibility(rays, nodes, to_unit, y[ii, kk], x[ii, kk], a[ii], b[ii], step)
+        an = nodes.area_normals
+        unit = an / np.maximum(np.linalg.norm(an, axis=1), 1e-300)[:, None]
+        v, sa, sb, cast, capped = visibility(
+            rays, nodes, to_unit, y[ii, kk], x[ii, kk], a[ii], b[ii], step,
+            unit[fy[ii, kk]], unit[fx[ii, kk]],
+        )  # fmt: skip
         vis[ii, kk] = v
+        hid_a[ii, kk] = sa
+        hid_b[ii, kk] = sb
         if capped:
             log.warning("visibility: %d rays cut off after %d casts", capped, MAX_CASTS)
     vis_ab, vis_ba = vis, vis
@@ -534,10 +594,11 @@ def make_links(
         cov_x = on_faces(x.reshape(-1, 3), fx.ravel(), *cov).reshape(vis.shape) >= 0
         cov_y = on_faces(y.reshape(-1, 3), fy.ravel(), *cov).reshape(vis.shape) >= 0
         vis_ab, vis_ba = vis & ~cov_x, vis & ~cov_y
-    Tab, Tba, gdiff, e_a, e_b, p_a, p_b = finish_links(
+    Tab, Tba, Kab, Kba, gdiff, e_a, e_b, p_a, p_b = finish_links(
         nodes.S, nodes.A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis_ab, vis_ba,
-        nodes.is_face, nodes.gstart, nodes.gorder, nodes.tri,
+        hid_a, hid_b, fy, fx, nodes.area_normals, nodes.is_face, nodes.gstart, nodes.gorder,
+        nodes.tri,
     )  # fmt: skip
-    out = {"a": a, "b": b, "Tab": Tab, "Tba": Tba, "gdiff": gdiff}
+    out = {"a": a, "b": b, "Tab": Tab, "Tba": Tba, "Kab": Kab, "Kba": Kba, "gdiff": gdiff}
     out.update(e_a=e_a, e_b=e_b, p_a=p_a, p_b=p_b)
     return out, cast

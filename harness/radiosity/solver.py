@@ -144,11 +144,13 @@ def _check(norm: str, subdivide: str, leaf: str, epsilon: float, rays: int) -> N
 
 
 @numba.njit(cache=True)
-def _gather(a, b, Tab, Tba, B, I):
+def _gather(a, b, Tab, Tba, Kab, Kba, B, I, P):
     for i in range(len(a)):
         for ch in range(3):
             ba = B[a[i], ch]
             bb = B[b[i], ch]
+            P[b[i], ch] += ba * Kab[i]
+            P[a[i], ch] += bb * Kba[i]
             for j in range(3):
                 I[b[i], ch, j] += ba * Tab[i, j]
                 I[a[i], ch, j] += bb * Tba[i, j]
@@ -168,7 +170,7 @@ def _leaf_b(phi, E, rho, A, fint, mode):
 
 @numba.njit(cache=True)
 def _push_pull(sol, parent, left, right, expanded, is_volume, obj, S, A, fint, E, rho, Iown, Itot,
-               B, mode):  # fmt: skip
+               Pown, Ptot, B, mode):  # fmt: skip
     """Top-down push (clipped per channel), leaf radiosity, bottom-up pull over ``sol``.
 
     ``sol`` lists the solution nodes in descending id order (parents first).
@@ -176,12 +178,23 @@ def _push_pull(sol, parent, left, right, expanded, is_volume, obj, S, A, fint, E
     for c in sol:
         p = parent[c]
         for ch in range(3):
+            Ptot[c, ch] = Pown[c, ch]
             for j in range(3):
                 Itot[c, ch, j] = Iown[c, ch, j]
         if p >= 0 and not is_volume[p]:
+            l, r = left[p], right[p]
             for ch in range(3):
-                d = Itot[p, ch, 0] * S[c, 0] + Itot[p, ch, 1] * S[c, 1] + Itot[p, ch, 2] * S[c, 2]
-                if d > 0:
+                wl = max(
+                    Itot[p, ch, 0] * S[l, 0] + Itot[p, ch, 1] * S[l, 1] + Itot[p, ch, 2] * S[l, 2],
+                    0.0,
+                )
+                wr = max(
+                    Itot[p, ch, 0] * S[r, 0] + Itot[p, ch, 1] * S[r, 1] + Itot[p, ch, 2] * S[r, 2],
+                    0.0,
+                )
+                wc = wl if c == l else wr
+                Ptot[c, ch] += flux_share(Ptot[p, ch], wc, wl + wr, A[c], A[l] + A[r])
+                if wc > 0:
                     for j in range(3):
                         Itot[c, ch, j] += Itot[p, ch, j]
     for idx in range(len(sol) - 1, -1, -1):
@@ -196,19 +209,36 @@ def _push_pull(sol, parent, left, right, expanded, is_volume, obj, S, A, fint, E
         else:
             o = obj[c]
             for ch in range(3):
-                phi = Itot[c, ch, 0] * S[c, 0] + Itot[c, ch, 1] * S[c, 1] + Itot[c, ch, 2] * S[c, 2]
-                phi = max(phi, 0.0)
-                B[c, ch] = _leaf_b(phi, E[o, ch], rho[o, ch], A[c], fint[c], mode)
+                B[c, ch] = _leaf_b(Ptot[c, ch], E[o, ch], rho[o, ch], A[c], fint[c], mode)
 
 
 @numba.njit(cache=True)
-def _face_output(leaves, gstart, gend, gorder, S, A, fint, obj, E, rho, an, areas, Itot, mode,
-                 Bf, Hf, leaf_of):  # fmt: skip
+def flux_share(phi, w, w_sum, area, a_sum):
+    """Share of flux ``phi`` of a part with clipped vector flux ``w`` and area ``area``.
+
+    The parts of a node (its two children, or a leaf's faces) with clipped vector
+    fluxes ``w_i = (I · S_i)⁺`` (summing to ``w_sum``) and areas ``A_i`` (summing to
+    ``a_sum``) share ``phi`` as ``phi w_i / w_sum`` when ``phi <= w_sum`` (as the vector
+    says, scaled down), else ``w_i + (phi − w_sum) A_i / a_sum`` (the excess, light the
+    vector sum cancelled, by area). The shares sum to ``phi``; none exceeds the part's own
+    vector flux plus its area times the node's mean irradiance.
+    """
+    if phi <= 0.0:
+        return 0.0
+    if phi <= w_sum:
+        return phi * w / w_sum
+    if a_sum > 0:
+        return w + (phi - w_sum) * area / a_sum
+    return w
+
+
+@numba.njit(cache=True)
+def _face_output(leaves, gstart, gend, gorder, S, A, fint, obj, E, rho, an, areas, Itot, Ptot,
+                 mode, Bf, Hf, leaf_of):  # fmt: skip
     for c in leaves:
         o = obj[c]
         for ch in range(3):
-            phi = Itot[c, ch, 0] * S[c, 0] + Itot[c, ch, 1] * S[c, 1] + Itot[c, ch, 2] * S[c, 2]
-            phi = max(phi, 0.0)
+            phi = Ptot[c, ch]
             sw = 0.0
             for p in range(gstart[c], gend[c]):
                 f = gorder[p]
@@ -229,8 +259,8 @@ def _face_output(leaves, gstart, gend, gorder, S, A, fint, obj, E, rho, an, area
                     + Itot[c, ch, 2] * an[f, 2]
                 )
                 h = 0.0
-                if sw > 0 and areas[f] > 0 and d > 0:
-                    h = phi * d / (sw * areas[f])
+                if areas[f] > 0:
+                    h = flux_share(phi, max(d, 0.0), sw, areas[f], A[c]) / areas[f]
                 if mode == 0:
                     H = h * A[c] / aext if aext > 0 else 0.0
                     b = e + r * H
@@ -289,11 +319,15 @@ class _Solver:
         self.force = np.zeros(N, bool)
         self.Iown = np.zeros((N, 3, 3))
         self.Itot = np.zeros((N, 3, 3))
+        self.Pown = np.zeros((N, 3))
+        self.Ptot = np.zeros((N, 3))
         self.links = {
             "a": np.zeros(0, np.int64),
             "b": np.zeros(0, np.int64),
             "Tab": np.zeros((0, 3)),
             "Tba": np.zeros((0, 3)),
+            "Kab": np.zeros(0),
+            "Kba": np.zeros(0),
             "gdiff": np.zeros(0),
             "side": np.zeros(0, np.int8),
         }
@@ -401,6 +435,8 @@ class _Solver:
                         "b": eb[keep],
                         "Tab": T["Tab"],
                         "Tba": T["Tba"],
+                        "Kab": T["Kab"],
+                        "Kba": T["Kba"],
                         "gdiff": L["gdiff"][keep],
                         "side": side[keep],
                     }
@@ -452,10 +488,14 @@ class _Solver:
         sol = self.solution_nodes()
         old = self.B[sol].copy()
         self.Iown[sol] = 0.0
-        _gather(L["a"], L["b"], L["Tab"], L["Tba"], self.B, self.Iown)
+        self.Pown[sol] = 0.0
+        _gather(
+            L["a"], L["b"], L["Tab"], L["Tba"], L["Kab"], L["Kba"], self.B, self.Iown, self.Pown
+        )
         _push_pull(
             sol, n.parent, n.left, n.right, self.expanded, n.is_volume, n.obj, n.S, n.A,
-            n.fint_hi, self.E_obj, self.rho_obj, self.Iown, self.Itot, self.B, mode,
+            n.fint_hi, self.E_obj, self.rho_obj, self.Iown, self.Itot, self.Pown, self.Ptot,
+            self.B, mode,
         )  # fmt: skip
         self.bm[sol] = self.B[sol].mean(axis=1)
         new = self.B[sol]
@@ -470,7 +510,8 @@ class _Solver:
         leaf_of = np.full(F, -1, np.int64)
         _face_output(
             leaves, n.gstart, n.gend, n.gorder, n.S, n.A, n.fint_hi, n.obj, self.E_obj,
-            self.rho_obj, n.area_normals, self.scene.areas, self.Itot, mode, Bf, Hf, leaf_of,
+            self.rho_obj, n.area_normals, self.scene.areas, self.Itot, self.Ptot, mode, Bf, Hf,
+            leaf_of,
         )  # fmt: skip
         return Bf, Hf, leaf_of
 
