@@ -42,12 +42,22 @@ Refinement of the thesis's rule. Per point, SUPA counts ``w`` and VPA counts
 no more than VPA; where ``w = 1`` they agree unless a back face is nearest.
 So ``S·ω − VPA ≤ Σ_{w≥2} (w − 1) α_j + area{w ≥ 1, nearest face back-facing}``:
 besides regions of ``w ≥ 2`` (the thesis's condition), a front-facing sheet
-covered by a back-facing one can also make SUPA exceed VPA.
+covered by a back-facing one can also make SUPA exceed VPA. (Exactly,
+``S·ω − VPA = Σ_{w≥2} (w − 1) α_j + covered − ∫_{w≤0} (−w + [front nearest])``.)
+
+Many pairs at once. :func:`diagnose_exceptions` runs the same computation
+compiled and threaded over (cluster, direction) pairs, without chaining the
+boundary into loops (the region areas need only its directed edges; the
+winding of a sample point is taken as front − back layers, Stokes), and adds
+the VPA of the cluster alone from the same sample points: a front face counts
+``a_f·ω / n²`` for each of its points on which it is the nearest layer (the
+stratified estimator with deterministic points; no ray offsets).
 """
 
 from __future__ import annotations
 
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
@@ -797,28 +807,20 @@ def _diagnose_one(vertices, faces, area_normals, areas, ids, frame, bary, out_f,
     out_i[3] = pts.shape[0]
 
 
-@numba.njit(cache=True, parallel=True)
-def _diagnose_batch(
-    vertices, faces, area_normals, areas, order, start, end, nodes, frames, bary, n_t
+@numba.njit(cache=True, nogil=True)
+def _diagnose_rows(
+    vertices, faces, area_normals, areas, order, start, end, nodes, frames, bary, rows, out_f, out_i
 ):
-    """Winding regions and sampled layers of many (cluster, direction) pairs, threads over pairs.
+    """Pairs ``rows`` of :func:`diagnose_exceptions` into their rows of ``out_f``, ``out_i``.
 
-    Each pair is computed by the same sequential code whichever thread runs it, so the
-    results do not depend on the thread count ``n_t``. ``frames`` (P, 3, 3): rows u, v, ω.
+    Releases the GIL, so threads can share the pairs; each pair is computed by the
+    same sequential code whichever thread runs it. ``frames`` (P, 3, 3): rows u, v, ω.
     """
-    n_p = nodes.shape[0]
-    out_f = np.full((n_p, 9), np.nan)  # BATCH_FLOATS
-    out_i = np.zeros((n_p, 4), np.int64)  # BATCH_INTS
-    sizes = end[nodes] - start[nodes]
-    by_size = np.argsort(-sizes)  # biggest first, dealt round-robin to balance the threads
-    for t in numba.prange(n_t):
-        for k in range(t, n_p, n_t):
-            p = by_size[k]
-            c = nodes[p]
-            ids = order[start[c] : end[c]]
-            _diagnose_one(vertices, faces, area_normals, areas, ids, frames[p], bary,
-                          out_f[p], out_i[p])  # fmt: skip
-    return out_f, out_i
+    for p in rows:
+        c = nodes[p]
+        ids = order[start[c] : end[c]]
+        _diagnose_one(vertices, faces, area_normals, areas, ids, frames[p], bary,
+                      out_f[p], out_i[p])  # fmt: skip
 
 
 def diagnose_exceptions(
@@ -883,11 +885,20 @@ def diagnose_exceptions(
         uv = projection_basis(d[k])
         frames[k] = [uv[0], uv[1], np.cross(uv[0], uv[1])]
     bary = _subtriangle_barycentrics(samples) if samples else np.zeros((0, 3))
-    out_f, out_i = _diagnose_batch(
-        mesh.vertices, mesh.faces, mesh.area_normals, mesh.areas, tree.order, tree.start,
-        tree.end, cl, np.ascontiguousarray(frames[di]), np.ascontiguousarray(bary),
-        numba.get_num_threads(),
-    )  # fmt: skip
+    out_f = np.full((len(cl), len(BATCH_FLOATS)), np.nan)
+    out_i = np.zeros((len(cl), len(BATCH_INTS)), np.int64)
+    # biggest clusters first, dealt round-robin to the threads to balance them
+    by_size = np.argsort(-(tree.end[cl] - tree.start[cl]), kind="stable")
+    n_t = max(1, min(numba.get_num_threads(), len(cl)))
+    args = (mesh.vertices, mesh.faces, mesh.area_normals, mesh.areas, tree.order, tree.start,
+            tree.end, cl, np.ascontiguousarray(frames[di]), np.ascontiguousarray(bary))  # fmt: skip
+    with ThreadPoolExecutor(n_t) as pool:
+        jobs = [
+            pool.submit(_diagnose_rows, *args, np.ascontiguousarray(by_size[t::n_t]), out_f, out_i)
+            for t in range(n_t)
+        ]
+        for job in jobs:
+            job.result()
     out = exceptions.copy()
     for j, name in enumerate(BATCH_INTS):
         out[name] = out_i[:, j]
