@@ -182,35 +182,40 @@ def _diagnosis(m: common.Prepared, clusters, dirs, p: Table4Params, config: Conf
     return diag
 
 
-def diagnosis_fractions(diag: pd.DataFrame, thresholds: tuple[float, ...]) -> pd.DataFrame:
-    """Per model and threshold: the share of exception clusters in each class of :func:`classify`.
+def diagnosis_fractions(
+    diag: pd.DataFrame, thresholds: tuple[float, ...], min_faces: int = 16
+) -> pd.DataFrame:
+    """Per model, threshold and size: the share of exception clusters in each class.
 
-    Also, for comparison with the thesis's rule read as presence only, the
-    share with any region of w ≥ 2 (``w_ge_2_present``), and magnitudes: the
-    medians of Δx, of the converged Δx and of the two mechanisms' areas over
-    the cluster's area.
+    Classes are those of :func:`classify`; rows for all clusters (``size`` =
+    ``all``) and for those of at least ``min_faces`` faces. Also, for comparison
+    with the thesis's rule read as presence only, the share with any region of
+    w ≥ 2 (``w_ge_2_present``), and magnitudes: the medians of Δx, of the
+    converged Δx and of the two mechanisms' areas over the cluster's area.
     """
     rows = []
     for model, g in diag.groupby("model", sort=False):
         for t in thresholds:
             lab = threshold_label(t)
-            sub = g[g[f"class_gt_{lab}"] != ""]
-            if sub.empty:
-                continue
-            cls = sub[f"class_gt_{lab}"]
-            rows.append(
-                {
-                    "model": model,
-                    "threshold": t,
-                    "clusters": len(sub),
-                    **{c: 100 * float((cls == c).mean()) for c in CLASSES},
-                    "w_ge_2_present": 100 * float(sub["has_w_ge_2"].mean()),
-                    "median_dx": sub["dx"].median(),
-                    "median_dx_converged": sub["dx_converged"].median(),
-                    "median_excess_w_ge_2": (sub["excess_w_ge_2"] / sub["area"]).median(),
-                    "median_covered": (sub["covered_w_pos_area"] / sub["area"]).median(),
-                }
-            )
+            for size, part in (("all", g), (f">={min_faces}", g[g["faces"] >= min_faces])):
+                sub = part[part[f"class_gt_{lab}"] != ""]
+                if sub.empty:
+                    continue
+                cls = sub[f"class_gt_{lab}"]
+                rows.append(
+                    {
+                        "model": model,
+                        "threshold": t,
+                        "size": size,
+                        "clusters": len(sub),
+                        **{c: 100 * float((cls == c).mean()) for c in CLASSES},
+                        "w_ge_2_present": 100 * float(sub["has_w_ge_2"].mean()),
+                        "median_dx": sub["dx"].median(),
+                        "median_dx_converged": sub["dx_converged"].median(),
+                        "median_excess_w_ge_2": (sub["excess_w_ge_2"] / sub["area"]).median(),
+                        "median_covered": (sub["covered_w_pos_area"] / sub["area"]).median(),
+                    }
+                )
     return pd.DataFrame(rows)
 
 
@@ -371,7 +376,7 @@ def run(config: Config) -> Path:
         rep.text("No exceptions to diagnose.")
     else:
         rep.csv(diag, "diagnosis")
-        frac = diagnosis_fractions(diag, thr)
+        frac = diagnosis_fractions(diag, thr, p.min_faces)
         rep.text(
             f"Scope: every cluster with an exception (Δx > {labels[0]}), at its worst direction "
             "(the direction of its Δx_max); a cluster counts at threshold t when its Δx_max > t. "
@@ -404,10 +409,11 @@ def run(config: Config) -> Path:
                     "median_covered": "median covered/A",
                 }
             ),
-            "Exception clusters per model and threshold, by the mechanism that accounts for them",
+            "Exception clusters per model, threshold and size (all, or ≥ min_faces faces), by "
+            "the mechanism that accounts for them",
             csv="diagnosis_summary",
         )
-        top = frac[frac["threshold"] == max(thr)]
+        top = frac[(frac["threshold"] == max(thr)) & (frac["size"] == "all")]
         n = top["clusters"].to_numpy(float)
         pct = {c: float((n * top[c]).sum() / n.sum()) for c in (*CLASSES, "w_ge_2_present")}
         rep.claim(

@@ -95,10 +95,16 @@ def test_classify_by_magnitude_not_presence():
     at = classify(d.assign(**{"exc_gt_0.029": d["dx"] > 0.029}), (0.029,), tol=0.002)
     assert at["class_gt_0.029"].tolist() == ["artifact"] * 5 + [""]
     np.testing.assert_allclose(out["dx_converged"][:3], 0.03)
-    fr = diagnosis_fractions(out.assign(model="m", has_w_ge_2=out["excess_w_ge_2"] > 0), THR)
+    fr = diagnosis_fractions(
+        out.assign(model="m", has_w_ge_2=out["excess_w_ge_2"] > 0, faces=[20, 20, 1, 1, 1, 1]),
+        THR,
+        min_faces=16,
+    )
     np.testing.assert_allclose(fr[list(CLASSES)].sum(axis=1), 100.0)
-    assert fr["clusters"].tolist() == [6, 5, 5]
+    assert fr["clusters"].tolist() == [6, 2, 5, 2, 5, 2]
+    assert fr["size"].tolist() == ["all", ">=16"] * 3
     np.testing.assert_allclose(fr.loc[0, "w_ge_2_present"], 500 / 6)
+    np.testing.assert_allclose(fr.loc[1, ["w_ge_2", "covered"]].tolist(), [50.0, 50.0])
 
 
 def test_form_factors_from_the_pass_sums_equal_a_second_pass(cup):
