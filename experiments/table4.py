@@ -222,6 +222,9 @@ def diagnosis_fractions(
 @register_experiment("table4", Table4Params)
 def run(config: Config) -> Path:
     p: Table4Params = config.params
+    _side(p.converge_samples), _side(p.converge_samples_small)  # fail before the long pass
+    if not p.converge_tol >= 0:
+        raise HarnessError(f"table4: converge_tol must be >= 0, got {p.converge_tol}")
     rep = common.start(config, "Table 4: SUPA as a lower bound on the VPA")
     dirs = common.directions(config)
     thr = config.stats.thresholds

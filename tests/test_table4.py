@@ -120,3 +120,26 @@ def test_form_factors_from_the_pass_sums_equal_a_second_pass(cup):
     for col in ("F_int", "F_upper", "F_lower_box", "F_upper_disc"):
         np.testing.assert_allclose(ff[col], ref[col], rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(ff["outside"], ref["outside"])
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [
+        ({"converge_samples": 10}, "square number >= 1, got 10"),
+        ({"converge_samples_small": 0}, "square number >= 1, got 0"),
+        ({"converge_tol": -0.1}, "converge_tol must be >= 0"),
+    ],
+)
+def test_bad_diagnosis_settings_fail_before_any_model_is_run(tmp_path, params, message):
+    from experiments.table4 import Table4Params, run
+
+    cfg = Config(
+        experiment="table4",
+        name="t",
+        models=("procedural:teacup",),
+        out=str(tmp_path),
+        params=Table4Params(**params),
+    )
+    with pytest.raises(HarnessError, match=message):
+        run(cfg)
+    assert not (tmp_path / "t").exists()
