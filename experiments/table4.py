@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from experiments import common
-from harness import plots
+from harness import plots, select
 from harness.config import Config, VpaConfig, register_experiment
 from harness.errors import HarnessError
 from harness.formfactor import internal_form_factors, summarize_form_factors
@@ -59,8 +59,11 @@ class Table4Params:
     ``converge_samples`` points per face (``converge_samples_small`` on
     clusters of fewer than ``min_faces`` faces, which are cheap and noisier;
     both square numbers); ``converge_tol`` (a fraction of the cluster's area)
-    is that estimate's resolution, see :func:`classify`. ``form_factors`` adds
-    the internal form factor bounds from the main pass's sums.
+    is that estimate's resolution, see :func:`classify`. On ``crosscheck``
+    random pairs per model (seeded by ``crosscheck_seed``) the converged VPA is
+    compared with the ray engine's stratified one (``crosscheck_samples`` per
+    face), see :func:`crosscheck_vpa`. ``form_factors`` adds the internal form
+    factor bounds from the main pass's sums.
     """
 
     stratified_models: tuple[str, ...] = ()
@@ -69,6 +72,9 @@ class Table4Params:
     converge_samples: int = 16
     converge_samples_small: int = 64
     converge_tol: float = 0.002
+    crosscheck: int = 200
+    crosscheck_samples: int = 64
+    crosscheck_seed: int = 0
     form_factors: bool = True
     rel_tol: float = 0.25
 
@@ -182,6 +188,42 @@ def _diagnosis(m: common.Prepared, clusters, dirs, p: Table4Params, config: Conf
     return diag
 
 
+def crosscheck_vpa(
+    mesh: Mesh,
+    tree: ClusterTree,
+    diag: pd.DataFrame,
+    dirs: np.ndarray,
+    n: int,
+    samples: int,
+    thresholds: tuple[float, ...],
+    tol: float,
+    rng: np.random.Generator | int,
+) -> pd.DataFrame:
+    """The converged VPA of ``n`` random diagnosed pairs against the ray engine's.
+
+    ``vpa_rays`` is :func:`harness.select.cluster_vpa` (stratified, ``samples``
+    per face, seed 0) of the cluster alone, an independent estimate of the same
+    VPA (rays through embree instead of 2D layers). Returns the chosen rows of
+    ``diag`` (``classify``-ed) with ``vpa_rays``, ``diff`` = (vpa_rays −
+    vpa_layers)/A and ``same_class`` (at the largest threshold, classifying
+    with ``vpa_rays`` instead).
+    """
+    rng = np.random.default_rng(rng)
+    pick = np.sort(rng.choice(len(diag), min(n, len(diag)), replace=False))
+    sub = diag.iloc[pick]
+    rays = [
+        select.cluster_vpa(mesh, tree.faces_of(int(c)), dirs[[k]], "stratified", samples)[0]
+        for c, k in zip(sub["cluster"], sub["direction"], strict=True)
+    ]
+    alt = classify(sub.assign(vpa_layers=rays), thresholds, tol)
+    col = f"class_gt_{threshold_label(max(thresholds))}"
+    return sub.assign(
+        vpa_rays=rays,
+        diff=(np.asarray(rays) - sub["vpa_layers"]) / sub["area"],
+        same_class=alt[col] == sub[col],
+    )
+
+
 def diagnosis_fractions(
     diag: pd.DataFrame, thresholds: tuple[float, ...], min_faces: int = 16
 ) -> pd.DataFrame:
@@ -234,7 +276,7 @@ def run(config: Config) -> Path:
         vpa=VpaConfig("stratified", p.stratified_samples, config.vpa.seed, config.vpa.threads),
     )
     skipped: list[str] = []
-    summaries, cluster_frames, diags, ffs, done = [], [], [], [], []
+    summaries, cluster_frames, diags, checks, ffs, done = [], [], [], [], [], []
     for m in common.models(config, skipped, "table4"):
         s, clusters, _ = run_exceptions(m.mesh, config, tree=m.tree)
         s["model"] = m.spec
@@ -246,6 +288,13 @@ def run(config: Config) -> Path:
             s2["model"] = m.spec
             summaries.append(s2)
         diags.append(_diagnosis(m, clusters, dirs, p, config))
+        if p.crosscheck:
+            checks.append(
+                crosscheck_vpa(
+                    m.mesh, m.tree, diags[-1], dirs, p.crosscheck, p.crosscheck_samples, thr,
+                    p.converge_tol, p.crosscheck_seed,
+                )
+            )  # fmt: skip
         if p.form_factors:
             a = m.attrs
             ff = internal_form_factors(
@@ -430,6 +479,29 @@ def run(config: Config) -> Path:
             "differs: w ≥ 2 is not necessary (a covered front region also violates the bound)"
             if pct["covered"] > 0
             else "reproduced",
+        )
+    if checks:
+        chk = pd.concat(checks, ignore_index=True)
+        rep.csv(chk, "diagnosis_crosscheck")
+        per = (
+            chk.groupby("model", sort=False)
+            .agg(
+                pairs=("diff", "size"),
+                median_diff=("diff", "median"),
+                median_abs_diff=("diff", lambda x: x.abs().median()),
+                p95_abs_diff=("diff", lambda x: x.abs().quantile(0.95)),
+                same_class_pct=("same_class", "mean"),
+            )
+            .reset_index()
+        )
+        per["same_class_pct"] *= 100
+        rep.table(
+            per,
+            f"Converged VPA (2D layers) against the ray engine's stratified VPA "
+            f"(K={p.crosscheck_samples}) on {p.crosscheck} random diagnosed pairs per model: "
+            f"(rays − layers)/A, and the share whose class at Δx > {labels[-1]} is the same "
+            "with either",
+            csv="diagnosis_crosscheck_summary",
         )
     if ffs:
         ff = pd.concat(ffs, ignore_index=True)

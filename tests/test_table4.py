@@ -143,3 +143,23 @@ def test_bad_diagnosis_settings_fail_before_any_model_is_run(tmp_path, params, m
     with pytest.raises(HarnessError, match=message):
         run(cfg)
     assert not (tmp_path / "t").exists()
+
+
+def test_crosscheck_converged_vpa_against_the_ray_engine(cup):
+    from experiments.table4 import crosscheck_vpa
+
+    mesh, tree, cl, dirs = cup
+    diag = classify(
+        diagnose_pairs(mesh, tree, _pairs(cl, tree.range_sums(mesh.areas)), dirs, 16, 64),
+        THR,
+        0.002,
+    )
+    chk = crosscheck_vpa(mesh, tree, diag, dirs, 12, 64, THR, 0.002, rng=0)
+    assert len(chk) == 12 and chk.index.is_monotonic_increasing
+    pd.testing.assert_frame_equal(
+        chk, crosscheck_vpa(mesh, tree, diag, dirs, 12, 64, THR, 0.002, 0)
+    )
+    # two estimators of one VPA: 2D layers (16-64 points per face) and traced rays (64)
+    assert chk["diff"].abs().median() < 0.01
+    np.testing.assert_allclose(chk["vpa_rays"], chk["vpa_layers"], atol=0.05 * chk["area"].max())
+    assert chk["same_class"].dtype == bool
