@@ -267,6 +267,8 @@ def run(config: Config) -> Path:
     _side(p.converge_samples), _side(p.converge_samples_small)  # fail before the long pass
     if not p.converge_tol >= 0:
         raise HarnessError(f"table4: converge_tol must be >= 0, got {p.converge_tol}")
+    if p.crosscheck < 0:
+        raise HarnessError(f"table4: crosscheck must be >= 0, got {p.crosscheck}")
     rep = common.start(config, "Table 4: SUPA as a lower bound on the VPA")
     dirs = common.directions(config)
     thr = config.stats.thresholds

@@ -128,6 +128,7 @@ def test_form_factors_from_the_pass_sums_equal_a_second_pass(cup):
         ({"converge_samples": 10}, "square number >= 1, got 10"),
         ({"converge_samples_small": 0}, "square number >= 1, got 0"),
         ({"converge_tol": -0.1}, "converge_tol must be >= 0"),
+        ({"crosscheck": -1}, "crosscheck must be >= 0"),
     ],
 )
 def test_bad_diagnosis_settings_fail_before_any_model_is_run(tmp_path, params, message):
