@@ -17,10 +17,13 @@ and carries both directions. It is evaluated from ``M`` sample pairs:
   identical across runs, thread counts and refinement orders, and a link
   made twice (e.g. with emission swapped) is made identically;
 * external visibility ``V_k`` by a ray ``y_k → x_k`` that ignores hits on the
-  faces of ``a`` and ``b`` themselves (their self-occlusion is the projected
-  areas' business, Eq. 63) and hits within the re-cast step (``1e-7`` of the
-  scene diagonal, :func:`harness.rays.step_distance`) of either end; a sample
-  whose upper projected areas vanish at either end needs no ray. What lies at an
+  faces of ``a`` and ``b`` themselves (their self-occlusion is the visible
+  projected areas' business, Eq. 63, below) and hits within the re-cast step
+  (``1e-7`` of the scene diagonal, :func:`harness.rays.step_distance`) of either
+  end; a sample whose upper projected areas vanish at either end needs no ray.
+  The ray records whether it crossed a face of ``a`` (``b``) more than
+  :data:`HIDE` steps off the plane of ``y_k``'s (``x_k``'s) face: that end is
+  hidden by its own cluster along the ray. What lies at an
   end point, within that distance, is decided in float64 by the coincidence rule
   of :mod:`harness.radiosity.volume`: a sample point that a later object's
   coincident face covers (:func:`~harness.radiosity.volume.on_faces`) receives
@@ -38,18 +41,30 @@ Per sample, with ``g_k = 1/(π r_k²)``, the projected areas are bounded by
 SUPA below, ``lo_a = (S_a·ω_k)⁺``, ``lo_b = (S_b·(−ω_k))⁺``, and by the Eq. 52
 interpolation of the six box-capped samples above (``up``, at least ``lo``).
 
-* Transfer (vector radiosity, Eq. 39/42): the irradiance vector at ``b`` per
-  unit radiosity of ``a`` is ``T_ab = (1/M) Σ_k lo_a V_k g_k (−ω_k)``, so that
-  ``(B_a T_ab · S_b)⁺`` is the flux into ``b``; for two small planar faces this
-  is ``B_a A_a cosθ_a A_b cosθ_b V/(π r²)``, the point-to-point form factor
-  kernel. ``T_ba`` likewise with ``lo_b`` and ``+ω_k``. The kernel is capped per
-  sample, ``g_k ≤ M / A_a`` in ``T_ab`` (``M / A_b`` in ``T_ba``), so one sample's
-  share of the point form factor, ``lo_a g_k / M``, is at most 1: a sample pair
+* Flux (Eq. 63): ``K_ab = (1/M) Σ_k P_a,k V_k g_k P_b,k`` is the flux into ``b``
+  per unit radiosity of ``a`` (``K_ba`` the reverse), with the *visible* projected
+  areas estimated at the samples themselves: ``P_a,k = A_a (n(y_k)·ω_k)⁺`` unless
+  ``y_k`` is hidden by ``a``'s own faces along the ray (then 0), ``n(y_k)`` the
+  unit normal of ``y_k``'s face; ``P_b,k`` likewise at ``x_k`` with ``−ω_k``. For
+  area-uniform points this is an unbiased estimate of the VPA, ``∫ (n·ω)⁺ V_self dA``,
+  and of the face-level form factor: light that reaches a face is taken by its
+  cluster, light that leaves a face leaves its cluster. SUPA in its place (the
+  lower bound) loses what a curved cluster's faces receive and send from behind
+  their mean plane: at ``epsilon = 1e-4`` 2.3% of the power in the Buddha room
+  (measured, tests/test_solver.py and README). Between two single faces the flux
+  comes from Lambert's formula (:func:`finish_links`).
+* Direction (vector radiosity, Eq. 39/42): the irradiance vector at ``b`` per
+  unit radiosity of ``a``, ``T_ab = (1/M) Σ_k lo_a V_k g_k (−ω_k)`` (``T_ba``
+  likewise with ``lo_b`` and ``+ω_k``), tells the solver how to share ``b``'s
+  flux between its children and faces (:mod:`harness.radiosity.solver`); it is
+  zero where the flux is. The kernel is capped per
+  sample, ``g_k ≤ M / A_a`` in ``T_ab`` and ``K_ab`` (``M / A_b`` in the reverse),
+  so one sample's share of the point form factor is bounded: a sample pair
   a hair apart on two adjacent clusters otherwise gives a tiny receiver many
   times the source's radiosity (on ``room_buddha`` at ``epsilon = 3e-4``: L∞
-  error 23 → 3.4 times the mean, L1 unchanged, 0.3% of the power). A direction whose
-  dot product with the receiver's ``S`` is not positive is clipped to zero
-  (§5: light from behind never cancels light from the front).
+  error 23 → 3.4 times the mean, L1 unchanged, 0.3% of the power; it costs ~10% of
+  the transfer between two unit squares meeting at an edge when linked whole
+  with 16 samples).
 * Bounds (Eq. 62, min/max over the Monte-Carlo samples, as §8 says for the
   range of directions): ``Ḡ = max_k up_a up_b V̄_k g_k``, ``G̲ = min_k lo_a lo_b V̲_k g_k``;
   ``V̲ = V̄ = V_k`` when all the link's rays agree, else ``[0, 1]`` for every
@@ -78,6 +93,12 @@ log = logging.getLogger(__name__)
 MAX_CASTS = 64
 """Casts per visibility ray (re-casts past the linked clusters' own faces) before it counts as
 visible."""
+
+HIDE = 64
+"""A receiver's own face hides a sample point only when hit this many re-cast steps (of
+``1e-7`` of the scene diagonal) off the point's plane: float32 hit distances are good to a
+few ``6e-8`` ulps, so the point's own face, or a coplanar neighbour, is often found just
+short of it."""
 
 _R2_1 = 0.7548776662466927
 _R2_2 = 0.5698402909980532
@@ -302,13 +323,15 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
     A link between two single faces takes its transfers from Lambert's formula at
     each sample point instead of the point-source form: ``T_ab`` is the mean over
     ``x_k`` of the exact irradiance vector of triangle ``a`` (clipped to ``b``'s plane)
-    times ``V_k``, and ``T_ba`` likewise over ``y_k``. This removes the 1/r² spike of
-    adjacent faces (the variance that dominates a corner), and needs no other change:
-    such a link is never split.
+    times ``V_k``, and ``T_ba`` likewise over ``y_k``; the fluxes are ``(T_ab · S_b)⁺`` and
+    ``(T_ba · S_a)⁺``. This removes the 1/r² spike of adjacent faces (the variance that
+    dominates a corner), and needs no other change: such a link is never split.
 
     ``vis_ab`` is the visibility of the light from ``a`` to ``b``, ``vis_ba`` the reverse
     (they differ only at coincident faces, module docstring); the bounds take a sample as
-    partly visible when the two differ.
+    partly visible when the two differ. ``hid_a`` / ``hid_b`` (n, M): the ray crossed the
+    end's own cluster; ``fy`` / ``fx``: the sample points' faces; ``an`` (F, 3): the faces'
+    area normals.
 
     Returns
     -------
@@ -367,17 +390,16 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
             for j in range(3):
                 Tab[i, j] -= la * ga * w[i, k, j]
                 Tba[i, j] += lb * gb * w[i, k, j]
-            # Receiver's share: its area times the cosine at the sample's own face, if
-            # that face is the receiver's first one along the ray.
+            # Visible projected areas at the sample points (module docstring).
             fxk, fyk = fx[i, k], fy[i, k]
             cx = -(an[fxk, 0] * w[i, k, 0] + an[fxk, 1] * w[i, k, 1] + an[fxk, 2] * w[i, k, 2])
             cy = an[fyk, 0] * w[i, k, 0] + an[fyk, 1] * w[i, k, 1] + an[fyk, 2] * w[i, k, 2]
             nx = np.sqrt(an[fxk, 0] ** 2 + an[fxk, 1] ** 2 + an[fxk, 2] ** 2)
             ny = np.sqrt(an[fyk, 0] ** 2 + an[fyk, 1] ** 2 + an[fyk, 2] ** 2)
-            if cx > 0.0 and nx > 0.0 and not hid_b[i, k]:
-                Kab[i] += la * ga * A[b[i]] * cx / nx
-            if cy > 0.0 and ny > 0.0 and not hid_a[i, k]:
-                Kba[i] += lb * gb * A[a[i]] * cy / ny
+            pa = A[a[i]] * cy / ny if (cy > 0.0 and ny > 0.0 and not hid_a[i, k]) else 0.0
+            pb = A[b[i]] * cx / nx if (cx > 0.0 and nx > 0.0 and not hid_b[i, k]) else 0.0
+            Kab[i] += pa * ga * pb
+            Kba[i] += pb * gb * pa
         gdiff[i] = max(qmax - qmin, 0.0)
         ca, cb = a[i], b[i]
         if is_face[ca] and is_face[cb] and A[ca] > 0 and A[cb] > 0:
@@ -416,10 +438,10 @@ def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vi
              self_b, p, d, py, px, ny, nx, casts, last, cap):  # fmt: skip
     """One visibility round: hits on the linked clusters' faces re-cast, others block.
 
-    A hit on ``ra``'s (``rb``'s) faces more than ``step`` off the plane of the ray's
-    start (end) face is recorded in ``self_a`` (``self_b``): that end is hidden by its own
-    cluster (a hit in the end's plane is a coplanar neighbour, or float32 rounding of a
-    grazing ray).
+    A hit on ``ra``'s (``rb``'s) faces more than :data:`HIDE` steps off the plane of the
+    ray's start (end) face is recorded in ``self_a`` (``self_b``): that end is hidden by
+    its own cluster (a hit nearer the end's plane is a coplanar neighbour, or the end's own
+    face found early by float32 rounding of the hit distance).
 
     A repeated hit on the same face (a ray grazing it: float32 rounding keeps finding
     it) doubles the step each time.
@@ -448,9 +470,9 @@ def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vi
             h = p[i, k] + th * d[i, k]
             off_a += (h - py[i, k]) * ny[i, k]
             off_b += (h - px[i, k]) * nx[i, k]
-        if in_a and abs(off_a) > step:
+        if in_a and abs(off_a) > HIDE * step:
             self_a[i] = True
-        if in_b and abs(off_b) > step:
+        if in_b and abs(off_b) > HIDE * step:
             self_b[i] = True
         if f == last[i]:
             t_base[i] = t_base[i] + t[j] + step * 2.0 ** min(casts[i], 40)

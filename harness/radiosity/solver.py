@@ -44,24 +44,34 @@ for how a link is evaluated and :mod:`harness.radiosity.volume` for the node spa
   defaults this lost 11% of the power (absorbed / emitted 0.887 → 0.986), and
   on ``room_buddha`` the L1 error against the reference fell from 9.4% to 5.7%
   at ``epsilon = 1e-3`` (measured). It costs the kept links' rays once more.
-* **Gather.** ``I_own[b] += B_a ⊗ T_ab`` and ``I_own[a] += B_b ⊗ T_ba`` per link
-  and RGB channel (irradiance vectors, already clipped to the receiver's S).
-* **Push.** Top-down, a child's irradiance vector is its own plus its
-  parent's, the parent's added per channel only if it faces the child
-  (``I_parent · S_child > 0``; §5 clipping on push).
-* **Leaf radiosity** (§11), with the receiver's flux ``Φ = (I · S)⁺`` and
-  ``F_int = 1 − |S|/A`` (the SUPA bound, Eq. 69 — the value consistent with
-  the SUPA transfers, which let out exactly ``|S| B`` of a cluster's power):
-  ``leaf="thesis"`` ``B = E + ρ Φ / A_ext`` with ``A_ext = A (1 − F_int) = |S|``;
-  ``"balance"`` ``B = (E + ρ Φ / A) / (1 − ρ F_int)`` (power balance; conserves
-  energy exactly under SUPA transfers); ``"none"`` ``B = E + ρ Φ / A``.
+* **Gather.** Per link and RGB channel, ``Φ_own[b] += B_a K_ab`` (flux) and
+  ``I_own[b] += B_a T_ab`` (irradiance vector), and the same for ``a``.
+* **Push** (energy-consistent). Top-down, a child's flux is its own plus its
+  share of its parent's (:func:`flux_share`): the children's clipped vector
+  fluxes ``w_c = (I_parent · S_c)⁺`` split the parent's flux ``Φ_p`` as
+  ``Φ_p w_c / Σw`` when ``Φ_p ≤ Σw`` and ``w_c + (Φ_p − Σw) A_c / A_p`` beyond (the
+  part the vector sum cancelled, by area), so what a node gathers is exactly
+  what its leaves get. A child's irradiance vector is its own plus its
+  parent's if that faces it (``w_c > 0``; §5 clipping on push). The vector
+  only decides the split: with the flux pushed as ``(I · S_c)⁺`` alone, as
+  before, light reaching a curved cluster from behind its mean plane, and
+  light whose vectors cancel, was lost (the thesis's approximation).
+* **Leaf radiosity** (§11), with the leaf's flux ``Φ`` and the internal form
+  factor ``F_int = F̲_int = max(0, 1 − Σ P_k / A)`` (Eq. 72, the six-sample
+  bound), zero for flat and convex leaves as the thesis's checks of Eq. 68
+  require (a flat cluster and a sphere both have ``F_int = 0``); the SUPA bound
+  ``1 − |S|/A`` (Eq. 69) gives a sphere ``F_int = 1``, and with transfers that
+  let out a face's whole power it made energy. ``leaf="thesis"``
+  ``B = E + ρ Φ / A_ext`` with ``A_ext = A (1 − F_int)``; ``"balance"``
+  ``B = (E + ρ Φ / A) / (1 − ρ F_int)`` (power balance); ``"none"``
+  ``B = E + ρ Φ / A``.
 * **Pull.** ``B_parent = Σ B_c A_c / A_parent``. Iterate (Jacobi) until the
   largest change of a node's radiosity is below ``tol`` times the largest
   radiosity and no link or self-interaction was refined in the iteration.
 * **Per-face output.** The faces of a solution leaf ``c`` share its flux ``Φ``
-  in proportion to ``(I_c · a_f)⁺`` (the leaf's irradiance vector clipped by
-  each face's own normal, renormalised so that the faces receive exactly
-  ``Φ``), giving an external irradiance ``h_f``; then ``thesis``:
+  by :func:`flux_share` with ``w_f = (I_c · a_f)⁺`` (the leaf's irradiance vector
+  clipped by each face's own normal) and the face areas, so that the faces
+  receive exactly ``Φ``, giving an external irradiance ``h_f``; then ``thesis``:
   ``H_f = h_f A/A_ext``, ``balance``: ``B_f = (E + ρ h_f)/(1 − ρ F_int)``,
   ``H_f = h_f + F_int B_f``, ``none``: ``H_f = h_f``; ``B_f = E + ρ H_f``. ``H`` is
   the total irradiance (internal interreflection included), so the absorbed
@@ -494,7 +504,7 @@ class _Solver:
         )
         _push_pull(
             sol, n.parent, n.left, n.right, self.expanded, n.is_volume, n.obj, n.S, n.A,
-            n.fint_hi, self.E_obj, self.rho_obj, self.Iown, self.Itot, self.Pown, self.Ptot,
+            n.fint_lo, self.E_obj, self.rho_obj, self.Iown, self.Itot, self.Pown, self.Ptot,
             self.B, mode,
         )  # fmt: skip
         self.bm[sol] = self.B[sol].mean(axis=1)
@@ -509,7 +519,7 @@ class _Solver:
         Hf = np.zeros((F, 3))
         leaf_of = np.full(F, -1, np.int64)
         _face_output(
-            leaves, n.gstart, n.gend, n.gorder, n.S, n.A, n.fint_hi, n.obj, self.E_obj,
+            leaves, n.gstart, n.gend, n.gorder, n.S, n.A, n.fint_lo, n.obj, self.E_obj,
             self.rho_obj, n.area_normals, self.scene.areas, self.Itot, self.Ptot, mode, Bf, Hf,
             leaf_of,
         )  # fmt: skip
