@@ -10,7 +10,7 @@ from harness.mesh import from_arrays
 from harness.procedural import grid, sphere
 from harness.radiosity.reference import hit_fractions, reference_solve, trace_scene
 from harness.radiosity.scene import SceneObject, make_scene, room, transform_mesh
-from harness.radiosity.solver import DEFAULT_EPSILON, solve
+from harness.radiosity.solver import DEFAULT_EPSILON, flux_share, solve
 
 
 def obj(name, mesh, rho=0.0, emit=0.0):
@@ -37,6 +37,11 @@ def escaped_power(scene, result, rays=4096, seed=1):
 
 
 def assert_energy(scene, result, closed, rtol=0.01):
+    """Emitted = absorbed at front sides (+ escaped or absorbed at back sides, open scenes).
+
+    A room lit by a one-sided panel is open in this sense: light reaching the panel's
+    back is absorbed there (0.7-2% of the power in the rooms below).
+    """
     emitted = result.stats["emitted"][0]
     absorbed = result.stats["absorbed"][0]
     lost = 0.0 if closed else escaped_power(scene, result)
@@ -152,18 +157,19 @@ def l1_error(scene, B, ref):
 
 def test_error_and_nodes_fall_with_epsilon(room_scene, room_reference):
     """Tighter epsilon: smaller error against the reference, more nodes touched; loose epsilon
-    touches far fewer nodes than exist.
+    touches far fewer nodes than exist; energy balance to 1% at 3e-3 and 1e-4.
 
-    The energy kept grows with refinement: SUPA, the receiver's lower bound, misses the
-    light that reaches a curved cluster's faces from directions at or behind its mean
-    plane (S·ω ≤ 0), while the visibility rays to the walls behind it are blocked, so that
-    light is lost; only refinement makes the sphere's clusters flat enough. Measured:
-    84% kept at 3e-2, 96.7% at 3e-3, 98.1% at 1e-4; asserted with margin."""
+    Measured (absorbed + escaped over emitted): 91.8% at 3e-2 (411 links), 100.4% at 3e-3,
+    99.8% at 1e-4. With visible projected areas from SUPA, the lower bound, the curved
+    sphere's clusters lost what reached their faces from behind their mean planes: 85.8%,
+    98.4%, 99.7%. What is left at 3e-2 shrinks with samples per link (98.4% with 128):
+    the point kernel ``1/(π r²)`` of clusters that meet at an edge is heavy-tailed, and
+    a few samples mostly miss its tail."""
     out = []
-    for eps, kept in ((3e-2, 0.2), (3e-3, 0.05), (1e-4, 0.025)):
+    for eps, kept in ((3e-2, 0.1), (3e-3, 0.01), (1e-4, 0.01)):
         r = solve(room_scene, epsilon=eps, visibility_rays=32, leaf="balance")
         out.append((l1_error(room_scene, r.B, room_reference), r.stats["nodes_touched"]))
-        assert_energy(room_scene, r, closed=True, rtol=kept)
+        assert_energy(room_scene, r, closed=False, rtol=kept)
     errors, touched = zip(*out, strict=True)
     assert errors[0] > errors[1] > errors[2]
     assert errors[2] < 0.05
@@ -181,17 +187,19 @@ def empty_room():
     )
 
 
-@pytest.mark.parametrize(("eps", "rtol"), [(1e-3, 0.025), (DEFAULT_EPSILON, 0.01)])
-def test_energy_empty_room(eps, rtol):
-    """Closed room of flat walls at 16 samples per link: absorbed = emitted.
+@pytest.mark.parametrize("eps", [1e-3, DEFAULT_EPSILON])
+def test_energy_empty_room(eps):
+    """Room of flat walls at 16 samples per link: absorbed + absorbed at the light's back
+    = emitted, to 1%.
 
     Pins the independent oracle and transfer samples: with one sample set a link is
     kept when its samples happen to lie far apart, and the kept transfers are biased low
-    (measured: 94.0% kept at 1e-3, 97.3% at 3e-4; with independent sets 98.6%, 99.2%).
+    (measured: 94.0% kept at 1e-3, 97.3% at 3e-4; with independent sets 98.6%, 99.2%,
+    not counting the 0.74% that reaches the light's back). Now 99.3% and 99.9% with it.
     """
     scene = empty_room()
     r = solve(scene, epsilon=eps, visibility_rays=16)
-    assert_energy(scene, r, closed=True, rtol=rtol)
+    assert_energy(scene, r, closed=False)
 
 
 @pytest.mark.parametrize("scale", [1e-3, 1e3])
@@ -229,7 +237,7 @@ def stress_scene(kind):
 
 @pytest.mark.parametrize(
     ("kind", "rtol"),
-    [("grazing", 0.02), ("coincident", 0.01), ("touching", 0.01), ("thin_small", 0.01)],
+    [("grazing", 0.01), ("coincident", 0.01), ("touching", 0.01), ("thin_small", 0.01)],
 )
 def test_numerical_stress(kind, rtol):
     """No NaN, no negative radiosity, and power balance kept on awkward geometry.
@@ -238,14 +246,50 @@ def test_numerical_stress(kind, rtol):
     on the floor: the coincidence rule (the later object lies on top; hits within the
     re-cast step of a ray's end do not count) gives the light to exactly one of them, and
     the escape rays resolve coincident hits by the same rule. Measured at epsilon 1e-4,
-    32 samples: 99.7% (coincident), 99.6% (touching), 99.1% (grazing), 99.6% (slivers,
-    whose two slanted faces are the front and back of one sheet).
+    32 samples: 99.7% (coincident; 90% before the rule), 99.6% (touching), 99.15%
+    (grazing), 99.6% (slivers, whose two slanted faces are the front and back of one
+    sheet).
     """
     scene = stress_scene(kind)
     r = solve(scene, epsilon=1e-4, visibility_rays=32, leaf="balance")
     assert np.isfinite(r.B).all() and np.isfinite(r.H).all()
     assert (r.B >= 0).all() and (r.H >= 0).all()
     assert_energy(scene, r, closed=False, rtol=rtol)
+
+
+@pytest.mark.parametrize(("eps", "rtol"), [(3e-3, 0.02), (1e-4, 0.01)])
+def test_curved_receiver_takes_its_light(eps, rtol):
+    """A sphere (1280 faces, radius 0.3) 1 above a small square light: it receives what the
+    reference's exact direct light says (0.4% from the analytic (R/d)² form factor).
+
+    Measured: 100.5% at 3e-3, 99.7% at 1e-4 (159 and 1114 links); with SUPA as the
+    receiver's projected area 96.3%, 99.5%: the coarse clusters of a sphere have a small
+    ``S``, and light reaching their faces from behind their mean planes was lost.
+    """
+    light = transform_mesh(square(2), 0.2, None, np.array([-0.1, -0.1, 0.0]))
+    ball = transform_mesh(sphere(3, 0.3, normalise=False), 1.0, None, np.array([0.0, 0.0, 1.0]))
+    scene = make_scene([obj("light", light, emit=1.0), obj("ball", ball)])
+    ref = reference_solve(scene, rays_per_face=16, seed=0)
+    lo, hi = scene.object_ranges[1]
+    exact = float((ref.gathered[lo:hi, 0] * scene.areas[lo:hi]).sum())
+    np.testing.assert_allclose(exact, 0.04 * 0.3**2 * 0.99, rtol=0.01)
+    r = solve(scene, epsilon=eps, visibility_rays=16)
+    np.testing.assert_allclose(received(scene, r, 1), exact, rtol=rtol)
+
+
+def test_flux_share_conserves():
+    """Parts share a node's flux exactly, whether the vector covers it or not."""
+    w = np.array([0.0, 0.2, 0.5, 0.3])
+    area = np.array([1.0, 2.0, 0.5, 0.5])
+    for phi in (0.4, 1.0, 3.0):
+        parts = [
+            flux_share(phi, wi, w.sum(), ai, area.sum()) for wi, ai in zip(w, area, strict=True)
+        ]
+        np.testing.assert_allclose(sum(parts), phi)
+        assert min(parts) >= 0.0
+        if phi <= w.sum():
+            np.testing.assert_allclose(parts, phi * w / w.sum())
+    assert flux_share(0.0, 0.5, 1.0, 1.0, 2.0) == 0.0
 
 
 def test_coincident_one_takes_the_light():
