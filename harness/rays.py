@@ -45,8 +45,14 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 R = TypeVar("R")
 
-LAUNCH_OFFSET = 1.8e-4
-"""Launch offset factor: rays start ``(1 + max|p|) · LAUNCH_OFFSET`` past their origin."""
+LAUNCH_OFFSET = 1.8e-6
+"""Launch offset factor: rays start ``(1 + max|p|) · LAUNCH_OFFSET`` past their origin.
+
+About 40 float32 ulps at the normalised model's extent: enough to leave the surface (hits
+on the ray's own face are skipped by id anyway), small against the faces of a 1M-face
+model. Hits closer than the offset are lost, so a larger one biases VPA upwards at
+concave creases: 1.8e-4 let the rays near the crease of a groove 1/300 of the model's
+size escape and overstated its VPA by 2.7–6.9% (``tests/test_vpa.py``)."""
 STEP = 1e-7
 """Re-cast step past a hit, as a fraction of the bounding-box diagonal."""
 MAX_CASTS = 256
@@ -56,7 +62,7 @@ MIN_CHUNK = 16384
 
 
 def launch_distance(mesh: Mesh) -> float:
-    """Scale-aware launch offset ``(1 + max|p|) · 1.8e-4`` over the mesh's normalised vertices."""
+    """Scale-aware launch offset ``(1 + max|p|) · 1.8e-6`` over the mesh's normalised vertices."""
     return (1.0 + float(np.abs(mesh.vertices).max())) * LAUNCH_OFFSET
 
 

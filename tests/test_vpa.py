@@ -358,6 +358,28 @@ def test_grazing_directions_on_a_cad_like_flat_model_terminate():
     assert rays1 == int((mesh.area_normals @ clean.T > 0).sum())
 
 
+@pytest.mark.parametrize("theta", [60.0, 70.0])
+def test_stratified_vpa_of_a_small_groove_is_not_biased_by_the_launch_offset(theta):
+    """A right-angled groove (falling face front-facing, rising face back-facing) 1/300 of the
+    model's size: the rising face hides the falling one for s < s* = (sin θ − cos θ) /
+    (sin θ + cos θ) of its extent from the crease. A sample at s meets the rising face after
+    2s/(sin θ − cos θ), so a launch offset comparable to the groove lets the rays near the
+    crease escape: with the former offset (1.8e-4 · (1 + max|p|)) the groove's VPA came out
+    2.7% and 6.9% too high here."""
+    v = np.array([[-1, 0, 1], [-1, 1, 1], [0, 0, 0], [0, 1, 0], [1, 0, 1], [1, 1, 1],
+                  [300, 0, 0], [301, 0, 0], [300, 1, 0]], float)  # fmt: skip
+    f = np.array([[0, 2, 3], [0, 3, 1], [2, 4, 5], [2, 5, 3], [6, 7, 8]])
+    mesh = from_arrays(v, f, name="groove")
+    tree = build_hierarchy(mesh)
+    groove = next(c for c in range(tree.n_nodes) if set(tree.faces_of(c)) == {0, 1, 2, 3})
+    t = np.radians(theta)
+    w = np.array([[np.sin(t), 0.0, np.cos(t)]])
+    s_star = (np.sin(t) - np.cos(t)) / (np.sin(t) + np.cos(t))
+    exact = (mesh.area_normals[:2] @ w[0]).sum() * (1.0 - s_star)
+    got = vpa(mesh, tree, w, estimator="stratified", samples=1024)[groove, 0]
+    np.testing.assert_allclose(got, exact, rtol=0.01)
+
+
 def test_recast_step_keeps_a_sheet_6e7_above_another():
     """Trap: a ray from the floor meets sheet A, then sheet B 6e-7 above it. B shares a deeper
     cluster with the floor than A does, so the floor face is hidden in {floor, B} only if the
