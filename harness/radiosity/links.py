@@ -599,11 +599,9 @@ def make_links(
     ii, kk = np.nonzero(need)
     cast = 0
     if len(ii):
-        an = nodes.area_normals
-        unit = an / np.maximum(np.linalg.norm(an, axis=1), 1e-300)[:, None]
         v, sa, sb, cast, capped = visibility(
             rays, nodes, to_unit, y[ii, kk], x[ii, kk], a[ii], b[ii], step,
-            unit[fy[ii, kk]], unit[fx[ii, kk]],
+            nodes.normals[fy[ii, kk]], nodes.normals[fx[ii, kk]],
         )  # fmt: skip
         vis[ii, kk] = v
         hid_a[ii, kk] = sa

@@ -94,6 +94,8 @@ class SceneNodes:
     tri : (F, 3, 3) float64
         Face corners by combined face id, scene units.
     area_normals : (F, 3) float64
+    normals : (F, 3) float64
+        Unit normals (zero for degenerate faces).
     cover_ptr : (F + 1,) int64
     cover_idx : (K,) int64
         Faces that may cover face ``f`` (:func:`coincident_faces`):
@@ -127,6 +129,7 @@ class SceneNodes:
     cum_area: np.ndarray
     tri: np.ndarray
     area_normals: np.ndarray
+    normals: np.ndarray
     cover_ptr: np.ndarray
     cover_idx: np.ndarray
     coincident_tol: float
@@ -440,6 +443,7 @@ def build_nodes(
         cum_area=cum_area,
         tri=tri,
         area_normals=np.ascontiguousarray(scene.area_normals),
+        normals=np.ascontiguousarray(scene.normals),
         cover_ptr=cover_ptr,
         cover_idx=cover_idx,
         coincident_tol=tol,
