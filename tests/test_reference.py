@@ -426,3 +426,30 @@ def test_cli_reference_and_compare(tmp_path, capsys):
     capsys.readouterr()
     assert main(["reference", str(scene_file), "--light-samples", "1"]) == 2
     assert "--light-samples: need 0 or at least 2, got 1" in capsys.readouterr().err
+
+
+def test_coincident_faces_one_rule():
+    """Coincident faces (below float32 resolution): the later object covers the earlier one
+    (it takes the direct light, the earlier gets none), and a ray reaching a sheet's back
+    where its twin's front lies is a front hit on the twin, not a back hit."""
+    light = square([0.3, 0.3, 1.0], [0.0, 0.4, 0.0], [0.4, 0.0, 0.0], name="light")
+    low = square([0.0, 0.0, 1e-9], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], n=2, name="low")
+    top = square([0.0, 0.0, 1e-9], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], n=2, name="top")
+    scene = make_scene([obj("light", light, e=1.0), obj("low", low), obj("top", top)])
+    r = reference_solve(scene, rays_per_face=16, seed=0)
+    (l0, l1), (t0, t1) = scene.object_ranges[1], scene.object_ranges[2]
+    assert (r.direct[l0:l1] == 0).all()
+    alone = reference_solve(
+        make_scene([obj("light", light, e=1.0), obj("top", top)]), rays_per_face=16, seed=0
+    )
+    flux = (scene.areas[t0:t1] * r.direct[t0:t1, 0]).sum()
+    np.testing.assert_allclose(flux, (scene.areas[t0:t1] * alone.direct[2:, 0]).sum(), rtol=0.02)
+    # A sheet: the top square's back twin faces down; the light's rays reach the twin's
+    # back, which resolves to the top square's front instead of a back hit.
+    back = square([0.0, 0.0, 1e-9], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0], n=2, name="back")
+    sheet = make_scene([obj("light", light, e=1.0), obj("back", back), obj("top", top)])
+    hits, _ = trace_scene(sheet, 64, seed=1)
+    lo, hi = sheet.object_ranges[0]
+    on = hits[lo:hi]
+    assert not (on == BACK).any()
+    assert np.isin(on[on >= 0], np.arange(*sheet.object_ranges[2])).mean() > 0.3

@@ -106,10 +106,12 @@ SUBDIVIDE = ("error", "area")
 LEAF = ("thesis", "balance", "none")
 _LEAF_CODE = {"thesis": 0, "balance": 1, "none": 2}
 DEFAULT_EPSILON = 1e-4
-"""Default threshold: on ``room_buddha.toml`` (100,776 faces) L1 error 3.0% against a
-reference with 0.15% noise in 7 s on 2 cores (1e-3: 5.7%, 3 s; 3e-4: 4.0%, 4 s; measured)."""
+"""Default threshold: on ``room_buddha.toml`` (100,776 faces) L1 error 2.7% against a
+reference with 0.15% noise, 3.8 s of iterations on 2 cores (1e-3: 5.2%, 1.0 s; 3e-4: 3.6%,
+2.4 s; ``harness solve --epsilon E`` then ``harness compare``, measured)."""
 DEFAULT_RAYS = 16
-"""Default samples (visibility rays) per link (32 at 1e-4: 2.5%, 19 s)."""
+"""Default samples (visibility rays) per link (32 at 1e-4: 2.5%, 19 s, measured before the
+visible-projected-area flux)."""
 ATTRIBUTION_FLOOR = 1e-3
 """Below this fraction of Ḡ − G̲ the attributed errors are ignored (the area rule decides)."""
 
