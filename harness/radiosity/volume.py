@@ -164,8 +164,8 @@ def internal_form_factor_bounds(
 
 
 PARALLEL = 1e-4
-"""Unit normals closer than this are candidates for coincident faces (then checked by plane
-distance)."""
+"""Faces whose unit normals, and plane offsets over the scene diagonal, agree within this are
+candidates for coincident faces (then checked by the distance of their corners)."""
 
 
 def coincident_faces(
@@ -173,10 +173,11 @@ def coincident_faces(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Candidate coincident faces: covers (same facing, a later object) and twins (facing back).
 
-    Two faces are candidates when their unit normals agree within :data:`PARALLEL`
-    (opposite normals for twins; a k-d tree over the normals), the three corners of
-    one lie within ``tol`` of the other's plane, and their bounding boxes grown by
-    ``tol`` overlap. Whether a given point lies on a candidate is decided per point
+    Two faces are candidates when their planes agree: ``(L n, n·c)`` within
+    ``PARALLEL · L`` (a k-d tree; ``L`` the faces' bounding-box diagonal, ``c`` the
+    centroid; opposite normals and offsets for twins), the three corners of one lie
+    within ``tol`` of the other's plane, and their bounding boxes grown by ``tol``
+    overlap. Whether a given point lies on a candidate is decided per point
     (:func:`on_faces`).
 
     * A *cover* of face ``f`` faces the same way and belongs to a later object
@@ -202,14 +203,17 @@ def coincident_faces(
     """
     F = len(tri)
     lo, hi = tri.min(axis=1), tri.max(axis=1)
+    L = float(np.linalg.norm(hi.max(axis=0) - lo.min(axis=0))) if F else 0.0
     live = np.flatnonzero(np.linalg.norm(normals, axis=1) > 0.5)
     nl = normals[live]
+    key = np.column_stack([L * nl, np.einsum("ij,ij->i", nl, tri[live].mean(axis=1))])
     obj = face_object[live]
 
     def pairs_of(mine: np.ndarray, other: np.ndarray, sign: float) -> np.ndarray:
-        if not len(mine) or not len(other):
+        if not len(mine) or not len(other) or L <= 0:
             return np.zeros((0, 2), np.int64)
-        hits = cKDTree(nl[mine]).query_ball_tree(cKDTree(sign * nl[other]), PARALLEL)
+        tree = cKDTree(sign * key[other])
+        hits = cKDTree(key[mine]).query_ball_tree(tree, 2.0 * PARALLEL * L)
         n_hit = np.array([len(h) for h in hits], np.int64)
         f = np.repeat(live[mine], n_hit)
         g = live[other[np.concatenate([np.asarray(h, np.int64) for h in hits])]]
