@@ -77,13 +77,17 @@ def cmd_solve(args: argparse.Namespace) -> int:
     result = solver.solve(scene, threads=args.threads, **kwargs)
     write_outputs(out, scene, result.B, image=not args.no_image, threads=args.threads)
     atomic_write_csv(out / "solve.csv", result.history)
-    h = result.history
-    summary = {"scene": str(args.scene), "faces": scene.n_faces, **kwargs, "iterations": len(h)}
-    for col in ("links", "nodes_touched", "rays", "seconds"):
-        if col in h.columns and len(h):
-            summary[col] = h[col].iloc[-1].item() if col != "seconds" else float(h[col].sum())
+    st = result.stats
+    # whole-solve totals (solve.csv has the per-iteration counts)
+    keys = ("norm", "epsilon", "subdivide", "leaf", "visibility_rays", "faces", "nodes",
+            "nodes_touched", "links", "links_made", "rays", "iterations", "converged",
+            "seconds_nodes", "seconds", "emitted", "absorbed")  # fmt: skip
+    summary = {"scene": str(args.scene), **{k: st[k] for k in keys}}
     atomic_write_json(out / "summary.json", summary)
-    print(f"solve: {len(h)} iterations; wrote {out}")
+    print(
+        f"solve: {st['iterations']} iterations, {st['links']} links, {st['rays']} rays, "
+        f"{st['seconds']:.1f} s; wrote {out}"
+    )
     return 0
 
 

@@ -73,9 +73,9 @@ averages over the many faces a face's rays hit).
 
 Rays start :func:`launch_offset` (4 float32 ulps at the largest coordinate, ~2.4e-7) off
 their face *along the face normal*, and a gather ray hitting its own face is re-cast from
-just past it. Not :func:`harness.rays.launch_distance` (1.8e-4 along the ray): in a 4 m
-room that is ~1.7 mm, and a teacup resting 1 mm above the floor then sends its downward
-rays out under the floor.
+just past it. Not :func:`harness.rays.launch_distance`, which is along the ray: a grazing
+ray would start (almost) in its face's plane, and at the VPA engine's former 1.8e-4 a teacup
+resting 1 mm above the floor of a 4 m room sent its downward rays out under the floor.
 """
 
 from __future__ import annotations
