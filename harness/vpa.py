@@ -19,7 +19,7 @@ of ``C``, so with ``d*`` the deepest depth of ``LCA(f, g)`` over the faces
 therefore serves the whole chain, and three rules cut the walk short: no ray
 for faces with ``a_f·ω <= 0``; stop once ``d* = depth(f) − 1``; stop once the
 ray leaves the axis-aligned box of the ancestor at depth ``d* + 1`` (no later
-hit can be inside it; the box also bounds each cast's ``tfar``).
+hit can be inside it; after the first hit the box also bounds each cast's ``tfar``).
 
 Nothing costs O(depth) per (sample, direction): faces lie in DFS order, so
 ``LCA(f, g)`` and its depth are a range minimum over the splits between
@@ -326,8 +326,9 @@ def _front_pairs(af, order, dirs, j0, j1):
 
 
 @numba.njit(cache=True, nogil=True)
-def _init_rays(pj, pf, k, pts, rdirs, lo, hi, root, launch, rdir, rface, rsamp, tb, tex, r0, r1):
-    """Rays r0..r1-1 of the (pair, sample) list: ids, launch distance, exit of the root box."""
+def _init_rays(pj, pf, k, launch, rdir, rface, rsamp, tb, tex, r0, r1):
+    """Rays r0..r1-1 of the (pair, sample) list: ids and launch distance. The first cast is
+    unbounded (every face lies in the root's box); its first hit sets the box limit."""
     for r in range(r0, r1):
         i = r // k
         f = pf[i]
@@ -335,7 +336,7 @@ def _init_rays(pj, pf, k, pts, rdirs, lo, hi, root, launch, rdir, rface, rsamp, 
         rface[r] = f
         rsamp[r] = f * k + r % k
         tb[r] = launch
-        tex[r] = _box_exit(pts[rsamp[r]], rdirs[rdir[r]], lo[root], hi[root])
+        tex[r] = np.inf
 
 
 @numba.njit(cache=True, nogil=True)
@@ -532,8 +533,8 @@ def vpa_blocks(
                 rdir, rface, rsamp = (np.empty(n, np.int64) for _ in range(3))
                 t_base, texit = np.empty(n), np.empty(n)
                 _pmap(
-                    scene, _init_rays, _split(n, scene.threads), cj, cf, setup.k, setup.pts, rblk,
-                    setup.lo, setup.hi, tr.root, setup.launch, rdir, rface, rsamp, t_base, texit,
+                    scene, _init_rays, _split(n, scene.threads), cj, cf, setup.k, setup.launch,
+                    rdir, rface, rsamp, t_base, texit,
                 )  # fmt: skip
                 nxt = np.full(n, tr.root, np.int64)
                 last = np.full(n, -1, np.int64)
