@@ -63,10 +63,13 @@ class Table4Params:
     random pairs per model (seeded by ``crosscheck_seed``) the converged VPA is
     compared with the ray engine's stratified one (``crosscheck_samples`` per
     face), see :func:`crosscheck_vpa`. ``form_factors`` adds the internal form
-    factor bounds from the main pass's sums.
+    factor bounds from the main pass's sums. ``pair_census_models`` are also
+    diagnosed at every exception pair (cluster, direction), not only at each
+    cluster's worst direction (:func:`exception_pairs`).
     """
 
     stratified_models: tuple[str, ...] = ()
+    pair_census_models: tuple[str, ...] = ()
     stratified_samples: int = 4
     min_faces: int = 16
     converge_samples: int = 16
@@ -151,10 +154,10 @@ def classify(diag: pd.DataFrame, thresholds: tuple[float, ...], tol: float) -> p
     return out
 
 
-def _diagnosis(m: common.Prepared, clusters, dirs, p: Table4Params, config: Config):
-    thr = config.stats.thresholds
+def _worst_pairs(m: common.Prepared, clusters: pd.DataFrame, thr) -> pd.DataFrame:
+    """Each cluster with an exception at the smallest threshold, at its worst direction."""
     sub = clusters[clusters[f"n_exc_gt_{threshold_label(min(thr))}"].to_numpy() > 0]
-    pairs = pd.DataFrame(
+    return pd.DataFrame(
         {
             "cluster": sub["cluster"].to_numpy(np.int64),
             "direction": sub["dx_argmax"].to_numpy(np.int64),
@@ -167,6 +170,46 @@ def _diagnosis(m: common.Prepared, clusters, dirs, p: Table4Params, config: Conf
             },
         }
     )
+
+
+def exception_pairs(
+    mesh: Mesh, tree: ClusterTree, attrs, dirs: np.ndarray, config: Config
+) -> pd.DataFrame:
+    """Every (cluster, direction) pair with an exception at the smallest threshold.
+
+    The centroid VPA (:func:`harness.vpa.vpa_blocks`) against the public SUPA, and Δx
+    as :mod:`harness.stats` computes it, so these are exactly the pairs Table 4
+    counts. Columns as :func:`diagnose_pairs` takes them (``exc_gt_<t>``: Δx > t + eps).
+    """
+    from harness.estimators import supa
+    from harness.vpa import vpa_blocks
+
+    thr, eps = config.stats.thresholds, config.stats.eps
+    A = np.asarray(attrs.A, dtype=np.float64)
+    parts = []
+    for sl, vpa, _, _ in vpa_blocks(
+        mesh, tree, dirs, threads=config.vpa.threads, block=config.stats.block
+    ):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dx = np.where(A[:, None] > 0, (supa(attrs, dirs[sl]) - vpa) / A[:, None], 0.0)
+        c, j = np.nonzero(dx > min(thr) + eps)
+        parts.append((c, j + sl.start, dx[c, j]))
+    c, j, x = (np.concatenate([q[i] for q in parts]) for i in range(3))
+    return pd.DataFrame(
+        {
+            "cluster": c.astype(np.int64),
+            "direction": j.astype(np.int64),
+            "faces": tree.sizes[c],
+            "dx": x,
+            "area": A[c],
+            **{f"exc_gt_{threshold_label(t)}": x > t + eps for t in thr},
+        }
+    )
+
+
+def _diagnose(m: common.Prepared, pairs: pd.DataFrame, dirs, p: Table4Params, config: Config):
+    """Diagnose and classify ``pairs`` (one model), refining the unexplained ones once."""
+    thr = config.stats.thresholds
     diag = diagnose_pairs(
         m.mesh, m.tree, pairs, dirs, p.converge_samples, p.converge_samples_small, p.min_faces
     )
@@ -183,7 +226,7 @@ def _diagnosis(m: common.Prepared, clusters, dirs, p: Table4Params, config: Conf
         cols = [*BATCH_FLOATS, *BATCH_INTS]
         diag.loc[redo, cols] = fine[cols].to_numpy()
         diag = classify(diag, thr, p.converge_tol)
-    log.info("%s: %d exception clusters diagnosed, %d refined", m.spec, len(diag), redo.sum())
+    log.info("%s: %d exception pairs diagnosed, %d refined", m.spec, len(diag), redo.sum())
     diag.insert(0, "model", m.spec)
     return diag
 
@@ -269,6 +312,10 @@ def run(config: Config) -> Path:
         raise HarnessError(f"table4: converge_tol must be >= 0, got {p.converge_tol}")
     if p.crosscheck < 0:
         raise HarnessError(f"table4: crosscheck must be >= 0, got {p.crosscheck}")
+    for key in ("stratified_models", "pair_census_models"):
+        extra = sorted(set(getattr(p, key)) - set(config.models))
+        if extra:
+            raise HarnessError(f"table4: {key} lists {', '.join(extra)}, not among the models")
     rep = common.start(config, "Table 4: SUPA as a lower bound on the VPA")
     dirs = common.directions(config)
     thr = config.stats.thresholds
@@ -279,6 +326,7 @@ def run(config: Config) -> Path:
     )
     skipped: list[str] = []
     summaries, cluster_frames, diags, checks, ffs, done = [], [], [], [], [], []
+    pair_diags = []
     for m in common.models(config, skipped, "table4"):
         s, clusters, _ = run_exceptions(m.mesh, config, tree=m.tree)
         s["model"] = m.spec
@@ -289,7 +337,10 @@ def run(config: Config) -> Path:
             s2, _, _ = run_exceptions(m.mesh, strat_cfg, tree=m.tree)
             s2["model"] = m.spec
             summaries.append(s2)
-        diags.append(_diagnosis(m, clusters, dirs, p, config))
+        diags.append(_diagnose(m, _worst_pairs(m, clusters, thr), dirs, p, config))
+        if m.spec in p.pair_census_models:
+            pairs = exception_pairs(m.mesh, m.tree, m.attrs, dirs, config)
+            pair_diags.append(_diagnose(m, pairs, dirs, p, config))
         if p.crosscheck:
             checks.append(
                 crosscheck_vpa(
@@ -481,6 +532,16 @@ def run(config: Config) -> Path:
             "differs: w ≥ 2 is not necessary (a covered front region also violates the bound)"
             if pct["covered"] > 0
             else "reproduced",
+        )
+    if pair_diags:
+        every = pd.concat(pair_diags, ignore_index=True)
+        frac = diagnosis_fractions(every, thr, p.min_faces).rename(columns={"clusters": "pairs"})
+        rep.table(
+            frac[["model", "threshold", "size", "pairs", *CLASSES, "w_ge_2_present"]],
+            "Every exception pair (cluster, direction) of "
+            + ", ".join(p.pair_census_models)
+            + ", not only each cluster's worst direction: the same diagnosis and classes (%)",
+            csv="diagnosis_pairs_summary",
         )
     if checks:
         chk = pd.concat(checks, ignore_index=True)

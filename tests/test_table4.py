@@ -129,6 +129,7 @@ def test_form_factors_from_the_pass_sums_equal_a_second_pass(cup):
         ({"converge_samples_small": 0}, "square number >= 1, got 0"),
         ({"converge_tol": -0.1}, "converge_tol must be >= 0"),
         ({"crosscheck": -1}, "crosscheck must be >= 0"),
+        ({"pair_census_models": ("dragon_100k",)}, "pair_census_models lists dragon_100k, not"),
     ],
 )
 def test_bad_diagnosis_settings_fail_before_any_model_is_run(tmp_path, params, message):
@@ -164,3 +165,31 @@ def test_crosscheck_converged_vpa_against_the_ray_engine(cup):
     assert chk["diff"].abs().median() < 0.01
     np.testing.assert_allclose(chk["vpa_rays"], chk["vpa_layers"], atol=0.05 * chk["area"].max())
     assert chk["same_class"].dtype == bool
+
+
+def test_exception_pairs_are_exactly_the_pairs_table4_counts(cup):
+    """Every (cluster, direction) exception, found again from the VPA blocks and the public
+    SUPA, agrees with the streamed statistics: per-cluster counts at every threshold, the
+    maximum Δx and its first direction."""
+    from experiments.table4 import exception_pairs
+    from harness.attributes import compute_attributes
+
+    mesh, tree, cl, dirs = cup
+    cfg = Config(
+        experiment="exceptions",
+        name="t",
+        directions=DirectionsConfig(count=64, method="stratified"),
+        vpa=VpaConfig(estimator="centroid"),
+        stats=StatsConfig(thresholds=THR, block=16),
+    )
+    pairs = exception_pairs(mesh, tree, compute_attributes(mesh, tree), dirs, cfg)
+    assert len(pairs) == cl["n_exc_gt_0"].sum() > 0
+    for t in THR:
+        got = pairs.groupby("cluster")[f"exc_gt_{t:g}"].sum()
+        want = cl.set_index("cluster")[f"n_exc_gt_{t:g}"]
+        np.testing.assert_array_equal(got.reindex(want.index, fill_value=0), want)
+    worst = pairs.sort_values(["cluster", "dx", "direction"], ascending=[True, False, True])
+    worst = worst.drop_duplicates("cluster").set_index("cluster")
+    exc = cl.set_index("cluster").loc[worst.index]
+    np.testing.assert_array_equal(worst["dx"], exc["dx_max"])
+    np.testing.assert_array_equal(worst["direction"], exc["dx_argmax"])
