@@ -65,11 +65,13 @@ class Table4Params:
     face), see :func:`crosscheck_vpa`. ``form_factors`` adds the internal form
     factor bounds from the main pass's sums. ``pair_census_models`` are also
     diagnosed at every exception pair (cluster, direction), not only at each
-    cluster's worst direction (:func:`exception_pairs`).
+    cluster's worst direction (:func:`exception_pairs`), or at a uniform random
+    sample of ``pair_sample`` of them (seeded by ``crosscheck_seed``; 0 = all).
     """
 
     stratified_models: tuple[str, ...] = ()
     pair_census_models: tuple[str, ...] = ()
+    pair_sample: int = 0
     stratified_samples: int = 4
     min_faces: int = 16
     converge_samples: int = 16
@@ -312,6 +314,8 @@ def run(config: Config) -> Path:
         raise HarnessError(f"table4: converge_tol must be >= 0, got {p.converge_tol}")
     if p.crosscheck < 0:
         raise HarnessError(f"table4: crosscheck must be >= 0, got {p.crosscheck}")
+    if p.pair_sample < 0:
+        raise HarnessError(f"table4: pair_sample must be >= 0, got {p.pair_sample}")
     for key in ("stratified_models", "pair_census_models"):
         extra = sorted(set(getattr(p, key)) - set(config.models))
         if extra:
@@ -326,7 +330,7 @@ def run(config: Config) -> Path:
     )
     skipped: list[str] = []
     summaries, cluster_frames, diags, checks, ffs, done = [], [], [], [], [], []
-    pair_diags = []
+    pair_diags, pair_counts = [], []
     for m in common.models(config, skipped, "table4"):
         s, clusters, _ = run_exceptions(m.mesh, config, tree=m.tree)
         s["model"] = m.spec
@@ -340,7 +344,12 @@ def run(config: Config) -> Path:
         diags.append(_diagnose(m, _worst_pairs(m, clusters, thr), dirs, p, config))
         if m.spec in p.pair_census_models:
             pairs = exception_pairs(m.mesh, m.tree, m.attrs, dirs, config)
-            pair_diags.append(_diagnose(m, pairs, dirs, p, config))
+            total = len(pairs)
+            if 0 < p.pair_sample < total:
+                rng = np.random.default_rng(p.crosscheck_seed)
+                pairs = pairs.iloc[np.sort(rng.choice(len(pairs), p.pair_sample, replace=False))]
+            pair_counts.append((m.spec, total, len(pairs)))
+            pair_diags.append(_diagnose(m, pairs.reset_index(drop=True), dirs, p, config))
         if p.crosscheck:
             checks.append(
                 crosscheck_vpa(
@@ -538,9 +547,10 @@ def run(config: Config) -> Path:
         frac = diagnosis_fractions(every, thr, p.min_faces).rename(columns={"clusters": "pairs"})
         rep.table(
             frac[["model", "threshold", "size", "pairs", *CLASSES, "w_ge_2_present"]],
-            "Every exception pair (cluster, direction) of "
-            + ", ".join(p.pair_census_models)
-            + ", not only each cluster's worst direction: the same diagnosis and classes (%)",
+            "Exception pairs (cluster, direction) of "
+            + ", ".join(f"{name} ({n} of {total} diagnosed)" for name, total, n in pair_counts)
+            + ", not only each cluster's worst direction (a seeded uniform sample where not "
+            "all): the same diagnosis and classes (%)",
             csv="diagnosis_pairs_summary",
         )
     if checks:

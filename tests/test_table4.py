@@ -130,6 +130,7 @@ def test_form_factors_from_the_pass_sums_equal_a_second_pass(cup):
         ({"converge_tol": -0.1}, "converge_tol must be >= 0"),
         ({"crosscheck": -1}, "crosscheck must be >= 0"),
         ({"pair_census_models": ("dragon_100k",)}, "pair_census_models lists dragon_100k, not"),
+        ({"pair_sample": -1}, "pair_sample must be >= 0"),
     ],
 )
 def test_bad_diagnosis_settings_fail_before_any_model_is_run(tmp_path, params, message):
