@@ -48,7 +48,7 @@ R = TypeVar("R")
 LAUNCH_OFFSET = 1.8e-6
 """Launch offset factor: rays start ``(1 + max|p|) · LAUNCH_OFFSET`` past their origin.
 
-About 40 float32 ulps at the normalised model's extent: enough to leave the surface (hits
+About 45 float32 ulps at the normalised model's extent: enough to leave the surface (hits
 on the ray's own face are skipped by id anyway), small against the faces of a 1M-face
 model. Hits closer than the offset are lost, so a larger one biases VPA upwards at
 concave creases: 1.8e-4 let the rays near the crease of a groove 1/300 of the model's

@@ -26,7 +26,7 @@ Definitions (chapter4-math.md §2, §13):
   ``(lower − upper)/A > eps`` (a violation), the largest such excess, and the
   RMS over directions of ``(upper − lower)/A`` (the depth plots, Figs. 56/57).
   These gaps are computed as ``(upper − lower) · (1/A)`` (within an ulp of the
-  quotient; the divisions were 40% of the fused kernel), Δx as the quotient.
+  quotient; the divisions dominated the fused kernel), Δx as the quotient.
 * ``supa_sum``, ``vpa_sum``: per cluster ``Σ_k SUPA(ω_k)`` and ``Σ_k VPA(ω_k)``
   over the directions, summed in direction order (the quadratures of the
   internal form factors, :func:`harness.formfactor.internal_form_factors`).
@@ -418,8 +418,8 @@ def _inverse(a):
 
 @numba.njit(cache=True)
 def _scaled_gap(upper, lower, inv, out):
-    """``out[k] = (upper[k] − lower[k]) · inv`` (a multiply: the bound checks' gaps; the
-    divisions were most of the fused kernel's time)."""
+    """``out[k] = (upper[k] − lower[k]) · inv``: the bound checks' gaps, by a multiply (the
+    divisions dominated the fused kernel)."""
     for k in range(len(out)):
         out[k] = (upper[k] - lower[k]) * inv
 

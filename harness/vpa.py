@@ -227,11 +227,11 @@ def lca_and_child(tree: ClusterTree, f: np.ndarray, g: np.ndarray) -> tuple[np.n
     """
     st, lg, node_at = _lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
     f, g = np.asarray(f, np.int64), np.asarray(g, np.int64)
-    return _lca_depths(st, lg, node_at, tree.left, tree.right, tree.position, f, g)
+    return _lca_and_child(st, lg, node_at, tree.left, tree.right, tree.position, f, g)
 
 
 @numba.njit(cache=True)
-def _lca_depths(st, lg, node_at, left, right, pos, f, g):
+def _lca_and_child(st, lg, node_at, left, right, pos, f, g):
     depth = np.empty(len(f), np.int64)
     child = np.empty(len(f), np.int64)
     for i in range(len(f)):
