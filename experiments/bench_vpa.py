@@ -6,9 +6,12 @@ Run ``.venv/bin/python -m experiments.bench_vpa [--models PATH] [--dirs 484]``. 
 * ``models.csv``: per real ~100k-face model (each in a fresh process): seconds for the
   hierarchy, the attributes, all unoccluded estimators and the centroid VPA over the
   directions; rays cast against the naive count (Σ over clusters of front-facing faces ×
-  directions) and their ratio; the engine's rays/s; embree's own rays/s on the same
-  first-cast rays (the first block's origins and directions, one bare threaded ``run``,
-  timed in the same process right after the engine); peak resident memory.
+  directions) and their ratio; the engine's rays/s; the ray engine's own rays/s on the
+  same first-cast rays (the first block's origins and directions, timed in the same
+  process right after the engine), both through embreex's ``EmbreeScene.run``
+  (``embreex_run_rays_per_s``, split over the same threads) and through the direct
+  ``rtcIntersect1`` loop the engine uses (``direct_rays_per_s``), with whether the two
+  give the same hits; peak resident memory.
 * ``naive_vs_shared.csv``: the per-cluster walks (:func:`harness.vpa.vpa_naive`) against the
   shared rays on a ~10k-face model, same directions, same samples, side by side: seconds,
   rays, speed ratio, and whether the visible counts agree exactly.
@@ -68,6 +71,31 @@ def _first_cast_rays(mesh, tree, dirs):
     return np.ascontiguousarray(o, np.float32), np.ascontiguousarray(w, np.float32)
 
 
+def _embreex_run(mesh, o, d, threads: int) -> tuple[float, np.ndarray]:
+    """Seconds for embreex's ``EmbreeScene.run`` to cast rays ``o``, ``d`` (split over
+    ``threads`` threads; it releases the GIL), and the hit face ids."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from embreex.mesh_construction import TriangleMesh
+    from embreex.rtcore_scene import EmbreeScene
+
+    scene = EmbreeScene()
+    TriangleMesh(scene, np.ascontiguousarray(mesh.triangles, np.float32))
+    scene.run(o[:1], d[:1], output=1)  # commits the scene (builds its BVH)
+    tf = np.full(len(o), np.inf, np.float32)
+    face = np.empty(len(o), np.int32)
+    cuts = np.linspace(0, len(o), threads + 1).astype(int)
+
+    def run(k: int) -> None:
+        s = slice(cuts[k], cuts[k + 1])
+        face[s] = scene.run(o[s], d[s], dists=tf[s], output=1)["primID"]
+
+    with ThreadPoolExecutor(threads) as pool:
+        t = time.perf_counter()
+        list(pool.map(run, range(threads)))
+        return time.perf_counter() - t, face
+
+
 def one_model(spec: str, models: str | None, n_dirs: int, threads: int) -> dict:
     """Time hierarchy, estimators and centroid VPA on one model (run in a fresh process)."""
     from harness.attributes import compute_attributes
@@ -100,13 +128,15 @@ def one_model(spec: str, models: str | None, n_dirs: int, threads: int) -> dict:
     t4 = time.perf_counter()
     cpu_vpa = time.process_time() - cpu0
     naive = naive_ray_count(mesh, tree, dirs)
-    # embree alone on the first block's first casts, same scene type and threads
+    # the ray engine alone on the first block's first casts: embreex's own run, and the
+    # direct rtcIntersect1 loop the engine uses, on the same rays and threads
     o, d = _first_cast_rays(mesh, tree, dirs[:32])
+    embreex_s, embreex_face = _embreex_run(mesh, o, d, threads)
     with RayScene(mesh, threads) as scene:
-        tf = np.full(len(o), np.finfo(np.float32).max, np.float32)
+        tf = np.full(len(o), np.inf, np.float32)
         tb = time.perf_counter()
-        scene.cast32(o, d, tf)
-        bare = time.perf_counter() - tb
+        face, _ = scene.cast32(o, d, tf)
+        direct_s = time.perf_counter() - tb
     return {
         "model": spec,
         "faces": mesh.n_faces,
@@ -124,8 +154,10 @@ def one_model(spec: str, models: str | None, n_dirs: int, threads: int) -> dict:
         "naive_rays": naive,
         "naive_over_cast": naive / rays,
         "rays_per_s": rays / (t4 - t3),
-        "embree_bare_rays": len(o),
-        "embree_bare_rays_per_s": len(o) / bare,
+        "bare_rays": len(o),
+        "embreex_run_rays_per_s": len(o) / embreex_s,
+        "direct_rays_per_s": len(o) / direct_s,
+        "direct_equals_embreex": bool(np.array_equal(face, embreex_face)),
         "peak_mb": _peak_mb(),
         "peak_delta_mb": _peak_mb() - base_mb,
     }

@@ -1,22 +1,18 @@
-"""One ray backend (embreex) behind a small interface, with the ray hygiene the VPA needs.
+"""One ray backend (Embree 4, as bundled with embreex) behind a small interface, with the
+ray hygiene the VPA needs.
 
 The scene is built once from a :class:`~harness.mesh.Mesh`'s normalised float64
-triangles, cast to float32 C-contiguous (embree's only input type). Geometry
-stays float64 everywhere else: origins and distances are converted at the call.
+triangles, cast to float32 (embree's only input type). Geometry stays float64
+everywhere else: origins and distances are converted at the call. Rays go to
+``rtcIntersect1`` directly from compiled code (:mod:`harness.embree`): batches
+through :meth:`RayScene.cast32`, whole walks through kernels that take
+:attr:`RayScene.fn` and :attr:`RayScene.handle`.
 
-embreex facts this module relies on (checked on embreex 4.4 here):
-
-* ``EmbreeScene.run(origins, dirs, dists=None, query, output)`` commits the
-  scene (builds the BVH) on its first call, so :class:`RayScene` warms it up
-  with one ray before any threading.
-* ``tnear`` is always 0: there is no near-distance argument, so a ray must
-  not start on a surface (launch offsets below).
-* ``dists`` is the per-ray ``tfar`` on input; with ``output=1`` the same
-  float32 array is written in place with the hit distance (unchanged on a
-  miss) and a dict with ``primID`` (-1 on a miss), ``tfar``, ``u``, ``v``,
-  ``Ng``, ``geomID`` is returned. ``query='INTERSECT'`` alone does not write
-  distances.
-* ``run`` releases the GIL, so a thread pool over both cores scales.
+Facts this module relies on: ``tnear`` is 0 here (a ray must not start on a
+surface: launch offsets below); on a hit embree writes the hit distance into the
+ray's ``tfar`` (a miss leaves it unchanged) and the primitive id, which is the face
+id; concurrent queries on one committed scene are safe, and the compiled loops
+release the GIL, so a thread pool over both cores scales.
 
 Hygiene (trimesh issues #48, #331, #2504, PR #2520): start rays
 :func:`launch_distance` past the sample point along the ray; skip hits on the
@@ -39,6 +35,7 @@ from typing import TypeVar
 import numba
 import numpy as np
 
+from harness.embree import Scene, intersect1, rayhit_buffer
 from harness.mesh import Mesh
 
 log = logging.getLogger(__name__)
@@ -80,34 +77,40 @@ class RayScene:
     mesh : Mesh
         Its normalised triangles are the scene; primitive ids are face ids.
     threads : int
-        Worker threads for :meth:`intersect` (embree releases the GIL in ``run``).
+        Worker threads for :meth:`intersect` and :meth:`map` (the compiled ray loops
+        release the GIL).
 
     Attributes
     ----------
     rays_cast : int
-        Rays traced so far (the warm-up ray excluded).
+        Rays traced so far (:meth:`cast32` counts its own; walk kernels report theirs
+        through :meth:`count`).
+    fn, handle : int
+        ``rtcIntersect1``'s address and the scene pointer, for
+        :func:`harness.embree.intersect1` inside compiled walks.
     """
 
     def __init__(self, mesh: Mesh, threads: int = 2) -> None:
-        from embreex.mesh_construction import TriangleMesh
-        from embreex.rtcore_scene import EmbreeScene
-
         self.n_faces = mesh.n_faces
         self.threads = max(1, int(threads))
-        self._tri = np.ascontiguousarray(mesh.triangles, dtype=np.float32)
-        self._scene = EmbreeScene()
-        TriangleMesh(self._scene, self._tri)
-        # The first run commits the scene (BVH build); do it here, single-threaded.
-        self._scene.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32), output=1)
+        self._scene = Scene(mesh.triangles)
+        self.handle = self._scene.handle
+        self.fn = self._scene.intersect
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self._lock = threading.Lock()
         self.rays_cast = 0
 
+    def count(self, n: int) -> None:
+        """Add ``n`` rays cast by a walk kernel to :attr:`rays_cast` (thread-safe)."""
+        with self._lock:
+            self.rays_cast += int(n)
+
     def close(self) -> None:
-        """Stop the worker threads."""
+        """Stop the worker threads and release the embree scene."""
         if self._pool is not None:
             self._pool.shutdown()
             self._pool = None
+        self._scene.close()
 
     def __enter__(self) -> RayScene:
         return self
@@ -146,14 +149,12 @@ class RayScene:
         """
         n = len(origins)
         face = np.empty(n, np.int32)
-        with self._lock:
-            self.rays_cast += n
+        self.count(n)
         if n == 0:
             return face, tfar
 
         def run(s: slice) -> None:
-            out = self._scene.run(origins[s], dirs[s], dists=tfar[s], output=1)
-            face[s] = out["primID"]
+            _cast(self.fn, self.handle, origins[s], dirs[s], tfar[s], face[s])
 
         parts = min(2 * self.threads, max(1, n // MIN_CHUNK))
         if self._pool is None or parts == 1 or not threaded:
@@ -194,6 +195,16 @@ class RayScene:
         t = t.astype(np.float64)
         t[face < 0] = np.inf
         return face, t
+
+
+@numba.njit(cache=True, nogil=True)
+def _cast(fn, scene, origins, dirs, tfar, face):
+    f, u, addr = rayhit_buffer()
+    for i in range(len(face)):
+        o, d = origins[i], dirs[i]
+        face[i], tfar[i] = intersect1(
+            fn, scene, f, u, addr, o[0], o[1], o[2], d[0], d[1], d[2], tfar[i]
+        )
 
 
 @numba.njit(cache=True)

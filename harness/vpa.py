@@ -32,6 +32,10 @@ carried the same way and VPA is set to exactly 0 where it is 0 (otherwise the
 fixed order (rays in (direction, DFS position, sample) order, single thread),
 so results do not depend on the thread count.
 
+Each ray's whole walk runs in one compiled, GIL-free loop that calls embree's
+``rtcIntersect1`` directly (:mod:`harness.embree`), so no cast pays for a round
+trip through Python; rays are split into ranges over the scene's threads.
+
 :func:`vpa_naive` is the deliberately naive oracle: one walk per
 (cluster, sample, direction) against the whole mesh, stopping at the first hit
 inside the cluster. With the same samples and the same ray hygiene it makes
@@ -49,6 +53,7 @@ from collections.abc import Iterator
 import numba
 import numpy as np
 
+from harness.embree import intersect1, rayhit_buffer
 from harness.errors import HarnessError
 from harness.mesh import Mesh
 from harness.rays import MAX_CASTS, RayScene, launch_distance, step_distance
@@ -127,30 +132,38 @@ def _check_dirs(dirs: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _boxes(tri, left, right, n_faces, pad):
+def _boxes(tri, left, right, start, end, n_faces, pad):
     n = len(left)
-    lo = np.empty((n, 3))
-    hi = np.empty((n, 3))
+    box = np.empty((n, 8))
     for f in range(n_faces):
         for k in range(3):
-            lo[f, k] = min(tri[f, 0, k], tri[f, 1, k], tri[f, 2, k]) - pad
-            hi[f, k] = max(tri[f, 0, k], tri[f, 1, k], tri[f, 2, k]) + pad
+            box[f, k] = min(tri[f, 0, k], tri[f, 1, k], tri[f, 2, k]) - pad
+            box[f, 3 + k] = max(tri[f, 0, k], tri[f, 1, k], tri[f, 2, k]) + pad
     for c in range(n_faces, n):
         a, b = left[c], right[c]
         for k in range(3):
-            lo[c, k] = min(lo[a, k], lo[b, k])
-            hi[c, k] = max(hi[a, k], hi[b, k])
-    return lo, hi
+            box[c, k] = min(box[a, k], box[b, k])
+            box[c, 3 + k] = max(box[a, 3 + k], box[b, 3 + k])
+    for c in range(n):
+        box[c, 6] = start[c]
+        box[c, 7] = end[c]
+    return box
 
 
-def cluster_boxes(mesh: Mesh, tree: ClusterTree, pad: float = BOX_PAD):
-    """World axis-aligned box of every cluster, padded.
+def cluster_boxes(mesh: Mesh, tree: ClusterTree, pad: float = BOX_PAD) -> np.ndarray:
+    """World axis-aligned box of every cluster, padded, with its DFS range.
+
+    One 64-byte row per cluster, so a walk reads everything it needs about a cluster from
+    one cache line.
 
     Returns
     -------
-    lo, hi : (C, 3) float64
+    (C, 8) float64
+        ``lo`` (3), ``hi`` (3), then ``start``, ``end`` (the DFS range, exact in float64).
     """
-    return _boxes(mesh.triangles, tree.left, tree.right, mesh.n_faces, float(pad))
+    return _boxes(
+        mesh.triangles, tree.left, tree.right, tree.start, tree.end, mesh.n_faces, float(pad)
+    )
 
 
 @numba.njit(cache=True)
@@ -158,25 +171,27 @@ def _lca_table(left, right, end, depth, n_faces):
     """Sparse table for range minima over the DFS-neighbour splits, packed ``depth << 32 | m``.
 
     Split ``m`` (0 <= m < F - 1) lies between the leaves at DFS positions ``m`` and
-    ``m + 1``; it belongs to the internal node whose left child ends there
-    (``node_at[m]``) and carries that node's depth. The minimum over splits
-    ``i..j-1`` is the LCA of the leaves at ``i < j``: the packed value gives its
-    depth and, as only one split of the range has that depth, the node itself.
+    ``m + 1``; it belongs to the internal node whose left child ends there and carries
+    that node's depth. The minimum over splits ``i..j-1`` is the LCA of the leaves at
+    ``i < j``: the packed value gives its depth and, as only one split of the range has
+    that depth, the node itself.
 
     Returns
     -------
     st : (K, max(F - 1, 1)) int64
-    lg : (F + 1,) int64
-        ``floor(log2)`` table.
-    node_at : (max(F - 1, 1),) int64
+    lg : (F + 1,) int8
+        ``floor(log2)`` table (small enough to stay in cache).
+    kids : (max(F - 1, 1), 2) int64
+        The children (left, right) of the node owning each split.
     """
     m = max(n_faces - 1, 1)
     adj = np.zeros(m, np.int64)
-    node_at = np.zeros(m, np.int64)
+    kids = np.zeros((m, 2), np.int64)
     for c in range(n_faces, len(left)):
         split = end[left[c]] - 1
         adj[split] = (depth[c] << 32) | split
-        node_at[split] = c
+        kids[split, 0] = left[c]
+        kids[split, 1] = right[c]
     levels = 1
     while (1 << levels) <= m:
         levels += 1
@@ -187,29 +202,24 @@ def _lca_table(left, right, end, depth, n_faces):
         for i in range(m):
             j = i + h
             st[k, i] = min(st[k - 1, i], st[k - 1, j]) if j < m else st[k - 1, i]
-    lg = np.zeros(n_faces + 1, np.int64)
+    lg = np.zeros(n_faces + 1, np.int8)
     for i in range(2, n_faces + 1):
         lg[i] = lg[i // 2] + 1
-    return st, lg, node_at
+    return st, lg, kids
 
 
 @numba.njit(cache=True)
-def _lca_split(st, lg, pos, f, g):
-    """Packed ``depth << 32 | split`` of the LCA of distinct leaves ``f``, ``g``, in O(1)."""
+def _deciding(st, lg, kids, pos, f, g):
+    """``depth(LCA(f, g))`` and the LCA's child on ``f``'s side (f's ancestor one deeper),
+    for distinct leaves ``f``, ``g``, in O(1)."""
     i, j = pos[f], pos[g]
+    side = 0
     if i > j:
         i, j = j, i
+        side = 1
     k = lg[j - i]
-    return min(st[k, i], st[k, j - (1 << k)])
-
-
-@numba.njit(cache=True)
-def _deciding(st, lg, node_at, left, right, pos, f, g):
-    """``depth(LCA(f, g))`` and the LCA's child on ``f``'s side (f's ancestor one deeper)."""
-    lca = _lca_split(st, lg, pos, f, g)
-    split = lca & 0xFFFFFFFF
-    node = node_at[split]
-    return lca >> 32, left[node] if pos[f] <= split else right[node]
+    lca = min(st[k, i], st[k, j - (1 << k)])
+    return lca >> 32, kids[lca & 0xFFFFFFFF, side]
 
 
 def lca_and_child(tree: ClusterTree, f: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -225,17 +235,17 @@ def lca_and_child(tree: ClusterTree, f: np.ndarray, g: np.ndarray) -> tuple[np.n
     depth : (n,) int64
     child : (n,) int64
     """
-    st, lg, node_at = _lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
+    st, lg, kids = _lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
     f, g = np.asarray(f, np.int64), np.asarray(g, np.int64)
-    return _lca_and_child(st, lg, node_at, tree.left, tree.right, tree.position, f, g)
+    return _lca_and_child(st, lg, kids, tree.position, f, g)
 
 
 @numba.njit(cache=True)
-def _lca_and_child(st, lg, node_at, left, right, pos, f, g):
+def _lca_and_child(st, lg, kids, pos, f, g):
     depth = np.empty(len(f), np.int64)
     child = np.empty(len(f), np.int64)
     for i in range(len(f)):
-        depth[i], child[i] = _deciding(st, lg, node_at, left, right, pos, f[i], g[i])
+        depth[i], child[i] = _deciding(st, lg, kids, pos, f[i], g[i])
     return depth, child
 
 
@@ -245,14 +255,15 @@ def _dot(a, f, w):
 
 
 @numba.njit(cache=True)
-def _box_exit(p, d, lo, hi):
-    """Distance along ``d`` from ``p`` (inside the box) to the box's far side."""
+def _box_exit(p, d, box):
+    """Distance along ``d`` from ``p`` (inside the box) to the far side of a
+    :func:`cluster_boxes` row."""
     t = np.inf
     for k in range(3):
         if d[k] > 0.0:
-            t = min(t, (hi[k] - p[k]) / d[k])
+            t = min(t, (box[3 + k] - p[k]) / d[k])
         elif d[k] < 0.0:
-            t = min(t, (lo[k] - p[k]) / d[k])
+            t = min(t, (box[k] - p[k]) / d[k])
     return t
 
 
@@ -274,7 +285,7 @@ class _Setup:
         )
         self.af = np.ascontiguousarray(mesh.area_normals)
         self.pos = tree.position
-        self.lo, self.hi = cluster_boxes(mesh, tree)
+        self.box = cluster_boxes(mesh, tree)
         self.launch = launch_distance(mesh)
         self.step = step_distance(mesh)
 
@@ -326,81 +337,76 @@ def _front_pairs(af, order, dirs, j0, j1):
 
 
 @numba.njit(cache=True, nogil=True)
-def _init_rays(pj, pf, k, launch, rdir, rface, rsamp, tb, tex, r0, r1):
-    """Rays r0..r1-1 of the (pair, sample) list: ids and launch distance. The first cast is
-    unbounded (every face lies in the root's box); its first hit sets the box limit."""
+def _cast_from(fn, scene, buf, ubuf, addr, p, w, tb, tfar):
+    """Closest hit of the ray from ``p + tb·w`` along ``w`` within ``tfar`` (float32 at the
+    call): the face id (-1 on a miss) and the distance from that origin."""
+    o0, o1, o2 = p[0] + tb * w[0], p[1] + tb * w[1], p[2] + tb * w[2]
+    return intersect1(fn, scene, buf, ubuf, addr, o0, o1, o2, w[0], w[1], w[2], tfar)
+
+
+@numba.njit(cache=True, nogil=True)
+def _shared_walk(
+    fn, scene, r0, r1, pj, pf, k, nxt, pts, rdirs, box, pos, st, lg, kids, root, launch, step,
+    pad, max_casts,
+):  # fmt: skip
+    """Walk rays r0..r1-1 of the (pair, sample) list to the end; ``nxt[r]`` gets the ancestor
+    of the ray's face at depth d* + 1 (the root if nothing is hit, the face itself if d* is
+    its parent's depth). Returns (casts, capped rays).
+
+    The first cast is unbounded (every face lies in the root's box); a ray continues only
+    while it is inside the box of ``nxt``. A hit raises d* exactly when it lies in ``nxt``'s
+    subtree (its DFS position is in ``nxt``'s range); only then is the LCA looked up.
+    """
+    buf, ubuf, addr = rayhit_buffer()
+    casts = 0
+    capped = 0
     for r in range(r0, r1):
         i = r // k
         f = pf[i]
-        rdir[r] = pj[i]
-        rface[r] = f
-        rsamp[r] = f * k + r % k
-        tb[r] = launch
-        tex[r] = np.inf
+        w = rdirs[pj[i]]
+        p = pts[f * k + r % k]
+        tb = launch
+        texit = np.inf
+        node = root
+        first, stop = box[root, 6], box[root, 7]
+        last = -1
+        n = 0
+        while True:
+            g, t = _cast_from(fn, scene, buf, ubuf, addr, p, w, tb, texit - tb + pad)
+            n += 1
+            if g < 0:
+                break
+            th = tb + t
+            if g != f and g != last:
+                last = g
+                if first <= pos[g] < stop:
+                    node = _deciding(st, lg, kids, pos, f, g)[1]
+                    if node == f:
+                        break
+                    row = box[node]
+                    first, stop = row[6], row[7]
+                    texit = _box_exit(p, w, row)
+            tb = th + step
+            if tb > texit + pad:
+                break
+            if n >= max_casts:
+                capped += 1
+                break
+        nxt[r] = node
+        casts += n
+    return casts, capped
 
 
 @numba.njit(cache=True, nogil=True)
-def _prepare(active, rsamp, rdir, t_base, texit, pts, rdirs, pad, o32, d32, tf32):
-    for a in range(len(active)):
-        r = active[a]
-        p = pts[rsamp[r]]
-        w = rdirs[rdir[r]]
-        tb = t_base[r]
-        for k in range(3):
-            o32[a, k] = p[k] + tb * w[k]
-            d32[a, k] = w[k]
-        tf32[a] = texit[r] - tb + pad
-
-
-@numba.njit(cache=True, nogil=True)
-def _shared_round(
-    active, face, t, rface, rsamp, rdir, t_base, last, nxt, texit, casts,
-    pts, rdirs, lo, hi, depth, left, right, node_at, pos, st, lg, step, pad, max_casts,
-):  # fmt: skip
-    """Advance every active ray by one cast; returns the still-active rays and the capped count.
-
-    A ray continues only while it is inside the box of ``nxt``, the ancestor of its face at
-    depth d* + 1 (no later hit outside that box can raise d*).
-    """
-    keep = np.empty(len(active), np.int64)
-    n_keep = 0
-    n_capped = 0
-    for a in range(len(active)):
-        r = active[a]
-        casts[r] += 1
-        g = face[a]
-        if g < 0:
-            continue
-        f = rface[r]
-        th = t_base[r] + t[a]
-        if g != f and g != last[r]:
-            last[r] = g
-            d, c = _deciding(st, lg, node_at, left, right, pos, f, g)
-            if d >= depth[nxt[r]]:
-                nxt[r] = c
-                if c == f:
-                    continue
-                texit[r] = _box_exit(pts[rsamp[r]], rdirs[rdir[r]], lo[c], hi[c])
-        t_base[r] = th + step
-        if t_base[r] > texit[r] + pad:
-            continue
-        if casts[r] >= max_casts:
-            n_capped += 1
-            continue
-        keep[n_keep] = r
-        n_keep += 1
-    return keep[:n_keep], n_capped
-
-
-@numba.njit(cache=True, nogil=True)
-def _accumulate(rface, rdir, nxt, parent, af, dirs, k, val, cnt, j0, j1):
+def _accumulate(pj, pf, k, nxt, parent, af, dirs, val, cnt, j0, j1):
     """Add each ray's ``+w`` at its leaf and ``−w`` at its hiding ancestor, directions j0..j1-1.
 
-    ``val``, ``cnt`` are (C, d); rays are direction-major, summed in ray order.
+    ``val``, ``cnt`` are (C, d); pairs are direction-major, rays summed in ray order.
     """
-    r = np.searchsorted(rdir, j0)
-    while r < len(rdir) and rdir[r] < j1:
-        f, j = rface[r], rdir[r]
+    r = np.searchsorted(pj, j0) * k
+    while r < len(pj) * k and pj[r // k] < j1:
+        i = r // k
+        f, j = pf[i], pj[i]
         w = _dot(af, f, dirs[j]) / k
         val[f, j] += w
         cnt[f, j] += 1
@@ -439,29 +445,15 @@ def _pmap(scene, kernel, ranges, *args):
     return scene.map(lambda r: kernel(*args, *r), ranges)
 
 
-def _walk(scene, n, rsamp, rdir, t_base, texit, pts, rdirs, round_fn, extra, max_casts):
-    """Walk ``n`` rays to the end, in contiguous parts on the scene's threads.
+def _pmap_rays(scene, kernel, ranges, *args):
+    """``kernel(scene.fn, scene.handle, lo, hi, *args)`` for each ray range, on the scene's
+    threads; results in order. Rays are independent: the split changes no result."""
+    return scene.map(lambda r: kernel(scene.fn, scene.handle, *r, *args), ranges)
 
-    Each part alternates one serial embree cast with one compiled (GIL-free) round, so both
-    cores stay busy without a barrier per round. Rays are independent: the split does not
-    change any result. Returns the number of capped rays.
-    """
 
-    def run(bounds):
-        active = np.arange(bounds[0], bounds[1])
-        n_capped = 0
-        while len(active):
-            m = len(active)
-            o32 = np.empty((m, 3), np.float32)
-            d32 = np.empty((m, 3), np.float32)
-            tf32 = np.empty(m, np.float32)
-            _prepare(active, rsamp, rdir, t_base, texit, pts, rdirs, BOX_PAD, o32, d32, tf32)
-            face, t = scene.cast32(o32, d32, tf32, threaded=False)
-            active, capped = round_fn(active, face, t, *extra, max_casts)
-            n_capped += capped
-        return n_capped
-
-    return sum(scene.map(run, _split(n, max(1, min(4 * scene.threads, n // 4096)))))
+def _ray_ranges(scene, n: int) -> list[tuple[int, int]]:
+    """Ray ranges for the threads: a few per thread, so uneven walks balance."""
+    return _split(n, max(1, min(4 * scene.threads, n // 4096)))
 
 
 def vpa_blocks(
@@ -509,7 +501,7 @@ def vpa_blocks(
     """
     setup = _Setup(mesh, tree, dirs, estimator, samples, seed)
     tr = tree
-    st, lg, node_at = _lca_table(tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
+    st, lg, kids = _lca_table(tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
     block = max(1, int(block))
     pairs_per_chunk = max(1, MAX_RAYS // setup.k)
     with RayScene(mesh, threads) as scene:
@@ -530,27 +522,17 @@ def vpa_blocks(
             for p0 in range(0, len(pj), pairs_per_chunk):
                 cj, cf = pj[p0 : p0 + pairs_per_chunk], pf[p0 : p0 + pairs_per_chunk]
                 n = len(cj) * setup.k
-                rdir, rface, rsamp = (np.empty(n, np.int64) for _ in range(3))
-                t_base, texit = np.empty(n), np.empty(n)
+                nxt = np.empty(n, np.int64)
+                walked = _pmap_rays(
+                    scene, _shared_walk, _ray_ranges(scene, n), cj, cf, setup.k, nxt, setup.pts,
+                    rblk, setup.box, setup.pos, st, lg, kids, tr.root, setup.launch, setup.step,
+                    BOX_PAD, max_casts,
+                )  # fmt: skip
+                scene.count(sum(c for c, _ in walked))
+                n_capped += sum(c for _, c in walked)
                 _pmap(
-                    scene, _init_rays, _split(n, scene.threads), cj, cf, setup.k, setup.launch,
-                    rdir, rface, rsamp, t_base, texit,
-                )  # fmt: skip
-                nxt = np.full(n, tr.root, np.int64)
-                last = np.full(n, -1, np.int64)
-                casts = np.zeros(n, np.int64)
-                extra = (
-                    rface, rsamp, rdir, t_base, last, nxt, texit, casts, setup.pts, rblk,
-                    setup.lo, setup.hi, tr.depth, tr.left, tr.right, node_at, setup.pos, st, lg,
-                    setup.step, BOX_PAD,
-                )  # fmt: skip
-                n_capped += _walk(
-                    scene, n, rsamp, rdir, t_base, texit, setup.pts, rblk, _shared_round, extra,
-                    max_casts,
-                )  # fmt: skip
-                _pmap(
-                    scene, _accumulate, jparts, rface, rdir, nxt, tr.parent, setup.af, dblk,
-                    float(setup.k), val, cnt,
+                    scene, _accumulate, jparts, cj, cf, setup.k, nxt, tr.parent, setup.af, dblk,
+                    val, cnt,
                 )  # fmt: skip
             _pmap(scene, _subtree_sums, jparts, val, cnt, tr.left, tr.right, tr.n_faces)
             cast = scene.rays_cast - before
@@ -617,48 +599,44 @@ def _naive_rays(c0, c1, start, end, order, af, dirs, k):
     return rclus, rdir, rface, rsamp
 
 
-@numba.njit(cache=True)
-def _naive_start(rsamp, rdir, rclus, pts, rdirs, lo, hi, launch):
-    n = len(rsamp)
-    t_base = np.full(n, launch)
-    texit = np.empty(n)
-    for r in range(n):
-        c = rclus[r]
-        texit[r] = _box_exit(pts[rsamp[r]], rdirs[rdir[r]], lo[c], hi[c])
-    return t_base, texit
-
-
 @numba.njit(cache=True, nogil=True)
-def _naive_round(
-    active, face, t, rclus, rface, t_base, last, hidden, texit, casts, start, end, pos,
-    step, pad, max_casts,
+def _naive_walk(
+    fn, scene, r0, r1, rclus, rdir, rface, rsamp, hidden, pts, rdirs, box, start, end, pos,
+    launch, step, pad, max_casts,
 ):  # fmt: skip
-    keep = np.empty(len(active), np.int64)
-    n_keep = 0
-    n_capped = 0
-    for a in range(len(active)):
-        r = active[a]
-        casts[r] += 1
-        g = face[a]
-        if g < 0:
-            continue
+    """Walk rays r0..r1-1, each against the whole mesh, until it hits a face of its cluster
+    (``hidden[r]``), leaves the cluster's box, or misses. Returns (casts, capped rays)."""
+    buf, ubuf, addr = rayhit_buffer()
+    casts = 0
+    capped = 0
+    for r in range(r0, r1):
+        c = rclus[r]
         f = rface[r]
-        th = t_base[r] + t[a]
-        if g != f and g != last[r]:
-            last[r] = g
-            c = rclus[r]
-            if start[c] <= pos[g] < end[c]:
-                hidden[r] = True
-                continue
-        t_base[r] = th + step
-        if t_base[r] > texit[r] + pad:
-            continue
-        if casts[r] >= max_casts:
-            n_capped += 1
-            continue
-        keep[n_keep] = r
-        n_keep += 1
-    return keep[:n_keep], n_capped
+        p = pts[rsamp[r]]
+        w = rdirs[rdir[r]]
+        texit = _box_exit(p, w, box[c])
+        tb = launch
+        last = -1
+        n = 0
+        while True:
+            g, t = _cast_from(fn, scene, buf, ubuf, addr, p, w, tb, texit - tb + pad)
+            n += 1
+            if g < 0:
+                break
+            th = tb + t
+            if g != f and g != last:
+                last = g
+                if start[c] <= pos[g] < end[c]:
+                    hidden[r] = True
+                    break
+            tb = th + step
+            if tb > texit + pad:
+                break
+            if n >= max_casts:
+                capped += 1
+                break
+        casts += n
+    return casts, capped
 
 
 @numba.njit(cache=True)
@@ -709,20 +687,14 @@ def vpa_naive(
                 int(c0), int(c1), tr.start, tr.end, tr.order, setup.af, setup.dirs, setup.k
             )
             n = len(rclus)
-            t_base, texit = _naive_start(
-                rsamp, rdir, rclus, setup.pts, setup.rdirs, setup.lo, setup.hi, setup.launch
-            )
-            last = np.full(n, -1, np.int64)
             hidden = np.zeros(n, np.bool_)
-            casts = np.zeros(n, np.int64)
-            extra = (
-                rclus, rface, t_base, last, hidden, texit, casts, tr.start, tr.end, setup.pos,
-                setup.step, BOX_PAD,
+            walked = _pmap_rays(
+                scene, _naive_walk, _ray_ranges(scene, n), rclus, rdir, rface, rsamp, hidden,
+                setup.pts, setup.rdirs, setup.box, tr.start, tr.end, setup.pos,
+                setup.launch, setup.step, BOX_PAD, max_casts,
             )  # fmt: skip
-            n_capped += _walk(
-                scene, n, rsamp, rdir, t_base, texit, setup.pts, setup.rdirs, _naive_round,
-                extra, max_casts,
-            )  # fmt: skip
+            scene.count(sum(c for c, _ in walked))
+            n_capped += sum(c for _, c in walked)
             _naive_sum(rclus, rdir, rface, hidden, setup.af, setup.dirs, float(setup.k), val, cnt)
         rays = scene.rays_cast
     if n_capped:

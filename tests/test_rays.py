@@ -107,3 +107,41 @@ def test_launch_and_step_are_scale_free_on_normalised_meshes(scale):
     scaled = from_arrays(base.vertices * scale + 1e5, base.faces)
     np.testing.assert_allclose(launch_distance(scaled), launch_distance(base), rtol=1e-6)
     np.testing.assert_allclose(step_distance(scaled), step_distance(base), rtol=1e-6)
+
+
+def test_direct_embree_calls_agree_with_embreex_run():
+    """Two bindings of the same library: the direct rtcIntersect1 loop and embreex's own
+    ``EmbreeScene.run`` give the same faces and float32 distances, bounded rays included."""
+    from embreex.mesh_construction import TriangleMesh
+    from embreex.rtcore_scene import EmbreeScene
+
+    mesh = sphere(4)
+    rng = np.random.default_rng(2)
+    n = 20_000
+    o = rng.uniform(-0.6, 0.6, (n, 3)).astype(np.float32)  # inside and outside the sphere
+    d = rng.standard_normal((n, 3))
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    tfar = rng.choice([np.inf, 0.5, 0.1], n).astype(np.float32)
+    reference = EmbreeScene()
+    TriangleMesh(reference, np.ascontiguousarray(mesh.triangles, np.float32))
+    t_ref = tfar.copy()
+    face_ref = reference.run(o, d, dists=t_ref, output=1)["primID"]
+    with RayScene(mesh, threads=2) as scene:
+        t = tfar.copy()
+        face, _ = scene.cast32(o, d, t)
+    hit = face_ref >= 0
+    assert 0.2 < hit.mean() < 0.9  # both hits and misses (bounded or escaping) are exercised
+    np.testing.assert_array_equal(face, face_ref)
+    np.testing.assert_array_equal(t, t_ref)
+
+
+def test_missing_embree_library_is_a_one_line_error(tmp_path, monkeypatch):
+    import embreex
+
+    from harness import embree
+    from harness.errors import HarnessError
+
+    (tmp_path / "embreex").mkdir()
+    monkeypatch.setattr(embreex, "__file__", str(tmp_path / "embreex" / "__init__.py"))
+    with pytest.raises(HarnessError, match=r"no Embree 4 library in .*embreex\.libs"):
+        embree._library.__wrapped__()
