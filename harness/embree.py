@@ -11,8 +11,13 @@ one GIL-free loop per ray.
 Layouts from ``embree4/rtcore_ray.h`` (Embree 4.4, checked against the library):
 ``RTCRayHit`` is 16-byte aligned; the ray is ``org_x, org_y, org_z, tnear, dir_x,
 dir_y, dir_z, time, tfar, mask, id, flags`` (words 0–11), the hit ``Ng_x, Ng_y,
-Ng_z, u, v, primID, geomID, instID`` (words 12–19). A null ``RTCIntersectArguments``
-pointer means the defaults (incoherent rays, every feature, no filter).
+Ng_z, u, v, primID, geomID, instID`` (words 12–19). ``RTCRayHit16`` is the same
+fields as 16-lane arrays (structure of arrays, 64-byte aligned), with an ``int``
+valid mask per lane (-1 active, 0 inactive). A null ``RTCIntersectArguments``
+pointer means the defaults (incoherent rays, every feature, no filter);
+:func:`packet_buffer` sets up arguments that declare the packet coherent
+(``flags = RTC_RAY_QUERY_FLAG_COHERENT``, ``feature_mask = RTC_FEATURE_FLAG_ALL``,
+null context and callbacks).
 """
 
 from __future__ import annotations
@@ -38,6 +43,16 @@ _SCENE_FLAG_ROBUST = 1 << 2
 INVALID_ID = 0xFFFFFFFF
 RAYHIT_WORDS = 32
 """Words (float32/uint32) reserved per ``RTCRayHit`` (it uses 20; room for ``instPrimID``)."""
+PACKET = 16
+"""Rays per ``rtcIntersect16`` packet."""
+_PACKET_WORDS = 24 * PACKET
+"""Words reserved per ``RTCRayHit16`` (20 fields of 16 lanes; room for ``instPrimID``)."""
+_VALID_WORD = _PACKET_WORDS
+_ARGS_WORD = _VALID_WORD + PACKET
+_VALID_AT, _ARGS_AT = 4 * _VALID_WORD, 4 * _ARGS_WORD
+"""Byte offsets of the valid mask and the arguments in a :func:`packet_buffer` (multiples of 64)."""
+_QUERY_COHERENT = 0x10000
+_FEATURES_ALL = 0xFFFFFFFF
 
 
 @cache
@@ -87,6 +102,8 @@ class Scene:
         ``RTCScene`` pointer, for :func:`intersect1`.
     intersect : int
         Address of ``rtcIntersect1``, for :func:`intersect1`.
+    intersect16 : int
+        Address of ``rtcIntersect16``, for :func:`intersect16`.
     """
 
     def __init__(self, triangles: np.ndarray) -> None:
@@ -116,6 +133,7 @@ class Scene:
             raise HarnessError(f"rays: embree failed to build the scene (error {err})")
         self.handle = int(self._scene)
         self.intersect = ctypes.cast(lib.rtcIntersect1, _VP).value
+        self.intersect16 = ctypes.cast(lib.rtcIntersect16, _VP).value
 
     def close(self) -> None:
         """Release the scene and its device."""
@@ -131,28 +149,88 @@ class Scene:
         self.close()
 
 
+def _call_codegen(context, builder, signature, args):
+    """LLVM for ``void fn(void*, ...)`` at the address ``args[0]``, pointers as 64-bit words."""
+    word = ir.IntType(64)
+    target = ir.FunctionType(ir.VoidType(), [word] * (len(args) - 1)).as_pointer()
+    builder.call(builder.inttoptr(args[0], target), list(args[1:]))
+    return context.get_dummy_value()
+
+
 @intrinsic
 def _call3(typingctx, fn, a, b, c):
-    """``fn(a, b, c)`` for a C function ``void fn(void*, void*, void*)`` at address ``fn``."""
-    sig = types.void(types.uint64, types.uint64, types.uint64, types.uint64)
+    """``fn(a, b, c)`` for a C function of three pointer arguments at address ``fn``."""
+    return types.void(*[types.uint64] * 4), _call_codegen
 
-    def codegen(context, builder, signature, args):
-        word = ir.IntType(64)
-        target = builder.inttoptr(args[0], ir.FunctionType(ir.VoidType(), [word] * 3).as_pointer())
-        builder.call(target, list(args[1:]))
-        return context.get_dummy_value()
 
-    return sig, codegen
+@intrinsic
+def _call4(typingctx, fn, a, b, c, d):
+    """``fn(a, b, c, d)`` for a C function of four pointer arguments at address ``fn``."""
+    return types.void(*[types.uint64] * 5), _call_codegen
+
+
+@numba.njit(cache=True, nogil=True)
+def _aligned(n, dtype, align):
+    """``n`` zeroed elements of ``dtype`` starting at a multiple of ``align`` bytes, and
+    their address."""
+    raw = np.zeros(n + align, dtype)
+    addr = np.int64(raw.ctypes.data)  # int64 arithmetic: uint64 with int64 would go float
+    off = ((align - addr % align) % align) // raw.itemsize
+    return raw[off : off + n], np.uint64(addr + off * raw.itemsize)
+
+
+@numba.njit(cache=True, nogil=True)
+def packet_buffer():
+    """An ``RTCRayHit16``, its valid mask and coherent-query arguments in one 64-byte-aligned
+    allocation (so no part is freed while another is in use).
+
+    Returns ``(f, u, valid, addr)``: the float32 and uint32 views of the whole buffer, the
+    (16,) int32 mask (a view into it) and the buffer's address. The packet starts at
+    ``addr``, the mask at ``addr + _VALID_AT``, the arguments at ``addr + _ARGS_AT``.
+    """
+    f, addr = _aligned(_ARGS_WORD + 16, np.float32, 64)
+    u = f.view(np.uint32)
+    u[_ARGS_WORD] = _QUERY_COHERENT
+    u[_ARGS_WORD + 1] = _FEATURES_ALL
+    return f, u, f[_VALID_WORD : _VALID_WORD + PACKET].view(np.int32), addr
+
+
+@numba.njit(cache=True, nogil=True)
+def set_lane(f, u, valid, lane, ox, oy, oz, dx, dy, dz, tfar):
+    """Put one float32 ray (``tnear = 0``) into lane ``lane`` of a :func:`packet_buffer`."""
+    n = PACKET
+    f[lane], f[n + lane], f[2 * n + lane], f[3 * n + lane] = ox, oy, oz, 0.0
+    f[4 * n + lane], f[5 * n + lane], f[6 * n + lane], f[7 * n + lane] = dx, dy, dz, 0.0
+    f[8 * n + lane] = tfar
+    u[9 * n + lane], u[10 * n + lane], u[11 * n + lane] = INVALID_ID, 0, 0
+    u[17 * n + lane], u[18 * n + lane] = INVALID_ID, INVALID_ID
+    valid[lane] = -1
+
+
+@numba.njit(cache=True, nogil=True)
+def intersect16(fn, scene, valid, addr, m):
+    """Closest hits of the rays in lanes 0..m-1 of a :func:`packet_buffer` at ``addr`` (the
+    other lanes are masked off); read them with :func:`lane_hit`."""
+    for lane in range(m, PACKET):
+        valid[lane] = 0
+    valid_addr, args_addr = addr + np.uint64(_VALID_AT), addr + np.uint64(_ARGS_AT)
+    _call4(np.uint64(fn), valid_addr, np.uint64(scene), addr, args_addr)
+
+
+@numba.njit(cache=True, nogil=True)
+def lane_hit(f, u, lane):
+    """Primitive id (-1 on a miss) and float32 hit distance (``tfar`` on a miss) of a lane."""
+    n = PACKET
+    if u[18 * n + lane] == INVALID_ID:
+        return -1, f[8 * n + lane]
+    return np.int64(u[17 * n + lane]), f[8 * n + lane]
 
 
 @numba.njit(cache=True, nogil=True)
 def rayhit_buffer():
     """A 16-byte-aligned ``RTCRayHit``: its float32 view, uint32 view and address."""
-    raw = np.empty(RAYHIT_WORDS + 4, np.float32)
-    addr = raw.ctypes.data
-    off = ((16 - addr % 16) % 16) // 4
-    f = raw[off : off + RAYHIT_WORDS]
-    return f, f.view(np.uint32), np.uint64(addr + 4 * off)
+    f, addr = _aligned(RAYHIT_WORDS, np.float32, 16)
+    return f, f.view(np.uint32), addr
 
 
 @numba.njit(cache=True, nogil=True)

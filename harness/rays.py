@@ -85,9 +85,10 @@ class RayScene:
     rays_cast : int
         Rays traced so far (:meth:`cast32` counts its own; walk kernels report theirs
         through :meth:`count`).
-    fn, handle : int
-        ``rtcIntersect1``'s address and the scene pointer, for
-        :func:`harness.embree.intersect1` inside compiled walks.
+    fn, fn16, handle : int
+        ``rtcIntersect1``'s and ``rtcIntersect16``'s addresses and the scene pointer, for
+        :func:`harness.embree.intersect1` and :func:`harness.embree.intersect16` inside
+        compiled walks.
     """
 
     def __init__(self, mesh: Mesh, threads: int = 2) -> None:
@@ -96,6 +97,7 @@ class RayScene:
         self._scene = Scene(mesh.triangles)
         self.handle = self._scene.handle
         self.fn = self._scene.intersect
+        self.fn16 = self._scene.intersect16
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self._lock = threading.Lock()
         self.rays_cast = 0

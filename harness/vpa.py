@@ -53,7 +53,15 @@ from collections.abc import Iterator
 import numba
 import numpy as np
 
-from harness.embree import intersect1, rayhit_buffer
+from harness.embree import (
+    PACKET,
+    intersect1,
+    intersect16,
+    lane_hit,
+    packet_buffer,
+    rayhit_buffer,
+    set_lane,
+)
 from harness.errors import HarnessError
 from harness.mesh import Mesh
 from harness.rays import MAX_CASTS, RayScene, launch_distance, step_distance
@@ -346,54 +354,66 @@ def _cast_from(fn, scene, buf, ubuf, addr, p, w, tb, tfar):
 
 @numba.njit(cache=True, nogil=True)
 def _shared_walk(
-    fn, scene, r0, r1, pj, pf, k, nxt, pts, rdirs, box, pos, st, lg, kids, root, launch, step,
-    pad, max_casts,
+    fn, fn16, scene, pj, pf, k, nxt, pts, rdirs, box, pos, st, lg, kids, root, launch, step,
+    pad, max_casts, r0, r1,
 ):  # fmt: skip
     """Walk rays r0..r1-1 of the (pair, sample) list to the end; ``nxt[r]`` gets the ancestor
     of the ray's face at depth d* + 1 (the root if nothing is hit, the face itself if d* is
     its parent's depth). Returns (casts, capped rays).
 
-    The first cast is unbounded (every face lies in the root's box); a ray continues only
-    while it is inside the box of ``nxt``. A hit raises d* exactly when it lies in ``nxt``'s
-    subtree (its DFS position is in ``nxt``'s range); only then is the LCA looked up.
+    The first casts go in coherent packets of 16 neighbouring rays (same direction,
+    neighbouring faces in DFS order) and are unbounded (every face lies in the root's box);
+    each ray then continues alone, only while it is inside the box of ``nxt``. A hit raises
+    d* exactly when it lies in ``nxt``'s subtree (its DFS position is in ``nxt``'s range);
+    only then is the LCA looked up.
     """
     buf, ubuf, addr = rayhit_buffer()
+    pk, pu, valid, paddr = packet_buffer()
     casts = 0
     capped = 0
-    for r in range(r0, r1):
-        i = r // k
-        f = pf[i]
-        w = rdirs[pj[i]]
-        p = pts[f * k + r % k]
-        tb = launch
-        texit = np.inf
-        node = root
-        first, stop = box[root, 6], box[root, 7]
-        last = -1
-        n = 0
-        while True:
-            g, t = _cast_from(fn, scene, buf, ubuf, addr, p, w, tb, texit - tb + pad)
-            n += 1
-            if g < 0:
-                break
-            th = tb + t
-            if g != f and g != last:
-                last = g
-                if first <= pos[g] < stop:
-                    node = _deciding(st, lg, kids, pos, f, g)[1]
-                    if node == f:
-                        break
-                    row = box[node]
-                    first, stop = row[6], row[7]
-                    texit = _box_exit(p, w, row)
-            tb = th + step
-            if tb > texit + pad:
-                break
-            if n >= max_casts:
-                capped += 1
-                break
-        nxt[r] = node
-        casts += n
+    for q in range(r0, r1, PACKET):
+        m = min(PACKET, r1 - q)
+        for lane in range(m):
+            r = q + lane
+            w = rdirs[pj[r // k]]
+            p = pts[pf[r // k] * k + r % k]
+            o0, o1, o2 = p[0] + launch * w[0], p[1] + launch * w[1], p[2] + launch * w[2]
+            set_lane(pk, pu, valid, lane, o0, o1, o2, w[0], w[1], w[2], np.inf)
+        intersect16(fn16, scene, valid, paddr, m)
+        for lane in range(m):
+            r = q + lane
+            i = r // k
+            f = pf[i]
+            w = rdirs[pj[i]]
+            p = pts[f * k + r % k]
+            g, t = lane_hit(pk, pu, lane)
+            tb = launch
+            texit = np.inf
+            node = root
+            first, stop = box[root, 6], box[root, 7]
+            last = -1
+            n = 1
+            while g >= 0:
+                th = tb + t
+                if g != f and g != last:
+                    last = g
+                    if first <= pos[g] < stop:
+                        node = _deciding(st, lg, kids, pos, f, g)[1]
+                        if node == f:
+                            break
+                        row = box[node]
+                        first, stop = row[6], row[7]
+                        texit = _box_exit(p, w, row)
+                tb = th + step
+                if tb > texit + pad:
+                    break
+                if n >= max_casts:
+                    capped += 1
+                    break
+                g, t = _cast_from(fn, scene, buf, ubuf, addr, p, w, tb, texit - tb + pad)
+                n += 1
+            nxt[r] = node
+            casts += n
     return casts, capped
 
 
@@ -445,15 +465,10 @@ def _pmap(scene, kernel, ranges, *args):
     return scene.map(lambda r: kernel(*args, *r), ranges)
 
 
-def _pmap_rays(scene, kernel, ranges, *args):
-    """``kernel(scene.fn, scene.handle, lo, hi, *args)`` for each ray range, on the scene's
-    threads; results in order. Rays are independent: the split changes no result."""
-    return scene.map(lambda r: kernel(scene.fn, scene.handle, *r, *args), ranges)
-
-
 def _ray_ranges(scene, n: int) -> list[tuple[int, int]]:
-    """Ray ranges for the threads: a few per thread, so uneven walks balance."""
-    return _split(n, max(1, min(4 * scene.threads, n // 4096)))
+    """Ray ranges for the threads: 16 per thread (at least 4096 rays each), so walks of uneven
+    length balance (a thread idles at most one range's time at the end of a block)."""
+    return _split(n, max(1, min(16 * scene.threads, n // 4096)))
 
 
 def vpa_blocks(
@@ -523,10 +538,10 @@ def vpa_blocks(
                 cj, cf = pj[p0 : p0 + pairs_per_chunk], pf[p0 : p0 + pairs_per_chunk]
                 n = len(cj) * setup.k
                 nxt = np.empty(n, np.int64)
-                walked = _pmap_rays(
-                    scene, _shared_walk, _ray_ranges(scene, n), cj, cf, setup.k, nxt, setup.pts,
-                    rblk, setup.box, setup.pos, st, lg, kids, tr.root, setup.launch, setup.step,
-                    BOX_PAD, max_casts,
+                walked = _pmap(
+                    scene, _shared_walk, _ray_ranges(scene, n), scene.fn, scene.fn16,
+                    scene.handle, cj, cf, setup.k, nxt, setup.pts, rblk, setup.box, setup.pos,
+                    st, lg, kids, tr.root, setup.launch, setup.step, BOX_PAD, max_casts,
                 )  # fmt: skip
                 scene.count(sum(c for c, _ in walked))
                 n_capped += sum(c for _, c in walked)
@@ -601,8 +616,8 @@ def _naive_rays(c0, c1, start, end, order, af, dirs, k):
 
 @numba.njit(cache=True, nogil=True)
 def _naive_walk(
-    fn, scene, r0, r1, rclus, rdir, rface, rsamp, hidden, pts, rdirs, box, start, end, pos,
-    launch, step, pad, max_casts,
+    fn, scene, rclus, rdir, rface, rsamp, hidden, pts, rdirs, box, start, end, pos, launch,
+    step, pad, max_casts, r0, r1,
 ):  # fmt: skip
     """Walk rays r0..r1-1, each against the whole mesh, until it hits a face of its cluster
     (``hidden[r]``), leaves the cluster's box, or misses. Returns (casts, capped rays)."""
@@ -688,10 +703,10 @@ def vpa_naive(
             )
             n = len(rclus)
             hidden = np.zeros(n, np.bool_)
-            walked = _pmap_rays(
-                scene, _naive_walk, _ray_ranges(scene, n), rclus, rdir, rface, rsamp, hidden,
-                setup.pts, setup.rdirs, setup.box, tr.start, tr.end, setup.pos,
-                setup.launch, setup.step, BOX_PAD, max_casts,
+            walked = _pmap(
+                scene, _naive_walk, _ray_ranges(scene, n), scene.fn, scene.handle, rclus, rdir,
+                rface, rsamp, hidden, setup.pts, setup.rdirs, setup.box, tr.start, tr.end,
+                setup.pos, setup.launch, setup.step, BOX_PAD, max_casts,
             )  # fmt: skip
             scene.count(sum(c for c, _ in walked))
             n_capped += sum(c for _, c in walked)
