@@ -1,12 +1,14 @@
 """Embree 4's C API, called directly from compiled code.
 
 embreex ships Embree 4 (``embreex.libs/libembree4*.so*``) but exposes only
-``EmbreeScene.run``: a Python call per batch of rays, which copies the rays in and
-the hits out (u, v, Ng, ...) every time. A multi-hit walk calls it once per round,
-so a walk spends a third of its time around embree rather than in it. This module
-opens the same library with :mod:`ctypes`, builds a scene with it, and gives numba
-kernels :func:`intersect1`, a direct ``rtcIntersect1`` call: a whole walk then runs in
-one GIL-free loop per ray.
+``EmbreeScene.run``: a Python call per batch of closest-hit rays, which copies the
+rays in and the hits out (u, v, Ng, ...) every time, with no packets, occlusion
+queries or filter callbacks. This module opens the same library with
+:mod:`ctypes`, builds a scene with it, and gives numba
+kernels direct calls of ``rtcIntersect1``, ``rtcIntersect16`` and ``rtcOccluded1``,
+with an optional *filter*: a numba ``cfunc`` that embree calls for every candidate
+hit along a ray, which may reject it (traversal goes on) or accept it and shorten
+the ray. A query that needs every hit along a ray then costs one traversal.
 
 Layouts from ``embree4/rtcore_ray.h`` (Embree 4.4, checked against the library):
 ``RTCRayHit`` is 16-byte aligned; the ray is ``org_x, org_y, org_z, tnear, dir_x,
@@ -14,10 +16,18 @@ dir_y, dir_z, time, tfar, mask, id, flags`` (words 0–11), the hit ``Ng_x, Ng_y
 Ng_z, u, v, primID, geomID, instID`` (words 12–19). ``RTCRayHit16`` is the same
 fields as 16-lane arrays (structure of arrays, 64-byte aligned), with an ``int``
 valid mask per lane (-1 active, 0 inactive). A null ``RTCIntersectArguments``
-pointer means the defaults (incoherent rays, every feature, no filter);
-:func:`packet_buffer` sets up arguments that declare the packet coherent
-(``flags = RTC_RAY_QUERY_FLAG_COHERENT``, ``feature_mask = RTC_FEATURE_FLAG_ALL``,
-null context and callbacks).
+pointer means the defaults (incoherent rays, every feature, no filter). Our
+``RTCIntersectArguments`` (:func:`query_args`): ``flags`` (uint32, ``COHERENT =
+0x10000``, ``INVOKE_ARGUMENT_FILTER = 0x2``), ``feature_mask`` (uint32, all set),
+``context`` (pointer), ``filter`` (pointer), then null callbacks. The filter gets a
+pointer to ``RTCFilterFunctionNArguments``: ``valid`` (int*, -1 active), the
+geometry's user pointer, ``context``, ``ray`` (``RTCRayN``, the candidate's distance
+in its ``tfar``), ``hit`` (``RTCHitN``), ``N`` (lanes); :func:`filter_arguments`
+unpacks it. The context we pass starts with embree's ``RTCRayQueryContext``
+(instance ids, set invalid) and carries the caller's data after
+:data:`CONTEXT_HEADER` bytes. Setting ``valid[i] = 0`` rejects a candidate; leaving it
+accepts it, and the filter may then lower the ray's ``tfar`` further. The scene is
+built with ``RTC_SCENE_FLAG_FILTER_FUNCTION_IN_ARGUMENTS``.
 """
 
 from __future__ import annotations
@@ -40,6 +50,7 @@ _GEOMETRY_TRIANGLE = 0
 _BUFFER_INDEX, _BUFFER_VERTEX = 0, 1
 _FORMAT_UINT3, _FORMAT_FLOAT3 = 0x5003, 0x9003
 _SCENE_FLAG_ROBUST = 1 << 2
+_SCENE_FLAG_FILTER_IN_ARGUMENTS = 1 << 3
 INVALID_ID = 0xFFFFFFFF
 RAYHIT_WORDS = 32
 """Words (float32/uint32) reserved per ``RTCRayHit`` (it uses 20; room for ``instPrimID``)."""
@@ -52,7 +63,10 @@ _ARGS_WORD = _VALID_WORD + PACKET
 _VALID_AT, _ARGS_AT = 4 * _VALID_WORD, 4 * _ARGS_WORD
 """Byte offsets of the valid mask and the arguments in a :func:`packet_buffer` (multiples of 64)."""
 _QUERY_COHERENT = 0x10000
+_QUERY_FILTER = 0x2
 _FEATURES_ALL = 0xFFFFFFFF
+CONTEXT_HEADER = 64
+"""Bytes reserved for embree's ``RTCRayQueryContext`` at the start of a filter context."""
 
 
 @cache
@@ -104,6 +118,8 @@ class Scene:
         Address of ``rtcIntersect1``, for :func:`intersect1`.
     intersect16 : int
         Address of ``rtcIntersect16``, for :func:`intersect16`.
+    occluded : int
+        Address of ``rtcOccluded1``, for :func:`occluded1`.
     """
 
     def __init__(self, triangles: np.ndarray) -> None:
@@ -115,7 +131,7 @@ class Scene:
         if not self._device:
             raise HarnessError("rays: embree could not create a device")
         self._scene = lib.rtcNewScene(self._device)
-        lib.rtcSetSceneFlags(self._scene, _SCENE_FLAG_ROBUST)
+        lib.rtcSetSceneFlags(self._scene, _SCENE_FLAG_ROBUST | _SCENE_FLAG_FILTER_IN_ARGUMENTS)
         geom = lib.rtcNewGeometry(self._device, _GEOMETRY_TRIANGLE)
         vbuf = lib.rtcSetNewGeometryBuffer(geom, _BUFFER_VERTEX, 0, _FORMAT_FLOAT3, 12, 3 * n)
         ibuf = lib.rtcSetNewGeometryBuffer(geom, _BUFFER_INDEX, 0, _FORMAT_UINT3, 12, n)
@@ -134,6 +150,7 @@ class Scene:
         self.handle = int(self._scene)
         self.intersect = ctypes.cast(lib.rtcIntersect1, _VP).value
         self.intersect16 = ctypes.cast(lib.rtcIntersect16, _VP).value
+        self.occluded = ctypes.cast(lib.rtcOccluded1, _VP).value
 
     def close(self) -> None:
         """Release the scene and its device."""
@@ -170,7 +187,7 @@ def _call4(typingctx, fn, a, b, c, d):
 
 
 @numba.njit(cache=True, nogil=True)
-def _aligned(n, dtype, align):
+def aligned(n, dtype, align):
     """``n`` zeroed elements of ``dtype`` starting at a multiple of ``align`` bytes, and
     their address."""
     raw = np.zeros(n + align, dtype)
@@ -180,29 +197,42 @@ def _aligned(n, dtype, align):
 
 
 @numba.njit(cache=True, nogil=True)
-def packet_buffer():
-    """An ``RTCRayHit16``, its valid mask and coherent-query arguments in one 64-byte-aligned
-    allocation (so no part is freed while another is in use).
+def query_args(u, word, filter_fn, context, coherent):
+    """Write ``RTCIntersectArguments`` into ``u[word : word + 16]`` (uint32, 64-byte aligned):
+    ``filter_fn`` (a cfunc address, or 0 for none) called with ``context`` (an address)."""
+    u[word : word + 16] = 0
+    u[word] = (_QUERY_COHERENT if coherent else 0) | (_QUERY_FILTER if filter_fn else 0)
+    u[word + 1] = _FEATURES_ALL
+    for half, value in ((2, context), (4, filter_fn)):
+        u[word + half] = np.uint32(value & 0xFFFFFFFF)
+        u[word + half + 1] = np.uint32(value >> 32)
+
+
+@numba.njit(cache=True, nogil=True)
+def packet_buffer(filter_fn, context):
+    """An ``RTCRayHit16``, its valid mask and coherent-query arguments (with ``filter_fn``
+    and ``context``, see :func:`query_args`) in one 64-byte-aligned allocation (so no
+    part is freed while another is in use).
 
     Returns ``(f, u, valid, addr)``: the float32 and uint32 views of the whole buffer, the
     (16,) int32 mask (a view into it) and the buffer's address. The packet starts at
     ``addr``, the mask at ``addr + _VALID_AT``, the arguments at ``addr + _ARGS_AT``.
     """
-    f, addr = _aligned(_ARGS_WORD + 16, np.float32, 64)
+    f, addr = aligned(_ARGS_WORD + 16, np.float32, 64)
     u = f.view(np.uint32)
-    u[_ARGS_WORD] = _QUERY_COHERENT
-    u[_ARGS_WORD + 1] = _FEATURES_ALL
+    query_args(u, _ARGS_WORD, filter_fn, context, True)
     return f, u, f[_VALID_WORD : _VALID_WORD + PACKET].view(np.int32), addr
 
 
 @numba.njit(cache=True, nogil=True)
 def set_lane(f, u, valid, lane, ox, oy, oz, dx, dy, dz, tfar):
-    """Put one float32 ray (``tnear = 0``) into lane ``lane`` of a :func:`packet_buffer`."""
+    """Put one float32 ray (``tnear = 0``, ``id = lane``) into lane ``lane`` of a
+    :func:`packet_buffer`."""
     n = PACKET
     f[lane], f[n + lane], f[2 * n + lane], f[3 * n + lane] = ox, oy, oz, 0.0
     f[4 * n + lane], f[5 * n + lane], f[6 * n + lane], f[7 * n + lane] = dx, dy, dz, 0.0
     f[8 * n + lane] = tfar
-    u[9 * n + lane], u[10 * n + lane], u[11 * n + lane] = INVALID_ID, 0, 0
+    u[9 * n + lane], u[10 * n + lane], u[11 * n + lane] = INVALID_ID, lane, 0
     u[17 * n + lane], u[18 * n + lane] = INVALID_ID, INVALID_ID
     valid[lane] = -1
 
@@ -210,7 +240,7 @@ def set_lane(f, u, valid, lane, ox, oy, oz, dx, dy, dz, tfar):
 @numba.njit(cache=True, nogil=True)
 def intersect16(fn, scene, valid, addr, m):
     """Closest hits of the rays in lanes 0..m-1 of a :func:`packet_buffer` at ``addr`` (the
-    other lanes are masked off); read them with :func:`lane_hit`."""
+    other lanes are masked off); the filter of the arguments sees every candidate hit."""
     for lane in range(m, PACKET):
         valid[lane] = 0
     valid_addr, args_addr = addr + np.uint64(_VALID_AT), addr + np.uint64(_ARGS_AT)
@@ -218,18 +248,9 @@ def intersect16(fn, scene, valid, addr, m):
 
 
 @numba.njit(cache=True, nogil=True)
-def lane_hit(f, u, lane):
-    """Primitive id (-1 on a miss) and float32 hit distance (``tfar`` on a miss) of a lane."""
-    n = PACKET
-    if u[18 * n + lane] == INVALID_ID:
-        return -1, f[8 * n + lane]
-    return np.int64(u[17 * n + lane]), f[8 * n + lane]
-
-
-@numba.njit(cache=True, nogil=True)
 def rayhit_buffer():
     """A 16-byte-aligned ``RTCRayHit``: its float32 view, uint32 view and address."""
-    f, addr = _aligned(RAYHIT_WORDS, np.float32, 16)
+    f, addr = aligned(RAYHIT_WORDS, np.float32, 16)
     return f, f.view(np.uint32), addr
 
 
@@ -250,3 +271,66 @@ def intersect1(fn, scene, f, u, addr, ox, oy, oz, dx, dy, dz, tfar):
     if u[18] == INVALID_ID:
         return -1, f[8]
     return np.int64(u[17]), f[8]
+
+
+@numba.njit(cache=True, nogil=True)
+def occlusion_buffer(filter_fn, context):
+    """An ``RTCRay`` and its query arguments (:func:`query_args`, incoherent) in one aligned
+    allocation: ``(f, u, addr)``; the arguments start at ``addr + 64``."""
+    f, addr = aligned(32, np.float32, 64)
+    u = f.view(np.uint32)
+    query_args(u, 16, filter_fn, context, False)
+    return f, u, addr
+
+
+@numba.njit(cache=True, nogil=True)
+def occluded1(fn, scene, f, u, addr, ox, oy, oz, dx, dy, dz, tfar):
+    """Whether one float32 ray (``tnear = 0``) within ``tfar`` hits anything the buffer's
+    filter accepts. ``fn``: :attr:`Scene.occluded`; ``f``, ``u``, ``addr``: an
+    :func:`occlusion_buffer`."""
+    f[0], f[1], f[2], f[3] = ox, oy, oz, 0.0
+    f[4], f[5], f[6], f[7] = dx, dy, dz, 0.0
+    f[8] = tfar
+    u[9], u[10], u[11] = INVALID_ID, 0, 0
+    _call3(np.uint64(fn), np.uint64(scene), addr, addr + np.uint64(64))
+    return f[8] == -np.inf
+
+
+def _pointer_to(nbtype):
+    @intrinsic
+    def pointer(typingctx, addr):
+        sig = types.CPointer(nbtype)(types.int64)
+
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
+    return pointer
+
+
+ptr_i64 = _pointer_to(types.int64)
+ptr_f64 = _pointer_to(types.float64)
+ptr_i32 = _pointer_to(types.int32)
+ptr_u32 = _pointer_to(types.uint32)
+ptr_f32 = _pointer_to(types.float32)
+ptr_i8 = _pointer_to(types.int8)
+"""Typed pointers from addresses, for :func:`numba.carray` views inside filters."""
+
+
+@numba.njit(cache=True)
+def filter_arguments(args):
+    """Unpack ``RTCFilterFunctionNArguments`` at address ``args``.
+
+    Returns ``(valid, context, ray_f, ray_u, hit_u, n)``: the (n,) int32 valid mask, the
+    context's address, the ``RTCRayN`` as (12·n,) float32 and uint32 (lane ``i``'s
+    ``tfar`` at ``8n + i``, its ``id`` at ``10n + i``) and the ``RTCHitN`` as (7·n,)
+    uint32 (``primID`` at ``5n + i``).
+    """
+    a = numba.carray(ptr_i64(args), 6)
+    n = a[5] & 0xFFFFFFFF
+    valid = numba.carray(ptr_i32(a[0]), n)
+    ray_f = numba.carray(ptr_f32(a[3]), 12 * n)
+    ray_u = numba.carray(ptr_u32(a[3]), 12 * n)
+    hit_u = numba.carray(ptr_u32(a[4]), 7 * n)
+    return valid, a[2], ray_f, ray_u, hit_u, n

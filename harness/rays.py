@@ -85,10 +85,9 @@ class RayScene:
     rays_cast : int
         Rays traced so far (:meth:`cast32` counts its own; walk kernels report theirs
         through :meth:`count`).
-    fn, fn16, handle : int
-        ``rtcIntersect1``'s and ``rtcIntersect16``'s addresses and the scene pointer, for
-        :func:`harness.embree.intersect1` and :func:`harness.embree.intersect16` inside
-        compiled walks.
+    fn, fn16, occluded, handle : int
+        ``rtcIntersect1``'s, ``rtcIntersect16``'s and ``rtcOccluded1``'s addresses and the
+        scene pointer, for the calls of :mod:`harness.embree` inside compiled walks.
     """
 
     def __init__(self, mesh: Mesh, threads: int = 2) -> None:
@@ -98,6 +97,7 @@ class RayScene:
         self.handle = self._scene.handle
         self.fn = self._scene.intersect
         self.fn16 = self._scene.intersect16
+        self.occluded = self._scene.occluded
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self._lock = threading.Lock()
         self.rays_cast = 0

@@ -15,11 +15,16 @@ Shared rays. The clusters containing face ``f`` form its chain leaf → root. A
 ray from a sample on ``f`` is blocked inside ``C`` exactly when it hits a face
 of ``C``, so with ``d*`` the deepest depth of ``LCA(f, g)`` over the faces
 ``g`` it hits, the sample is visible in the ancestors of ``f`` deeper than
-``d*`` and hidden in the others. One multi-hit walk per (sample, direction)
-therefore serves the whole chain, and three rules cut the walk short: no ray
-for faces with ``a_f·ω <= 0``; stop once ``d* = depth(f) − 1``; stop once the
-ray leaves the axis-aligned box of the ancestor at depth ``d* + 1`` (no later
-hit can be inside it; after the first hit the box also bounds each cast's ``tfar``).
+``d*`` and hidden in the others. One ray per (sample, direction) therefore
+serves the whole chain. It is one embree traversal (in coherent packets of 16
+neighbouring rays) whose filter callback sees every candidate hit along the ray
+and keeps ``d*``, never a re-cast: no ray for faces with ``a_f·ω <= 0``; a hit
+counts only if it lies in the subtree of the ancestor at depth ``d* + 1``;
+traversal ends once ``d* = depth(f) − 1``, and is pruned beyond the exit of
+that ancestor's axis-aligned box (no hit there can be inside it). The ray
+starts :func:`harness.rays.launch_distance` past the sample and skips its own
+face by id; no step past a hit is needed, so surfaces closer than any step
+still count.
 
 Nothing costs O(depth) per (sample, direction): faces lie in DFS order, so
 ``LCA(f, g)`` and its depth are a range minimum over the splits between
@@ -32,14 +37,14 @@ carried the same way and VPA is set to exactly 0 where it is 0 (otherwise the
 fixed order (rays in (direction, DFS position, sample) order, single thread),
 so results do not depend on the thread count.
 
-Each ray's whole walk runs in one compiled, GIL-free loop that calls embree's
-``rtcIntersect1`` directly (:mod:`harness.embree`), so no cast pays for a round
-trip through Python; rays are split into ranges over the scene's threads.
+The rays are traced from compiled, GIL-free loops that call embree directly
+(:mod:`harness.embree`), split into ranges over the scene's threads.
 
-:func:`vpa_naive` is the deliberately naive oracle: one walk per
-(cluster, sample, direction) against the whole mesh, stopping at the first hit
-inside the cluster. With the same samples and the same ray hygiene it makes
-the same visibility decisions as the shared engine, sample by sample.
+:func:`vpa_naive` is the deliberately naive oracle: one ray per (cluster,
+sample, direction) against the whole mesh, an occlusion query up to the
+cluster's box whose filter accepts only the cluster's other faces. With the
+same samples and launch points it makes the same visibility decisions as the
+shared engine, sample by sample.
 """
 
 from __future__ import annotations
@@ -54,17 +59,22 @@ import numba
 import numpy as np
 
 from harness.embree import (
+    CONTEXT_HEADER,
     PACKET,
-    intersect1,
+    aligned,
+    filter_arguments,
     intersect16,
-    lane_hit,
+    occluded1,
+    occlusion_buffer,
     packet_buffer,
-    rayhit_buffer,
+    ptr_f64,
+    ptr_i8,
+    ptr_i64,
     set_lane,
 )
 from harness.errors import HarnessError
 from harness.mesh import Mesh
-from harness.rays import MAX_CASTS, RayScene, launch_distance, step_distance
+from harness.rays import RayScene, launch_distance
 from harness.tree import ClusterTree
 
 log = logging.getLogger(__name__)
@@ -75,7 +85,7 @@ BOX_PAD = 1e-6
 distances are within ~1e-7 of the float64 geometry, so a hit beyond the padded exit is
 certainly outside the box."""
 MAX_RAYS = 2_000_000
-"""Rays walked at once (bounds memory: about 100 bytes per ray)."""
+"""Rays traced at once (bounds memory: the pair lists and one int64 result per ray)."""
 
 
 # ---------------------------------------------------------------------------- preparation
@@ -295,7 +305,6 @@ class _Setup:
         self.pos = tree.position
         self.box = cluster_boxes(mesh, tree)
         self.launch = launch_distance(mesh)
-        self.step = step_distance(mesh)
 
 
 @numba.njit(cache=True)
@@ -344,77 +353,99 @@ def _front_pairs(af, order, dirs, j0, j1):
     return pj, pf
 
 
-@numba.njit(cache=True, nogil=True)
-def _cast_from(fn, scene, buf, ubuf, addr, p, w, tb, tfar):
-    """Closest hit of the ray from ``p + tb·w`` along ``w`` within ``tfar`` (float32 at the
-    call): the face id (-1 on a miss) and the distance from that origin."""
-    o0, o1, o2 = p[0] + tb * w[0], p[1] + tb * w[1], p[2] + tb * w[2]
-    return intersect1(fn, scene, buf, ubuf, addr, o0, o1, o2, w[0], w[1], w[2], tfar)
+# Filter context of the shared walk, in int64 / float64 words after embree's part: the
+# tables (addresses and sizes), then per packet lane the walk's state.
+_T_POS, _T_ST, _T_M, _T_LEVELS, _T_LG, _T_KIDS, _T_BOX, _T_C, _T_F = range(8, 17)
+_T_PAD, _T_LAUNCH, _T_SEEN = 17, 18, 19
+_LANES, _LANE = 24, 16
+_L_FACE, _L_NODE, _L_FIRST, _L_STOP, _L_EXIT, _L_P, _L_W = 0, 1, 2, 3, 4, 5, 8
+_SHARED_WORDS = _LANES + _LANE * PACKET
+assert CONTEXT_HEADER == 8 * _T_POS
+
+
+@numba.cfunc(numba.types.void(numba.types.int64), cache=True)
+def _shared_filter(args):
+    """Embree's callback for every candidate hit ``g`` of a shared ray from face ``f``.
+
+    A hit inside ``nxt``'s subtree (DFS range) raises d*: ``nxt`` becomes the LCA's child
+    on ``f``'s side, and the exit of its box (distance from the ray's origin) the new
+    limit; the hit is rejected so traversal goes on. Once ``nxt`` is ``f`` itself nothing
+    can change: the hit is accepted with ``tfar = 0``, which ends the traversal. A hit
+    beyond the limit cannot be in ``nxt`` (nor can any later one): it is accepted with
+    ``tfar`` lowered to the limit, which prunes the rest of the ray. Every other candidate
+    (``f`` itself, faces outside ``nxt``) is rejected.
+    """
+    valid, context, ray_f, ray_u, hit_u, n = filter_arguments(args)
+    c = numba.carray(ptr_i64(context), _SHARED_WORDS)
+    cf = numba.carray(ptr_f64(context), _SHARED_WORDS)
+    n_faces, m, n_nodes = c[_T_F], c[_T_M], c[_T_C]
+    pos = numba.carray(ptr_i64(c[_T_POS]), n_faces)
+    st = numba.carray(ptr_i64(c[_T_ST]), (c[_T_LEVELS], m))
+    lg = numba.carray(ptr_i8(c[_T_LG]), n_faces + 1)
+    kids = numba.carray(ptr_i64(c[_T_KIDS]), (m, 2))
+    box = numba.carray(ptr_f64(c[_T_BOX]), (n_nodes, 8))
+    pad = cf[_T_PAD]
+    for i in range(n):
+        if valid[i] != -1:
+            continue
+        c[_T_SEEN] += 1
+        b = _LANES + _LANE * np.int64(ray_u[10 * n + i])
+        f = c[b + _L_FACE]
+        g = np.int64(hit_u[5 * n + i])
+        if g != f and cf[b + _L_FIRST] <= pos[g] < cf[b + _L_STOP]:
+            node = _deciding(st, lg, kids, pos, f, g)[1]
+            c[b + _L_NODE] = node
+            if node == f:
+                ray_f[8 * n + i] = 0.0
+                continue
+            row = box[node]
+            cf[b + _L_FIRST], cf[b + _L_STOP] = row[6], row[7]
+            exit_p = _box_exit(cf[b + _L_P : b + _L_P + 3], cf[b + _L_W : b + _L_W + 3], row)
+            cf[b + _L_EXIT] = exit_p - cf[_T_LAUNCH] + pad
+            valid[i] = 0
+        elif g != f and ray_f[8 * n + i] > cf[b + _L_EXIT]:
+            ray_f[8 * n + i] = cf[b + _L_EXIT]
+        else:
+            valid[i] = 0
 
 
 @numba.njit(cache=True, nogil=True)
 def _shared_walk(
-    fn, fn16, scene, pj, pf, k, nxt, pts, rdirs, box, pos, st, lg, kids, root, launch, step,
-    pad, max_casts, r0, r1,
+    fn16, scene, filter_fn, tables, pj, pf, k, nxt, pts, rdirs, box, root, launch, pad, r0, r1,
 ):  # fmt: skip
-    """Walk rays r0..r1-1 of the (pair, sample) list to the end; ``nxt[r]`` gets the ancestor
-    of the ray's face at depth d* + 1 (the root if nothing is hit, the face itself if d* is
-    its parent's depth). Returns (casts, capped rays).
+    """Trace rays r0..r1-1 of the (pair, sample) list; ``nxt[r]`` gets the ancestor of the
+    ray's face at depth d* + 1 (the root if nothing is hit, the face itself if d* is its
+    parent's depth). Returns the number of candidate hits the filter examined.
 
-    The first casts go in coherent packets of 16 neighbouring rays (same direction,
-    neighbouring faces in DFS order) and are unbounded (every face lies in the root's box);
-    each ray then continues alone, only while it is inside the box of ``nxt``. A hit raises
-    d* exactly when it lies in ``nxt``'s subtree (its DFS position is in ``nxt``'s range);
-    only then is the LCA looked up.
+    One traversal per ray, in coherent packets of 16 neighbouring rays (same direction,
+    neighbouring faces in DFS order); :func:`_shared_filter` sees every hit along the ray
+    and keeps d*, so no ray is re-cast.
     """
-    buf, ubuf, addr = rayhit_buffer()
-    pk, pu, valid, paddr = packet_buffer()
-    casts = 0
-    capped = 0
+    c, context = aligned(_SHARED_WORDS, np.int64, 64)
+    cf = c.view(np.float64)
+    c[0] = -1  # embree's instance ids: none
+    c[_T_POS : _T_F + 1] = tables
+    cf[_T_PAD], cf[_T_LAUNCH] = pad, launch
+    pk, pu, valid, addr = packet_buffer(filter_fn, np.int64(context))
     for q in range(r0, r1, PACKET):
         m = min(PACKET, r1 - q)
         for lane in range(m):
             r = q + lane
+            f = pf[r // k]
             w = rdirs[pj[r // k]]
-            p = pts[pf[r // k] * k + r % k]
+            p = pts[f * k + r % k]
+            b = _LANES + _LANE * lane
+            c[b + _L_FACE], c[b + _L_NODE] = f, root
+            cf[b + _L_FIRST], cf[b + _L_STOP], cf[b + _L_EXIT] = box[root, 6], box[root, 7], np.inf
+            for j in range(3):
+                cf[b + _L_P + j] = p[j]
+                cf[b + _L_W + j] = w[j]
             o0, o1, o2 = p[0] + launch * w[0], p[1] + launch * w[1], p[2] + launch * w[2]
             set_lane(pk, pu, valid, lane, o0, o1, o2, w[0], w[1], w[2], np.inf)
-        intersect16(fn16, scene, valid, paddr, m)
+        intersect16(fn16, scene, valid, addr, m)
         for lane in range(m):
-            r = q + lane
-            i = r // k
-            f = pf[i]
-            w = rdirs[pj[i]]
-            p = pts[f * k + r % k]
-            g, t = lane_hit(pk, pu, lane)
-            tb = launch
-            texit = np.inf
-            node = root
-            first, stop = box[root, 6], box[root, 7]
-            last = -1
-            n = 1
-            while g >= 0:
-                th = tb + t
-                if g != f and g != last:
-                    last = g
-                    if first <= pos[g] < stop:
-                        node = _deciding(st, lg, kids, pos, f, g)[1]
-                        if node == f:
-                            break
-                        row = box[node]
-                        first, stop = row[6], row[7]
-                        texit = _box_exit(p, w, row)
-                tb = th + step
-                if tb > texit + pad:
-                    break
-                if n >= max_casts:
-                    capped += 1
-                    break
-                g, t = _cast_from(fn, scene, buf, ubuf, addr, p, w, tb, texit - tb + pad)
-                n += 1
-            nxt[r] = node
-            casts += n
-    return casts, capped
+            nxt[q + lane] = c[_LANES + _LANE * lane + _L_NODE]
+    return c[_T_SEEN]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -480,9 +511,8 @@ def vpa_blocks(
     seed: int = 0,
     threads: int = 2,
     block: int = 32,
-    max_casts: int = MAX_CASTS,
 ) -> Iterator[tuple[slice, np.ndarray, np.ndarray, int]]:
-    """VPA of every cluster, one block of directions at a time (shared multi-hit rays).
+    """VPA of every cluster, one block of directions at a time (one shared ray per sample).
 
     Parameters
     ----------
@@ -500,8 +530,6 @@ def vpa_blocks(
         Ray-casting threads; results do not depend on it.
     block : int
         Directions per yielded block (memory is O(C · block)).
-    max_casts : int
-        Casts per ray before a walk is cut off (logged).
 
     Yields
     ------
@@ -512,11 +540,16 @@ def vpa_blocks(
     n_visible : (C, d) int64
         Visible samples per cluster and direction.
     rays_cast : int
-        Rays traced for the block.
+        Rays traced for the block (one traversal each).
     """
     setup = _Setup(mesh, tree, dirs, estimator, samples, seed)
     tr = tree
     st, lg, kids = _lca_table(tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
+    tables = np.array(
+        [setup.pos.ctypes.data, st.ctypes.data, st.shape[1], st.shape[0], lg.ctypes.data,
+         kids.ctypes.data, setup.box.ctypes.data, tr.n_nodes, tr.n_faces],
+        np.int64,
+    )  # fmt: skip
     block = max(1, int(block))
     pairs_per_chunk = max(1, MAX_RAYS // setup.k)
     with RayScene(mesh, threads) as scene:
@@ -533,32 +566,27 @@ def vpa_blocks(
             pj = np.concatenate([x[0] for x in found])
             pf = np.concatenate([x[1] for x in found])
             before = scene.rays_cast
-            n_capped = 0
+            seen = 0
             for p0 in range(0, len(pj), pairs_per_chunk):
                 cj, cf = pj[p0 : p0 + pairs_per_chunk], pf[p0 : p0 + pairs_per_chunk]
                 n = len(cj) * setup.k
                 nxt = np.empty(n, np.int64)
                 walked = _pmap(
-                    scene, _shared_walk, _ray_ranges(scene, n), scene.fn, scene.fn16,
-                    scene.handle, cj, cf, setup.k, nxt, setup.pts, rblk, setup.box, setup.pos,
-                    st, lg, kids, tr.root, setup.launch, setup.step, BOX_PAD, max_casts,
+                    scene, _shared_walk, _ray_ranges(scene, n), scene.fn16, scene.handle,
+                    _shared_filter.address, tables, cj, cf, setup.k, nxt, setup.pts, rblk,
+                    setup.box, tr.root, setup.launch, BOX_PAD,
                 )  # fmt: skip
-                scene.count(sum(c for c, _ in walked))
-                n_capped += sum(c for _, c in walked)
+                seen += sum(walked)
+                scene.count(n)
                 _pmap(
                     scene, _accumulate, jparts, cj, cf, setup.k, nxt, tr.parent, setup.af, dblk,
                     val, cnt,
                 )  # fmt: skip
             _pmap(scene, _subtree_sums, jparts, val, cnt, tr.left, tr.right, tr.n_faces)
             cast = scene.rays_cast - before
-            if n_capped:
-                log.warning(
-                    "%s: %d rays cut off after %d casts (directions %d..%d)",
-                    mesh.name, n_capped, max_casts, sl.start, sl.stop - 1,
-                )  # fmt: skip
             log.debug(
-                "%s: directions %d..%d, %d rays in %.2f s",
-                mesh.name, sl.start, sl.stop - 1, cast, time.perf_counter() - t0,
+                "%s: directions %d..%d, %d rays, %d candidate hits in %.2f s",
+                mesh.name, sl.start, sl.stop - 1, cast, seen, time.perf_counter() - t0,
             )  # fmt: skip
             yield sl, val, cnt, cast
 
@@ -572,16 +600,10 @@ def vpa(
     seed: int = 0,
     threads: int = 2,
     block: int = 32,
-    max_casts: int = MAX_CASTS,
 ) -> np.ndarray:
     """VPA of every cluster in every direction, ``(C, D)`` float64 (see :func:`vpa_blocks`)."""
-    parts = [
-        v
-        for _, v, _, _ in vpa_blocks(
-            mesh, tree, dirs, estimator, samples, seed, threads, block, max_casts
-        )
-    ]
-    return np.concatenate(parts, axis=1)
+    blocks = vpa_blocks(mesh, tree, dirs, estimator, samples, seed, threads, block)
+    return np.concatenate([v for _, v, _, _ in blocks], axis=1)
 
 
 # ---------------------------------------------------------------------------- naive walk
@@ -614,44 +636,41 @@ def _naive_rays(c0, c1, start, end, order, af, dirs, k):
     return rclus, rdir, rface, rsamp
 
 
+_N_POS, _N_F, _N_FACE, _N_FIRST, _N_STOP = range(8, 13)
+"""Filter context of the naive walk (int64 words after embree's part)."""
+
+
+@numba.cfunc(numba.types.void(numba.types.int64), cache=True)
+def _naive_filter(args):
+    """Accept exactly the candidate hits on the cluster's faces other than the ray's own."""
+    valid, context, _, _, hit_u, n = filter_arguments(args)
+    c = numba.carray(ptr_i64(context), 16)
+    pos = numba.carray(ptr_i64(c[_N_POS]), c[_N_F])
+    for i in range(n):
+        g = np.int64(hit_u[5 * n + i])
+        if valid[i] == -1 and (g == c[_N_FACE] or not c[_N_FIRST] <= pos[g] < c[_N_STOP]):
+            valid[i] = 0
+
+
 @numba.njit(cache=True, nogil=True)
 def _naive_walk(
-    fn, scene, rclus, rdir, rface, rsamp, hidden, pts, rdirs, box, start, end, pos, launch,
-    step, pad, max_casts, r0, r1,
+    fn, scene, filter_fn, pos, rclus, rdir, rface, rsamp, hidden, pts, rdirs, box, start, end,
+    launch, pad, r0, r1,
 ):  # fmt: skip
-    """Walk rays r0..r1-1, each against the whole mesh, until it hits a face of its cluster
-    (``hidden[r]``), leaves the cluster's box, or misses. Returns (casts, capped rays)."""
-    buf, ubuf, addr = rayhit_buffer()
-    casts = 0
-    capped = 0
+    """For rays r0..r1-1, one occlusion query each against the whole mesh, up to the
+    cluster's box exit, accepting only hits on the cluster's other faces (``hidden[r]``)."""
+    c, context = aligned(16, np.int64, 64)
+    c[0] = -1  # embree's instance ids: none
+    c[_N_POS], c[_N_F] = pos.ctypes.data, len(pos)
+    f32, u32, addr = occlusion_buffer(filter_fn, np.int64(context))
     for r in range(r0, r1):
-        c = rclus[r]
-        f = rface[r]
+        k = rclus[r]
+        c[_N_FACE], c[_N_FIRST], c[_N_STOP] = rface[r], start[k], end[k]
         p = pts[rsamp[r]]
         w = rdirs[rdir[r]]
-        texit = _box_exit(p, w, box[c])
-        tb = launch
-        last = -1
-        n = 0
-        while True:
-            g, t = _cast_from(fn, scene, buf, ubuf, addr, p, w, tb, texit - tb + pad)
-            n += 1
-            if g < 0:
-                break
-            th = tb + t
-            if g != f and g != last:
-                last = g
-                if start[c] <= pos[g] < end[c]:
-                    hidden[r] = True
-                    break
-            tb = th + step
-            if tb > texit + pad:
-                break
-            if n >= max_casts:
-                capped += 1
-                break
-        casts += n
-    return casts, capped
+        tfar = _box_exit(p, w, box[k]) - launch + pad
+        o0, o1, o2 = p[0] + launch * w[0], p[1] + launch * w[1], p[2] + launch * w[2]
+        hidden[r] = occluded1(fn, scene, f32, u32, addr, o0, o1, o2, w[0], w[1], w[2], tfar)
 
 
 @numba.njit(cache=True)
@@ -671,14 +690,14 @@ def vpa_naive(
     samples: int = 1,
     seed: int = 0,
     threads: int = 2,
-    max_casts: int = MAX_CASTS,
 ) -> tuple[np.ndarray, np.ndarray, int]:
-    """The per-cluster oracle: one walk per (cluster, sample, direction).
+    """The per-cluster oracle: one ray per (cluster, sample, direction).
 
-    Each walk runs against the whole mesh with the shared engine's hygiene and
-    stops at the first hit on a face of the cluster (hidden), on leaving the
-    cluster's box, or on a miss (visible). VPA sums the visible samples'
-    ``(a_f·ω)⁺ / K`` cluster by cluster, faces in DFS order.
+    Each ray is an occlusion query against the whole mesh from the same launch
+    point as the shared engine's, up to the cluster's box exit, whose filter
+    accepts only the cluster's faces other than the ray's own: the sample is
+    hidden in the cluster exactly when the query is occluded. VPA sums the
+    visible samples' ``(a_f·ω)⁺ / K`` cluster by cluster, faces in DFS order.
 
     Returns
     -------
@@ -695,7 +714,6 @@ def vpa_naive(
     per_cluster = tr.range_sums(front.astype(np.float64)).sum(axis=1) * setup.k
     chunk = (np.cumsum(per_cluster) - 1) // MAX_RAYS
     cuts = np.concatenate([[0], np.flatnonzero(np.diff(chunk)) + 1, [tr.n_nodes]])
-    n_capped = 0
     with RayScene(mesh, threads) as scene:
         for c0, c1 in itertools.pairwise(cuts):
             rclus, rdir, rface, rsamp = _naive_rays(
@@ -703,15 +721,12 @@ def vpa_naive(
             )
             n = len(rclus)
             hidden = np.zeros(n, np.bool_)
-            walked = _pmap(
-                scene, _naive_walk, _ray_ranges(scene, n), scene.fn, scene.handle, rclus, rdir,
-                rface, rsamp, hidden, setup.pts, setup.rdirs, setup.box, tr.start, tr.end,
-                setup.pos, setup.launch, setup.step, BOX_PAD, max_casts,
+            _pmap(
+                scene, _naive_walk, _ray_ranges(scene, n), scene.occluded, scene.handle,
+                _naive_filter.address, setup.pos, rclus, rdir, rface, rsamp, hidden, setup.pts,
+                setup.rdirs, setup.box, tr.start, tr.end, setup.launch, BOX_PAD,
             )  # fmt: skip
-            scene.count(sum(c for c, _ in walked))
-            n_capped += sum(c for _, c in walked)
+            scene.count(n)
             _naive_sum(rclus, rdir, rface, hidden, setup.af, setup.dirs, float(setup.k), val, cnt)
         rays = scene.rays_cast
-    if n_capped:
-        log.warning("%s: naive walk cut off %d rays after %d casts", mesh.name, n_capped, max_casts)
     return val, cnt, rays

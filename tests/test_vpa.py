@@ -333,7 +333,8 @@ def test_vpa_over_area_is_invariant_under_similarity_of_the_input(transform):
 def test_grazing_directions_on_a_cad_like_flat_model_terminate():
     """Trap: cos(π/2) ≈ 6e-17 made faces in planes x = const front-facing; their rays slid along
     the plane and the multi-hit loop practically never ended. Snapped directions give the
-    axis-aligned result; the per-ray cast cap bounds the walk in any case."""
+    axis-aligned result, and each sample is one traversal (its filter sees each candidate
+    hit once), so no ray can slide along a plane at all."""
     # an L-shaped extruded bracket, finely meshed: large coplanar faces in x, y, z planes
     profile = np.array([[0, 0], [1, 0], [1, 0.2], [0.2, 0.2], [0.2, 1], [0, 1], [0, 0]], float)
     fine = np.concatenate(
@@ -352,10 +353,7 @@ def test_grazing_directions_on_a_cad_like_flat_model_terminate():
     v2, n2, _ = _shared(mesh, tree, clean)
     np.testing.assert_array_equal(n1, n2)
     np.testing.assert_array_equal(v1, v2)
-    assert rays <= 3 * 2 * mesh.n_faces
-    # with the cap as the only guard, every walk ends after max_casts casts
-    _, _, rays1 = _shared(mesh, tree, clean, max_casts=1)
-    assert rays1 == int((mesh.area_normals @ clean.T > 0).sum())
+    assert rays == int((mesh.area_normals @ clean.T > 0).sum())
 
 
 @pytest.mark.parametrize("theta", [60.0, 70.0])
@@ -380,11 +378,12 @@ def test_stratified_vpa_of_a_small_groove_is_not_biased_by_the_launch_offset(the
     np.testing.assert_allclose(got, exact, rtol=0.01)
 
 
-def test_recast_step_keeps_a_sheet_6e7_above_another():
-    """Trap: a ray from the floor meets sheet A, then sheet B 6e-7 above it. B shares a deeper
-    cluster with the floor than A does, so the floor face is hidden in {floor, B} only if the
-    walk does not step over B (a 2e-6·diagonal step did on the Buddha)."""
-    gap = 6e-7
+@pytest.mark.parametrize("gap", [6e-7, 1e-9])
+def test_a_sheet_just_above_another_still_hides(gap):
+    """Trap: a ray from the floor meets sheet A, then sheet B ``gap`` above it. B shares a
+    deeper cluster with the floor than A does, so the floor face is hidden in {floor, B} only
+    if the ray does not pass over B: a re-cast stepping past A did (a 2e-6·diagonal step at
+    6e-7 on the Buddha, any step at 1e-9); one traversal whose filter sees every hit cannot."""
     sq = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
     verts = np.concatenate([np.column_stack([sq * s, np.full(4, z)])
                             for s, z in [(1.0, -0.5), (0.8, 0.0), (0.8, gap)]])  # fmt: skip
