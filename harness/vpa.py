@@ -449,38 +449,44 @@ def _shared_walk(
 
 
 @numba.njit(cache=True, nogil=True)
-def _accumulate(pj, pf, k, nxt, parent, af, dirs, val, cnt, j0, j1):
+def _accumulate(pj, pf, k, nxt, parent, af, dirs, val_t, cnt_t, j0, j1):
     """Add each ray's ``+w`` at its leaf and ``−w`` at its hiding ancestor, directions j0..j1-1.
 
-    ``val``, ``cnt`` are (C, d); pairs are direction-major, rays summed in ray order.
+    ``val_t``, ``cnt_t`` are (d, C), one row per direction: a row (8 bytes a cluster) stays
+    in cache while its rays are added. Pairs are direction-major, rays summed in ray order.
     """
     r = np.searchsorted(pj, j0) * k
     while r < len(pj) * k and pj[r // k] < j1:
         i = r // k
         f, j = pf[i], pj[i]
         w = _dot(af, f, dirs[j]) / k
-        val[f, j] += w
-        cnt[f, j] += 1
+        val_t[j, f] += w
+        cnt_t[j, f] += 1
         p = parent[nxt[r]]
         if p >= 0:
-            val[p, j] -= w
-            cnt[p, j] -= 1
+            val_t[j, p] -= w
+            cnt_t[j, p] -= 1
         r += 1
 
 
 @numba.njit(cache=True, nogil=True)
-def _subtree_sums(val, cnt, left, right, n_faces, j0, j1):
-    """Subtree sums of columns j0..j1-1 of (C, d) arrays, in place; VPA set to exactly 0 where
-    no sample is visible (and clipped at 0)."""
-    for c in range(n_faces, len(left)):
-        a, b = left[c], right[c]
+def _subtree_sums(val_t, cnt_t, left, right, n_faces, val, cnt, j0, j1):
+    """Subtree sums of rows j0..j1-1 of the (d, C) accumulators, written to columns j0..j1-1
+    of the (C, d) results; VPA set to exactly 0 where no sample is visible (and clipped at
+    0). The accumulator rows are zeroed for the next block."""
+    for j in range(j0, j1):
+        v, n = val_t[j], cnt_t[j]
+        for c in range(n_faces, len(left)):
+            a, b = left[c], right[c]
+            v[c] += v[a] + v[b]
+            n[c] += n[a] + n[b]
+    for c in range(len(left)):  # row by row of the results: whole cache lines
         for j in range(j0, j1):
-            val[c, j] += val[a, j] + val[b, j]
-            cnt[c, j] += cnt[a, j] + cnt[b, j]
-    for c in range(len(left)):
-        for j in range(j0, j1):
-            if cnt[c, j] == 0 or val[c, j] < 0.0:
-                val[c, j] = 0.0
+            x, m = val_t[j, c], cnt_t[j, c]
+            val[c, j] = 0.0 if m == 0 or x < 0.0 else x
+            cnt[c, j] = m
+    val_t[j0:j1] = 0.0
+    cnt_t[j0:j1] = 0
 
 
 def _split(n: int, parts: int, align: int = 1) -> list[tuple[int, int]]:
@@ -552,14 +558,16 @@ def vpa_blocks(
     )  # fmt: skip
     block = max(1, int(block))
     pairs_per_chunk = max(1, MAX_RAYS // setup.k)
+    val_t = np.zeros((min(block, len(setup.dirs)), tr.n_nodes))
+    cnt_t = np.zeros(val_t.shape, np.int64)
     with RayScene(mesh, threads) as scene:
         for j0 in range(0, len(setup.dirs), block):
             t0 = time.perf_counter()
             sl = slice(j0, min(j0 + block, len(setup.dirs)))
             dblk = np.ascontiguousarray(setup.dirs[sl])
             rblk = np.ascontiguousarray(setup.rdirs[sl])
-            val = np.zeros((tr.n_nodes, len(dblk)))
-            cnt = np.zeros((tr.n_nodes, len(dblk)), np.int64)
+            val = np.empty((tr.n_nodes, len(dblk)))
+            cnt = np.empty((tr.n_nodes, len(dblk)), np.int64)
             # column ranges per thread, 8 columns (one cache line of val) apart
             jparts = _split(len(dblk), scene.threads, align=8)
             found = _pmap(scene, _front_pairs, jparts, setup.af, tr.order, dblk)
@@ -580,9 +588,12 @@ def vpa_blocks(
                 scene.count(n)
                 _pmap(
                     scene, _accumulate, jparts, cj, cf, setup.k, nxt, tr.parent, setup.af, dblk,
-                    val, cnt,
+                    val_t, cnt_t,
                 )  # fmt: skip
-            _pmap(scene, _subtree_sums, jparts, val, cnt, tr.left, tr.right, tr.n_faces)
+            _pmap(
+                scene, _subtree_sums, jparts, val_t, cnt_t, tr.left, tr.right, tr.n_faces, val,
+                cnt,
+            )  # fmt: skip
             cast = scene.rays_cast - before
             log.debug(
                 "%s: directions %d..%d, %d rays, %d candidate hits in %.2f s",
