@@ -102,8 +102,9 @@ def _library() -> ctypes.CDLL:
 class Scene:
     """A committed Embree scene of one triangle geometry (primitive id = triangle index).
 
-    Robust (watertight) mode, as embreex builds its scenes: a ray through an edge shared by
-    two triangles hits one of them, so a multi-hit walk cannot slip through a closed surface.
+    Robust mode, as embreex builds its scenes: embree then avoids the optimisations that let
+    rays slip through edges shared by neighbouring triangles. Filter functions may be passed
+    with the query arguments.
 
     Parameters
     ----------

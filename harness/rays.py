@@ -4,9 +4,9 @@ ray hygiene the VPA needs.
 The scene is built once from a :class:`~harness.mesh.Mesh`'s normalised float64
 triangles, cast to float32 (embree's only input type). Geometry stays float64
 everywhere else: origins and distances are converted at the call. Rays go to
-``rtcIntersect1`` directly from compiled code (:mod:`harness.embree`): batches
-through :meth:`RayScene.cast32`, whole walks through kernels that take
-:attr:`RayScene.fn` and :attr:`RayScene.handle`.
+embree directly from compiled code (:mod:`harness.embree`): batches of closest
+hits through :meth:`RayScene.cast32`, whole walks through kernels that take the
+scene's function addresses and handle.
 
 Facts this module relies on: ``tnear`` is 0 here (a ray must not start on a
 surface: launch offsets below); on a hit embree writes the hit distance into the
@@ -201,6 +201,7 @@ class RayScene:
 
 @numba.njit(cache=True, nogil=True)
 def _cast(fn, scene, origins, dirs, tfar, face):
+    """Closest hit of each float32 ray: ``face[i]`` (-1 on a miss), ``tfar[i]`` in place."""
     f, u, addr = rayhit_buffer()
     for i in range(len(face)):
         o, d = origins[i], dirs[i]
