@@ -81,9 +81,9 @@ log = logging.getLogger(__name__)
 
 ESTIMATORS = ("centroid", "stratified")
 BOX_PAD = 1e-6
-"""Padding of cluster boxes and of each cast's ``tfar`` (normalised units): float32 hit
-distances are within ~1e-7 of the float64 geometry, so a hit beyond the padded exit is
-certainly outside the box."""
+"""Padding of cluster boxes and of each ray's pruning limit and ``tfar`` (normalised units):
+float32 hit distances are within ~1e-7 of the float64 geometry, so a hit beyond the padded
+exit is certainly outside the box."""
 MAX_RAYS = 2_000_000
 """Rays traced at once (bounds memory: the pair lists and one int64 result per ray)."""
 
@@ -392,7 +392,9 @@ def _shared_filter(args):
         b = _LANES + _LANE * np.int64(ray_u[10 * n + i])
         f = c[b + _L_FACE]
         g = np.int64(hit_u[5 * n + i])
-        if g != f and cf[b + _L_FIRST] <= pos[g] < cf[b + _L_STOP]:
+        if g == f:
+            valid[i] = 0
+        elif cf[b + _L_FIRST] <= pos[g] < cf[b + _L_STOP]:
             node = _deciding(st, lg, kids, pos, f, g)[1]
             c[b + _L_NODE] = node
             if node == f:
@@ -403,7 +405,7 @@ def _shared_filter(args):
             exit_p = _box_exit(cf[b + _L_P : b + _L_P + 3], cf[b + _L_W : b + _L_W + 3], row)
             cf[b + _L_EXIT] = exit_p - cf[_T_LAUNCH] + pad
             valid[i] = 0
-        elif g != f and ray_f[8 * n + i] > cf[b + _L_EXIT]:
+        elif ray_f[8 * n + i] > cf[b + _L_EXIT]:
             ray_f[8 * n + i] = cf[b + _L_EXIT]
         else:
             valid[i] = 0
