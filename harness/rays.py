@@ -75,10 +75,14 @@ class RayScene:
     Parameters
     ----------
     mesh : Mesh
-        Its normalised triangles are the scene; primitive ids are face ids.
+        Its normalised triangles are the scene.
     threads : int
         Worker threads for :meth:`intersect` and :meth:`map` (the compiled ray loops
         release the GIL).
+    order : (F,) int, optional
+        A permutation of the faces: primitive ``i`` is face ``order[i]``, and hits report
+        ``i`` (the VPA passes the hierarchy's DFS order, so hits come as DFS positions).
+        Default: primitive ids are face ids.
 
     Attributes
     ----------
@@ -90,10 +94,10 @@ class RayScene:
         scene pointer, for the calls of :mod:`harness.embree` inside compiled walks.
     """
 
-    def __init__(self, mesh: Mesh, threads: int = 2) -> None:
+    def __init__(self, mesh: Mesh, threads: int = 2, order: np.ndarray | None = None) -> None:
         self.n_faces = mesh.n_faces
         self.threads = max(1, int(threads))
-        self._scene = Scene(mesh.triangles)
+        self._scene = Scene(mesh.triangles if order is None else mesh.triangles[order])
         self.handle = self._scene.handle
         self.fn = self._scene.intersect
         self.fn16 = self._scene.intersect16

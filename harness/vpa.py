@@ -185,8 +185,9 @@ def cluster_boxes(mesh: Mesh, tree: ClusterTree, pad: float = BOX_PAD) -> np.nda
 
 
 @numba.njit(cache=True)
-def _lca_table(left, right, end, depth, n_faces):
-    """Sparse table for range minima over the DFS-neighbour splits, packed ``depth << 32 | m``.
+def _lca_table(left, right, end, depth, box, n_faces):
+    """Sparse table for range minima over the DFS-neighbour splits, packed ``depth << 32 | m``,
+    and each split's children's box rows.
 
     Split ``m`` (0 <= m < F - 1) lies between the leaves at DFS positions ``m`` and
     ``m + 1``; it belongs to the internal node whose left child ends there and carries
@@ -199,17 +200,22 @@ def _lca_table(left, right, end, depth, n_faces):
     st : (K, max(F - 1, 1)) int64
     lg : (F + 1,) int8
         ``floor(log2)`` table (small enough to stay in cache).
-    kids : (max(F - 1, 1), 2) int64
-        The children (left, right) of the node owning each split.
+    node : (max(F - 1, 1),) int64
+        The internal node owning each split.
+    kid_box : (2 · max(F - 1, 1), 8) float64
+        Rows ``2m`` and ``2m + 1``: the :func:`cluster_boxes` rows of that node's left and
+        right child, so a walk finds the child on its side in the cache line it reads next.
     """
     m = max(n_faces - 1, 1)
     adj = np.zeros(m, np.int64)
-    kids = np.zeros((m, 2), np.int64)
+    node = np.zeros(m, np.int64)
+    kid_box = np.zeros((2 * m, 8))
     for c in range(n_faces, len(left)):
         split = end[left[c]] - 1
         adj[split] = (depth[c] << 32) | split
-        kids[split, 0] = left[c]
-        kids[split, 1] = right[c]
+        node[split] = c
+        kid_box[2 * split] = box[left[c]]
+        kid_box[2 * split + 1] = box[right[c]]
     levels = 1
     while (1 << levels) <= m:
         levels += 1
@@ -223,21 +229,20 @@ def _lca_table(left, right, end, depth, n_faces):
     lg = np.zeros(n_faces + 1, np.int8)
     for i in range(2, n_faces + 1):
         lg[i] = lg[i // 2] + 1
-    return st, lg, kids
+    return st, lg, node, kid_box
 
 
 @numba.njit(cache=True)
-def _deciding(st, lg, kids, pos, f, g):
-    """``depth(LCA(f, g))`` and the LCA's child on ``f``'s side (f's ancestor one deeper),
-    for distinct leaves ``f``, ``g``, in O(1)."""
-    i, j = pos[f], pos[g]
+def _deciding(st, lg, i, j):
+    """The LCA of the leaves at distinct DFS positions ``i`` and ``j``, in O(1): its depth,
+    its split, and which of its children holds ``i`` (0 left, 1 right)."""
     side = 0
     if i > j:
         i, j = j, i
         side = 1
     k = lg[j - i]
     lca = min(st[k, i], st[k, j - (1 << k)])
-    return lca >> 32, kids[lca & 0xFFFFFFFF, side]
+    return lca >> 32, lca & 0xFFFFFFFF, side
 
 
 def lca_and_child(tree: ClusterTree, f: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -253,18 +258,23 @@ def lca_and_child(tree: ClusterTree, f: np.ndarray, g: np.ndarray) -> tuple[np.n
     depth : (n,) int64
     child : (n,) int64
     """
-    st, lg, kids = _lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
+    box = np.zeros((tree.n_nodes, 8))
+    st, lg, node, _ = _lca_table(tree.left, tree.right, tree.end, tree.depth, box, tree.n_faces)
+    pos = tree.position
     f, g = np.asarray(f, np.int64), np.asarray(g, np.int64)
-    return _lca_and_child(st, lg, kids, tree.position, f, g)
+    depth, split, side = _lca_many(st, lg, pos[f], pos[g])
+    lca = node[split]
+    return depth, np.where(side == 0, tree.left[lca], tree.right[lca])
 
 
 @numba.njit(cache=True)
-def _lca_and_child(st, lg, kids, pos, f, g):
-    depth = np.empty(len(f), np.int64)
-    child = np.empty(len(f), np.int64)
-    for i in range(len(f)):
-        depth[i], child[i] = _deciding(st, lg, kids, pos, f[i], g[i])
-    return depth, child
+def _lca_many(st, lg, i, j):
+    depth = np.empty(len(i), np.int64)
+    split = np.empty(len(i), np.int64)
+    side = np.empty(len(i), np.int64)
+    for r in range(len(i)):
+        depth[r], split[r], side[r] = _deciding(st, lg, i[r], j[r])
+    return depth, split, side
 
 
 @numba.njit(cache=True)
@@ -286,7 +296,8 @@ def _box_exit(p, d, box):
 
 
 class _Setup:
-    """Everything both walks need, in flat arrays."""
+    """Everything both walks need, in flat arrays; per-face arrays in DFS order, so walks
+    over neighbouring faces read neighbouring memory."""
 
     def __init__(self, mesh, tree, dirs, estimator, samples, seed):
         if tree.n_faces != mesh.n_faces:
@@ -299,10 +310,9 @@ class _Setup:
         self.rdirs = self.dirs.astype(np.float32).astype(np.float64)
         self.k = int(samples)
         self.pts = np.ascontiguousarray(
-            sample_points(mesh, estimator, samples, seed).reshape(-1, 3)
+            sample_points(mesh, estimator, samples, seed)[tree.order].reshape(-1, 3)
         )
-        self.af = np.ascontiguousarray(mesh.area_normals)
-        self.pos = tree.position
+        self.af = np.ascontiguousarray(mesh.area_normals[tree.order])
         self.box = cluster_boxes(mesh, tree)
         self.launch = launch_distance(mesh)
 
@@ -332,113 +342,108 @@ def naive_ray_count(mesh: Mesh, tree: ClusterTree, dirs: np.ndarray, samples: in
 
 
 @numba.njit(cache=True, nogil=True)
-def _front_pairs(af, order, dirs, j0, j1):
-    """(direction, face) pairs with ``a_f·ω > 0`` for directions j0..j1-1, direction-major,
-    faces in DFS order."""
+def _front_pairs(af, dirs, j0, j1):
+    """(direction, DFS position) pairs with ``a_f·ω > 0`` for directions j0..j1-1,
+    direction-major (``af`` in DFS order)."""
     n = 0
     for j in range(j0, j1):
-        for i in range(len(order)):
-            if _dot(af, order[i], dirs[j]) > 0.0:
+        for i in range(len(af)):
+            if _dot(af, i, dirs[j]) > 0.0:
                 n += 1
     pj = np.empty(n, np.int64)
-    pf = np.empty(n, np.int64)
+    pp = np.empty(n, np.int64)
     n = 0
     for j in range(j0, j1):
-        for i in range(len(order)):
-            f = order[i]
-            if _dot(af, f, dirs[j]) > 0.0:
+        for i in range(len(af)):
+            if _dot(af, i, dirs[j]) > 0.0:
                 pj[n] = j
-                pf[n] = f
+                pp[n] = i
                 n += 1
-    return pj, pf
+    return pj, pp
 
 
 # Filter context of the shared walk, in int64 / float64 words after embree's part: the
 # tables (addresses and sizes), then per packet lane the walk's state.
-_T_POS, _T_ST, _T_M, _T_LEVELS, _T_LG, _T_KIDS, _T_BOX, _T_C, _T_F = range(8, 17)
-_T_PAD, _T_LAUNCH, _T_SEEN = 17, 18, 19
+_T_ST, _T_M, _T_LEVELS, _T_LG, _T_KID_BOX, _T_F, _T_PAD, _T_LAUNCH, _T_SEEN = range(8, 17)
 _LANES, _LANE = 24, 16
-_L_FACE, _L_NODE, _L_FIRST, _L_STOP, _L_EXIT, _L_P, _L_W = 0, 1, 2, 3, 4, 5, 8
+_L_POS, _L_SPLIT, _L_FIRST, _L_STOP, _L_P, _L_W = 0, 1, 2, 3, 4, 7
 _SHARED_WORDS = _LANES + _LANE * PACKET
-assert CONTEXT_HEADER == 8 * _T_POS
+assert CONTEXT_HEADER == 8 * _T_ST
 
 
 @numba.cfunc(numba.types.void(numba.types.int64), cache=True)
 def _shared_filter(args):
-    """Embree's callback for every candidate hit ``g`` of a shared ray from face ``f``.
+    """Embree's callback for every candidate hit ``g`` of a shared ray from face ``f``
+    (primitive ids are DFS positions).
 
-    A hit inside ``nxt``'s subtree (DFS range) raises d*: ``nxt`` becomes the LCA's child
-    on ``f``'s side, and the exit of its box (distance from the ray's origin) the new
-    limit; the hit is rejected so traversal goes on. Once ``nxt`` is ``f`` itself nothing
-    can change: the hit is accepted with ``tfar = 0``, which ends the traversal. A hit
-    beyond the limit cannot be in ``nxt`` (nor can any later one): it is accepted with
-    ``tfar`` lowered to the limit, which prunes the rest of the ray. Every other candidate
+    A hit inside ``nxt``'s subtree (DFS range ``first..stop-1``) raises d*: ``nxt`` becomes
+    the LCA's child on ``f``'s side, and the hit is accepted with ``tfar`` set to the exit of
+    ``nxt``'s box, so the rest of the ray is never traversed (no hit beyond it can be inside
+    ``nxt``; nested boxes make each exit no farther than the last). Once ``nxt`` is ``f``
+    itself nothing can change: ``tfar = 0`` ends the traversal. Every other candidate
     (``f`` itself, faces outside ``nxt``) is rejected.
     """
     valid, context, ray_f, ray_u, hit_u, n = filter_arguments(args)
     c = numba.carray(ptr_i64(context), _SHARED_WORDS)
     cf = numba.carray(ptr_f64(context), _SHARED_WORDS)
-    n_faces, m, n_nodes = c[_T_F], c[_T_M], c[_T_C]
-    pos = numba.carray(ptr_i64(c[_T_POS]), n_faces)
+    m = c[_T_M]
     st = numba.carray(ptr_i64(c[_T_ST]), (c[_T_LEVELS], m))
-    lg = numba.carray(ptr_i8(c[_T_LG]), n_faces + 1)
-    kids = numba.carray(ptr_i64(c[_T_KIDS]), (m, 2))
-    box = numba.carray(ptr_f64(c[_T_BOX]), (n_nodes, 8))
-    pad = cf[_T_PAD]
+    lg = numba.carray(ptr_i8(c[_T_LG]), c[_T_F] + 1)
+    kid_box = numba.carray(ptr_f64(c[_T_KID_BOX]), (2 * m, 8))
     for i in range(n):
         if valid[i] != -1:
             continue
         c[_T_SEEN] += 1
         b = _LANES + _LANE * np.int64(ray_u[10 * n + i])
-        f = c[b + _L_FACE]
+        f = c[b + _L_POS]
         g = np.int64(hit_u[5 * n + i])
-        if g == f:
+        if g == f or not c[b + _L_FIRST] <= g < c[b + _L_STOP]:
             valid[i] = 0
-        elif cf[b + _L_FIRST] <= pos[g] < cf[b + _L_STOP]:
-            node = _deciding(st, lg, kids, pos, f, g)[1]
-            c[b + _L_NODE] = node
-            if node == f:
-                ray_f[8 * n + i] = 0.0
-                continue
-            row = box[node]
-            cf[b + _L_FIRST], cf[b + _L_STOP] = row[6], row[7]
-            exit_p = _box_exit(cf[b + _L_P : b + _L_P + 3], cf[b + _L_W : b + _L_W + 3], row)
-            cf[b + _L_EXIT] = exit_p - cf[_T_LAUNCH] + pad
-            valid[i] = 0
-        elif ray_f[8 * n + i] > cf[b + _L_EXIT]:
-            ray_f[8 * n + i] = cf[b + _L_EXIT]
-        else:
-            valid[i] = 0
+            continue
+        _, split, side = _deciding(st, lg, f, g)
+        c[b + _L_SPLIT] = split
+        row = kid_box[2 * split + side]
+        if row[7] - row[6] == 1.0:  # the child on f's side is f
+            ray_f[8 * n + i] = 0.0
+            continue
+        c[b + _L_FIRST], c[b + _L_STOP] = np.int64(row[6]), np.int64(row[7])
+        exit_p = _box_exit(cf[b + _L_P : b + _L_P + 3], cf[b + _L_W : b + _L_W + 3], row)
+        ray_f[8 * n + i] = exit_p - cf[_T_LAUNCH] + cf[_T_PAD]
 
 
 @numba.njit(cache=True, nogil=True)
 def _shared_walk(
-    fn16, scene, filter_fn, tables, pj, pf, k, nxt, pts, rdirs, box, root, launch, pad, r0, r1,
+    fn16, scene, filter_fn, tables, pj, pp, k, split, pts, rdirs, launch, pad, r0, r1,
 ):  # fmt: skip
-    """Trace rays r0..r1-1 of the (pair, sample) list; ``nxt[r]`` gets the ancestor of the
-    ray's face at depth d* + 1 (the root if nothing is hit, the face itself if d* is its
-    parent's depth). Returns the number of candidate hits the filter examined.
+    """Trace rays r0..r1-1 of the (pair, sample) list; ``split[r]`` gets the split of the
+    LCA of the ray's face and its deciding hit (-1 if nothing is hit): that LCA is the
+    deepest cluster hiding the sample. Returns the number of candidate hits the filter
+    examined.
 
     One traversal per ray, in coherent packets of 16 neighbouring rays (same direction,
     neighbouring faces in DFS order); :func:`_shared_filter` sees every hit along the ray
-    and keeps d*, so no ray is re-cast.
+    and keeps d*, so no ray is re-cast. Ray ``r`` is sample ``r % k`` of pair ``r // k``;
+    ``pts`` and the scene's primitive ids are in DFS order.
     """
     c, context = aligned(_SHARED_WORDS, np.int64, 64)
     cf = c.view(np.float64)
     c[0] = -1  # embree's instance ids: none
-    c[_T_POS : _T_F + 1] = tables
+    c[_T_ST : _T_F + 1] = tables
     cf[_T_PAD], cf[_T_LAUNCH] = pad, launch
     pk, pu, valid, addr = packet_buffer(filter_fn, np.int64(context))
+    pair, sample = r0 // k, r0 % k
     for q in range(r0, r1, PACKET):
         m = min(PACKET, r1 - q)
         for lane in range(m):
-            r = q + lane
-            f = pf[r // k]
-            w = rdirs[pj[r // k]]
-            p = pts[f * k + r % k]
+            f = pp[pair]
+            w = rdirs[pj[pair]]
+            p = pts[f * k + sample]
+            sample += 1
+            if sample == k:
+                pair, sample = pair + 1, 0
             b = _LANES + _LANE * lane
-            c[b + _L_FACE], c[b + _L_NODE] = f, root
-            cf[b + _L_FIRST], cf[b + _L_STOP], cf[b + _L_EXIT] = box[root, 6], box[root, 7], np.inf
+            c[b + _L_POS], c[b + _L_SPLIT] = f, -1
+            c[b + _L_FIRST], c[b + _L_STOP] = 0, c[_T_F]
             for j in range(3):
                 cf[b + _L_P + j] = p[j]
                 cf[b + _L_W + j] = w[j]
@@ -446,13 +451,14 @@ def _shared_walk(
             set_lane(pk, pu, valid, lane, o0, o1, o2, w[0], w[1], w[2], np.inf)
         intersect16(fn16, scene, valid, addr, m)
         for lane in range(m):
-            nxt[q + lane] = c[_LANES + _LANE * lane + _L_NODE]
+            split[q + lane] = c[_LANES + _LANE * lane + _L_SPLIT]
     return c[_T_SEEN]
 
 
 @numba.njit(cache=True, nogil=True)
-def _accumulate(pj, pf, k, nxt, parent, af, dirs, val_t, cnt_t, j0, j1):
-    """Add each ray's ``+w`` at its leaf and ``−w`` at its hiding ancestor, directions j0..j1-1.
+def _accumulate(pj, pp, k, split, order, split_node, af, dirs, val_t, cnt_t, j0, j1):
+    """Add each ray's ``+w`` at its leaf and ``−w`` at its deepest hiding cluster (the
+    node of its ``split``), directions j0..j1-1 (``pp``, ``af`` in DFS order).
 
     ``val_t``, ``cnt_t`` are (d, C), one row per direction: a row (8 bytes a cluster) stays
     in cache while its rays are added. Pairs are direction-major, rays summed in ray order.
@@ -460,14 +466,15 @@ def _accumulate(pj, pf, k, nxt, parent, af, dirs, val_t, cnt_t, j0, j1):
     r = np.searchsorted(pj, j0) * k
     while r < len(pj) * k and pj[r // k] < j1:
         i = r // k
-        f, j = pf[i], pj[i]
-        w = _dot(af, f, dirs[j]) / k
+        j = pj[i]
+        f = order[pp[i]]
+        w = _dot(af, pp[i], dirs[j]) / k
         val_t[j, f] += w
         cnt_t[j, f] += 1
-        p = parent[nxt[r]]
-        if p >= 0:
-            val_t[j, p] -= w
-            cnt_t[j, p] -= 1
+        s = split[r]
+        if s >= 0:
+            val_t[j, split_node[s]] -= w
+            cnt_t[j, split_node[s]] -= 1
         r += 1
 
 
@@ -552,17 +559,19 @@ def vpa_blocks(
     """
     setup = _Setup(mesh, tree, dirs, estimator, samples, seed)
     tr = tree
-    st, lg, kids = _lca_table(tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
+    st, lg, split_node, kid_box = _lca_table(
+        tr.left, tr.right, tr.end, tr.depth, setup.box, tr.n_faces
+    )
     tables = np.array(
-        [setup.pos.ctypes.data, st.ctypes.data, st.shape[1], st.shape[0], lg.ctypes.data,
-         kids.ctypes.data, setup.box.ctypes.data, tr.n_nodes, tr.n_faces],
+        [st.ctypes.data, st.shape[1], st.shape[0], lg.ctypes.data, kid_box.ctypes.data,
+         tr.n_faces],
         np.int64,
     )  # fmt: skip
     block = max(1, int(block))
     pairs_per_chunk = max(1, MAX_RAYS // setup.k)
     val_t = np.zeros((min(block, len(setup.dirs)), tr.n_nodes))
     cnt_t = np.zeros(val_t.shape, np.int64)
-    with RayScene(mesh, threads) as scene:
+    with RayScene(mesh, threads, order=tr.order) as scene:
         for j0 in range(0, len(setup.dirs), block):
             t0 = time.perf_counter()
             sl = slice(j0, min(j0 + block, len(setup.dirs)))
@@ -572,7 +581,7 @@ def vpa_blocks(
             cnt = np.empty((tr.n_nodes, len(dblk)), np.int64)
             # column ranges per thread, 8 columns (one cache line of val) apart
             jparts = _split(len(dblk), scene.threads, align=8)
-            found = _pmap(scene, _front_pairs, jparts, setup.af, tr.order, dblk)
+            found = _pmap(scene, _front_pairs, jparts, setup.af, dblk)
             pj = np.concatenate([x[0] for x in found])
             pf = np.concatenate([x[1] for x in found])
             before = scene.rays_cast
@@ -580,17 +589,17 @@ def vpa_blocks(
             for p0 in range(0, len(pj), pairs_per_chunk):
                 cj, cf = pj[p0 : p0 + pairs_per_chunk], pf[p0 : p0 + pairs_per_chunk]
                 n = len(cj) * setup.k
-                nxt = np.empty(n, np.int64)
+                split = np.empty(n, np.int64)
                 walked = _pmap(
                     scene, _shared_walk, _ray_ranges(scene, n), scene.fn16, scene.handle,
-                    _shared_filter.address, tables, cj, cf, setup.k, nxt, setup.pts, rblk,
-                    setup.box, tr.root, setup.launch, BOX_PAD,
+                    _shared_filter.address, tables, cj, cf, setup.k, split, setup.pts, rblk,
+                    setup.launch, BOX_PAD,
                 )  # fmt: skip
                 seen += sum(walked)
                 scene.count(n)
                 _pmap(
-                    scene, _accumulate, jparts, cj, cf, setup.k, nxt, tr.parent, setup.af, dblk,
-                    val_t, cnt_t,
+                    scene, _accumulate, jparts, cj, cf, setup.k, split, tr.order, split_node,
+                    setup.af, dblk, val_t, cnt_t,
                 )  # fmt: skip
             _pmap(
                 scene, _subtree_sums, jparts, val_t, cnt_t, tr.left, tr.right, tr.n_faces, val,
@@ -623,75 +632,72 @@ def vpa(
 
 
 @numba.njit(cache=True)
-def _naive_rays(c0, c1, start, end, order, af, dirs, k):
+def _naive_rays(c0, c1, start, end, af, dirs, k):
+    """Rays of clusters c0..c1-1: cluster, direction and sample (DFS position · k + index)."""
     n = 0
     for c in range(c0, c1):
         for j in range(len(dirs)):
             for i in range(start[c], end[c]):
-                if _dot(af, order[i], dirs[j]) > 0.0:
+                if _dot(af, i, dirs[j]) > 0.0:
                     n += k
     rclus = np.empty(n, np.int64)
     rdir = np.empty(n, np.int64)
-    rface = np.empty(n, np.int64)
     rsamp = np.empty(n, np.int64)
     r = 0
     for c in range(c0, c1):
         for j in range(len(dirs)):
             for i in range(start[c], end[c]):
-                f = order[i]
-                if _dot(af, f, dirs[j]) > 0.0:
+                if _dot(af, i, dirs[j]) > 0.0:
                     for s in range(k):
                         rclus[r] = c
                         rdir[r] = j
-                        rface[r] = f
-                        rsamp[r] = f * k + s
+                        rsamp[r] = i * k + s
                         r += 1
-    return rclus, rdir, rface, rsamp
+    return rclus, rdir, rsamp
 
 
-_N_POS, _N_F, _N_FACE, _N_FIRST, _N_STOP = range(8, 13)
+_N_POS, _N_FIRST, _N_STOP = range(8, 11)
 """Filter context of the naive walk (int64 words after embree's part)."""
 
 
 @numba.cfunc(numba.types.void(numba.types.int64), cache=True)
 def _naive_filter(args):
-    """Accept exactly the candidate hits on the cluster's faces other than the ray's own."""
+    """Accept exactly the candidate hits on the cluster's faces other than the ray's own
+    (primitive ids are DFS positions)."""
     valid, context, _, _, hit_u, n = filter_arguments(args)
     c = numba.carray(ptr_i64(context), 16)
-    pos = numba.carray(ptr_i64(c[_N_POS]), c[_N_F])
     for i in range(n):
         g = np.int64(hit_u[5 * n + i])
-        if valid[i] == -1 and (g == c[_N_FACE] or not c[_N_FIRST] <= pos[g] < c[_N_STOP]):
+        if valid[i] == -1 and (g == c[_N_POS] or not c[_N_FIRST] <= g < c[_N_STOP]):
             valid[i] = 0
 
 
 @numba.njit(cache=True, nogil=True)
 def _naive_walk(
-    fn, scene, filter_fn, pos, rclus, rdir, rface, rsamp, hidden, pts, rdirs, box, start, end,
-    launch, pad, r0, r1,
+    fn, scene, filter_fn, rclus, rdir, rsamp, hidden, pts, k, rdirs, box, start, end, launch, pad,
+    r0, r1,
 ):  # fmt: skip
-    """For rays r0..r1-1, one occlusion query each against the whole mesh, up to the
-    cluster's box exit, accepting only hits on the cluster's other faces (``hidden[r]``)."""
+    """For rays r0..r1-1, one occlusion query each against the whole mesh (primitive ids
+    are DFS positions), up to the cluster's box exit, accepting only hits on the cluster's
+    other faces (``hidden[r]``)."""
     c, context = aligned(16, np.int64, 64)
     c[0] = -1  # embree's instance ids: none
-    c[_N_POS], c[_N_F] = pos.ctypes.data, len(pos)
     f32, u32, addr = occlusion_buffer(filter_fn, np.int64(context))
     for r in range(r0, r1):
-        k = rclus[r]
-        c[_N_FACE], c[_N_FIRST], c[_N_STOP] = rface[r], start[k], end[k]
+        c[_N_POS], c[_N_FIRST], c[_N_STOP] = rsamp[r] // k, start[rclus[r]], end[rclus[r]]
         p = pts[rsamp[r]]
         w = rdirs[rdir[r]]
-        tfar = _box_exit(p, w, box[k]) - launch + pad
+        tfar = _box_exit(p, w, box[rclus[r]]) - launch + pad
         o0, o1, o2 = p[0] + launch * w[0], p[1] + launch * w[1], p[2] + launch * w[2]
         hidden[r] = occluded1(fn, scene, f32, u32, addr, o0, o1, o2, w[0], w[1], w[2], tfar)
 
 
 @numba.njit(cache=True)
-def _naive_sum(rclus, rdir, rface, hidden, af, dirs, k, val, cnt):
+def _naive_sum(rclus, rdir, rsamp, hidden, af, dirs, k, val, cnt):
     for r in range(len(rclus)):
         if not hidden[r]:
             c, j = rclus[r], rdir[r]
-            val[c, j] += _dot(af, rface[r], dirs[j]) / k
+            val[c, j] += _dot(af, rsamp[r] // k, dirs[j]) / k
             cnt[c, j] += 1
 
 
@@ -723,23 +729,23 @@ def vpa_naive(
     n_dirs = len(setup.dirs)
     val = np.zeros((tr.n_nodes, n_dirs))
     cnt = np.zeros((tr.n_nodes, n_dirs), np.int64)
-    front = _front(setup.af, setup.dirs)
+    front = _front(np.ascontiguousarray(mesh.area_normals), setup.dirs)
     per_cluster = tr.range_sums(front.astype(np.float64)).sum(axis=1) * setup.k
     chunk = (np.cumsum(per_cluster) - 1) // MAX_RAYS
     cuts = np.concatenate([[0], np.flatnonzero(np.diff(chunk)) + 1, [tr.n_nodes]])
-    with RayScene(mesh, threads) as scene:
+    with RayScene(mesh, threads, order=tr.order) as scene:
         for c0, c1 in itertools.pairwise(cuts):
-            rclus, rdir, rface, rsamp = _naive_rays(
-                int(c0), int(c1), tr.start, tr.end, tr.order, setup.af, setup.dirs, setup.k
+            rclus, rdir, rsamp = _naive_rays(
+                int(c0), int(c1), tr.start, tr.end, setup.af, setup.dirs, setup.k
             )
             n = len(rclus)
             hidden = np.zeros(n, np.bool_)
             _pmap(
                 scene, _naive_walk, _ray_ranges(scene, n), scene.occluded, scene.handle,
-                _naive_filter.address, setup.pos, rclus, rdir, rface, rsamp, hidden, setup.pts,
+                _naive_filter.address, rclus, rdir, rsamp, hidden, setup.pts, setup.k,
                 setup.rdirs, setup.box, tr.start, tr.end, setup.launch, BOX_PAD,
             )  # fmt: skip
             scene.count(n)
-            _naive_sum(rclus, rdir, rface, hidden, setup.af, setup.dirs, float(setup.k), val, cnt)
+            _naive_sum(rclus, rdir, rsamp, hidden, setup.af, setup.dirs, setup.k, val, cnt)
         rays = scene.rays_cast
     return val, cnt, rays
