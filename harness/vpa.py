@@ -455,44 +455,89 @@ def _shared_walk(
     return c[_T_SEEN]
 
 
+@numba.njit(cache=True)
+def _preorder(left, right, root, n_faces, split_node):
+    """Pre-order slots of the nodes, for accumulators laid out so that a bottom-up pass and
+    the additions of neighbouring rays touch neighbouring memory.
+
+    Returns
+    -------
+    node_at : (C,) int64
+        The node in each slot (a node's left child is in the next slot).
+    right_at : (C,) int64
+        Slot of the right child of the node in each slot, -1 for leaves.
+    leaf_slot : (F,) int64
+        Slot of the leaf at each DFS position (increasing).
+    split_slot : (max(F - 1, 1),) int64
+        Slot of the node owning each split.
+    """
+    n = len(left)
+    node_at = np.empty(n, np.int64)
+    right_at = np.full(n, -1, np.int64)
+    slot = np.empty(n, np.int64)
+    leaf_slot = np.empty(n_faces, np.int64)
+    stack = np.empty(n, np.int64)
+    stack[0], top, x, leaves = root, 1, 0, 0
+    while top:
+        top -= 1
+        c = stack[top]
+        node_at[x], slot[c] = c, x
+        if c < n_faces:
+            leaf_slot[leaves] = x
+            leaves += 1
+        else:
+            stack[top], stack[top + 1] = right[c], left[c]
+            top += 2
+        x += 1
+    for c in range(n_faces, n):
+        right_at[slot[c]] = slot[right[c]]
+    split_slot = np.empty(len(split_node), np.int64)
+    for m in range(len(split_node)):
+        split_slot[m] = slot[split_node[m]]
+    return node_at, right_at, leaf_slot, split_slot
+
+
 @numba.njit(cache=True, nogil=True)
-def _accumulate(pj, pp, k, split, order, split_node, af, dirs, val_t, cnt_t, j0, j1):
+def _accumulate(pj, pp, k, split, leaf_slot, split_slot, af, dirs, val_t, cnt_t, j0, j1):
     """Add each ray's ``+w`` at its leaf and ``−w`` at its deepest hiding cluster (the
     node of its ``split``), directions j0..j1-1 (``pp``, ``af`` in DFS order).
 
-    ``val_t``, ``cnt_t`` are (d, C), one row per direction: a row (8 bytes a cluster) stays
-    in cache while its rays are added. Pairs are direction-major, rays summed in ray order.
+    ``val_t``, ``cnt_t`` are (d, C), one row per direction, in pre-order slots
+    (:func:`_preorder`): rays of neighbouring faces add to neighbouring slots. Pairs are
+    direction-major, rays summed in ray order.
     """
     r = np.searchsorted(pj, j0) * k
     while r < len(pj) * k and pj[r // k] < j1:
         i = r // k
-        j = pj[i]
-        f = order[pp[i]]
+        j, x = pj[i], leaf_slot[pp[i]]
         w = _dot(af, pp[i], dirs[j]) / k
-        val_t[j, f] += w
-        cnt_t[j, f] += 1
+        val_t[j, x] += w
+        cnt_t[j, x] += 1
         s = split[r]
         if s >= 0:
-            val_t[j, split_node[s]] -= w
-            cnt_t[j, split_node[s]] -= 1
+            val_t[j, split_slot[s]] -= w
+            cnt_t[j, split_slot[s]] -= 1
         r += 1
 
 
 @numba.njit(cache=True, nogil=True)
-def _subtree_sums(val_t, cnt_t, left, right, n_faces, val, cnt, j0, j1):
-    """Subtree sums of rows j0..j1-1 of the (d, C) accumulators, written to columns j0..j1-1
-    of the (C, d) results; VPA set to exactly 0 where no sample is visible (and clipped at
-    0). The accumulator rows are zeroed for the next block."""
+def _subtree_sums(val_t, cnt_t, node_at, right_at, val, cnt, j0, j1):
+    """Subtree sums of rows j0..j1-1 of the pre-order (d, C) accumulators, written to
+    columns j0..j1-1 of the (C, d) results by node id; VPA set to exactly 0 where no sample
+    is visible (and clipped at 0). The accumulator rows are zeroed for the next block."""
+    n_nodes = len(node_at)
     for j in range(j0, j1):
         v, n = val_t[j], cnt_t[j]
-        for c in range(n_faces, len(left)):
-            a, b = left[c], right[c]
-            v[c] += v[a] + v[b]
-            n[c] += n[a] + n[b]
-    for c in range(len(left)):  # row by row of the results: whole cache lines
+        for x in range(n_nodes - 1, -1, -1):  # children (later slots) before parents
+            b = right_at[x]
+            if b >= 0:
+                v[x] += v[x + 1] + v[b]
+                n[x] += n[x + 1] + n[b]
+    for x in range(n_nodes):  # a node's row of the results: whole cache lines
+        c = node_at[x]
         for j in range(j0, j1):
-            x, m = val_t[j, c], cnt_t[j, c]
-            val[c, j] = 0.0 if m == 0 or x < 0.0 else x
+            y, m = val_t[j, x], cnt_t[j, x]
+            val[c, j] = 0.0 if m == 0 or y < 0.0 else y
             cnt[c, j] = m
     val_t[j0:j1] = 0.0
     cnt_t[j0:j1] = 0
@@ -562,6 +607,9 @@ def vpa_blocks(
     st, lg, split_node, kid_box = _lca_table(
         tr.left, tr.right, tr.end, tr.depth, setup.box, tr.n_faces
     )
+    node_at, right_at, leaf_slot, split_slot = _preorder(
+        tr.left, tr.right, tr.root, tr.n_faces, split_node
+    )
     tables = np.array(
         [st.ctypes.data, st.shape[1], st.shape[0], lg.ctypes.data, kid_box.ctypes.data,
          tr.n_faces],
@@ -598,12 +646,11 @@ def vpa_blocks(
                 seen += sum(walked)
                 scene.count(n)
                 _pmap(
-                    scene, _accumulate, jparts, cj, cf, setup.k, split, tr.order, split_node,
+                    scene, _accumulate, jparts, cj, cf, setup.k, split, leaf_slot, split_slot,
                     setup.af, dblk, val_t, cnt_t,
                 )  # fmt: skip
             _pmap(
-                scene, _subtree_sums, jparts, val_t, cnt_t, tr.left, tr.right, tr.n_faces, val,
-                cnt,
+                scene, _subtree_sums, jparts, val_t, cnt_t, node_at, right_at, val, cnt,
             )  # fmt: skip
             cast = scene.rays_cast - before
             log.debug(
