@@ -179,7 +179,7 @@ def _projected_box(frame, side, dirs):
 
 # ----------------------------------------------------------------------------- fused path
 
-#: Rows of :attr:`Packed.rows`.
+#: Columns of :attr:`Packed.rows`.
 _S, _FRAME, _OBB, _BOX, _WORLD, _SIDE = 0, 3, 12, 18, 24, 30
 #: Value rows of :func:`cluster_values` (``nupa`` from :func:`nupa`), then ``vpa`` if given.
 TILE_VALUES = ("supa", "nupa", "upper_obb", "upper_obb_box", "upper_aabb", "projected_box")
@@ -187,11 +187,11 @@ TILE_VALUES = ("supa", "nupa", "upper_obb", "upper_obb_box", "upper_aabb", "proj
 
 @dataclass(frozen=True, eq=False)
 class Packed:
-    """Cluster attributes laid out for the fused kernels (one row per quantity).
+    """Cluster attributes laid out for the fused kernels (one row per cluster).
 
     Attributes
     ----------
-    rows : (33, C) float64
+    rows : (C, 33) float64
         S (3), frame x, y, z rows (9), ``nupa_obb`` (6), the capped samples of
         :func:`upper_obb_box` (6), ``nupa_world`` (6), side areas (3).
     face_area_normals : (F, 3) float64
@@ -205,7 +205,7 @@ class Packed:
 
     @property
     def n_clusters(self) -> int:
-        return self.rows.shape[1]
+        return self.rows.shape[0]
 
 
 def pack(attrs: ClusterAttrs) -> Packed:
@@ -216,7 +216,7 @@ def pack(attrs: ClusterAttrs) -> Packed:
          attrs.side_areas], axis=1,
     )  # fmt: skip
     return Packed(
-        rows=np.ascontiguousarray(rows.T),
+        rows=np.ascontiguousarray(rows),
         face_area_normals=attrs.face_area_normals,
         left=attrs.left,
         right=attrs.right,
@@ -236,7 +236,7 @@ def cluster_values(rows, c, dirs_t, vals):
 
     Parameters
     ----------
-    rows : (33, C) float
+    rows : (C, 33) float
         :attr:`Packed.rows`.
     c : int
         Cluster id.
@@ -245,17 +245,17 @@ def cluster_values(rows, c, dirs_t, vals):
     vals : (>= 6, d) float
         Output rows in :data:`TILE_VALUES` order; row 1 (``nupa``) is left untouched.
     """
-    s0, s1, s2 = rows[_S, c], rows[_S + 1, c], rows[_S + 2, c]
-    f00, f01, f02 = rows[_FRAME, c], rows[_FRAME + 1, c], rows[_FRAME + 2, c]
-    f10, f11, f12 = rows[_FRAME + 3, c], rows[_FRAME + 4, c], rows[_FRAME + 5, c]
-    f20, f21, f22 = rows[_FRAME + 6, c], rows[_FRAME + 7, c], rows[_FRAME + 8, c]
-    o0, o1, o2 = rows[_OBB, c], rows[_OBB + 1, c], rows[_OBB + 2, c]
-    o3, o4, o5 = rows[_OBB + 3, c], rows[_OBB + 4, c], rows[_OBB + 5, c]
-    b0, b1, b2 = rows[_BOX, c], rows[_BOX + 1, c], rows[_BOX + 2, c]
-    b3, b4, b5 = rows[_BOX + 3, c], rows[_BOX + 4, c], rows[_BOX + 5, c]
-    g0, g1, g2 = rows[_WORLD, c], rows[_WORLD + 1, c], rows[_WORLD + 2, c]
-    g3, g4, g5 = rows[_WORLD + 3, c], rows[_WORLD + 4, c], rows[_WORLD + 5, c]
-    e0, e1, e2 = rows[_SIDE, c], rows[_SIDE + 1, c], rows[_SIDE + 2, c]
+    s0, s1, s2 = rows[c, _S], rows[c, _S + 1], rows[c, _S + 2]
+    f00, f01, f02 = rows[c, _FRAME], rows[c, _FRAME + 1], rows[c, _FRAME + 2]
+    f10, f11, f12 = rows[c, _FRAME + 3], rows[c, _FRAME + 4], rows[c, _FRAME + 5]
+    f20, f21, f22 = rows[c, _FRAME + 6], rows[c, _FRAME + 7], rows[c, _FRAME + 8]
+    o0, o1, o2 = rows[c, _OBB], rows[c, _OBB + 1], rows[c, _OBB + 2]
+    o3, o4, o5 = rows[c, _OBB + 3], rows[c, _OBB + 4], rows[c, _OBB + 5]
+    b0, b1, b2 = rows[c, _BOX], rows[c, _BOX + 1], rows[c, _BOX + 2]
+    b3, b4, b5 = rows[c, _BOX + 3], rows[c, _BOX + 4], rows[c, _BOX + 5]
+    g0, g1, g2 = rows[c, _WORLD], rows[c, _WORLD + 1], rows[c, _WORLD + 2]
+    g3, g4, g5 = rows[c, _WORLD + 3], rows[c, _WORLD + 4], rows[c, _WORLD + 5]
+    e0, e1, e2 = rows[c, _SIDE], rows[c, _SIDE + 1], rows[c, _SIDE + 2]
     d0, d1, d2 = dirs_t[0], dirs_t[1], dirs_t[2]
     v_supa, v_obb, v_box, v_world, v_pbox = vals[0], vals[2], vals[3], vals[4], vals[5]
     for k in range(len(d0)):

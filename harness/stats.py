@@ -108,10 +108,11 @@ class ExceptionStats:
         self.supa_sum = np.zeros(C)
         self.vpa_sum = np.zeros(C)
         self.has_sum = {"supa": False, "vpa": False}
-        # one row per entry of PAIRS; ``pairs`` holds views of the rows in use, in PAIRS order
-        self._sumsq = np.zeros((len(PAIRS), C))
-        self._nviol = np.zeros((len(PAIRS), C), np.int64)
-        self._worst = np.zeros((len(PAIRS), C))
+        # one column per entry of PAIRS (a cluster's accumulators share a cache line or two);
+        # ``pairs`` holds views of the columns in use, in PAIRS order
+        self._sumsq = np.zeros((C, len(PAIRS)))
+        self._nviol = np.zeros((C, len(PAIRS)), np.int64)
+        self._worst = np.zeros((C, len(PAIRS)))
         self.pairs: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.seen = np.zeros(self.n_directions, bool)
 
@@ -122,7 +123,7 @@ class ExceptionStats:
 
     def _use_pair(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if PAIRS[i] not in self.pairs:
-            self.pairs[PAIRS[i]] = (self._sumsq[i], self._nviol[i], self._worst[i])
+            self.pairs[PAIRS[i]] = (self._sumsq[:, i], self._nviol[:, i], self._worst[:, i])
         return self.pairs[PAIRS[i]]
 
     def add(self, first: int, blocks: Mapping[str, np.ndarray]) -> None:
@@ -345,7 +346,7 @@ def _fused_block(
 ):  # fmt: skip
     """Estimators of one direction block, straight into the accumulators.
 
-    ``pairs`` rows are (upper value, lower value, accumulator row), values in
+    ``pairs`` rows are (upper value, lower value, accumulator column), values in
     :data:`~harness.estimators.TILE_VALUES` order then ``vpa``. Chunks of
     clusters run in parallel. Per cluster: all values of the block (a loop
     over directions that vectorises), then per pair the scaled differences
@@ -353,7 +354,7 @@ def _fused_block(
     accumulators in registers: the operations and order of
     :func:`_accumulate_pair`, :func:`_accumulate_dx` and :func:`_accumulate_sum`.
     """
-    C = rows.shape[1]
+    C = rows.shape[0]
     d = dirs_t.shape[1]
     n_pairs = pairs.shape[0]
     n_thr = len(thr)
@@ -379,9 +380,9 @@ def _fused_block(
             for p in range(n_pairs):
                 _scaled_gap(vals[pairs[p, 0]], vals[pairs[p, 1]], inv, xs)
                 r = pairs[p, 2]
-                s = sumsq[r, c]
-                nv = nviol[r, c]
-                w = worst[r, c]
+                s = sumsq[c, r]
+                nv = nviol[c, r]
+                w = worst[c, r]
                 for k in range(d):
                     x = xs[k]
                     s += x * x
@@ -389,9 +390,9 @@ def _fused_block(
                         nv += 1
                         if -x > w:
                             w = -x
-                sumsq[r, c] = s
-                nviol[r, c] = nv
-                worst[r, c] = w
+                sumsq[c, r] = s
+                nviol[c, r] = nv
+                worst[c, r] = w
             if has_vpa:
                 _scaled_diff(vals[0], vals[6], a, xs)
                 for j in range(n_thr):  # integer counts: any order, vectorises
