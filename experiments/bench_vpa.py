@@ -170,7 +170,7 @@ def naive_vs_shared(mesh, tree, dirs, threads: int) -> dict:
     t0 = time.perf_counter()
     vn, nn, rays_naive = vpa_naive(mesh, tree, dirs, threads=threads)
     t1 = time.perf_counter()
-    parts = list(vpa_blocks(mesh, tree, dirs, threads=threads))
+    parts = list(vpa_blocks(mesh, tree, dirs, threads=threads, with_counts=True))
     t2 = time.perf_counter()
     n = np.concatenate([p[2] for p in parts], axis=1)
     v = np.concatenate([p[1] for p in parts], axis=1)

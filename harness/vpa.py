@@ -521,26 +521,33 @@ def _accumulate(pj, pp, k, split, leaf_slot, split_slot, af, dirs, val_t, cnt_t,
 
 
 @numba.njit(cache=True, nogil=True)
-def _subtree_sums(val_t, cnt_t, node_at, right_at, val, cnt, j0, j1):
-    """Subtree sums of rows j0..j1-1 of the pre-order (d, C) accumulators, written to
-    columns j0..j1-1 of the (C, d) results by node id; VPA set to exactly 0 where no sample
-    is visible (and clipped at 0). The accumulator rows are zeroed for the next block."""
-    n_nodes = len(node_at)
+def _subtree_sums(val_t, cnt_t, right_at, j0, j1):
+    """Subtree sums, in place, of rows j0..j1-1 of the pre-order (d, C) accumulators."""
     for j in range(j0, j1):
         v, n = val_t[j], cnt_t[j]
-        for x in range(n_nodes - 1, -1, -1):  # children (later slots) before parents
+        for x in range(len(right_at) - 1, -1, -1):  # children (later slots) before parents
             b = right_at[x]
             if b >= 0:
                 v[x] += v[x + 1] + v[b]
                 n[x] += n[x + 1] + n[b]
-    for x in range(n_nodes):  # a node's row of the results: whole cache lines
+
+
+@numba.njit(cache=True, nogil=True)
+def _write_out(val_t, cnt_t, node_at, val, cnt, with_counts, x0, x1):
+    """Slots x0..x1-1 of the summed (d, C) accumulators into the (C, d) results by node id
+    (each node's whole row, so threads never share a cache line); VPA set to exactly 0
+    where no sample is visible (and clipped at 0), counts copied if ``with_counts``. The
+    slots are zeroed for the next block."""
+    d = val.shape[1]
+    for x in range(x0, x1):
         c = node_at[x]
-        for j in range(j0, j1):
+        for j in range(d):
             y, m = val_t[j, x], cnt_t[j, x]
             val[c, j] = 0.0 if m == 0 or y < 0.0 else y
-            cnt[c, j] = m
-    val_t[j0:j1] = 0.0
-    cnt_t[j0:j1] = 0
+            if with_counts:
+                cnt[c, j] = m
+            val_t[j, x] = 0.0
+            cnt_t[j, x] = 0
 
 
 def _split(n: int, parts: int, align: int = 1) -> list[tuple[int, int]]:
@@ -571,7 +578,9 @@ def vpa_blocks(
     seed: int = 0,
     threads: int = 2,
     block: int = 32,
-) -> Iterator[tuple[slice, np.ndarray, np.ndarray, int]]:
+    *,
+    with_counts: bool = False,
+) -> Iterator[tuple[slice, np.ndarray, np.ndarray | None, int]]:
     """VPA of every cluster, one block of directions at a time (one shared ray per sample).
 
     Parameters
@@ -590,6 +599,9 @@ def vpa_blocks(
         Ray-casting threads; results do not depend on it.
     block : int
         Directions per yielded block (memory is O(C · block)).
+    with_counts : bool
+        Also yield the visible-sample counts (otherwise ``None``: writing them costs about as
+        much as writing the VPA).
 
     Yields
     ------
@@ -597,12 +609,14 @@ def vpa_blocks(
         The block's directions within ``dirs``.
     vpa : (C, d) float64
         Exactly 0 where no sample is visible.
-    n_visible : (C, d) int64
-        Visible samples per cluster and direction.
+    n_visible : (C, d) int32 or None
+        Visible samples per cluster and direction (with ``with_counts``).
     rays_cast : int
         Rays traced for the block (one traversal each).
     """
     setup = _Setup(mesh, tree, dirs, estimator, samples, seed)
+    if tree.n_faces * setup.k >= 2**31:
+        raise HarnessError(f"vpa: {tree.n_faces} faces × {setup.k} samples overflow the counts")
     tr = tree
     st, lg, split_node, kid_box = _lca_table(
         tr.left, tr.right, tr.end, tr.depth, setup.box, tr.n_faces
@@ -618,7 +632,7 @@ def vpa_blocks(
     block = max(1, int(block))
     pairs_per_chunk = max(1, MAX_RAYS // setup.k)
     val_t = np.zeros((min(block, len(setup.dirs)), tr.n_nodes))
-    cnt_t = np.zeros(val_t.shape, np.int64)
+    cnt_t = np.zeros(val_t.shape, np.int32)
     with RayScene(mesh, threads, order=tr.order) as scene:
         for j0 in range(0, len(setup.dirs), block):
             t0 = time.perf_counter()
@@ -626,7 +640,7 @@ def vpa_blocks(
             dblk = np.ascontiguousarray(setup.dirs[sl])
             rblk = np.ascontiguousarray(setup.rdirs[sl])
             val = np.empty((tr.n_nodes, len(dblk)))
-            cnt = np.empty((tr.n_nodes, len(dblk)), np.int64)
+            cnt = np.empty((tr.n_nodes, len(dblk)) if with_counts else (0, 0), np.int32)
             # column ranges per thread, 8 columns (one cache line of val) apart
             jparts = _split(len(dblk), scene.threads, align=8)
             found = _pmap(scene, _front_pairs, jparts, setup.af, dblk)
@@ -649,15 +663,17 @@ def vpa_blocks(
                     scene, _accumulate, jparts, cj, cf, setup.k, split, leaf_slot, split_slot,
                     setup.af, dblk, val_t, cnt_t,
                 )  # fmt: skip
+            _pmap(scene, _subtree_sums, jparts, val_t, cnt_t, right_at)
             _pmap(
-                scene, _subtree_sums, jparts, val_t, cnt_t, node_at, right_at, val, cnt,
+                scene, _write_out, _split(tr.n_nodes, scene.threads), val_t[: len(dblk)],
+                cnt_t[: len(dblk)], node_at, val, cnt, with_counts,
             )  # fmt: skip
             cast = scene.rays_cast - before
             log.debug(
                 "%s: directions %d..%d, %d rays, %d candidate hits in %.2f s",
                 mesh.name, sl.start, sl.stop - 1, cast, seen, time.perf_counter() - t0,
             )  # fmt: skip
-            yield sl, val, cnt, cast
+            yield sl, val, cnt if with_counts else None, cast
 
 
 def vpa(

@@ -38,7 +38,7 @@ def _xz(theta_deg: float) -> np.ndarray:
 
 
 def _shared(mesh, tree, dirs, **kw):
-    parts = list(vpa_blocks(mesh, tree, dirs, **kw))
+    parts = list(vpa_blocks(mesh, tree, dirs, **kw, with_counts=True))
     v = np.concatenate([p[1] for p in parts], axis=1)
     n = np.concatenate([p[2] for p in parts], axis=1)
     return v, n, sum(p[3] for p in parts)
