@@ -20,22 +20,23 @@ serves the whole chain. It is one embree traversal (in coherent packets of 16
 neighbouring rays) whose filter callback sees every candidate hit along the ray
 and keeps ``d*``, never a re-cast: no ray for faces with ``a_f·ω <= 0``; a hit
 counts only if it lies in the subtree of the ancestor at depth ``d* + 1``;
-traversal ends once ``d* = depth(f) − 1``, and is pruned beyond the exit of
-that ancestor's axis-aligned box (no hit there can be inside it). The ray
-starts :func:`harness.rays.launch_distance` past the sample and skips its own
-face by id; no step past a hit is needed, so surfaces closer than any step
-still count.
+each such hit shortens the ray to the exit of the new ancestor's axis-aligned
+box (no hit beyond it can be inside it), so the rest is never traversed; and
+traversal ends once ``d* = depth(f) − 1``. The scene holds the faces in DFS
+order, so a hit's primitive id is its DFS position. The ray starts
+:func:`harness.rays.launch_distance` past the sample and skips its own face by
+id; no step past a hit is needed, so surfaces closer than any step still count.
 
 Nothing costs O(depth) per (sample, direction): faces lie in DFS order, so
 ``LCA(f, g)`` and its depth are a range minimum over the splits between
 neighbouring leaves (sparse table, O(1)), and the ancestor of ``f`` at depth
 ``d* + 1`` is the LCA's child on ``f``'s side; a sample adds ``+w`` at its leaf
-and ``−w`` at that ancestor's parent, and one bottom-up pass per
-direction turns these into subtree sums. An integer visible-sample count is
+and ``−w`` at the LCA, and one bottom-up pass per direction (over accumulators
+in pre-order) turns these into subtree sums. An integer visible-sample count is
 carried the same way and VPA is set to exactly 0 where it is 0 (otherwise the
 ``±1e-18`` residue of ``+w − w`` reads as a false exception). Sums run in a
-fixed order (rays in (direction, DFS position, sample) order, single thread),
-so results do not depend on the thread count.
+fixed order (rays in (direction, DFS position, sample) order, each direction by
+one thread), so results do not depend on the thread count.
 
 The rays are traced from compiled, GIL-free loops that call embree directly
 (:mod:`harness.embree`), split into ranges over the scene's threads.
@@ -395,12 +396,12 @@ def _shared_filter(args):
             continue
         c[_T_SEEN] += 1
         b = _LANES + _LANE * np.int64(ray_u[10 * n + i])
-        f = c[b + _L_POS]
-        g = np.int64(hit_u[5 * n + i])
-        if g == f or not c[b + _L_FIRST] <= g < c[b + _L_STOP]:
+        fpos = c[b + _L_POS]
+        g = np.int64(hit_u[5 * n + i])  # the hit face's DFS position
+        if g == fpos or not c[b + _L_FIRST] <= g < c[b + _L_STOP]:
             valid[i] = 0
             continue
-        _, split, side = _deciding(st, lg, f, g)
+        _, split, side = _deciding(st, lg, fpos, g)
         c[b + _L_SPLIT] = split
         row = kid_box[2 * split + side]
         if row[7] - row[6] == 1.0:  # the child on f's side is f
@@ -435,14 +436,14 @@ def _shared_walk(
     for q in range(r0, r1, PACKET):
         m = min(PACKET, r1 - q)
         for lane in range(m):
-            f = pp[pair]
+            fpos = pp[pair]
             w = rdirs[pj[pair]]
-            p = pts[f * k + sample]
+            p = pts[fpos * k + sample]
             sample += 1
             if sample == k:
                 pair, sample = pair + 1, 0
             b = _LANES + _LANE * lane
-            c[b + _L_POS], c[b + _L_SPLIT] = f, -1
+            c[b + _L_POS], c[b + _L_SPLIT] = fpos, -1
             c[b + _L_FIRST], c[b + _L_STOP] = 0, c[_T_F]
             for j in range(3):
                 cf[b + _L_P + j] = p[j]
