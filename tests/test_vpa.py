@@ -290,6 +290,20 @@ def test_runs_and_thread_counts_give_identical_results():
         assert x[2] == y[2]
 
 
+def test_counts_are_optional_and_do_not_change_the_vpa():
+    mesh = teacup()
+    tree = build_hierarchy(mesh)
+    dirs = sphere_directions(36)
+    without = list(vpa_blocks(mesh, tree, dirs, block=10))
+    with_counts = list(vpa_blocks(mesh, tree, dirs, block=10, with_counts=True))
+    assert all(n is None for _, _, n, _ in without)
+    for (_, v, _, r), (_, w, n, s) in zip(without, with_counts, strict=True):
+        np.testing.assert_array_equal(v, w)
+        assert r == s
+        # VPA is exactly 0 where no sample is visible, and positive where one is
+        assert ((w == 0) == (n == 0)).all() and (n >= 0).all()
+
+
 def _rotation(seed: int) -> np.ndarray:
     q, r = np.linalg.qr(np.random.default_rng(seed).standard_normal((3, 3)))
     q = q * np.sign(np.diag(r))
