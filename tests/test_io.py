@@ -1,0 +1,71 @@
+"""The fast CSV writer reads back exactly as pandas' own ``to_csv`` does."""
+
+from __future__ import annotations
+
+import io
+
+import hypothesis.strategies as st
+import numpy as np
+import pandas as pd
+from hypothesis import given, settings
+
+from harness.io import CSV_CHUNK, atomic_write_csv
+
+SPECIAL = [0.0, -0.0, 5.0, -3.0, 1e-5, 1e-7, 1e15, 1e16, 1e22, 1e300, 5e-324, 0.1, 1 / 3]
+
+
+def _pandas_round_trip(frame: pd.DataFrame) -> pd.DataFrame:
+    return pd.read_csv(io.StringIO(frame.to_csv(index=False)))
+
+
+def _ours_round_trip(frame: pd.DataFrame, tmp_path) -> pd.DataFrame:
+    atomic_write_csv(tmp_path / "t.csv", frame)
+    return pd.read_csv(tmp_path / "t.csv")
+
+
+floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from(SPECIAL))
+ints = st.integers(-(2**62), 2**62)
+floats32 = st.floats(allow_nan=True, allow_infinity=True, width=32)
+# no "\r": pandas does not quote it (its line terminator is "\n"), so its own text does not
+# read back; ours quotes it (test below)
+text = st.one_of(st.none(), st.text(alphabet='ab ,"\n1.e', max_size=6))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(0, 12),
+    data=st.data(),
+)
+def test_mixed_frames_read_back_as_pandas_writes_them(tmp_path_factory, n, data):
+    frame = pd.DataFrame(
+        {
+            "f": data.draw(st.lists(floats, min_size=n, max_size=n)),
+            "f32": np.array(data.draw(st.lists(floats32, min_size=n, max_size=n)), np.float32),
+            "i": np.array(data.draw(st.lists(ints, min_size=n, max_size=n)), np.int64),
+            "b": np.array(data.draw(st.lists(st.booleans(), min_size=n, max_size=n)), bool),
+            "s,t": pd.Series(data.draw(st.lists(text, min_size=n, max_size=n)), dtype=object),
+        }
+    )
+    tmp = tmp_path_factory.mktemp("csv")
+    pd.testing.assert_frame_equal(_ours_round_trip(frame, tmp), _pandas_round_trip(frame))
+
+
+def test_single_columns_and_chunk_edges(tmp_path):
+    for frame in (
+        pd.DataFrame({"x": [np.nan, 1.0, np.nan]}),
+        pd.DataFrame({"x": ["", "a", None]}),
+        pd.DataFrame({"x": np.arange(CSV_CHUNK + 3, dtype=float) / 7}),
+        pd.DataFrame({"x": np.zeros(0)}),
+    ):
+        pd.testing.assert_frame_equal(_ours_round_trip(frame, tmp_path), _pandas_round_trip(frame))
+
+
+def test_carriage_returns_are_quoted_and_read_back(tmp_path):
+    frame = pd.DataFrame({"s": ["a\rb", "c"], "v": [1, 2]})
+    pd.testing.assert_frame_equal(_ours_round_trip(frame, tmp_path), frame)
+
+
+def test_other_column_types_fall_back_to_pandas(tmp_path):
+    frame = pd.DataFrame({"when": pd.to_datetime(["2026-12-13", "2026-12-14"]), "v": [1.5, 2.0]})
+    atomic_write_csv(tmp_path / "d.csv", frame)
+    assert (tmp_path / "d.csv").read_text() == frame.to_csv(index=False)
