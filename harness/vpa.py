@@ -186,9 +186,8 @@ def cluster_boxes(mesh: Mesh, tree: ClusterTree, pad: float = BOX_PAD) -> np.nda
 
 
 @numba.njit(cache=True)
-def _lca_table(left, right, end, depth, box, n_faces):
-    """Sparse table for range minima over the DFS-neighbour splits, packed ``depth << 32 | m``,
-    and each split's children's box rows.
+def _lca_table(left, right, end, depth, n_faces):
+    """Sparse table for range minima over the DFS-neighbour splits, packed ``depth << 32 | m``.
 
     Split ``m`` (0 <= m < F - 1) lies between the leaves at DFS positions ``m`` and
     ``m + 1``; it belongs to the internal node whose left child ends there and carries
@@ -203,20 +202,14 @@ def _lca_table(left, right, end, depth, box, n_faces):
         ``floor(log2)`` table (small enough to stay in cache).
     node : (max(F - 1, 1),) int64
         The internal node owning each split.
-    kid_box : (2 · max(F - 1, 1), 8) float64
-        Rows ``2m`` and ``2m + 1``: the :func:`cluster_boxes` rows of that node's left and
-        right child, so a walk finds the child on its side in the cache line it reads next.
     """
     m = max(n_faces - 1, 1)
     adj = np.zeros(m, np.int64)
     node = np.zeros(m, np.int64)
-    kid_box = np.zeros((2 * m, 8))
     for c in range(n_faces, len(left)):
         split = end[left[c]] - 1
         adj[split] = (depth[c] << 32) | split
         node[split] = c
-        kid_box[2 * split] = box[left[c]]
-        kid_box[2 * split + 1] = box[right[c]]
     levels = 1
     while (1 << levels) <= m:
         levels += 1
@@ -230,7 +223,21 @@ def _lca_table(left, right, end, depth, box, n_faces):
     lg = np.zeros(n_faces + 1, np.int8)
     for i in range(2, n_faces + 1):
         lg[i] = lg[i // 2] + 1
-    return st, lg, node, kid_box
+    return st, lg, node
+
+
+@numba.njit(cache=True)
+def _kid_boxes(box, left, right, split_node, n_faces):
+    """Rows ``2m`` and ``2m + 1``: the :func:`cluster_boxes` rows of the left and right child
+    of the node owning split ``m``, so a walk finds the child on its side in the cache line
+    after the LCA's. Returns (2 · max(F − 1, 1), 8) float64."""
+    kid_box = np.zeros((2 * len(split_node), 8))
+    for m in range(len(split_node)):
+        c = split_node[m]
+        if c >= n_faces:  # (a one-face mesh has no split: its dummy row stays 0)
+            kid_box[2 * m] = box[left[c]]
+            kid_box[2 * m + 1] = box[right[c]]
+    return kid_box
 
 
 @numba.njit(cache=True)
@@ -259,8 +266,7 @@ def lca_and_child(tree: ClusterTree, f: np.ndarray, g: np.ndarray) -> tuple[np.n
     depth : (n,) int64
     child : (n,) int64
     """
-    box = np.zeros((tree.n_nodes, 8))
-    st, lg, node, _ = _lca_table(tree.left, tree.right, tree.end, tree.depth, box, tree.n_faces)
+    st, lg, node = _lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
     pos = tree.position
     f, g = np.asarray(f, np.int64), np.asarray(g, np.int64)
     depth, split, side = _lca_many(st, lg, pos[f], pos[g])
@@ -619,9 +625,8 @@ def vpa_blocks(
     if tree.n_faces * setup.k >= 2**31:
         raise HarnessError(f"vpa: {tree.n_faces} faces × {setup.k} samples overflow the counts")
     tr = tree
-    st, lg, split_node, kid_box = _lca_table(
-        tr.left, tr.right, tr.end, tr.depth, setup.box, tr.n_faces
-    )
+    st, lg, split_node = _lca_table(tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
+    kid_box = _kid_boxes(setup.box, tr.left, tr.right, split_node, tr.n_faces)
     node_at, right_at, leaf_slot, split_slot = _preorder(
         tr.left, tr.right, tr.root, tr.n_faces, split_node
     )
