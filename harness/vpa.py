@@ -2,7 +2,8 @@
 
 ``VPA_C(ω)`` is the projected area ``∫ (n·ω)⁺ dA`` of the part of cluster ``C``
 that ``C`` itself does not hide, seen from infinitely far away along ``ω``
-(``chapter4-math.md`` §2). Two estimators share one engine:
+(``chapter4-math.md`` §2). ``exact`` computes it analytically (:mod:`harness.exact`);
+two sampling estimators share one ray engine:
 
 * ``centroid`` (the thesis's): one ray per face from its centre; a face that
   reaches no other face of ``C`` counts with its clipped projected area ``(a_f·ω)⁺``.
@@ -80,7 +81,7 @@ from harness.tree import ClusterTree
 
 log = logging.getLogger(__name__)
 
-ESTIMATORS = ("centroid", "stratified")
+ESTIMATORS = ("centroid", "stratified", "exact")
 BOX_PAD = 1e-6
 """Padding of cluster boxes and of each ray's pruning limit and ``tfar`` (normalised units):
 float32 hit distances are within ~1e-7 of the float64 geometry, so a hit beyond the padded
@@ -109,6 +110,8 @@ def sample_points(mesh: Mesh, estimator: str = "centroid", samples: int = 1, see
     (F, K, 3) float64
     """
     _check_estimator(estimator, samples)
+    if estimator == "exact":
+        raise HarnessError("vpa: the exact estimator takes no sample points")
     if estimator == "centroid":
         return mesh.centroids[:, None, :].copy()
     k = int(samples)
@@ -133,8 +136,8 @@ def _check_estimator(estimator: str, samples: int) -> None:
         raise HarnessError(f"vpa: unknown estimator {estimator!r} (one of {', '.join(ESTIMATORS)})")
     if isinstance(samples, bool) or not isinstance(samples, int | np.integer) or samples < 1:
         raise HarnessError(f"vpa: samples must be a positive integer, got {samples!r}")
-    if estimator == "centroid" and samples != 1:
-        raise HarnessError(f"vpa: the centroid estimator takes samples=1, got {samples}")
+    if estimator in ("centroid", "exact") and samples != 1:
+        raise HarnessError(f"vpa: the {estimator} estimator takes samples=1, got {samples}")
 
 
 def _check_dirs(dirs: np.ndarray) -> np.ndarray:
@@ -597,9 +600,11 @@ def vpa_blocks(
         Over ``mesh``'s faces.
     dirs : (D, 3) float
         Unit directions (components below 1e-12 are snapped to 0).
-    estimator : {"centroid", "stratified"}
+    estimator : {"centroid", "stratified", "exact"}
+        ``exact``: :func:`harness.exact.exact_blocks` (counts are visible faces, the last
+        item is the number of (face, occluder) pairs clipped).
     samples : int
-        Points per face (``stratified``); 1 for ``centroid``.
+        Points per face (``stratified``); 1 for ``centroid`` and ``exact``.
     seed : int
         Sample jitter seed.
     threads : int
@@ -621,6 +626,12 @@ def vpa_blocks(
     rays_cast : int
         Rays traced for the block (one traversal each).
     """
+    if estimator == "exact":
+        from harness.exact import exact_blocks
+
+        _check_estimator(estimator, samples)
+        yield from exact_blocks(mesh, tree, dirs, threads, block, with_counts=with_counts)
+        return
     setup = _Setup(mesh, tree, dirs, estimator, samples, seed)
     if tree.n_faces * setup.k >= 2**31:
         raise HarnessError(f"vpa: {tree.n_faces} faces × {setup.k} samples overflow the counts")

@@ -1,0 +1,160 @@
+"""Convex polygons in the plane: clipping by linear functions and subtraction (float64).
+
+The exact VPA (:mod:`harness.exact`) needs three operations on convex polygons,
+held as vertex arrays ``xs``, ``ys`` (counter-clockwise, ``n`` used entries):
+
+* :func:`clip_keep`: the part where a linear function is positive. The function
+  is given by its values at the vertices (a half-plane's signed distance, or a
+  depth difference); its zero crossing on an edge is interpolated from those
+  values, so a crossing is computed once and shared by the pieces on both sides.
+* :func:`subtract`: a list of disjoint convex polygons minus one convex region
+  ``H`` given as an intersection of half-planes: each polygon meeting ``H`` is cut
+  along ``H``'s lines in turn, the part outside each line is kept and the rest
+  carried on; what is left at the end lies inside ``H`` and is dropped. Polygons
+  outside ``H``'s box, or wholly on the outer side of one of its lines, are copied
+  unchanged.
+* :func:`area`: the shoelace formula, relative to the first vertex.
+
+Pieces of area at most ``tiny`` are dropped (slivers from cuts through shared
+vertices and edges; they would only multiply the pieces).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True, nogil=True)
+def area(xs, ys, n):
+    """Signed area of the polygon ``xs[:n], ys[:n]`` (positive counter-clockwise)."""
+    if n < 3:
+        return 0.0
+    x0, y0 = xs[0], ys[0]
+    s = 0.0
+    for i in range(1, n - 1):
+        s += (xs[i] - x0) * (ys[i + 1] - y0) - (xs[i + 1] - x0) * (ys[i] - y0)
+    return 0.5 * s
+
+
+@numba.njit(cache=True, nogil=True)
+def clip_keep(xs, ys, n, vals, ox, oy):
+    """The part of a convex polygon where the linear function with vertex values ``vals``
+    is >= 0, into ``ox``, ``oy`` (capacity ``n + 1``). Returns its vertex count (the
+    result may have no area: callers drop such pieces by area)."""
+    m = 0
+    for i in range(n):
+        j = i + 1 if i + 1 < n else 0
+        si, sj = vals[i], vals[j]
+        if si >= 0.0:
+            ox[m], oy[m] = xs[i], ys[i]
+            m += 1
+        if (si > 0.0 and sj < 0.0) or (si < 0.0 and sj > 0.0):
+            t = si / (si - sj)
+            ox[m] = xs[i] + t * (xs[j] - xs[i])
+            oy[m] = ys[i] + t * (ys[j] - ys[i])
+            m += 1
+    return m
+
+
+@numba.njit(cache=True, nogil=True)
+def _split(xs, ys, n, vals, ix, iy, qx, qy):
+    """Both sides of a convex polygon cut where ``vals`` (vertex values of a linear function)
+    changes sign: ``vals >= 0`` into ``ix, iy``, ``vals <= 0`` into ``qx, qy``; returns both
+    counts. A crossing point is computed once and goes to both sides."""
+    m_in = m_out = 0
+    for i in range(n):
+        j = i + 1 if i + 1 < n else 0
+        si, sj = vals[i], vals[j]
+        if si >= 0.0:
+            ix[m_in], iy[m_in] = xs[i], ys[i]
+            m_in += 1
+        if si <= 0.0:
+            qx[m_out], qy[m_out] = xs[i], ys[i]
+            m_out += 1
+        if (si > 0.0 and sj < 0.0) or (si < 0.0 and sj > 0.0):
+            t = si / (si - sj)
+            x = xs[i] + t * (xs[j] - xs[i])
+            y = ys[i] + t * (ys[j] - ys[i])
+            ix[m_in], iy[m_in] = x, y
+            qx[m_out], qy[m_out] = x, y
+            m_in += 1
+            m_out += 1
+    return m_in, m_out
+
+
+@numba.njit(cache=True, nogil=True)
+def _append(out, start, n_out, xs, ys, n):
+    """Append a polygon to the flat list ``out`` (2, cap) with offsets ``start``, growing
+    both as needed; returns them."""
+    if n_out + 2 > len(start):
+        grown = np.empty(2 * len(start), np.int64)
+        grown[: n_out + 1] = start[: n_out + 1]
+        start = grown
+    s = start[n_out]
+    if s + n > out.shape[1]:
+        grown2 = np.empty((2, 2 * (s + n)))
+        grown2[:, :s] = out[:, :s]
+        out = grown2
+    out[0, s : s + n] = xs[:n]
+    out[1, s : s + n] = ys[:n]
+    start[n_out + 1] = s + n
+    return out, start
+
+
+@numba.njit(cache=True, nogil=True)
+def subtract(poly, pstart, n_poly, hp, hn, hbox, out, ostart, tiny):
+    """Polygons ``0..n_poly-1`` of the flat list (``poly`` (2, cap), offsets ``pstart``) minus
+    the convex region ``{A x + B y + C >= 0}`` over the rows ``(A, B, C)`` of ``hp[:hn]``,
+    whose part in the polygons lies in the box ``hbox`` (x0, x1, y0, y1); into the flat
+    list ``out``, ``ostart`` (grown if needed). Returns ``out, ostart, n_out, area_out``.
+
+    The region is given by its lines, not its vertices: a short edge between two nearly
+    coincident vertices would give a line of arbitrary direction."""
+    cap = 8
+    for p in range(n_poly):
+        cap = max(cap, pstart[p + 1] - pstart[p] + hn + 2)
+    cx, cy = np.empty(cap), np.empty(cap)
+    ix, iy = np.empty(cap), np.empty(cap)
+    qx, qy = np.empty(cap), np.empty(cap)
+    vals = np.empty(cap)
+    ostart[0] = 0
+    n_out = 0
+    total = 0.0
+    for p in range(n_poly):
+        s0, s1 = pstart[p], pstart[p + 1]
+        n = s1 - s0
+        cx[:n] = poly[0, s0:s1]
+        cy[:n] = poly[1, s0:s1]
+        if (
+            cx[:n].max() <= hbox[0] or cx[:n].min() >= hbox[1]
+            or cy[:n].max() <= hbox[2] or cy[:n].min() >= hbox[3]
+        ):  # fmt: skip
+            out, ostart = _append(out, ostart, n_out, cx, cy, n)
+            n_out += 1
+            total += area(cx, cy, n)
+            continue
+        for e in range(hn):
+            lo = hi = 0.0
+            for i in range(n):
+                vals[i] = hp[e, 0] * cx[i] + hp[e, 1] * cy[i] + hp[e, 2]
+                lo, hi = min(lo, vals[i]), max(hi, vals[i])
+            if lo >= 0.0:  # wholly on the inner side of this line
+                continue
+            if hi <= 0.0:  # wholly outside the region
+                out, ostart = _append(out, ostart, n_out, cx, cy, n)
+                n_out += 1
+                total += area(cx, cy, n)
+                break
+            m_in, m_out = _split(cx, cy, n, vals, ix, iy, qx, qy)
+            a_out = area(qx, qy, m_out)
+            if a_out > tiny:
+                out, ostart = _append(out, ostart, n_out, qx, qy, m_out)
+                n_out += 1
+                total += a_out
+            if area(ix, iy, m_in) <= tiny:
+                break
+            n = m_in
+            cx[:n] = ix[:n]
+            cy[:n] = iy[:n]
+    return out, ostart, n_out, total
