@@ -1,18 +1,7 @@
-"""Experiment runners, one module per thesis result; importing this registers them all.
+"""Experiment runners, one module per thesis result (the ``harness-experiments`` distribution).
 
 Each module registers ``run(config) -> Path`` with
-:func:`harness.config.register_experiment`. No math lives here.
+:func:`harness.config.register_experiment` and is declared as an entry point in
+``experiments/pyproject.toml``, so ``harness run`` imports only the module of the
+kind it runs. Runners wire library stages to reports; no analysis lives here.
 """
-
-from experiments import (
-    all,  # noqa: F401
-    exceptions,  # noqa: F401
-    fig56_57,  # noqa: F401
-    fig60_62,  # noqa: F401
-    fig63_64,  # noqa: F401
-    fig65,  # noqa: F401
-    fig66,  # noqa: F401
-    hierarchy,  # noqa: F401
-    solve,  # noqa: F401
-    table4,  # noqa: F401
-)

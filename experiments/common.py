@@ -17,7 +17,7 @@ from tqdm.auto import tqdm
 from harness.attributes import ClusterAttrs, compute_attributes
 from harness.config import Config
 from harness.directions import sphere_directions
-from harness.errors import HarnessError
+from harness.errors import ModelNotFound
 from harness.hierarchy import cached_hierarchy
 from harness.mesh import Mesh
 from harness.models import resolve_model
@@ -57,9 +57,7 @@ def models(config: Config, skipped: list[str], desc: str) -> Iterator[Prepared]:
     for spec in tqdm(config.models, desc=desc, unit="model"):
         try:
             yield prepare(spec, config)
-        except HarnessError as exc:
-            if "model not found" not in str(exc):
-                raise
+        except ModelNotFound as exc:
             log.warning("skipping %s: %s", spec, exc)
             skipped.append(f"{spec} (not found on the model search path)")
 

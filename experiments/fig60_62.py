@@ -37,13 +37,6 @@ class Fig60Params:
     cup_models: tuple[str, ...] = ("teacup_newell_1040", "procedural:teacup")
 
 
-def choose_pair(m: common.Prepared, config: Config, min_faces: int, factor: float):
-    """(small flat, ancestor) cluster ids of a prepared model and the RMS errors used."""
-    r = select.rms_bound_errors(m.attrs, common.directions(config))
-    flat = select.small_flat(m.tree, r["rms_lower"], min_faces)
-    return flat, select.grown_ancestor(m.tree, flat, factor), r
-
-
 def profiles(m: common.Prepared, pair: dict[str, int], dirs: np.ndarray, p) -> pd.DataFrame:
     """Tidy per-(cluster, direction, bound) errors / A for the chosen clusters."""
     ids = np.array(list(pair.values()))
@@ -89,7 +82,9 @@ def run(config: Config) -> Path:
     skipped: list[str] = []
     frames, chosen, done = [], [], []
     for m in common.models(config, skipped, "fig60_62"):
-        flat, anc, r = choose_pair(m, config, p.min_faces, p.ancestor_factor)
+        flat, anc, r = select.choose_pair(
+            m.tree, m.attrs, common.directions(config), p.min_faces, p.ancestor_factor
+        )
         pair = {"small flat": flat, "less planar ancestor": anc}
         frames.append(profiles(m, pair, dirs, p))
         for label, c in pair.items():

@@ -1,6 +1,6 @@
 """Figs. 63, 64: projected area over the sphere, ω·PA(ω), for a flat and a curved cup cluster.
 
-The clusters are Fig. 60's pair (:func:`experiments.fig60_62.choose_pair`):
+The clusters are Fig. 60's pair (:func:`harness.select.choose_pair`):
 the small flat one ("cup bottom") and its less planar ancestor ("cup side").
 Directions are a latitude-longitude grid in each cluster's own box frame, so
 box z (its best-fit plane normal) is up in every plot. Actual = NUPA
@@ -16,7 +16,6 @@ import numpy as np
 import pandas as pd
 
 from experiments import common
-from experiments.fig60_62 import choose_pair
 from harness import plots, select
 from harness.config import Config, register_experiment
 from harness.report import qualitative
@@ -78,7 +77,9 @@ def run(config: Config) -> Path:
     m = next(common.models(config, skipped, "fig63_64"), None)
     if not common.skipped_note(rep, skipped, m is not None):
         return rep.write()
-    flat, anc, _ = choose_pair(m, config, p.min_faces, p.ancestor_factor)
+    flat, anc, _ = select.choose_pair(
+        m.tree, m.attrs, common.directions(config), p.min_faces, p.ancestor_factor
+    )
     rep.text(
         f"Model `{m.spec}` (the first of {', '.join(config.models)} found). Clusters: Fig. 60's "
         f"pair by `harness.select` (small flat with ≥ {p.min_faces} faces; ancestor with ≥ "

@@ -1,7 +1,7 @@
 """Fig. 65: upper-bound strategies (OBB samples, AABB samples, projected OBB) vs cos θ.
 
 For the small and large clusters of the pipe stand-ins (Fig. 61's pair,
-:func:`experiments.fig60_62.choose_pair`), error = (upper − NUPA) / A over
+:func:`harness.select.choose_pair`), error = (upper − NUPA) / A over
 many directions. Unoccluded (no rays).
 """
 
@@ -14,7 +14,6 @@ import numpy as np
 import pandas as pd
 
 from experiments import common
-from experiments.fig60_62 import choose_pair
 from harness import plots, select
 from harness.config import Config, register_experiment
 from harness.directions import sphere_directions
@@ -40,7 +39,9 @@ def run(config: Config) -> Path:
     skipped: list[str] = []
     frames, done, align = [], [], []
     for m in common.models(config, skipped, "fig65"):
-        flat, anc, _ = choose_pair(m, config, p.min_faces, p.ancestor_factor)
+        flat, anc, _ = select.choose_pair(
+            m.tree, m.attrs, common.directions(config), p.min_faces, p.ancestor_factor
+        )
         ids = np.array([flat, anc])
         v = select.cluster_values(m.attrs, dirs, ids, (p.actual, *p.strategies))
         cos = select.cos_to_up(m.attrs, ids, dirs)

@@ -16,7 +16,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from harness.config import Config, register_experiment
-from harness.errors import HarnessError
+from harness.errors import ModelNotFound
 from harness.hierarchy import build_hierarchy, cached_hierarchy, tree_summary
 from harness.io import atomic_write_csv
 from harness.models import resolve_model
@@ -41,9 +41,7 @@ def run(config: Config) -> Path:
     for spec in tqdm(config.models, desc="hierarchy", unit="model"):
         try:
             mesh = resolve_model(spec)
-        except HarnessError as exc:
-            if "model not found" not in str(exc):
-                raise
+        except ModelNotFound as exc:
             log.warning("skipping %s: %s", spec, exc)
             continue
         t0 = time.perf_counter()

@@ -46,8 +46,6 @@ def settings(directions: int) -> dict:
 
 def measure(spec: str, directions: int) -> dict:
     """The reference numbers of one model."""
-    import experiments  # noqa: F401  (registers the 'exceptions' experiment)
-
     cfg = config_from_dict(settings(directions))
     summary, _, _ = run_exceptions(resolve_model(spec), cfg, progress=False)
     return {k: summary[k] for k in KEYS}

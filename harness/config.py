@@ -11,10 +11,11 @@ in ``[params]`` and are validated by the experiment's own dataclass
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
 import tomllib
 import types
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -72,14 +73,67 @@ SECTIONS: dict[str, type] = {
     "stats": StatsConfig,
 }
 
-EXPERIMENTS: dict[str, tuple[type, Callable[..., Any]]] = {}
+#: Entry point group through which installed distributions declare experiment kinds:
+#: ``kind = "module:run"``, where ``run`` carries :func:`register_experiment`.
+ENTRY_POINT_GROUP = "harness.experiments"
+
+
+class ExperimentRegistry(Mapping[str, tuple[type, Callable[..., Any]]]):
+    """Experiment kinds → ``(params dataclass, run(config) -> Path)``.
+
+    Kinds come from two places: :func:`register_experiment` in a module already
+    imported (plugins, tests), and the :data:`ENTRY_POINT_GROUP` entry points of
+    the installed distributions, whose module is imported on first use of its
+    kind. So the library names no application package: the repository's
+    ``experiments`` distribution declares its kinds in ``experiments/pyproject.toml``.
+    """
+
+    def __init__(self) -> None:
+        self._registered: dict[str, tuple[type, Callable[..., Any]]] = {}
+
+    def register(self, kind: str, params: type, run: Callable[..., Any]) -> None:
+        self._registered[kind] = (params, run)
+
+    def _entry_points(self) -> dict[str, importlib.metadata.EntryPoint]:
+        eps = importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
+        return {ep.name: ep for ep in eps}
+
+    def __getitem__(self, kind: str) -> tuple[type, Callable[..., Any]]:
+        if kind in self._registered:
+            return self._registered[kind]
+        ep = self._entry_points().get(kind)
+        if ep is None:
+            raise KeyError(kind)
+        run = ep.load()  # importing the module registers its kinds
+        if kind not in self._registered:
+            params = getattr(run, "experiment_params", None)
+            if params is None:
+                raise HarnessError(
+                    f"entry point {kind} = {ep.value!r} ({ENTRY_POINT_GROUP}): "
+                    "not a function decorated with register_experiment"
+                )
+            self._registered[kind] = (params, run)
+        return self._registered[kind]
+
+    def __contains__(self, kind: object) -> bool:
+        return kind in self._registered or kind in self._entry_points()
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(sorted({*self._registered, *self._entry_points()}))
+
+    def __len__(self) -> int:
+        return len({*self._registered, *self._entry_points()})
+
+
+EXPERIMENTS = ExperimentRegistry()
 
 
 def register_experiment(kind: str, params: type) -> Callable[[Callable], Callable]:
     """Decorator: register ``run(config) -> Path`` for ``experiment = kind`` with its params."""
 
     def wrap(fn: Callable) -> Callable:
-        EXPERIMENTS[kind] = (params, fn)
+        fn.experiment_params = params  # type: ignore[attr-defined]  (read by entry points)
+        EXPERIMENTS.register(kind, params, fn)
         return fn
 
     return wrap

@@ -12,7 +12,7 @@ import logging
 import os
 from pathlib import Path
 
-from harness.errors import HarnessError
+from harness.errors import ModelNotFound
 from harness.mesh import FORMATS, Mesh, check_mesh, load_mesh
 
 log = logging.getLogger(__name__)
@@ -37,7 +37,13 @@ def find_model(spec: str, models: str | None = None) -> Path | None:
 
 
 def resolve_model(spec: str, models: str | None = None) -> Mesh:
-    """Load the model a spec names (see module docstring); log its mesh-check warnings."""
+    """Load the model a spec names (see module docstring); log its mesh-check warnings.
+
+    Raises
+    ------
+    ModelNotFound
+        A bare name or path that is no file and not on the search path.
+    """
     if spec.startswith("procedural:"):
         from harness.procedural import generate
 
@@ -45,7 +51,7 @@ def resolve_model(spec: str, models: str | None = None) -> Mesh:
     path = find_model(spec, models)
     if path is None:
         where = ", ".join(str(p) for p in search_path(models))
-        raise HarnessError(f"{spec}: model not found (searched {where}; set HARNESS_MODEL_PATH)")
+        raise ModelNotFound(f"{spec}: model not found (searched {where}; set HARNESS_MODEL_PATH)")
     mesh = load_mesh(path)
     for line in check_mesh(mesh).warnings():
         log.warning("%s: %s", mesh.name, line)

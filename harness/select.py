@@ -24,6 +24,8 @@ Rules
   greedy trees are lopsided and a parent may add a single face — the nearest
   ancestor with at least ``factor`` times the faces (:func:`grown_ancestor`;
   two levels of a balanced tree are ``factor = 4``).
+* **the figures' pair** (:func:`choose_pair`): the small flat cluster and
+  its grown ancestor, as Figs. 60–65 use them.
 * **largest exceptions** (:func:`largest_exceptions`): the top ``k`` clusters
   by ``dx_max`` among those with ≥ 16 faces (the thesis's cut for the
   largest maximum), ties by smaller id.
@@ -229,6 +231,20 @@ def grown_ancestor(tree: ClusterTree, c: int, factor: float) -> int:
     while tree.parent[c] >= 0 and tree.sizes[c] < need:
         c = int(tree.parent[c])
     return int(c)
+
+
+def choose_pair(
+    tree: ClusterTree, attrs: ClusterAttrs, dirs: np.ndarray, min_faces: int, factor: float
+) -> tuple[int, int, dict[str, np.ndarray]]:
+    """The per-cluster figures' pair: (small flat, grown ancestor) and the RMS errors used.
+
+    ``small flat`` (:func:`small_flat`) ranks clusters by their RMS lower-bound
+    error over ``dirs`` (:func:`rms_bound_errors`); the ancestor is
+    :func:`grown_ancestor` with ``factor``.
+    """
+    r = rms_bound_errors(attrs, dirs)
+    flat = small_flat(tree, r["rms_lower"], min_faces)
+    return flat, grown_ancestor(tree, flat, factor), r
 
 
 def cluster_submesh(mesh: Mesh, face_ids: np.ndarray) -> tuple[Mesh, ClusterTree]:

@@ -251,18 +251,16 @@ def load_sweep(path: str | Path) -> Sweep:
     return sweep_from_dict(read_toml(path), str(path))
 
 
-def registering_modules(path: str | Path, plugins: Sequence[str] = ()) -> list[str]:
-    """Import ``plugins``, then ``experiments`` unless they registered the sweep's experiment.
+def registering_modules(plugins: Sequence[str] = ()) -> list[str]:
+    """Import ``plugins`` (modules that register extra experiment kinds) and return them.
 
-    Returns the modules imported, for :func:`run_sweep`'s ``imports`` (every worker
-    imports them too; ``experiments`` is slow to import, so it is left out when not needed).
+    The list is :func:`run_sweep`'s ``imports``: every worker imports them too.
+    Installed kinds need no import: workers find them by entry point
+    (:data:`harness.config.ENTRY_POINT_GROUP`).
     """
     for module in plugins:
         importlib.import_module(module)
-    if read_toml(path).get("experiment") in EXPERIMENTS:
-        return list(plugins)
-    importlib.import_module("experiments")
-    return ["experiments", *plugins]
+    return list(plugins)
 
 
 def job_id(config: Any) -> str:
@@ -317,7 +315,7 @@ def sweep_root(sweep: Sweep, out: str | Path | None = None) -> Path:
     return (Path(out if out is not None else sweep.out) / sweep.name).resolve()
 
 
-def payload(job: Job, root: Path, imports: Sequence[str] = ("experiments",)) -> dict[str, Any]:
+def payload(job: Job, root: Path, imports: Sequence[str] = ()) -> dict[str, Any]:
     """The picklable, JSON-able input of :func:`run_job` for ``job`` under sweep folder ``root``.
 
     ``imports`` are modules the worker imports first (they register experiment kinds).
@@ -608,7 +606,7 @@ def run_sweep(
     executor: str = "local",
     workers: int = 1,
     scheduler: str | None = None,
-    imports: Sequence[str] = ("experiments",),
+    imports: Sequence[str] = (),
     on_progress: Callable[[dict[str, Any]], None] | None = None,
 ) -> SweepResult:
     """Run every job of ``sweep`` not yet finished; see the module docstring.

@@ -422,7 +422,6 @@ def test_cluster_command_writes_tree_sums_and_boxes(tmp_path, monkeypatch, capsy
 def test_hierarchy_experiment_writes_table(tmp_path, monkeypatch):
     import pandas as pd
 
-    import experiments  # noqa: F401  (registers the runners)
     from harness.config import EXPERIMENTS, config_from_dict
 
     monkeypatch.setenv("HARNESS_CACHE_DIR", str(tmp_path / "cache"))

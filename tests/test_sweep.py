@@ -343,7 +343,6 @@ def test_ctrl_c_stops_cleanly_keeping_finished_jobs(tmp_path):
 )
 def test_shipped_sweep_configs_expand(path):
     """Every configs/sweeps file is valid against its experiment's params, and plots a swept key."""
-    import experiments  # noqa: F401  (registers the experiment kinds)
     from harness.config import EXPERIMENTS, read_toml
 
     kind = read_toml(path)["experiment"]

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from experiments.table4 import CLASSES, classify, diagnose_pairs, diagnosis_fractions
+from harness.census import CLASSES, classify, diagnose_pairs, diagnosis_fractions
 from harness.config import Config, DirectionsConfig, StatsConfig, VpaConfig
 from harness.directions import sphere_directions
 from harness.errors import HarnessError
@@ -149,7 +149,7 @@ def test_bad_diagnosis_settings_fail_before_any_model_is_run(tmp_path, params, m
 
 
 def test_crosscheck_converged_vpa_against_the_ray_engine(cup):
-    from experiments.table4 import crosscheck_vpa
+    from harness.census import crosscheck_vpa
 
     mesh, tree, cl, dirs = cup
     diag = classify(
@@ -172,8 +172,8 @@ def test_exception_pairs_are_exactly_the_pairs_table4_counts(cup):
     """Every (cluster, direction) exception, found again from the VPA blocks and the public
     SUPA, agrees with the streamed statistics: per-cluster counts at every threshold, the
     maximum Δx and its first direction."""
-    from experiments.table4 import exception_pairs
     from harness.attributes import compute_attributes
+    from harness.census import exception_pairs
 
     mesh, tree, cl, dirs = cup
     cfg = Config(

@@ -41,7 +41,6 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     import os
 
-    import experiments  # noqa: F401  (registers the experiment runners)
     from harness.config import EXPERIMENTS, load_config
 
     if args.models:

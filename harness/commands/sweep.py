@@ -48,10 +48,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _load(args: argparse.Namespace):
-    """The sweep, and the modules workers import: plugins, and ``experiments`` if needed."""
+    """The sweep, and the modules workers import (the ``--plugin`` ones)."""
     from harness.sweep import load_sweep, registering_modules
 
-    imports = registering_modules(args.config, args.plugin)
+    imports = registering_modules(args.plugin)
     return load_sweep(args.config), imports
 
 
