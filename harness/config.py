@@ -92,7 +92,12 @@ class ExperimentRegistry(Mapping[str, tuple[type, Callable[..., Any]]]):
         self._registered: dict[str, tuple[type, Callable[..., Any]]] = {}
 
     def register(self, kind: str, params: type, run: Callable[..., Any]) -> None:
+        """Register ``run`` for ``kind`` in this process (it shadows an entry point)."""
         self._registered[kind] = (params, run)
+
+    def unregister(self, kind: str) -> None:
+        """Forget an in-process registration (entry points stay)."""
+        self._registered.pop(kind, None)
 
     def _entry_points(self) -> dict[str, importlib.metadata.EntryPoint]:
         eps = importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
