@@ -7,7 +7,8 @@ reused, computed there if missing; ``--eps-L1/--eps-L2/--eps-Linf`` lists; ``--n
 
 * ``reference.csv``: the reference (:func:`harness.radiosity.reference.reference_solve`) on
   the input faces: seconds, rays, and its own noise in L1 / L2 / L∞.
-* ``sweep.csv`` and ``error_vs_time.png``: for each norm (L1, L2, Linf) and subdivision rule
+* ``sweep.csv`` and ``error_vs_time.png``: errors overall (area-weighted) and per object
+  (object-relative, :func:`per_object`); for each norm (L1, L2, Linf) and subdivision rule
   (error, area), a sweep of epsilon (each norm its own list: one epsilon means a similar
   accuracy only roughly, and L∞ refines tiny faces, so its list is coarse: at 0.3 one
   iteration made 2.2M links and 77M rays in 213 s): solve seconds
@@ -113,6 +114,23 @@ def _reference(scene, ref_dir: Path, rays: int):
     return r.B, r.noise, r.seconds, r.rays, rays
 
 
+def per_object(scene, B: np.ndarray, B_ref: np.ndarray) -> dict[str, float]:
+    """Object-relative luminance L1 / L2 / L∞ and bias per object, and the statue's L1 per
+    brightness quintile (``L1_<object>``, ``L1_<model>_q1`` darkest ... ``_q5``)."""
+    from harness.radiosity.compare import breakdown
+
+    objects = np.array(scene.names, dtype=object)[scene.face_object]
+    g = breakdown(B, B_ref, scene.areas, objects)
+    out = {}
+    for row in g.itertuples():
+        if row.scope == "object":
+            for k in ("L1", "L2", "Linf", "bias"):
+                out[f"{k}_{row.object}"] = getattr(row, k)
+        elif row.scope == "quintile" and row.object == MODEL_OBJECT:
+            out[f"L1_{row.object}_q{row.quintile}"] = row.L1
+    return out
+
+
 def one_size(scene_path: str, size: str, eps: float, ref_dir: Path) -> dict:
     """Solve one scaling variant (called in a fresh process)."""
     from harness.radiosity.compare import compare
@@ -197,6 +215,7 @@ def sweep(scene_path: str, ref_dir: Path, rays: int, eps: dict[str, list[float]]
             for e in eps[norm]:
                 r = solve(scene, norm=norm, epsilon=e, subdivide=rule, nodes=nodes)
                 err = compare(r.B, B_ref, scene.areas)
+                per = per_object(scene, r.B, B_ref)
                 rows.append(
                     {
                         "norm": norm,
@@ -212,6 +231,7 @@ def sweep(scene_path: str, ref_dir: Path, rays: int, eps: dict[str, list[float]]
                         "L1": err["L1"],
                         "L2": err["L2"],
                         "Linf": err["Linf"],
+                        **per,
                     }
                 )
                 logging.info("%s", rows[-1])

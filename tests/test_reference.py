@@ -14,7 +14,7 @@ import trimesh
 from harness.cli import main
 from harness.mesh import from_arrays
 from harness.procedural import sphere
-from harness.radiosity.compare import LUMA, as_table, compare
+from harness.radiosity.compare import LUMA, as_table, breakdown, compare
 from harness.radiosity.output import faces_frame, render, tone_map, write_outputs
 from harness.radiosity.reference import (
     BACK,
@@ -359,6 +359,30 @@ def test_compare_known_norms():
     assert same["L2"] == 0.0 and same["below_noise_L2"]
 
 
+def test_breakdown_per_object_and_quintile():
+    """Each object's norms are relative to its own mean; quintiles split it by brightness."""
+    R = np.concatenate([np.full((2, 3), 10.0), np.arange(1.0, 11.0)[:, None] * np.ones(3)])
+    areas = np.array([100.0, 100.0, *np.ones(10)])
+    objects = np.array(["wall"] * 2 + ["statue"] * 10)
+    B = R.copy()
+    B[2:] *= 1.5  # statue 50% too bright, walls exact
+    B[0] += 1.0  # one wall face 10% too bright
+    g = breakdown(B, R, areas, objects, noise=np.full((12, 3), 0.1))
+    whole = g.set_index(["scope", "object", "quintile"])
+    np.testing.assert_allclose(whole.loc[("object", "statue", 0), "L1"], 0.5)
+    np.testing.assert_allclose(whole.loc[("object", "statue", 0), "bias"], 0.5)
+    np.testing.assert_allclose(whole.loc[("object", "wall", 0), "L1"], 0.05)
+    np.testing.assert_allclose(whole.loc[("object", "wall", 0), "Linf"], 0.1)
+    overall = compare(B, R, areas)["L1"]
+    np.testing.assert_allclose(whole.loc[("all", "", 0), "L1"], overall)
+    assert overall < 0.1  # area weighting hides the statue
+    q = g.query("scope == 'quintile' and object == 'statue'")
+    assert list(q["quintile"]) == [1, 2, 3, 4, 5] and (q["faces"] == 2).all()
+    np.testing.assert_allclose(q["mean_ref"], [1.5, 3.5, 5.5, 7.5, 9.5])
+    np.testing.assert_allclose(q["L1"], 0.5)
+    np.testing.assert_allclose(whole.loc[("object", "statue", 0), "noise_L1"], 0.1 / 5.5)
+
+
 def small_scene():
     light = ceiling_light((0.4, 0.4), 0.95, (0.5, 0.5), 1)
     walls = SceneObject("room", room((1.0, 1.0, 1.0), 2), np.full(3, 0.5), np.zeros(3))
@@ -410,6 +434,9 @@ def test_cli_reference_and_compare(tmp_path, capsys):
     assert main(["compare", str(b), str(a)]) == 0
     res = json.loads((b / "compare.json").read_text())
     assert 0 < res["L1"] < res["Linf"]
+    groups = pd.read_csv(b / "compare_objects.csv")
+    assert set(groups["scope"]) == {"all", "object", "quintile"}
+    np.testing.assert_allclose(groups.query("scope == 'all'")["L1"], res["L1"])
     frame = pd.read_csv(a / "faces.csv")
     frame.iloc[:-1].to_csv(tmp_path / "short.csv", index=False)
     (tmp_path / "short").mkdir()

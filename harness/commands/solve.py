@@ -7,7 +7,9 @@
   (:func:`harness.radiosity.reference.reference_solve`); ``faces.csv`` with noise
   columns, ``reference.csv`` (one summary row), PLYs, ``render.png``.
 * ``compare SOLUTION_DIR REFERENCE_DIR`` — L1 / L2 / L∞ errors (see
-  :mod:`harness.radiosity.compare`), printed and written as CSV and JSON.
+  :mod:`harness.radiosity.compare`), printed and written as CSV and JSON, and the
+  object-relative errors per object and brightness quintile
+  (:func:`~harness.radiosity.compare.breakdown`) as ``<out>_objects.csv``.
 """
 
 from __future__ import annotations
@@ -149,7 +151,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     from harness.errors import HarnessError
     from harness.io import atomic_write_csv, atomic_write_json
-    from harness.radiosity.compare import as_table, compare
+    from harness.radiosity.compare import as_table, breakdown, compare
     from harness.radiosity.output import NOISE_COLUMNS, read_faces_csv
 
     sol, ref = read_faces_csv(args.solution), read_faces_csv(args.reference)
@@ -174,8 +176,18 @@ def cmd_compare(args: argparse.Namespace) -> int:
     result = compare(sol[cols].to_numpy(), ref[cols].to_numpy(), ref["area"].to_numpy(), noise)
     table = as_table(result)
     print(table.to_string(index=False, float_format=lambda x: f"{x:.4g}"))
+    groups = breakdown(
+        sol[cols].to_numpy(), ref[cols].to_numpy(), ref["area"].to_numpy(),
+        ref["object"].astype(str).to_numpy(), noise,
+    )  # fmt: skip
+    shown = ["scope", "object", "quintile", "faces", "bias", "L1", "L2", "Linf"]
+    shown += [c for c in ("noise_L1",) if c in groups.columns]
+    print("luminance, relative to each group's mean (quintile 1 = darkest fifth by area):")
+    print(groups[shown].to_string(index=False, float_format=lambda x: f"{x:.4g}"))
     out = Path(args.out or Path(args.solution) / "compare.csv")
+    per_object = out.with_name(out.stem + "_objects.csv")
     atomic_write_csv(out, table)
+    atomic_write_csv(per_object, groups)
     atomic_write_json(out.with_suffix(".json"), result)
-    print(f"wrote {out} and {out.with_suffix('.json')}")
+    print(f"wrote {out}, {per_object} and {out.with_suffix('.json')}")
     return 0

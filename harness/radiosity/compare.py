@@ -21,6 +21,12 @@ that equals the truth still differs from a noisy reference by about the noise
 (``L2`` error ≈ ``noise_L2``), so an error at most :data:`NOISE_FACTOR` times the
 noise in the same norm is flagged ``below_noise_<norm>``: the reference cannot
 resolve it.
+
+Area weighting lets large faces hide small ones (the walls of a room hide the statue
+in it), so :func:`breakdown` gives the luminance norms per *group*, each relative to
+that group's own mean: the whole scene, each object, and each object's brightness
+quintiles (its faces ranked by the reference's luminance into five classes of equal
+area, darkest first), with the group's signed bias ``Σ w e_Y / M_Y`` beside them.
 """
 
 from __future__ import annotations
@@ -96,6 +102,83 @@ def compare(
             out[f"noise_{norm}"] = out[f"noise_{norm}_Y"]
             out[f"below_noise_{norm}"] = bool(out[norm] <= NOISE_FACTOR * out[f"noise_{norm}"])
     return out
+
+
+QUINTILES = 5
+
+
+def _group_row(e: np.ndarray, r: np.ndarray, a: np.ndarray, s: np.ndarray | None) -> dict:
+    """Luminance norms of one group: errors ``e``, reference ``r``, areas ``a`` (n,)."""
+    w = a / a.sum()
+    m = float(w @ r)
+    ae = np.abs(e)
+    row = {
+        "faces": len(e),
+        "area": float(a.sum()),
+        "mean_ref": m,
+        "bias": float(w @ e) / m,
+        "L1": float(w @ ae) / m,
+        "L2": float(np.sqrt(w @ (e * e))) / m,
+        "Linf": float(ae.max()) / m,
+    }
+    if s is not None:
+        row["noise_L1"] = float(w @ s) / m
+        row["noise_L2"] = float(np.sqrt(w @ (s * s))) / m
+    return row
+
+
+def breakdown(
+    B: np.ndarray,
+    B_ref: np.ndarray,
+    areas: np.ndarray,
+    objects: np.ndarray,
+    noise: np.ndarray | None = None,
+    quintiles: int = QUINTILES,
+) -> pd.DataFrame:
+    """Object-relative luminance errors per object and per brightness quintile (module doc).
+
+    Parameters
+    ----------
+    B, B_ref : (F, 3) float
+    areas : (F,) float
+    objects : (F,) str or int
+        Object of each face.
+    noise : (F, 3) float, optional
+    quintiles : int
+        Brightness classes per object.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per group: ``scope`` ("all", "object", "quintile"), ``object`` ("" for
+        all), ``quintile`` (1 = darkest, 0 for whole groups), ``faces``, ``area``,
+        ``mean_ref``, ``bias``, ``L1``, ``L2``, ``Linf`` (and ``noise_L1``, ``noise_L2``).
+    """
+    a = np.asarray(areas, dtype=np.float64)
+    keep = a > 0
+    e = (np.asarray(B, np.float64) - np.asarray(B_ref, np.float64))[keep] @ LUMA
+    r = np.asarray(B_ref, np.float64)[keep] @ LUMA
+    s = None if noise is None else np.asarray(noise, np.float64)[keep] @ LUMA
+    obj = np.asarray(objects).astype(str)[keep]
+    a = a[keep]
+
+    def sub(m):
+        return _group_row(e[m], r[m], a[m], None if s is None else s[m])
+
+    rows = [{"scope": "all", "object": "", "quintile": 0, **sub(np.ones(len(a), bool))}]
+    for name in dict.fromkeys(obj):
+        m = obj == name
+        rows.append({"scope": "object", "object": name, "quintile": 0, **sub(m)})
+        idx = np.flatnonzero(m)
+        order = idx[np.argsort(r[idx], kind="stable")]
+        cum = np.cumsum(a[order]) - 0.5 * a[order]
+        cls = np.minimum((cum / a[order].sum() * quintiles).astype(np.int64), quintiles - 1)
+        for q in range(quintiles):
+            mq = np.zeros(len(a), bool)
+            mq[order[cls == q]] = True
+            if mq.any():
+                rows.append({"scope": "quintile", "object": name, "quintile": q + 1, **sub(mq)})
+    return pd.DataFrame(rows)
 
 
 def as_table(result: dict[str, float]) -> pd.DataFrame:
