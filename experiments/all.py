@@ -1,11 +1,14 @@
 """``experiment = "all"``: run a list of configs in order and write one index report.
 
 The index (``<out>/index.md``) links every experiment's report, lists its
-verdicts (from its ``verdicts.json``) and how long it took.
+verdicts (from its ``verdicts.json``) and how long it took. Every listed config
+runs with this config's ``out`` (so ``harness run configs/all.toml --out DIR``
+writes everything under ``DIR``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +31,8 @@ class AllParams:
 @register_experiment("all", AllParams)
 def run(config: Config) -> Path:
     p: AllParams = config.params
-    configs = [load_config(c) for c in p.configs]  # validate all before running any
+    # validate all before running any; every report goes under this run's out folder
+    configs = [dataclasses.replace(load_config(c), out=config.out) for c in p.configs]
     out = Path(config.out)
     write_run_info(config, out / config.name)
     rows, sections = [], []

@@ -2,7 +2,8 @@
 
 A model spec is ``procedural:NAME`` (see :mod:`harness.procedural`), a path to a
 mesh file, or a bare name (with or without extension) looked up in the model
-search path: ``--models DIR[:DIR...]``, else ``HARNESS_MODEL_PATH``, else ``./models``.
+search path: ``--models DIR[:DIR...]`` (a ``models`` argument, or
+:func:`use_models` around a block), else ``HARNESS_MODEL_PATH``, else ``./models``.
 Real models are never part of the project; point the search path at them.
 """
 
@@ -10,6 +11,9 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
 
 from harness.errors import ModelNotFound
@@ -18,9 +22,32 @@ from harness.mesh import FORMATS, Mesh, check_mesh, load_mesh
 log = logging.getLogger(__name__)
 
 
+_MODELS: ContextVar[str | None] = ContextVar("harness_models", default=None)
+
+
+@contextmanager
+def use_models(models: str | None) -> Iterator[None]:
+    """Within the block, ``models`` (if given) is the search path, before ``HARNESS_MODEL_PATH``.
+
+    The CLI's ``--models`` goes through here instead of the process environment;
+    sweep jobs still receive it as ``HARNESS_MODEL_PATH`` (:func:`search_path`).
+    """
+    token = _MODELS.set(models) if models else None
+    try:
+        yield
+    finally:
+        if token is not None:
+            _MODELS.reset(token)
+
+
+def search_path_setting() -> str:
+    """The search path as set (:func:`use_models`, else ``HARNESS_MODEL_PATH``), or ``""``."""
+    return _MODELS.get() or os.environ.get("HARNESS_MODEL_PATH", "")
+
+
 def search_path(models: str | None = None) -> list[Path]:
     """The model folders, in search order."""
-    spec = models or os.environ.get("HARNESS_MODEL_PATH") or "models"
+    spec = models or search_path_setting() or "models"
     return [Path(p) for p in spec.split(os.pathsep) if p]
 
 

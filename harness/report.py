@@ -14,7 +14,6 @@ otherwise "differs by X".
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ from matplotlib.figure import Figure
 
 from harness.envinfo import environment
 from harness.io import atomic_path, atomic_write_csv, atomic_write_json, atomic_write_text
+from harness.models import search_path_setting
 
 
 def format_value(v: Any, floatfmt: str = ".4g") -> str:
@@ -185,7 +185,7 @@ def write_run_info(config: Any, out_dir: str | Path, **extra: Any) -> None:
     atomic_write_json(out / "config.json", config.to_dict())
     atomic_write_json(
         out / "env.json",
-        {**environment(), "model_path": os.environ.get("HARNESS_MODEL_PATH", ""), **extra},
+        {**environment(), "model_path": search_path_setting(), **extra},
     )
 
 

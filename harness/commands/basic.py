@@ -15,6 +15,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("run", help="run an experiment config (configs/*.toml)")
     p.add_argument("configs", nargs="+", metavar="CONFIG")
+    p.add_argument("--out", metavar="DIR", help="results folder (default: each config's out)")
     p.add_argument("--models", help="model search path")
     p.set_defaults(func=cmd_run)
 
@@ -39,15 +40,12 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    import os
+    from harness.api import run
+    from harness.config import load_config
+    from harness.models import use_models
 
-    from harness.config import EXPERIMENTS, load_config
-
-    if args.models:
-        os.environ["HARNESS_MODEL_PATH"] = args.models
     configs = [load_config(path) for path in args.configs]  # validate all before running any
-    for cfg in configs:
-        _, run = EXPERIMENTS[cfg.experiment]
-        out = run(cfg)
-        print(f"{cfg.name}: wrote {out}")
+    with use_models(args.models):
+        for cfg in configs:
+            print(f"{cfg.name}: wrote {run(cfg, args.out)}")
     return 0

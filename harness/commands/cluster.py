@@ -26,6 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_cluster(args: argparse.Namespace) -> int:
     import time
 
+    from harness.api import save_hierarchy
     from harness.attributes import compute_attributes
     from harness.config import HierarchyConfig
     from harness.errors import HarnessError
@@ -50,14 +51,6 @@ def cmd_cluster(args: argparse.Namespace) -> int:
         f"(cached: {'yes' if cached else 'no'})"
     )
     if args.out:
-        attrs = compute_attributes(mesh, tree)
-        tree.save(
-            args.out,
-            S=attrs.S,
-            A=attrs.A,
-            frame=attrs.frame,
-            center=attrs.center,
-            half_extents=attrs.half_extents,
-        )
+        save_hierarchy(args.out, tree, compute_attributes(mesh, tree))
         print(f"wrote {args.out}")
     return 0

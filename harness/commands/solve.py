@@ -15,7 +15,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 
@@ -57,11 +56,11 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def _load(args: argparse.Namespace):
+    from harness.models import use_models
     from harness.radiosity.scene import load_scene
 
-    if args.models:
-        os.environ["HARNESS_MODEL_PATH"] = args.models
-    scene = load_scene(args.scene)
+    with use_models(args.models):
+        scene = load_scene(args.scene)
     print(f"{args.scene}: {len(scene.objects)} objects, {scene.n_faces} faces")
     return scene
 
@@ -147,47 +146,19 @@ def cmd_reference(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from harness.errors import HarnessError
+    from harness.api import compare
     from harness.io import atomic_write_csv, atomic_write_json
-    from harness.radiosity.compare import as_table, breakdown, compare
-    from harness.radiosity.output import NOISE_COLUMNS, read_faces_csv
 
-    sol, ref = read_faces_csv(args.solution), read_faces_csv(args.reference)
-    if len(sol) != len(ref):
-        raise HarnessError(
-            f"{args.solution} vs {args.reference}: faces.csv have {len(sol)} and {len(ref)} rows"
-        )
-    same = (sol["object"].astype(str).to_numpy() == ref["object"].astype(str).to_numpy()) & (
-        sol["face"].to_numpy() == ref["face"].to_numpy()
-    )
-    if not same.all():
-        k = int(np.flatnonzero(~same)[0])
-        raise HarnessError(
-            f"{args.solution} vs {args.reference}: faces.csv differ at row {k} "
-            f"({sol['object'][k]} face {sol['face'][k]} vs "
-            f"{ref['object'][k]} face {ref['face'][k]})"
-        )
-    if not np.allclose(sol["area"], ref["area"], rtol=1e-6, atol=0):
-        raise HarnessError(f"{args.solution} vs {args.reference}: face areas differ (other scene?)")
-    cols = ["B_r", "B_g", "B_b"]
-    noise = ref[list(NOISE_COLUMNS)].to_numpy() if set(NOISE_COLUMNS) <= set(ref.columns) else None
-    result = compare(sol[cols].to_numpy(), ref[cols].to_numpy(), ref["area"].to_numpy(), noise)
-    table = as_table(result)
-    print(table.to_string(index=False, float_format=lambda x: f"{x:.4g}"))
-    groups = breakdown(
-        sol[cols].to_numpy(), ref[cols].to_numpy(), ref["area"].to_numpy(),
-        ref["object"].astype(str).to_numpy(), noise,
-    )  # fmt: skip
+    c = compare(args.solution, args.reference)
+    print(c.table.to_string(index=False, float_format=lambda x: f"{x:.4g}"))
     shown = ["scope", "object", "quintile", "faces", "bias", "L1", "L2", "Linf"]
-    shown += [c for c in ("noise_L1",) if c in groups.columns]
+    shown += [col for col in ("noise_L1",) if col in c.groups.columns]
     print("luminance, relative to each group's mean (quintile 1 = darkest fifth by area):")
-    print(groups[shown].to_string(index=False, float_format=lambda x: f"{x:.4g}"))
+    print(c.groups[shown].to_string(index=False, float_format=lambda x: f"{x:.4g}"))
     out = Path(args.out or Path(args.solution) / "compare.csv")
     per_object = out.with_name(out.stem + "_objects.csv")
-    atomic_write_csv(out, table)
-    atomic_write_csv(per_object, groups)
-    atomic_write_json(out.with_suffix(".json"), result)
+    atomic_write_csv(out, c.table)
+    atomic_write_csv(per_object, c.groups)
+    atomic_write_json(out.with_suffix(".json"), c.result)
     print(f"wrote {out}, {per_object} and {out.with_suffix('.json')}")
     return 0

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import sys
 
 
@@ -72,10 +71,9 @@ def cmd_list(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from harness.models import use_models
     from harness.sweep import expand, run_sweep
 
-    if args.models:
-        os.environ["HARNESS_MODEL_PATH"] = args.models
     if args.executor == "dask" and not args.verbose:
         import distributed  # noqa: F401  (sets its logger to INFO on import: every connection)
 
@@ -90,15 +88,16 @@ def cmd_run(args: argparse.Namespace) -> int:
             bar.write(f"job {done['job_id']} failed: {done['error']}")
 
     try:
-        result = run_sweep(
-            sweep,
-            out=args.out,
-            executor=args.executor,
-            workers=args.jobs,
-            scheduler=args.scheduler,
-            imports=imports,
-            on_progress=progress,
-        )
+        with use_models(args.models):  # jobs get it as HARNESS_MODEL_PATH
+            result = run_sweep(
+                sweep,
+                out=args.out,
+                executor=args.executor,
+                workers=args.jobs,
+                scheduler=args.scheduler,
+                imports=imports,
+                on_progress=progress,
+            )
     except KeyboardInterrupt:
         bar.close()
         print(f"{sweep.name}: interrupted; finished jobs kept, summary.csv written", flush=True)
