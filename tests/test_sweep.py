@@ -191,7 +191,7 @@ def test_failing_job_recorded_others_finish_and_retried(tmp_path):
     jobs = expand(sweep)
     result = run_sweep(sweep, workers=2, imports=PLUGIN)
     assert (result.total, result.ok, result.failed, result.skipped) == (3, 2, 1, 0)
-    summary = pd.read_csv(result.root / "summary.csv", keep_default_na=False)
+    summary = pd.read_csv(result.root / "summary.csv", keep_default_na=False, dtype={"job_id": str})
     assert list(summary["job_id"]) == [j.id for j in jobs]
     assert list(summary["status"]) == ["ok", "failed", "ok"]
     assert "probe asked to fail (value -1.0)" in summary["error"][1]
@@ -209,7 +209,7 @@ def test_failing_job_recorded_others_finish_and_retried(tmp_path):
     again = run_sweep(sweep, workers=1, imports=PLUGIN)
     assert (again.skipped, again.ok, again.failed) == (2, 2, 1)
     # Rows read back from done.json give the same table as rows fresh from the workers.
-    rerun = pd.read_csv(result.root / "summary.csv", keep_default_na=False)
+    rerun = pd.read_csv(result.root / "summary.csv", keep_default_na=False, dtype={"job_id": str})
     pd.testing.assert_frame_equal(rerun.drop(columns="seconds"), summary.drop(columns="seconds"))
     assert list(rerun.columns)[-2:] == ["score", "digest"]  # the experiment's column order
     assert [starts(log, j.id) for j in jobs] == [1, 2, 1]
@@ -289,13 +289,13 @@ def test_sigkill_mid_run_then_restart_runs_each_job_once(tmp_path):
     assert 1 <= len(before) < len(jobs), before
     stamps = {j: (root / "jobs" / j / "stamp.json").read_text() for j in before}
     # The summary left behind is consistent: it lists finished jobs only.
-    assert set(pd.read_csv(root / "summary.csv")["job_id"]) <= before
+    assert set(pd.read_csv(root / "summary.csv", dtype={"job_id": str})["job_id"]) <= before
 
     proc = _cli(path, "--jobs", "1")
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert f"{len(before)} already finished" in out
-    summary = pd.read_csv(root / "summary.csv")
+    summary = pd.read_csv(root / "summary.csv", dtype={"job_id": str})
     assert list(summary["job_id"]) == [j.id for j in jobs]
     assert (summary["status"] == "ok").all()
     log = tmp_path / "log"
@@ -322,7 +322,7 @@ def test_ctrl_c_stops_cleanly_keeping_finished_jobs(tmp_path):
     assert "interrupted" in err
     finished = _finished(root)
     assert 1 <= len(finished) < len(jobs)
-    summary = pd.read_csv(root / "summary.csv")
+    summary = pd.read_csv(root / "summary.csv", dtype={"job_id": str})
     assert set(summary["job_id"]) == finished and (summary["status"] == "ok").all()
     # Jobs stopped mid-run leave no partial folder (and no temporary file) behind.
     assert {p.name for p in (root / "jobs").iterdir()} == finished
