@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import sys
 
 
@@ -48,10 +47,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _load(args: argparse.Namespace):
-    """The sweep, and the modules workers import: plugins, and ``experiments`` if needed."""
+    """The sweep, and the modules workers import (the ``--plugin`` ones)."""
     from harness.sweep import load_sweep, registering_modules
 
-    imports = registering_modules(args.config, args.plugin)
+    imports = registering_modules(args.plugin)
     return load_sweep(args.config), imports
 
 
@@ -72,10 +71,9 @@ def cmd_list(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from harness.models import use_models
     from harness.sweep import expand, run_sweep
 
-    if args.models:
-        os.environ["HARNESS_MODEL_PATH"] = args.models
     if args.executor == "dask" and not args.verbose:
         import distributed  # noqa: F401  (sets its logger to INFO on import: every connection)
 
@@ -90,15 +88,16 @@ def cmd_run(args: argparse.Namespace) -> int:
             bar.write(f"job {done['job_id']} failed: {done['error']}")
 
     try:
-        result = run_sweep(
-            sweep,
-            out=args.out,
-            executor=args.executor,
-            workers=args.jobs,
-            scheduler=args.scheduler,
-            imports=imports,
-            on_progress=progress,
-        )
+        with use_models(args.models):  # jobs get it as HARNESS_MODEL_PATH
+            result = run_sweep(
+                sweep,
+                out=args.out,
+                executor=args.executor,
+                workers=args.jobs,
+                scheduler=args.scheduler,
+                imports=imports,
+                on_progress=progress,
+            )
     except KeyboardInterrupt:
         bar.close()
         print(f"{sweep.name}: interrupted; finished jobs kept, summary.csv written", flush=True)
