@@ -32,7 +32,9 @@ class Table4Params:
     """Extra estimators, diagnosis and form-factor settings.
 
     ``stratified_models`` also run with ``[vpa] estimator = "stratified"`` and
-    ``stratified_samples`` per face. The winding diagnosis runs on every
+    ``stratified_samples`` per face; ``exact_models`` with ``estimator = "exact"`` (the
+    true VPA, :mod:`harness.exact`: their rows are the bound's true exception rates).
+    The winding diagnosis runs on every
     cluster with an exception at the smallest threshold, at its worst
     direction, with the VPA of the cluster alone re-estimated from
     ``converge_samples`` points per face (``converge_samples_small`` on
@@ -49,6 +51,7 @@ class Table4Params:
     """
 
     stratified_models: tuple[str, ...] = ()
+    exact_models: tuple[str, ...] = ()
     pair_census_models: tuple[str, ...] = ()
     pair_sample: int = 0
     stratified_samples: int = 4
@@ -92,7 +95,7 @@ def _check(config: Config) -> None:
         raise HarnessError(f"table4: crosscheck must be >= 0, got {p.crosscheck}")
     if p.pair_sample < 0:
         raise HarnessError(f"table4: pair_sample must be >= 0, got {p.pair_sample}")
-    for key in ("stratified_models", "pair_census_models"):
+    for key in ("stratified_models", "exact_models", "pair_census_models"):
         extra = sorted(set(getattr(p, key)) - set(config.models))
         if extra:
             raise HarnessError(f"table4: {key} lists {', '.join(extra)}, not among the models")
@@ -113,6 +116,11 @@ def _measure(m: common.Prepared, config: Config, dirs, acc: _Measured) -> None:
         s2, _, _ = run_exceptions(m.mesh, dataclasses.replace(config, vpa=strat), tree=m.tree)
         s2["model"] = m.spec
         acc.summaries.append(s2)
+    if m.spec in p.exact_models:
+        exact = VpaConfig("exact", 1, config.vpa.seed, config.vpa.threads)
+        s3, _, _ = run_exceptions(m.mesh, dataclasses.replace(config, vpa=exact), tree=m.tree)
+        s3["model"] = m.spec
+        acc.summaries.append(s3)
     worst = census.worst_pairs(clusters, m.attrs.A, thr)
     acc.diags.append(_census(m, worst, dirs, thr, conv))
     if m.spec in p.pair_census_models:
@@ -174,6 +182,12 @@ def _report_table4(rep, config: Config, table: pd.DataFrame, n_dirs: int, done) 
             f"; `stratified` with {p.stratified_samples} samples per face on "
             + ", ".join(p.stratified_models)
             if p.stratified_models
+            else ""
+        )
+        + (
+            "; `exact` (the true VPA: exact visible regions, no sampling) on "
+            + ", ".join(p.exact_models)
+            if p.exact_models
             else ""
         )
         + ". “All nodes” counts every (cluster, direction) pair including single-face leaves "

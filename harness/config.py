@@ -42,7 +42,8 @@ class DirectionsConfig:
 
 @dataclass(frozen=True)
 class VpaConfig:
-    """VPA estimator: ``centroid`` (the thesis's) or ``stratified`` with ``samples`` per face."""
+    """VPA estimator: ``centroid`` (the thesis's), ``stratified`` with ``samples`` per face, or
+    ``exact`` (analytic, :mod:`harness.exact`)."""
 
     estimator: str = "centroid"
     samples: int = 1

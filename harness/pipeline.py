@@ -29,7 +29,7 @@ from harness.tree import ClusterTree
 
 log = logging.getLogger(__name__)
 
-VPA_ESTIMATORS = ("centroid", "stratified", "none")
+VPA_ESTIMATORS = ("centroid", "stratified", "exact", "none")
 #: Above this many faces, keeping every (C, D) area array needs ``force_areas``.
 MAX_AREA_FACES = 5000
 
@@ -64,8 +64,8 @@ def _check_settings(config: Config) -> None:
         )
     if v.samples < 1:
         raise HarnessError(f"[vpa] samples must be >= 1, got {v.samples}")
-    if v.estimator == "centroid" and v.samples != 1:
-        raise HarnessError(f"[vpa] samples: the centroid estimator uses 1, got {v.samples}")
+    if v.estimator in ("centroid", "exact") and v.samples != 1:
+        raise HarnessError(f"[vpa] samples: the {v.estimator} estimator uses 1, got {v.samples}")
     if v.threads < 1:
         raise HarnessError(f"[vpa] threads must be >= 1, got {v.threads}")
     s = config.stats
@@ -108,7 +108,8 @@ def run_exceptions(
     summary : dict
         One flat row: model, faces, clusters, directions, estimator, samples,
         the :meth:`ExceptionStats.summary` numbers, ``viol_pct_<upper>_<lower>``
-        and ``viol_max_<upper>_<lower>`` per bound check, rays, seconds.
+        and ``viol_max_<upper>_<lower>`` per bound check, rays (0 for ``exact``, which
+        adds ``pairs_clipped``), seconds.
     clusters : DataFrame
         One row per cluster (:meth:`ExceptionStats.clusters` plus model,
         depth and the argmax direction's xyz), including ``supa_sum`` and
@@ -174,7 +175,11 @@ def run_exceptions(
     for row in stats.bounds().itertuples():
         summary[f"viol_pct_{row.upper}_{row.lower}"] = row.pct_violated
         summary[f"viol_max_{row.upper}_{row.lower}"] = row.max_excess
-    summary.update(rays=rays, seconds=round(seconds, 3), hierarchy_cached=cached)
+    # the exact estimator traces no rays; its work is the (face, occluder) pairs it clips
+    summary.update(rays=0 if est == "exact" else rays)
+    if est == "exact":
+        summary["pairs_clipped"] = rays
+    summary.update(seconds=round(seconds, 3), hierarchy_cached=cached)
     clusters = stats.clusters()
     clusters.insert(0, "model", mesh.name)
     clusters.insert(2, "depth", tree.depth)
@@ -228,6 +233,7 @@ def table4_frame(summaries: list[dict[str, Any]], thresholds: tuple[float, ...])
         "avg_max_exc",
         "max_ge16",
         "rays",
+        "pairs_clipped",
         "seconds",
     ]
     lead = [c for c in lead if c in frame.columns]

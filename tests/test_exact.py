@@ -4,6 +4,7 @@ invariance, thread counts, and the sampling estimators' convergence to it."""
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 from cluster_trees import median_split_tree
 from conftest import real_model_path
@@ -306,3 +307,25 @@ def test_stratified_converges_to_exact():
     assert np.all(np.diff(err) < 0)
     centroid = np.abs(vpa(mesh, tree, dirs) - ex)[occluded].mean()
     assert err[-1] < centroid / 20
+
+
+def test_exact_through_the_cli_and_config(tmp_path, capsys):
+    """``harness exceptions --estimator exact --areas``: a ``vpa_exact`` array equal to the
+    engine's, a table row with no rays and the pairs clipped, and Δx from it; a bad sample
+    count is a one-line error."""
+    from harness.cli import main
+    from harness.models import resolve_model
+
+    out, npz = tmp_path / "o", tmp_path / "a.npz"
+    argv = ["exceptions", "procedural:teacup", "--directions", "16", "--estimator", "exact"]
+    assert main([*argv, "--out", str(out), "--areas", str(npz)]) == 0
+    table = pd.read_csv(out / "table4.csv")
+    assert table["estimator"].tolist() == ["exact"]
+    assert table["rays"].tolist() == [0] and table["pairs_clipped"].iloc[0] > 0
+    arrays = np.load(npz)
+    mesh = resolve_model("procedural:teacup")
+    tree = build_hierarchy(mesh)
+    np.testing.assert_array_equal(arrays["order"], tree.order)
+    np.testing.assert_array_equal(arrays["vpa_exact"], exact_vpa(mesh, tree, arrays["directions"]))
+    assert main([*argv, "--samples", "4", "--out", str(tmp_path / "bad")]) == 2
+    assert "exact estimator uses 1" in capsys.readouterr().err

@@ -16,7 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--directions", type=int, default=484, metavar="N", help="direction count")
     p.add_argument("--method", default="stratified", help="stratified (square N) or fibonacci")
     p.add_argument(
-        "--estimator", default="centroid", help="VPA estimator: centroid, stratified or none"
+        "--estimator", default="centroid", help="VPA estimator: centroid, stratified, exact or none"
     )
     p.add_argument(
         "--samples",
