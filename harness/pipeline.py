@@ -24,6 +24,7 @@ from harness.directions import sphere_directions
 from harness.errors import HarnessError
 from harness.estimators import ESTIMATORS, pack
 from harness.mesh import Mesh
+from harness.stages import Stages
 from harness.stats import ExceptionStats, threshold_label
 from harness.tree import ClusterTree
 
@@ -86,6 +87,7 @@ def run_exceptions(
     tree: ClusterTree | None = None,
     keep_areas: bool = False,
     force_areas: bool = False,
+    stages: Stages | None = None,
 ) -> tuple[dict[str, Any], pd.DataFrame, dict[str, np.ndarray] | None]:
     """Table 4 statistics and bound checks for one mesh.
 
@@ -102,6 +104,9 @@ def run_exceptions(
         Also return every estimator's (C, D) array (memory O(C·D)).
     force_areas : bool
         Allow ``keep_areas`` above :data:`MAX_AREA_FACES` faces.
+    stages : Stages, optional
+        Records the stages (``hierarchy``, ``attributes``, ``rays_stats``, ``frame``);
+        its bars replace ``progress``.
 
     Returns
     -------
@@ -126,13 +131,17 @@ def run_exceptions(
             f"{mesh.name}: {mesh.n_faces} faces; keeping all areas is limited to "
             f"{MAX_AREA_FACES} faces (force it to override)"
         )
+    stages = stages if stages is not None else Stages(progress)
+    info = {"model": mesh.name, "faces": mesh.n_faces}
     t0 = time.perf_counter()
     cached = False
-    if tree is None:
-        from harness.hierarchy import cached_hierarchy
+    with stages.stage("hierarchy", **info):
+        if tree is None:
+            from harness.hierarchy import cached_hierarchy
 
-        tree, cached = cached_hierarchy(mesh, config.hierarchy)
-    attrs = compute_attributes(mesh, tree)
+            tree, cached = cached_hierarchy(mesh, config.hierarchy)
+    with stages.stage("attributes", **info):
+        attrs = compute_attributes(mesh, tree)
     dirs = sphere_directions(config.directions.count, config.directions.method)
     D, C = len(dirs), tree.n_nodes
     est = config.vpa.estimator
@@ -145,23 +154,28 @@ def run_exceptions(
     # without areas to keep, the fused kernel computes the estimators inside the statistics
     # (bit-identical to the per-estimator arrays, see harness.stats)
     packed = pack(attrs) if areas is None else None
-    bar = _progress(D, mesh.name, progress)
-    for sl, vpa in _vpa_blocks(mesh, tree, dirs, config):
-        block_vpa = None
-        if vpa is not None:
-            block_vpa, n_rays = vpa
-            rays += n_rays
-        if packed is not None:
-            stats.add_estimators(sl.start, packed, dirs[sl], block_vpa)
-        else:
-            blocks = {name: f(attrs, dirs[sl]) for name, f in ESTIMATORS.items()}
-            if block_vpa is not None:
-                blocks["vpa"] = block_vpa
-            stats.add(sl.start, blocks)
-            for name, arr in blocks.items():
-                areas[f"vpa_{est}" if name == "vpa" else name][:, sl] = arr
-        bar.update(sl.stop - sl.start)
-    bar.close()
+    with (
+        stages.stage("rays_stats", **info),
+        stages.bar(D, f"{mesh.name}: rays + statistics", "dir") as bar,
+    ):
+        for sl, vpa in _vpa_blocks(mesh, tree, dirs, config):
+            block_vpa = None
+            if vpa is not None:
+                block_vpa, n_rays = vpa
+                rays += n_rays
+            if packed is not None:
+                stats.add_estimators(sl.start, packed, dirs[sl], block_vpa)
+            else:
+                blocks = {name: f(attrs, dirs[sl]) for name, f in ESTIMATORS.items()}
+                if block_vpa is not None:
+                    blocks["vpa"] = block_vpa
+                stats.add(sl.start, blocks)
+                for name, arr in blocks.items():
+                    areas[f"vpa_{est}" if name == "vpa" else name][:, sl] = arr
+            bar.update(sl.stop - sl.start)
+            bar.set_postfix_str(
+                f"{rays / max(bar.format_dict['elapsed'], 1e-9) / 1e6:.2f} M rays/s"
+            )
     seconds = time.perf_counter() - t0
     summary: dict[str, Any] = {
         "model": mesh.name,
@@ -175,6 +189,16 @@ def run_exceptions(
         summary[f"viol_pct_{row.upper}_{row.lower}"] = row.pct_violated
         summary[f"viol_max_{row.upper}_{row.lower}"] = row.max_excess
     summary.update(rays=rays, seconds=round(seconds, 3), hierarchy_cached=cached)
+    with stages.stage("frame", **info):
+        clusters = _cluster_frame(stats, mesh, tree, dirs)
+    if areas is not None:
+        areas.update(directions=dirs, order=tree.order, start=tree.start, end=tree.end)
+    log.info("%s: %d clusters x %d directions, %d rays, %.1f s", mesh.name, C, D, rays, seconds)
+    return summary, clusters, areas
+
+
+def _cluster_frame(stats: ExceptionStats, mesh: Mesh, tree: ClusterTree, dirs: np.ndarray):
+    """The clusters table: the statistics' columns, model, depth, the argmax direction."""
     clusters = stats.clusters()
     clusters.insert(0, "model", mesh.name)
     clusters.insert(2, "depth", tree.depth)
@@ -184,10 +208,7 @@ def run_exceptions(
         pos = clusters.columns.get_loc("dx_argmax") + 1
         for k, axis in enumerate("xyz"):
             clusters.insert(pos + k, f"argmax_{axis}", xyz[:, k])
-    if areas is not None:
-        areas.update(directions=dirs, order=tree.order, start=tree.start, end=tree.end)
-    log.info("%s: %d clusters x %d directions, %d rays, %.1f s", mesh.name, C, D, rays, seconds)
-    return summary, clusters, areas
+    return clusters
 
 
 def _vpa_blocks(mesh, tree, dirs, config):
@@ -205,12 +226,6 @@ def _vpa_blocks(mesh, tree, dirs, config):
         threads=v.threads, block=block,
     ):  # fmt: skip
         yield sl, (vpa, rays)
-
-
-def _progress(total: int, name: str, enabled: bool):
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc=name, unit="dir", disable=None if enabled else True, leave=False)
 
 
 TABLE4_LEAD = ("model", "faces", "clusters", "directions", "estimator", "samples")
@@ -240,6 +255,7 @@ def exceptions_experiment(
     areas: str | Path | None = None,
     models: str | None = None,
     progress: bool = True,
+    stages: Stages | None = None,
 ) -> Path:
     """Run :func:`run_exceptions` on every model of ``config`` and write the results.
 
@@ -247,7 +263,8 @@ def exceptions_experiment(
     ``out_dir`` (default ``config.out_dir``), all atomically. ``areas`` (a
     ``.npz`` path) keeps every (C, D) array: one model writes exactly that
     file, several write ``<stem>_<model>.npz`` beside it. Without ``areas``,
-    ``params.areas`` writes ``out_dir/areas_<model>.npz``.
+    ``params.areas`` writes ``out_dir/areas_<model>.npz``. ``stages`` records every
+    stage (``load`` and ``write`` besides those of :func:`run_exceptions`).
     """
     from harness.envinfo import environment
     from harness.io import atomic_savez, atomic_write_csv, atomic_write_json
@@ -258,7 +275,14 @@ def exceptions_experiment(
         raise HarnessError(f"{config.source or config.name}: no models to run")
     params = config.params if isinstance(config.params, ExceptionsParams) else ExceptionsParams()
     out = Path(out_dir) if out_dir is not None else config.out_dir
-    meshes = [resolve_model(spec, models) for spec in config.models]  # load all before running
+    stages = stages if stages is not None else Stages(progress)
+    meshes = []
+    for spec in config.models:  # load all before running
+        with stages.stage("load", model=spec) as row:
+            meshes.append(resolve_model(spec, models))
+            m = meshes[-1]
+            _ = m.triangles, m.area_normals, m.areas, m.centroids
+            row["faces"] = m.n_faces
     want_areas = areas is not None or params.areas
     if want_areas and not params.force_areas:
         for mesh in meshes:
@@ -270,16 +294,18 @@ def exceptions_experiment(
     summaries, frames = [], []
     for mesh in meshes:
         summary, clusters, arrays = run_exceptions(
-            mesh, config, progress, keep_areas=want_areas, force_areas=params.force_areas
-        )
+            mesh, config, progress, keep_areas=want_areas, force_areas=params.force_areas,
+            stages=stages,
+        )  # fmt: skip
         summaries.append(summary)
         frames.append(clusters)
         if arrays is not None:
             atomic_savez(_areas_path(areas, out, mesh.name, len(meshes)), **arrays)
-    atomic_write_csv(out / "table4.csv", table4_frame(summaries, config.stats.thresholds))
-    atomic_write_csv(out / "clusters.csv", pd.concat(frames, ignore_index=True))
-    atomic_write_json(out / "config.json", config.to_dict())
-    atomic_write_json(out / "env.json", environment())
+    with stages.stage("write", faces=sum(m.n_faces for m in meshes)):
+        atomic_write_csv(out / "table4.csv", table4_frame(summaries, config.stats.thresholds))
+        atomic_write_csv(out / "clusters.csv", pd.concat(frames, ignore_index=True))
+        atomic_write_json(out / "config.json", config.to_dict())
+        atomic_write_json(out / "env.json", environment())
     return out
 
 

@@ -33,6 +33,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="S", help="VPA sample seed")
     p.add_argument("--threads", type=int, default=2, metavar="T", help="ray-casting threads")
     p.add_argument("--block", type=int, default=32, metavar="B", help="directions per block")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--profile",
+        metavar="FILE",
+        help="write each stage's wall and CPU seconds, memory and steal share to FILE (CSV)",
+    )
     p.set_defaults(func=cmd_exceptions)
 
 
@@ -55,6 +61,8 @@ def parse_thresholds(text: str) -> tuple[float, ...]:
 
 
 def cmd_exceptions(args: argparse.Namespace) -> int:
+    import pandas as pd
+
     from harness.config import Config, DirectionsConfig, StatsConfig, VpaConfig
     from harness.pipeline import ExceptionsParams, check_config, exceptions_experiment
 
@@ -75,11 +83,16 @@ def cmd_exceptions(args: argparse.Namespace) -> int:
         source="harness exceptions",
     )
     check_config(config)
-    out = exceptions_experiment(
-        config, out_dir=args.out, areas=args.areas, models=args.models, progress=True
-    )
-    import pandas as pd
+    from harness.stages import Stages
 
+    stages = Stages(progress=not args.quiet)
+    out = exceptions_experiment(
+        config, out_dir=args.out, areas=args.areas, models=args.models, stages=stages
+    )
+    if args.profile:
+        from harness.io import atomic_write_csv
+
+        atomic_write_csv(args.profile, pd.DataFrame(stages.rows))
     table = pd.read_csv(out / "table4.csv")
     cols = [c for c in table.columns if c.startswith(("pct_gt", "avg_max", "max_ge"))]
     print(table[["model", *cols, "rays", "seconds"]].to_string(index=False))

@@ -1,0 +1,163 @@
+"""Scaling benchmark of ``harness exceptions``: 100k, 400k and 1.6M faces, stage by stage.
+
+Run ``.venv/bin/python -m experiments.bench_scale [--models PATH] [--refined DIR]``. The
+refined statues come from ``python -m experiments.refine_model happy_buddha_100k --levels 1 2
+--noise 1e-4 --out DIR`` (made here first when missing). Every model runs as the command a
+user types, ``harness exceptions MESH -q --profile FILE`` (484 directions, centroid VPA), in
+a fresh process with an empty hierarchy cache (the hierarchy is built), one after another.
+Beside each run's ``table4.csv`` it records:
+
+* ``stages.csv``: one row per (model, stage): ``load``, ``hierarchy``, ``attributes``,
+  ``rays_stats`` (VPA and statistics), ``frame`` (the clusters table), ``write`` (CSVs),
+  and ``startup`` (the rest of the process's wall time: imports, numba's cache, exit);
+  wall and CPU seconds, cores (CPU-s / wall), peak RSS during the stage, and bytes per
+  face: (stage peak − base) / faces, with base the whole-process peak of the same command
+  on the 1,012-face teacup (Python, numpy, numba, embree: the fixed part).
+* ``bench_scale.csv``: one row per model: faces, wall, CPU-s, cores, peak RSS (the
+  process's, from ``wait4``), bytes per face above the base, steal share of the machine's
+  CPU time during the run, and the exponents of wall and CPU-s against faces fitted by
+  least squares in log-log over all models (same value in every row).
+
+With ``--executor dask`` each model also runs with ``--executor dask`` (a 2-worker
+``LocalCluster``) and the rows say so, with ``identical`` telling whether its
+``table4.csv`` (timing columns aside) and ``clusters.csv`` equal the local run's bit for bit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+BASE = "happy_buddha_100k"
+TIMING_COLUMNS = ("seconds", "hierarchy_cached")
+
+
+def run_cli(mesh: str, out: Path, extra: list[str], env: dict[str, str]) -> dict:
+    """``harness exceptions MESH`` in a fresh process: wall, CPU-s, peak RSS, steal, stages."""
+    from harness.stages import steal_jiffies
+
+    prof = out / "profile.csv"
+    cmd = [sys.executable, "-m", "harness.cli", "exceptions", mesh, "-q", "--out", str(out),
+           "--profile", str(prof), *extra]  # fmt: skip
+    busy0, steal0 = steal_jiffies()
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed with exit code {proc.returncode}")
+    busy, steal = (a - b for a, b in zip(steal_jiffies(), (busy0, steal0), strict=True))
+    cpu = usage.ru_utime + usage.ru_stime
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "cores": cpu / wall,
+        "peak_rss_mb": usage.ru_maxrss / 1024.0,
+        "steal_pct": 100.0 * steal / (busy + steal) if busy + steal > 0 else float("nan"),
+        "stages": pd.read_csv(prof),
+    }
+
+
+def same_results(a: Path, b: Path) -> bool:
+    """``table4.csv`` (timing columns aside) and ``clusters.csv`` of two runs equal exactly."""
+    ta, tb = (pd.read_csv(p / "table4.csv").drop(columns=list(TIMING_COLUMNS)) for p in (a, b))
+    return ta.equals(tb) and (a / "clusters.csv").read_bytes() == (b / "clusters.csv").read_bytes()
+
+
+def fit_exponent(faces: np.ndarray, values: np.ndarray) -> float:
+    """Slope of log(values) against log(faces) (least squares); NaN below two points."""
+    if len(faces) < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(faces), np.log(values), 1)[0])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.bench_scale")
+    ap.add_argument("--models", help="model search path (default: $HARNESS_MODEL_PATH)")
+    ap.add_argument("--refined", default="results/models", help="folder of the refined statues")
+    ap.add_argument("--sizes", nargs="+", default=["100k", "400k", "1600k"])
+    ap.add_argument("--out", default="results/bench_scale", help="output folder")
+    ap.add_argument("--executor", choices=["local", "dask"], default="local",
+                    help="dask: also run each model on a 2-worker LocalCluster")  # fmt: skip
+    args = ap.parse_args(argv)
+
+    from harness.io import atomic_write_csv
+    from harness.models import find_model
+
+    if args.models:
+        os.environ["HARNESS_MODEL_PATH"] = args.models
+    base = find_model(BASE)
+    if base is None:
+        raise SystemExit(f"{BASE} not found on the model search path")
+    refined = Path(args.refined)
+    paths = {"100k": base}
+    for size, level in (("400k", 1), ("1600k", 2)):
+        p = refined / f"happy_buddha_{size}.ply"
+        if size in args.sizes and not p.is_file():
+            from experiments.refine_model import main as refine
+
+            refine([str(base), "--levels", str(level), "--out", str(refined)])
+        paths[size] = p
+    out_root = Path(args.out)
+    env = dict(os.environ)
+    stage_rows, rows = [], []
+    with tempfile.TemporaryDirectory(prefix="bench_scale_") as tmp:
+        base_run = run_cli("procedural:teacup", Path(tmp) / "teacup", [],
+                           {**env, "HARNESS_CACHE_DIR": f"{tmp}/cache_teacup"})  # fmt: skip
+        base_mb = base_run["peak_rss_mb"]
+        print(f"base: teacup peak RSS {base_mb:.0f} MB")
+        runs = [("local", [])] + ([("dask", ["--executor", "dask"])] if args.executor == "dask"
+                                  else [])  # fmt: skip
+        for size in args.sizes:
+            mesh = str(Path(paths[size]).resolve())
+            for executor, extra in runs:
+                out = Path(tmp) / f"{size}_{executor}"
+                r = run_cli(
+                    mesh, out, extra, {**env, "HARNESS_CACHE_DIR": f"{tmp}/cache_{out.name}"}
+                )
+                faces = int(pd.read_csv(out / "table4.csv")["faces"].iloc[0])
+                st = r.pop("stages")
+                st = st[["stage", "wall_s", "cpu_s", "cores", "peak_rss_mb"]].copy()
+                startup = r["wall_s"] - st["wall_s"].sum()
+                st.loc[len(st)] = ["startup", startup, np.nan, np.nan, np.nan]
+                st.insert(0, "faces", faces)
+                st.insert(0, "executor", executor)
+                st.insert(0, "model", Path(mesh).stem)
+                st["bytes_per_face"] = (st["peak_rss_mb"] - base_mb) * 2**20 / faces
+                stage_rows.append(st)
+                row = {"model": Path(mesh).stem, "executor": executor, "faces": faces, **r,
+                       "bytes_per_face": (r["peak_rss_mb"] - base_mb) * 2**20 / faces,
+                       "base_mb": base_mb}  # fmt: skip
+                rs = st.set_index("stage")
+                row["rays_stats_cores"] = rs.loc["rays_stats", "cores"]
+                if executor == "dask":
+                    row["identical"] = same_results(Path(tmp) / f"{size}_local", out)
+                rows.append(row)
+                print(f"{row['model']} [{executor}]: {faces} faces, {r['wall_s']:.1f} s wall, "
+                      f"{r['cpu_s']:.1f} CPU-s ({r['cores']:.2f} cores; rays+stats "
+                      f"{row['rays_stats_cores']:.2f}), peak {r['peak_rss_mb']:.0f} MB "
+                      f"({row['bytes_per_face']:.0f} B/face above base), "
+                      f"steal {r['steal_pct']:.0f}%", flush=True)  # fmt: skip
+    frame = pd.DataFrame(rows)
+    for _, group in frame.groupby("executor"):
+        idx = group.index
+        frame.loc[idx, "wall_exponent"] = fit_exponent(group["faces"], group["wall_s"])
+        frame.loc[idx, "cpu_exponent"] = fit_exponent(group["faces"], group["cpu_s"])
+    atomic_write_csv(out_root / "bench_scale.csv", frame)
+    atomic_write_csv(out_root / "stages.csv", pd.concat(stage_rows, ignore_index=True))
+    print(frame.to_string(index=False))
+    print(f"wrote {out_root / 'bench_scale.csv'} and {out_root / 'stages.csv'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
