@@ -118,19 +118,23 @@ def _clipped_dots(vecs, dirs):
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def _nupa(an, left, right, dirs):
+    """Leaves' (a_f·ω)⁺, then node = left + right; parallel over groups of 8 directions
+    (a cache line of a result row each), every value the same operation."""
     n_leaves = an.shape[0]
     n, d = len(left), dirs.shape[0]
     out = np.empty((n, d))
-    for f in range(n_leaves):
-        v0, v1, v2 = an[f, 0], an[f, 1], an[f, 2]
-        for k in range(d):
-            out[f, k] = _pos(v0 * dirs[k, 0] + v1 * dirs[k, 1] + v2 * dirs[k, 2])
-    for c in range(n_leaves, n):
-        a, b = left[c], right[c]
-        for k in range(d):
-            out[c, k] = out[a, k] + out[b, k]
+    for g in numba.prange((d + 7) // 8):
+        k0, k1 = 8 * g, min(d, 8 * g + 8)
+        for f in range(n_leaves):
+            v0, v1, v2 = an[f, 0], an[f, 1], an[f, 2]
+            for k in range(k0, k1):
+                out[f, k] = _pos(v0 * dirs[k, 0] + v1 * dirs[k, 1] + v2 * dirs[k, 2])
+        for c in range(n_leaves, n):
+            a, b = left[c], right[c]
+            for k in range(k0, k1):
+                out[c, k] = out[a, k] + out[b, k]
     return out
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -154,28 +155,40 @@ def run_exceptions(
     # without areas to keep, the fused kernel computes the estimators inside the statistics
     # (bit-identical to the per-estimator arrays, see harness.stats)
     packed = pack(attrs) if areas is None else None
+
+    def add_block(sl: slice, block_vpa: np.ndarray | None) -> None:
+        if packed is not None:
+            stats.add_estimators(sl.start, packed, dirs[sl], block_vpa)
+            return
+        blocks = {name: f(attrs, dirs[sl]) for name, f in ESTIMATORS.items()}
+        if block_vpa is not None:
+            blocks["vpa"] = block_vpa
+        stats.add(sl.start, blocks)
+        for name, arr in blocks.items():
+            areas[f"vpa_{est}" if name == "vpa" else name][:, sl] = arr
+
+    # The statistics of block j run on their own thread while the rays of block j + 1 are
+    # traced: blocks still reach the statistics one at a time in direction order.
     with (
         stages.stage("rays_stats", **info),
         stages.bar(D, f"{mesh.name}: rays + statistics", "dir") as bar,
+        ThreadPoolExecutor(1, thread_name_prefix="stats") as pool,
     ):
+        pending: Future | None = None
         for sl, vpa in _vpa_blocks(mesh, tree, dirs, config):
             block_vpa = None
             if vpa is not None:
                 block_vpa, n_rays = vpa
                 rays += n_rays
-            if packed is not None:
-                stats.add_estimators(sl.start, packed, dirs[sl], block_vpa)
-            else:
-                blocks = {name: f(attrs, dirs[sl]) for name, f in ESTIMATORS.items()}
-                if block_vpa is not None:
-                    blocks["vpa"] = block_vpa
-                stats.add(sl.start, blocks)
-                for name, arr in blocks.items():
-                    areas[f"vpa_{est}" if name == "vpa" else name][:, sl] = arr
+            if pending is not None:
+                pending.result()
+            pending = pool.submit(add_block, sl, block_vpa)
             bar.update(sl.stop - sl.start)
             bar.set_postfix_str(
                 f"{rays / max(bar.format_dict['elapsed'], 1e-9) / 1e6:.2f} M rays/s"
             )
+        if pending is not None:
+            pending.result()
     seconds = time.perf_counter() - t0
     summary: dict[str, Any] = {
         "model": mesh.name,

@@ -7,6 +7,16 @@ direction index. Memory is O(C) per statistic, never O(C·D); every per-cluster
 accumulation runs over the directions in index order, so the results are
 bit-identical however the directions are split into blocks.
 
+Sums over directions run in tiles of :data:`SUM_TILE` directions fixed by the
+direction index (0..31, 32..63, ...): each tile is summed from 0 in direction
+order and the tile sums are added to the total in tile order. The tiles do not
+depend on the blocks, so any block size gives the same bits, and the statistics
+merge: counts add, maxima take the larger (ties: the smaller direction index),
+and the tile sums of separate workers add in tile order
+(:meth:`ExceptionStats.state`, :meth:`~ExceptionStats.take_tile_sums`,
+:meth:`~ExceptionStats.merge`, :meth:`~ExceptionStats.add_tile_sums`), so a
+distributed run gives a local run's results bit for bit.
+
 Definitions (chapter4-math.md §2, §13):
 
 * ``Δx = (SUPA − VPA) / A``; a cluster of zero area has ``Δx = 0`` (it has no
@@ -68,6 +78,12 @@ PAIRS: tuple[tuple[str, str], ...] = (
 )
 
 
+#: Directions per tile of the sums over directions (see the module docstring).
+SUM_TILE = 32
+#: Sum columns: SUPA, VPA, then one squared-gap sum per entry of PAIRS.
+SUM_COLUMNS = 2 + len(PAIRS)
+
+
 def threshold_label(t: float) -> str:
     """Column suffix for a threshold: 0 -> '0', 0.001 -> '0.001'."""
     return f"{t:g}"
@@ -105,26 +121,44 @@ class ExceptionStats:
         self.dx_max = np.full(C, -np.inf)
         self.dx_argmax = np.full(C, -1, np.int64)
         self.has_dx = False
-        self.supa_sum = np.zeros(C)
-        self.vpa_sum = np.zeros(C)
         self.has_sum = {"supa": False, "vpa": False}
-        # one column per entry of PAIRS (a cluster's accumulators share a cache line or two);
-        # ``pairs`` holds views of the columns in use, in PAIRS order
-        self._sumsq = np.zeros((C, len(PAIRS)))
+        # sums by column: SUPA, VPA, then the squared gap of each entry of PAIRS; totals of
+        # the completed tiles and the running tile's partial sums
+        self._sums = np.zeros((C, SUM_COLUMNS))
+        self._part = np.zeros((C, SUM_COLUMNS))
+        # one column per entry of PAIRS (a cluster's accumulators share a cache line or two)
         self._nviol = np.zeros((C, len(PAIRS)), np.int64)
         self._worst = np.zeros((C, len(PAIRS)))
-        self.pairs: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        #: the PAIRS in use, by their column
+        self.pairs: dict[tuple[str, str], int] = {}
         self.seen = np.zeros(self.n_directions, bool)
+
+    def _sum(self, col: int) -> np.ndarray:
+        return self._sums[:, col] + self._part[:, col]
+
+    @property
+    def supa_sum(self) -> np.ndarray:
+        """(C,) Σ over the added directions of SUPA."""
+        return self._sum(0)
+
+    @property
+    def vpa_sum(self) -> np.ndarray:
+        """(C,) Σ over the added directions of VPA."""
+        return self._sum(1)
 
     def _mark(self, first: int, d: int) -> None:
         if first < 0 or first + d > self.n_directions or self.seen[first : first + d].any():
             raise ValueError(f"directions {first}..{first + d - 1} out of range or added twice")
         self.seen[first : first + d] = True
 
-    def _use_pair(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _use_pair(self, i: int) -> None:
         if PAIRS[i] not in self.pairs:
-            self.pairs[PAIRS[i]] = (self._sumsq[:, i], self._nviol[:, i], self._worst[:, i])
-        return self.pairs[PAIRS[i]]
+            self.pairs = dict(sorted({**self.pairs, PAIRS[i]: i}.items(), key=lambda kv: kv[1]))
+
+    def _pair_arrays(self):
+        """(upper, lower), squared-gap sums, violations, worst excess of each pair in use."""
+        for pair, i in self.pairs.items():
+            yield pair, self._sum(2 + i), self._nviol[:, i], self._worst[:, i]
 
     def add(self, first: int, blocks: Mapping[str, np.ndarray]) -> None:
         """Accumulate one block of directions ``first .. first + d - 1``.
@@ -146,10 +180,10 @@ class ExceptionStats:
         if shape[0] != len(self.A):
             raise ValueError(f"blocks have {shape[0]} clusters, expected {len(self.A)}")
         self._mark(first, shape[1])
-        for name, total in (("supa", self.supa_sum), ("vpa", self.vpa_sum)):
+        for col, name in enumerate(("supa", "vpa")):
             if name in arrays:
                 self.has_sum[name] = True
-                _accumulate_sum(arrays[name], total)
+                _accumulate_sum(arrays[name], first, self._sums, self._part, col)
         if "supa" in arrays and "vpa" in arrays:
             self.has_dx = True
             _accumulate_dx(
@@ -158,10 +192,11 @@ class ExceptionStats:
             )  # fmt: skip
         for i, (upper, lower) in enumerate(PAIRS):
             if upper in arrays and lower in arrays:
-                sumsq, nviol, worst = self._use_pair(i)
+                self._use_pair(i)
                 _accumulate_pair(
-                    arrays[upper], arrays[lower], self.A, self.config.eps, sumsq, nviol, worst
-                )
+                    arrays[upper], arrays[lower], self.A, self.config.eps, first, i,
+                    self._sums, self._part, self._nviol, self._worst,
+                )  # fmt: skip
 
     def add_estimators(
         self, first: int, packed: Packed, dirs: np.ndarray, vpa: np.ndarray | None = None
@@ -210,9 +245,54 @@ class ExceptionStats:
         _fused_block(
             packed.rows, nupa, vpa if vpa is not None else np.empty((0, 0)),
             vpa is not None, np.ascontiguousarray(dirs.T), self.A, rows, self._thr, self.config.eps,
-            first, self._sumsq, self._nviol, self._worst, self.n_exc, self.dx_max,
-            self.dx_argmax, self.supa_sum, self.vpa_sum,
+            first, self._sums, self._part, self._nviol, self._worst, self.n_exc, self.dx_max,
+            self.dx_argmax,
         )  # fmt: skip
+
+    def state(self) -> dict:
+        """The mergeable statistics (all but the sums, :meth:`take_tile_sums`) for :meth:`merge`."""
+        return {
+            "seen": self.seen, "n_exc": self.n_exc, "dx_max": self.dx_max,
+            "dx_argmax": self.dx_argmax, "nviol": self._nviol, "worst": self._worst,
+            "has_dx": self.has_dx, "has_sum": dict(self.has_sum), "pairs": dict(self.pairs),
+        }  # fmt: skip
+
+    def take_tile_sums(self) -> np.ndarray:
+        """(C, SUM_COLUMNS) sums of the directions added since the last call, which must end
+        at a tile boundary or at the last direction; the sums restart from 0.
+
+        Called at each tile's end, it returns that tile's own sum (0 + s is s)."""
+        out = self._sums + self._part
+        self._sums[:] = 0.0
+        self._part[:] = 0.0
+        return out
+
+    def add_tile_sums(self, sums: np.ndarray) -> None:
+        """Add one tile's :meth:`take_tile_sums` to the totals; call in tile order, after
+        every earlier tile (the last, possibly partial, tile last)."""
+        if self._part.any():
+            raise ValueError("add_tile_sums: a tile is still being accumulated here")
+        self._sums += sums
+
+    def merge(self, state: dict) -> None:
+        """Merge another instance's :meth:`state` (disjoint directions): counts add, maxima
+        take the larger, an argmax tie the smaller direction index (as one pass in direction
+        order would)."""
+        if (self.seen & state["seen"]).any():
+            raise ValueError("merge: the two sets of directions overlap")
+        self.seen |= state["seen"]
+        self.n_exc += state["n_exc"]
+        self._nviol += state["nviol"]
+        np.maximum(self._worst, state["worst"], out=self._worst)
+        m, a = state["dx_max"], state["dx_argmax"]
+        take = (m > self.dx_max) | ((m == self.dx_max) & (a >= 0) & (a < self.dx_argmax))
+        self.dx_max[take] = m[take]
+        self.dx_argmax[take] = a[take]
+        self.has_dx |= state["has_dx"]
+        for name, used in state["has_sum"].items():
+            self.has_sum[name] |= used
+        for i in state["pairs"].values():
+            self._use_pair(i)
 
     @property
     def complete(self) -> bool:
@@ -234,11 +314,11 @@ class ExceptionStats:
             cols["dx_argmax"] = self.dx_argmax
             for j, t in enumerate(self.config.thresholds):
                 cols[f"n_exc_gt_{threshold_label(t)}"] = self.n_exc[:, j]
-        for name, total in (("supa", self.supa_sum), ("vpa", self.vpa_sum)):
+        for col, name in enumerate(("supa", "vpa")):
             if self.has_sum[name]:
-                cols[f"{name}_sum"] = total
+                cols[f"{name}_sum"] = self._sum(col)
         n = max(int(self.seen.sum()), 1)
-        for (upper, lower), (sumsq, nviol, worst) in self.pairs.items():
+        for (upper, lower), sumsq, nviol, worst in self._pair_arrays():
             cols[f"rms_{upper}_{lower}"] = np.sqrt(sumsq / n)
             cols[f"viol_{upper}_{lower}"] = nviol
             cols[f"worst_{upper}_{lower}"] = worst
@@ -276,7 +356,7 @@ class ExceptionStats:
         D = int(self.seen.sum())
         C = len(self.A)
         internal = self.n_faces > 1
-        for (upper, lower), (sumsq, nviol, worst) in self.pairs.items():
+        for (upper, lower), sumsq, nviol, worst in self._pair_arrays():
             n = int(nviol.sum())
             rms = np.sqrt(sumsq / max(D, 1))
             rows.append(
@@ -312,37 +392,61 @@ def _accumulate_dx(supa, vpa, A, thr, first, n_exc, dx_max, dx_argmax):
 
 
 @numba.njit(cache=True)
-def _accumulate_sum(values, total):
+def _accumulate_sum(values, first, sums, part, col):
     C, d = values.shape
     for c in range(C):
-        s = total[c]
-        for k in range(d):
-            s += values[c, k]
-        total[c] = s
+        _tile_sum(values[c], d, first, False, sums, part, c, col)
 
 
 @numba.njit(cache=True)
-def _accumulate_pair(upper, lower, A, eps, sumsq, nviol, worst):
+def _accumulate_pair(upper, lower, A, eps, first, i, sums, part, nviol, worst):
     C, d = upper.shape
+    xs = np.empty(d)
     for c in range(C):
         inv = _inverse(A[c])
         for k in range(d):
-            x = (upper[c, k] - lower[c, k]) * inv
-            sumsq[c] += x * x
+            xs[k] = (upper[c, k] - lower[c, k]) * inv
+        _tile_sum(xs, d, first, True, sums, part, c, 2 + i)
+        for k in range(d):
+            x = xs[k]
             if -x > eps:
-                nviol[c] += 1
-                if -x > worst[c]:
-                    worst[c] = -x
+                nviol[c, i] += 1
+                if -x > worst[c, i]:
+                    worst[c, i] = -x
+
+
+@numba.njit(cache=True)
+def _tile_sum(xs, d, first, square, sums, part, c, col):
+    """Add ``xs[0..d-1]`` (directions ``first..``), or their squares, to cluster ``c``'s
+    running tile sum in column ``col``, in direction order; each tile that ends in the block
+    is added to the total and the next starts from 0 (loops that vectorise)."""
+    s = part[c, col]
+    tot = sums[c, col]
+    k = 0
+    while k < d:
+        end = min(d, k + SUM_TILE - (first + k) % SUM_TILE)
+        if square:
+            for q in range(k, end):
+                s += xs[q] * xs[q]
+        else:
+            for q in range(k, end):
+                s += xs[q]
+        if (first + end) % SUM_TILE == 0:
+            tot += s
+            s = 0.0
+        k = end
+    part[c, col] = s
+    sums[c, col] = tot
 
 
 #: Clusters per parallel chunk of the fused kernel.
 CHUNK = 256
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def _fused_block(
     rows, nupa, vpa, has_vpa, dirs_t, A, pairs, thr, eps, first,
-    sumsq, nviol, worst, n_exc, dx_max, dx_argmax, supa_sum, vpa_sum,
+    sums, part, nviol, worst, n_exc, dx_max, dx_argmax,
 ):  # fmt: skip
     """Estimators of one direction block, straight into the accumulators.
 
@@ -366,31 +470,23 @@ def _fused_block(
             vals[1, :] = nupa[c]
             if has_vpa:
                 vals[6, :] = vpa[c]
-            s = supa_sum[c]
-            for k in range(d):
-                s += vals[0, k]
-            supa_sum[c] = s
+            _tile_sum(vals[0], d, first, False, sums, part, c, 0)
             if has_vpa:
-                s = vpa_sum[c]
-                for k in range(d):
-                    s += vals[6, k]
-                vpa_sum[c] = s
+                _tile_sum(vals[6], d, first, False, sums, part, c, 1)
             a = A[c]
             inv = _inverse(a)
             for p in range(n_pairs):
                 _scaled_gap(vals[pairs[p, 0]], vals[pairs[p, 1]], inv, xs)
                 r = pairs[p, 2]
-                s = sumsq[c, r]
+                _tile_sum(xs, d, first, True, sums, part, c, 2 + r)
                 nv = nviol[c, r]
                 w = worst[c, r]
                 for k in range(d):
                     x = xs[k]
-                    s += x * x
                     if -x > eps:
                         nv += 1
                         if -x > w:
                             w = -x
-                sumsq[c, r] = s
                 nviol[c, r] = nv
                 worst[c, r] = w
             if has_vpa:

@@ -85,12 +85,12 @@ def test_streaming_identical(block):
 
 def test_streaming_identical_random_blocks_of_1_7_all():
     rng = np.random.default_rng(5)
-    C, D = 50, 31
+    C, D = 50, 71  # sums over three tiles (SUM_TILE = 32), the last one partial
     a = rng.uniform(0.5, 2, C)
     nf = rng.integers(1, 40, C)
     s, v = rng.uniform(0, 1, (C, D)), rng.uniform(0, 1, (C, D))
     out = []
-    for block in (1, 7, D):
+    for block in (1, 7, 40, D):
         st = ExceptionStats(a, nf, D, StatsConfig(thresholds=(0.0, 0.1, 0.3)))
         for i in range(0, D, block):
             st.add(i, {"supa": s[:, i : i + block], "vpa": v[:, i : i + block]})
@@ -270,13 +270,18 @@ def test_fused_statistics_bit_identical_to_public_estimators(with_vpa):
 
 
 def _check_sums(mesh, tree, dirs, clusters, with_vpa):
-    """supa_sum / vpa_sum are the direction-order sums of the public per-direction values."""
+    """supa_sum / vpa_sum are the tiled direction-order sums of the public per-direction values."""
     from harness.attributes import compute_attributes
     from harness.estimators import supa
+    from harness.stats import SUM_TILE
 
     su = supa(compute_attributes(mesh, tree), dirs)
-    # a sequential sum (cumsum) in direction order is the same operation, bit for bit
-    np.testing.assert_array_equal(clusters["supa_sum"], np.cumsum(su, axis=1)[:, -1])
+    # per tile a sequential sum (cumsum) in direction order, the tiles added in order: the
+    # same operations, bit for bit
+    total = np.zeros(len(su))
+    for t in range(0, su.shape[1], SUM_TILE):
+        total = total + np.cumsum(su[:, t : t + SUM_TILE], axis=1)[:, -1]
+    np.testing.assert_array_equal(clusters["supa_sum"], total)
     np.testing.assert_allclose(clusters["supa_sum"], su.sum(axis=1), rtol=1e-12, atol=1e-15)
     assert ("vpa_sum" in clusters.columns) == with_vpa
 
@@ -328,3 +333,45 @@ def test_pipeline_fused_equals_kept_areas_path():
         assert s1 == s2
         pd.testing.assert_frame_equal(c1, c2, check_exact=True)
         assert ("vpa_sum" in c1.columns) == (est != "none") and "supa_sum" in c1.columns
+
+
+def test_merged_tiles_identical_to_one_pass():
+    """Two workers' states merged and their tile sums added in tile order give one pass's
+    statistics bit for bit, including an argmax tie across the workers (smaller index wins)."""
+    from harness.stats import SUM_TILE
+
+    rng = np.random.default_rng(11)
+    C, D = 40, 100
+    a = rng.uniform(0.5, 2, C)
+    nf = rng.integers(1, 40, C)
+    s, v = rng.uniform(0, 1, (C, D)), rng.uniform(0, 1, (C, D))
+    up = s + rng.uniform(-0.05, 1, (C, D))
+    s[:, 80], v[:, 80] = s[:, 10], v[:, 10]  # the same Δx in both workers' ranges
+    cfg = StatsConfig(thresholds=(0.0, 0.2))
+
+    def blocks(st, j0, j1, block):
+        for i in range(j0, j1, block):
+            sl = slice(i, min(i + block, j1))
+            st.add(i, {"supa": s[:, sl], "vpa": v[:, sl], "nupa": up[:, sl]})
+            yield sl.stop
+
+    whole = ExceptionStats(a, nf, D, cfg)
+    for _ in blocks(whole, 0, D, 7):
+        pass
+    driver = ExceptionStats(a, nf, D, cfg)
+    tiles = {}
+    for j0, j1 in ((2 * SUM_TILE, D), (0, 2 * SUM_TILE)):  # the later range finishes first
+        part = ExceptionStats(a, nf, D, cfg)
+        for stop in blocks(part, j0, j1, 16):
+            if stop % SUM_TILE == 0 or stop == j1:
+                tiles[(stop - 1) // SUM_TILE] = part.take_tile_sums()
+        driver.merge(part.state())
+    for t in sorted(tiles):
+        driver.add_tile_sums(tiles[t])
+    assert driver.complete and driver.summary() == whole.summary()
+    pd.testing.assert_frame_equal(driver.clusters(), whole.clusters(), check_exact=True)
+    pd.testing.assert_frame_equal(driver.bounds(), whole.bounds(), check_exact=True)
+    dx = (s - v) / a[:, None]
+    assert (whole.dx_argmax == dx.argmax(axis=1)).all() and (dx.argmax(axis=1) == 10).any()
+    with pytest.raises(ValueError, match="overlap"):
+        driver.merge(part.state())
