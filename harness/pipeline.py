@@ -9,8 +9,10 @@ upper-bound statistics are computed.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,19 +21,21 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from harness.attributes import compute_attributes
+from harness.attributes import ClusterAttrs, compute_attributes
 from harness.config import Config
 from harness.directions import sphere_directions
 from harness.errors import HarnessError
-from harness.estimators import ESTIMATORS, pack
+from harness.estimators import ESTIMATORS, Packed, pack
 from harness.mesh import Mesh
 from harness.stages import Stages
-from harness.stats import ExceptionStats, threshold_label
+from harness.stats import SUM_TILE, ExceptionStats, threshold_label
 from harness.tree import ClusterTree
 
 log = logging.getLogger(__name__)
 
 VPA_ESTIMATORS = ("centroid", "stratified", "none")
+EXECUTORS = ("local", "dask")
+CLUSTER_FORMATS = ("csv", "parquet", "none")
 #: Above this many faces, keeping every (C, D) area array needs ``force_areas``.
 MAX_AREA_FACES = 5000
 
@@ -41,11 +45,13 @@ class ExceptionsParams:
     """``[params]`` of ``experiment = "exceptions"``.
 
     ``areas``: also write ``areas_<model>.npz`` with every (C, D) array (small
-    models only unless ``force_areas``).
+    models only unless ``force_areas``). ``clusters``: the per-cluster table as ``csv``,
+    ``parquet`` (columnar, for million-face models) or ``none``.
     """
 
     areas: bool = False
     force_areas: bool = False
+    clusters: str = "csv"
 
 
 def check_config(config: Config) -> None:
@@ -78,6 +84,11 @@ def _check_settings(config: Config) -> None:
     if s.block < 1:
         raise HarnessError(f"[stats] block must be >= 1, got {s.block}")
     sphere_directions(config.directions.count, config.directions.method)  # validates
+    p = config.params
+    if isinstance(p, ExceptionsParams) and p.clusters not in CLUSTER_FORMATS:
+        raise HarnessError(
+            f"[params] clusters: unknown {p.clusters!r} (one of {', '.join(CLUSTER_FORMATS)})"
+        )
 
 
 def run_exceptions(
@@ -151,12 +162,62 @@ def run_exceptions(
     if keep_areas:
         names = [*ESTIMATORS, *([f"vpa_{est}"] if est != "none" else [])]
         areas = {k: np.empty((C, D)) for k in names}
-    rays = 0
     # without areas to keep, the fused kernel computes the estimators inside the statistics
     # (bit-identical to the per-estimator arrays, see harness.stats)
     packed = pack(attrs) if areas is None else None
+    with (
+        stages.stage("rays_stats", **info),
+        stages.bar(D, f"{mesh.name}: rays + statistics", "dir") as bar,
+    ):
+        rays = accumulate(
+            mesh, tree, attrs if areas is not None else None, packed, dirs, config, stats,
+            areas=areas, on_block=lambda sl, r: _advance(bar, sl, r),
+        )  # fmt: skip
+    seconds = time.perf_counter() - t0
+    with stages.stage("frame", **info):
+        summary, clusters = summarize(mesh, tree, stats, dirs, config, rays, seconds, cached)
+    if areas is not None:
+        areas.update(directions=dirs, order=tree.order, start=tree.start, end=tree.end)
+    log.info("%s: %d clusters x %d directions, %d rays, %.1f s", mesh.name, C, D, rays, seconds)
+    return summary, clusters, areas
 
-    def add_block(sl: slice, block_vpa: np.ndarray | None) -> None:
+
+def _advance(bar, sl: slice, rays: int) -> None:
+    """Move a directions bar on by one block; its postfix shows the rays per second so far."""
+    bar.update(sl.stop - sl.start)
+    bar.set_postfix_str(f"{rays / max(bar.format_dict['elapsed'], 1e-9) / 1e6:.2f} M rays/s")
+
+
+def accumulate(
+    mesh: Mesh,
+    tree: ClusterTree,
+    attrs: ClusterAttrs | None,
+    packed: Packed | None,
+    dirs: np.ndarray,
+    config: Config,
+    stats: ExceptionStats,
+    j0: int = 0,
+    j1: int | None = None,
+    *,
+    areas: dict[str, np.ndarray] | None = None,
+    on_block: Callable[[slice, int], None] | None = None,
+    on_tile: Callable[[int], None] | None = None,
+) -> int:
+    """Rays and statistics of directions ``j0..j1-1`` into ``stats``; returns the rays cast.
+
+    The VPA (``config.vpa.estimator``, through :func:`harness.vpa.vpa_blocks`) of direction
+    blocks of ``config.stats.block``; the statistics of block j run on their own thread
+    while the rays of block j + 1 are traced, blocks reaching ``stats`` one at a time in
+    direction order. With ``packed`` the fused kernel computes the estimators; otherwise
+    ``attrs`` gives the public estimators, written into ``areas`` (name -> (C, D)).
+    ``on_block(slice, rays so far)`` follows each block (main thread); ``on_tile(t)`` follows
+    the statistics of every sum tile ``t`` that ends in the range, and of its last
+    direction (statistics thread; blocks are cut at tile ends for it).
+    """
+    j1 = len(dirs) if j1 is None else j1
+    tile = SUM_TILE
+
+    def add(sl: slice, block_vpa: np.ndarray | None) -> None:
         if packed is not None:
             stats.add_estimators(sl.start, packed, dirs[sl], block_vpa)
             return
@@ -164,18 +225,28 @@ def run_exceptions(
         if block_vpa is not None:
             blocks["vpa"] = block_vpa
         stats.add(sl.start, blocks)
-        for name, arr in blocks.items():
-            areas[f"vpa_{est}" if name == "vpa" else name][:, sl] = arr
+        if areas is not None:
+            est = config.vpa.estimator
+            for name, arr in blocks.items():
+                areas[f"vpa_{est}" if name == "vpa" else name][:, sl] = arr
 
-    # The statistics of block j run on their own thread while the rays of block j + 1 are
-    # traced: blocks still reach the statistics one at a time in direction order.
-    with (
-        stages.stage("rays_stats", **info),
-        stages.bar(D, f"{mesh.name}: rays + statistics", "dir") as bar,
-        ThreadPoolExecutor(1, thread_name_prefix="stats") as pool,
-    ):
+    def add_block(sl: slice, block_vpa: np.ndarray | None) -> None:
+        if on_tile is None:
+            add(sl, block_vpa)
+            return
+        cuts = [sl.start, *range((sl.start // tile + 1) * tile, sl.stop, tile), sl.stop]
+        for a, b in itertools.pairwise(cuts):
+            part = block_vpa
+            if block_vpa is not None and len(cuts) > 2:
+                part = block_vpa[:, a - sl.start : b - sl.start]
+            add(slice(a, b), part)
+            if b % tile == 0 or b == j1:
+                on_tile((b - 1) // tile)
+
+    rays = 0
+    with ThreadPoolExecutor(1, thread_name_prefix="stats") as pool:
         pending: Future | None = None
-        for sl, vpa in _vpa_blocks(mesh, tree, dirs, config):
+        for sl, vpa in _vpa_blocks(mesh, tree, dirs, config, j0, j1):
             block_vpa = None
             if vpa is not None:
                 block_vpa, n_rays = vpa
@@ -183,17 +254,29 @@ def run_exceptions(
             if pending is not None:
                 pending.result()
             pending = pool.submit(add_block, sl, block_vpa)
-            bar.update(sl.stop - sl.start)
-            bar.set_postfix_str(
-                f"{rays / max(bar.format_dict['elapsed'], 1e-9) / 1e6:.2f} M rays/s"
-            )
+            if on_block is not None:
+                on_block(sl, rays)
         if pending is not None:
             pending.result()
-    seconds = time.perf_counter() - t0
+    return rays
+
+
+def summarize(
+    mesh: Mesh,
+    tree: ClusterTree,
+    stats: ExceptionStats,
+    dirs: np.ndarray,
+    config: Config,
+    rays: int,
+    seconds: float,
+    cached: bool,
+) -> tuple[dict[str, Any], pd.DataFrame]:
+    """The ``table4.csv`` row and the clusters table of one model's finished statistics."""
+    est = config.vpa.estimator
     summary: dict[str, Any] = {
         "model": mesh.name,
         "faces": mesh.n_faces,
-        "directions": D,
+        "directions": len(dirs),
         "estimator": est,
         "samples": config.vpa.samples if est != "none" else 0,
         **stats.summary(),
@@ -202,12 +285,7 @@ def run_exceptions(
         summary[f"viol_pct_{row.upper}_{row.lower}"] = row.pct_violated
         summary[f"viol_max_{row.upper}_{row.lower}"] = row.max_excess
     summary.update(rays=rays, seconds=round(seconds, 3), hierarchy_cached=cached)
-    with stages.stage("frame", **info):
-        clusters = _cluster_frame(stats, mesh, tree, dirs)
-    if areas is not None:
-        areas.update(directions=dirs, order=tree.order, start=tree.start, end=tree.end)
-    log.info("%s: %d clusters x %d directions, %d rays, %.1f s", mesh.name, C, D, rays, seconds)
-    return summary, clusters, areas
+    return summary, _cluster_frame(stats, mesh, tree, dirs)
 
 
 def _cluster_frame(stats: ExceptionStats, mesh: Mesh, tree: ClusterTree, dirs: np.ndarray):
@@ -224,21 +302,21 @@ def _cluster_frame(stats: ExceptionStats, mesh: Mesh, tree: ClusterTree, dirs: n
     return clusters
 
 
-def _vpa_blocks(mesh, tree, dirs, config):
-    """Yield ``(slice, (vpa, rays) or None)`` per block of directions (tqdm: off without a TTY)."""
+def _vpa_blocks(mesh, tree, dirs, config, j0, j1):
+    """Yield ``(slice, (vpa, rays) or None)`` per block of directions ``j0..j1-1``."""
     block = config.stats.block
     if config.vpa.estimator == "none":
-        for i in range(0, len(dirs), block):
-            yield slice(i, min(i + block, len(dirs))), None
+        for i in range(j0, j1, block):
+            yield slice(i, min(i + block, j1)), None
         return
     from harness.vpa import vpa_blocks
 
     v = config.vpa
     for sl, vpa, _n_visible, rays in vpa_blocks(
-        mesh, tree, dirs, estimator=v.estimator, samples=v.samples, seed=v.seed,
+        mesh, tree, dirs[j0:j1], estimator=v.estimator, samples=v.samples, seed=v.seed,
         threads=v.threads, block=block,
     ):  # fmt: skip
-        yield sl, (vpa, rays)
+        yield slice(j0 + sl.start, j0 + sl.stop), (vpa, rays)
 
 
 TABLE4_LEAD = ("model", "faces", "clusters", "directions", "estimator", "samples")
@@ -269,34 +347,53 @@ def exceptions_experiment(
     models: str | None = None,
     progress: bool = True,
     stages: Stages | None = None,
+    *,
+    executor: str = "local",
+    scheduler: str | None = None,
+    workers: int = 2,
 ) -> Path:
     """Run :func:`run_exceptions` on every model of ``config`` and write the results.
 
-    Writes ``table4.csv``, ``clusters.csv``, ``config.json``, ``env.json`` in
-    ``out_dir`` (default ``config.out_dir``), all atomically. ``areas`` (a
-    ``.npz`` path) keeps every (C, D) array: one model writes exactly that
-    file, several write ``<stem>_<model>.npz`` beside it. Without ``areas``,
+    Writes ``table4.csv``, ``clusters.csv`` (``params.clusters``: or ``clusters.parquet``,
+    or none), ``config.json``, ``env.json`` in ``out_dir`` (default ``config.out_dir``),
+    all atomically. ``areas`` (a ``.npz`` path) keeps every (C, D) array: one model writes
+    exactly that file, several write ``<stem>_<model>.npz`` beside it. Without ``areas``,
     ``params.areas`` writes ``out_dir/areas_<model>.npz``. ``stages`` records every
     stage (``load`` and ``write`` besides those of :func:`run_exceptions`).
+
+    ``executor="dask"`` runs each model's directions on Dask workers
+    (:mod:`harness.executor`; ``scheduler`` an address, else a ``LocalCluster`` of
+    ``workers``), with the same results; with several models it runs them as a
+    restart-safe collection (:func:`harness.executor.run_collection`).
     """
     from harness.envinfo import environment
     from harness.io import atomic_savez, atomic_write_csv, atomic_write_json
-    from harness.models import resolve_model
 
     check_config(config)
     if not config.models:
         raise HarnessError(f"{config.source or config.name}: no models to run")
+    if executor not in EXECUTORS:
+        raise HarnessError(f"--executor {executor!r}: must be one of {', '.join(EXECUTORS)}")
+    if scheduler and executor != "dask":
+        raise HarnessError("--scheduler needs --executor dask")
     params = config.params if isinstance(config.params, ExceptionsParams) else ExceptionsParams()
     out = Path(out_dir) if out_dir is not None else config.out_dir
     stages = stages if stages is not None else Stages(progress)
+    want_areas = areas is not None or params.areas
+    if executor == "dask":
+        if want_areas:
+            raise HarnessError("--areas needs --executor local")
+        from harness.executor import run_collection
+
+        run_collection(config, out, models, stages, scheduler=scheduler, workers=workers)
+        atomic_write_json(out / "config.json", config.to_dict())
+        atomic_write_json(out / "env.json", environment())
+        return out
     meshes = []
     for spec in config.models:  # load all before running
         with stages.stage("load", model=spec) as row:
-            meshes.append(resolve_model(spec, models))
-            m = meshes[-1]
-            _ = m.triangles, m.area_normals, m.areas, m.centroids
-            row["faces"] = m.n_faces
-    want_areas = areas is not None or params.areas
+            meshes.append(load_for_run(spec, models))
+            row["faces"] = meshes[-1].n_faces
     if want_areas and not params.force_areas:
         for mesh in meshes:
             if mesh.n_faces > MAX_AREA_FACES:
@@ -316,10 +413,41 @@ def exceptions_experiment(
             atomic_savez(_areas_path(areas, out, mesh.name, len(meshes)), **arrays)
     with stages.stage("write", faces=sum(m.n_faces for m in meshes)):
         atomic_write_csv(out / "table4.csv", table4_frame(summaries, config.stats.thresholds))
-        atomic_write_csv(out / "clusters.csv", pd.concat(frames, ignore_index=True))
+        write_clusters(out, frames, params.clusters)
         atomic_write_json(out / "config.json", config.to_dict())
         atomic_write_json(out / "env.json", environment())
     return out
+
+
+def load_for_run(spec: str, models: str | None = None) -> Mesh:
+    """:func:`harness.models.resolve_model` with the face geometry the stages use computed."""
+    from harness.models import resolve_model
+
+    mesh = resolve_model(spec, models)
+    _ = mesh.triangles, mesh.area_normals, mesh.areas, mesh.centroids
+    return mesh
+
+
+def write_clusters(out: Path, frames: list[pd.DataFrame], fmt: str) -> None:
+    """The clusters tables of the models, concatenated, as ``out/clusters.csv`` (``csv``) or
+    ``out/clusters.parquet`` (``parquet``), atomically; ``none`` writes nothing. A clusters
+    file of the other format left in ``out`` by an earlier run is removed."""
+    from harness.io import atomic_path, atomic_write_csv
+
+    for other in CLUSTER_FORMATS:
+        if other not in (fmt, "none"):
+            (out / f"clusters.{other}").unlink(missing_ok=True)
+    if fmt == "none":
+        return
+    frame = pd.concat(frames, ignore_index=True) if len(frames) != 1 else frames[0]
+    if fmt == "csv":
+        atomic_write_csv(out / "clusters.csv", frame)
+        return
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    with atomic_path(out / "clusters.parquet", suffix=".parquet") as tmp:
+        pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), tmp)
 
 
 def _areas_path(areas: str | Path | None, out: Path, model: str, n_models: int) -> Path:

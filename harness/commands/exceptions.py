@@ -33,6 +33,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="S", help="VPA sample seed")
     p.add_argument("--threads", type=int, default=2, metavar="T", help="ray-casting threads")
     p.add_argument("--block", type=int, default=32, metavar="B", help="directions per block")
+    p.add_argument(
+        "--clusters",
+        choices=["csv", "parquet", "none"],
+        default="csv",
+        help="per-cluster table: clusters.csv, clusters.parquet (columnar) or none",
+    )
+    p.add_argument(
+        "--executor",
+        choices=["local", "dask"],
+        default="local",
+        help="dask: directions as tasks on Dask workers (identical results)",
+    )
+    p.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address (tcp://host:8786)")
+    p.add_argument(
+        "--workers", type=int, default=2, metavar="N", help="LocalCluster workers (no --scheduler)"
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.add_argument(
         "--profile",
@@ -64,6 +80,7 @@ def cmd_exceptions(args: argparse.Namespace) -> int:
     import pandas as pd
 
     from harness.config import Config, DirectionsConfig, StatsConfig, VpaConfig
+    from harness.errors import HarnessError
     from harness.pipeline import ExceptionsParams, check_config, exceptions_experiment
 
     samples = (
@@ -79,16 +96,19 @@ def cmd_exceptions(args: argparse.Namespace) -> int:
             estimator=args.estimator, samples=samples, seed=args.seed, threads=args.threads
         ),
         stats=StatsConfig(thresholds=parse_thresholds(args.thresholds), block=args.block),
-        params=ExceptionsParams(areas=False, force_areas=args.force_areas),
+        params=ExceptionsParams(areas=False, force_areas=args.force_areas, clusters=args.clusters),
         source="harness exceptions",
     )
     check_config(config)
     from harness.stages import Stages
 
     stages = Stages(progress=not args.quiet)
+    if args.workers < 1:
+        raise HarnessError(f"--workers {args.workers}: must be at least 1")
     out = exceptions_experiment(
-        config, out_dir=args.out, areas=args.areas, models=args.models, stages=stages
-    )
+        config, out_dir=args.out, areas=args.areas, models=args.models, stages=stages,
+        executor=args.executor, scheduler=args.scheduler, workers=args.workers,
+    )  # fmt: skip
     if args.profile:
         from harness.io import atomic_write_csv
 
@@ -96,5 +116,8 @@ def cmd_exceptions(args: argparse.Namespace) -> int:
     table = pd.read_csv(out / "table4.csv")
     cols = [c for c in table.columns if c.startswith(("pct_gt", "avg_max", "max_ge"))]
     print(table[["model", *cols, "rays", "seconds"]].to_string(index=False))
-    print(f"wrote {out / 'table4.csv'} and {out / 'clusters.csv'}")
+    wrote = [out / "table4.csv"]
+    if args.clusters != "none" and (out / f"clusters.{args.clusters}").is_file():
+        wrote.append(out / f"clusters.{args.clusters}")
+    print(f"wrote {' and '.join(str(p) for p in wrote)}")
     return 0

@@ -1,0 +1,317 @@
+"""Table 4 beyond one process: direction ranges as Dask tasks, merged bit for bit.
+
+:func:`run_exceptions_dask` measures one model on a :class:`distributed.Client`. The
+directions are cut into ranges of whole sum tiles (:data:`harness.stats.SUM_TILE`); each
+range is one task, :func:`run_range`, that loads the model and its cached hierarchy itself
+(from the shared file system: the driver sends a path and the config, never an array),
+traces the VPA of its directions with the engine the config names (through
+:func:`harness.vpa.vpa_blocks`, so any estimator it dispatches to runs the same way) and
+returns its mergeable statistics (:meth:`~harness.stats.ExceptionStats.state`) and one sum
+per tile. The driver merges the states as tasks finish and adds the tile sums in tile
+order, so ``table4.csv`` and the clusters table equal a local run's bit for bit. A worker
+keeps the last model it prepared (mesh, tree, packed attributes), so its later ranges of
+the same model skip the loading.
+
+Workers need the same file system at the same paths and ``harness`` installed, as for
+sweeps (:mod:`harness.sweep`); the driver's ``HARNESS_*`` variables are passed to each task
+with the model search path and the cache root made absolute.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from harness.config import Config
+from harness.errors import HarnessError
+from harness.mesh import Mesh
+from harness.stages import Stages
+from harness.stats import SUM_TILE, ExceptionStats
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RangeTask:
+    """One task: directions ``j0..j1-1`` of the model ``spec`` (a path or procedural name)."""
+
+    spec: str
+    config: Config
+    j0: int
+    j1: int
+    env: dict[str, str]
+
+
+def direction_ranges(n_directions: int, parts: int) -> list[tuple[int, int]]:
+    """Up to ``parts`` contiguous ranges of whole sum tiles covering the directions."""
+    tiles = math.ceil(n_directions / SUM_TILE)
+    per = max(1, math.ceil(tiles / max(1, parts)))
+    return [(t * SUM_TILE, min(n_directions, (t + per) * SUM_TILE)) for t in range(0, tiles, per)]
+
+
+_PREPARED: dict[tuple, tuple] = {}
+
+
+def _prepare(spec: str, config: Config):
+    """Mesh, tree, packed attributes, areas and face counts of ``spec`` (the last one kept)."""
+    from harness.attributes import compute_attributes
+    from harness.estimators import pack
+    from harness.hierarchy import cached_hierarchy
+    from harness.models import resolve_model
+
+    key = (spec, config.hierarchy, os.environ.get("HARNESS_CACHE_DIR"))
+    if key not in _PREPARED:
+        _PREPARED.clear()
+        mesh = resolve_model(spec)
+        tree, _ = cached_hierarchy(mesh, config.hierarchy)
+        attrs = compute_attributes(mesh, tree)
+        _PREPARED[key] = (mesh, tree, pack(attrs), attrs.A, attrs.n_faces)
+    return _PREPARED[key]
+
+
+def run_range(task: RangeTask) -> dict[str, Any]:
+    """The statistics of one direction range (runs on a worker).
+
+    Returns
+    -------
+    dict
+        ``j0``, ``j1``, ``state`` (:meth:`ExceptionStats.state`), ``tiles`` (tile index ->
+        (C, SUM_COLUMNS) sums), ``rays``, ``seconds``.
+    """
+    from harness.directions import sphere_directions
+    from harness.pipeline import accumulate
+
+    os.environ.update(task.env)
+    t0 = time.perf_counter()
+    mesh, tree, packed, A, n_faces = _prepare(task.spec, task.config)
+    cfg = task.config
+    dirs = sphere_directions(cfg.directions.count, cfg.directions.method)
+    stats = ExceptionStats(A, n_faces, len(dirs), cfg.stats)
+    tiles: dict[int, np.ndarray] = {}
+
+    def on_tile(t: int) -> None:
+        tiles[t] = stats.take_tile_sums()
+
+    rays = accumulate(mesh, tree, None, packed, dirs, cfg, stats, task.j0, task.j1, on_tile=on_tile)
+    return {
+        "j0": task.j0,
+        "j1": task.j1,
+        "state": stats.state(),
+        "tiles": tiles,
+        "rays": rays,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+@contextmanager
+def dask_client(workers: int = 2, scheduler: str | None = None) -> Iterator[Any]:
+    """A client of the scheduler at ``scheduler``, else of a ``LocalCluster`` of ``workers``
+    single-threaded worker processes (started and closed here)."""
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise HarnessError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+    else:
+        quiet = logging.INFO if log.isEnabledFor(logging.INFO) else logging.WARNING
+        cluster = LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+            silence_logs=quiet,
+        )  # fmt: skip
+        client = Client(cluster)
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def run_exceptions_dask(
+    spec: str,
+    mesh: Mesh,
+    config: Config,
+    client: Any,
+    stages: Stages,
+    *,
+    threads: int | None = None,
+) -> tuple[dict[str, Any], pd.DataFrame]:
+    """:func:`harness.pipeline.run_exceptions` with the directions spread over ``client``'s
+    workers; the same summary row and clusters table, bit for bit (``seconds`` aside).
+
+    Parameters
+    ----------
+    spec : str
+        What the workers load: an absolute path or a ``procedural:`` name.
+    mesh : Mesh
+        The same model, loaded by the driver (for the hierarchy cache and the tables).
+    threads : int, optional
+        Ray threads per task (default: the config's).
+    """
+    from distributed import as_completed
+
+    from harness.attributes import compute_attributes
+    from harness.directions import sphere_directions
+    from harness.hierarchy import cached_hierarchy
+    from harness.pipeline import check_config, summarize
+    from harness.sweep import job_environment
+
+    check_config(config)
+    info = {"model": mesh.name, "faces": mesh.n_faces}
+    t0 = time.perf_counter()
+    with stages.stage("hierarchy", **info):  # built here once; the workers read the cache
+        tree, cached = cached_hierarchy(mesh, config.hierarchy)
+    dirs = sphere_directions(config.directions.count, config.directions.method)
+    with stages.stage("attributes", **info):
+        attrs = compute_attributes(mesh, tree)
+        stats = ExceptionStats(attrs.A, attrs.n_faces, len(dirs), config.stats)
+        del attrs
+    task_config = config
+    if threads is not None:
+        task_config = replace(config, vpa=replace(config.vpa, threads=threads))
+    n_workers = max(1, len(client.scheduler_info().get("workers", {})))
+    env = job_environment()
+    tasks = [
+        RangeTask(spec, task_config, j0, j1, env)
+        for j0, j1 in direction_ranges(len(dirs), 2 * n_workers)
+    ]
+    rays = 0
+    tiles: dict[int, np.ndarray] = {}
+    next_tile = 0
+    with (
+        stages.stage("rays_stats", **info, tasks=len(tasks), workers=n_workers),
+        stages.bar(
+            len(dirs), f"{mesh.name}: rays + statistics ({n_workers} workers)", "dir"
+        ) as bar,
+    ):
+        futures = [client.submit(run_range, t, pure=False) for t in tasks]
+        try:
+            for fut in as_completed(futures):
+                res = fut.result()
+                stats.merge(res["state"])
+                tiles.update(res["tiles"])
+                while next_tile in tiles:  # tile sums in tile order
+                    stats.add_tile_sums(tiles.pop(next_tile))
+                    next_tile += 1
+                rays += res["rays"]
+                bar.update(res["j1"] - res["j0"])
+                del res
+        except BaseException:
+            client.cancel(futures)
+            raise
+    if not stats.complete or tiles:
+        raise HarnessError(f"{mesh.name}: the tasks did not cover every direction")
+    seconds = time.perf_counter() - t0
+    with stages.stage("frame", **info):
+        return summarize(mesh, tree, stats, dirs, config, rays, seconds, cached)
+
+
+def _worker_spec(spec: str, models: str | None) -> str:
+    """What a worker loads for ``spec``: its absolute path, or the ``procedural:`` name."""
+    from harness.models import find_model, search_path
+
+    if spec.startswith("procedural:"):
+        return spec
+    path = find_model(spec, models)
+    if path is None:
+        where = ", ".join(str(p) for p in search_path(models))
+        raise HarnessError(f"{spec}: model not found (searched {where}; set HARNESS_MODEL_PATH)")
+    return str(path.resolve())
+
+
+def _task_threads(scheduler: str | None, workers: int, config: Config) -> int:
+    """Ray threads per task: the machine's cores shared by a LocalCluster's workers, else
+    the config's (results do not depend on it)."""
+    if scheduler:
+        return config.vpa.threads
+    return max(1, (os.cpu_count() or 1) // max(1, workers))
+
+
+def _run_key(config: Config) -> dict[str, Any]:
+    """What a finished model's result depends on: the config without models, name, out."""
+    import json
+
+    d = {k: v for k, v in config.to_dict().items() if k not in ("models", "name", "out", "source")}
+    return json.loads(json.dumps(d, sort_keys=True, default=str))  # as done.json reads back
+
+
+def run_collection(
+    config: Config,
+    out: Path,
+    models: str | None,
+    stages: Stages,
+    *,
+    scheduler: str | None = None,
+    workers: int = 2,
+) -> None:
+    """Every model of ``config`` on Dask workers (one model's directions at a time).
+
+    One model writes ``out/table4.csv`` and its clusters table as a local run does. Several
+    form a restart-safe collection: each model writes ``out/models/<name>/table4.csv``, its
+    clusters table and, last, ``done.json`` (with the settings); a model whose ``done.json``
+    matches the settings is not run again; ``out/table4.csv``, one row per finished model in
+    the order given, is rewritten after each model.
+    """
+    import json
+
+    from harness.io import atomic_write_csv, atomic_write_json
+    from harness.pipeline import ExceptionsParams, load_for_run, table4_frame, write_clusters
+
+    params = config.params if isinstance(config.params, ExceptionsParams) else ExceptionsParams()
+    specs = [(spec, _worker_spec(spec, models)) for spec in config.models]
+    names = [s.split(":", 1)[1] if s.startswith("procedural:") else Path(w).stem for s, w in specs]
+    if len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise HarnessError(f"models: several files named {', '.join(dup)} (rename one)")
+    key = _run_key(config)
+    thresholds = config.stats.thresholds
+    threads = _task_threads(scheduler, workers, config)
+    with dask_client(workers, scheduler) as client:
+        if len(specs) == 1:
+            spec, wspec = specs[0]
+            with stages.stage("load", model=spec) as row:
+                mesh = load_for_run(wspec)
+                row["faces"] = mesh.n_faces
+            summary, frame = run_exceptions_dask(
+                wspec, mesh, config, client, stages, threads=threads
+            )
+            with stages.stage("write", faces=mesh.n_faces):
+                atomic_write_csv(out / "table4.csv", table4_frame([summary], thresholds))
+                write_clusters(out, [frame], params.clusters)
+            return
+        rows = []
+        for (spec, wspec), name in zip(specs, names, strict=True):
+            folder = out / "models" / name
+            done = folder / "done.json"
+            if done.is_file() and json.loads(done.read_text()).get("settings") == key:
+                log.info("%s: finished earlier, not run again", name)
+                rows.append(pd.read_csv(folder / "table4.csv"))
+                continue
+            done.unlink(missing_ok=True)
+            with stages.stage("load", model=spec) as row:
+                mesh = load_for_run(wspec)
+                row["faces"] = mesh.n_faces
+            summary, frame = run_exceptions_dask(
+                wspec, mesh, config, client, stages, threads=threads
+            )
+            with stages.stage("write", faces=mesh.n_faces):
+                atomic_write_csv(folder / "table4.csv", table4_frame([summary], thresholds))
+                write_clusters(folder, [frame], params.clusters)
+                atomic_write_json(done, {"model": spec, "settings": key})
+            del mesh, frame
+            rows.append(pd.read_csv(folder / "table4.csv"))
+            atomic_write_csv(out / "table4.csv", pd.concat(rows, ignore_index=True))
+        atomic_write_csv(out / "table4.csv", pd.concat(rows, ignore_index=True))

@@ -1,0 +1,95 @@
+"""Table 4 on Dask workers: the same bits as a local run, collections restart-safe."""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from harness.cli import main
+from harness.executor import direction_ranges
+from harness.stats import SUM_TILE
+
+ARGS = ["--directions", "100", "-q"]
+
+
+@pytest.fixture(scope="module")
+def scheduler():
+    from distributed import LocalCluster
+
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+        dashboard_address=None,
+    ) as cluster:  # fmt: skip
+        yield cluster.scheduler_address
+
+
+def _table(path):
+    return pd.read_csv(path).drop(columns=["seconds", "hierarchy_cached"])
+
+
+def test_direction_ranges_are_whole_tiles():
+    for n, parts in ((100, 4), (484, 4), (484, 1), (5, 3), (32, 2)):
+        r = direction_ranges(n, parts)
+        assert r[0][0] == 0 and r[-1][1] == n and len(r) <= parts
+        assert all(a % SUM_TILE == 0 and b > a for a, b in r)
+        assert all(b == c for (_, b), (c, _) in itertools.pairwise(r))
+
+
+def test_dask_run_is_bit_identical_to_local(tmp_path, scheduler):
+    """Two workers, the directions in four tasks (tiles of 32; the last partial), a local run
+    with another block size: table4.csv (timings aside) and clusters.csv byte for byte."""
+    local, dask = tmp_path / "local", tmp_path / "dask"
+    model = ["procedural:teacup", "--estimator", "stratified", "--samples", "2"]
+    assert main(["exceptions", *model, *ARGS, "--block", "13", "--out", str(local)]) == 0
+    dask_args = ["--out", str(dask), "--executor", "dask", "--scheduler", scheduler]
+    assert main(["exceptions", *model, *ARGS, *dask_args]) == 0
+    a, b = _table(local / "table4.csv"), _table(dask / "table4.csv")
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+    assert a["rays"].iloc[0] > 0 and a["n_gt_0"].iloc[0] > 0
+    assert (local / "clusters.csv").read_bytes() == (dask / "clusters.csv").read_bytes()
+
+
+def test_collection_restart_safe_and_columnar(tmp_path, scheduler):
+    """Two models: one row each; a rerun redoes only the model without a done.json; parquet
+    clusters equal the CSV ones."""
+    out = tmp_path / "c"
+    cmd = ["exceptions", "procedural:teacup", "procedural:sawtooth", *ARGS, "--out", str(out),
+           "--executor", "dask", "--scheduler", scheduler, "--clusters", "parquet"]  # fmt: skip
+    assert main(cmd) == 0
+    t = pd.read_csv(out / "table4.csv")
+    assert t["model"].tolist() == ["teacup", "sawtooth"]
+    files = {m: out / "models" / m / "table4.csv" for m in ("teacup", "sawtooth")}
+    before = {m: p.stat().st_mtime_ns for m, p in files.items()}
+    (out / "models" / "sawtooth" / "done.json").unlink()
+    assert main(cmd) == 0
+    assert files["teacup"].stat().st_mtime_ns == before["teacup"]  # not run again
+    assert files["sawtooth"].stat().st_mtime_ns > before["sawtooth"]  # run again
+    assert (out / "models" / "sawtooth" / "done.json").is_file()
+    pd.testing.assert_frame_equal(
+        _table(out / "table4.csv"), t.drop(columns=["seconds", "hierarchy_cached"])
+    )
+    done = json.loads((out / "models" / "teacup" / "done.json").read_text())
+    assert done["model"] == "procedural:teacup"
+    local = tmp_path / "local"
+    assert main(["exceptions", "procedural:sawtooth", *ARGS, "--out", str(local)]) == 0
+    parquet = pd.read_parquet(out / "models" / "sawtooth" / "clusters.parquet")
+    csv = pd.read_csv(local / "clusters.csv")
+    assert list(parquet.columns) == list(csv.columns)
+    for col in csv.columns:
+        if csv[col].dtype.kind == "f":
+            np.testing.assert_array_equal(parquet[col].to_numpy(), csv[col].to_numpy())
+        else:
+            assert (parquet[col].to_numpy() == csv[col].to_numpy()).all()
+
+
+def test_clusters_none_writes_no_table(tmp_path):
+    out = tmp_path / "n"
+    (out).mkdir()
+    (out / "clusters.csv").write_text("stale")
+    assert main(["exceptions", "procedural:teacup", *ARGS, "--out", str(out),
+                 "--estimator", "none", "--clusters", "none"]) == 0  # fmt: skip
+    assert (out / "table4.csv").is_file() and not (out / "clusters.csv").exists()
