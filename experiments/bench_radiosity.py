@@ -59,20 +59,6 @@ def _scene_with(scene, name: str, vertices: np.ndarray, faces: np.ndarray):
     return make_scene(objs, source=scene.source)
 
 
-def midpoint_subdivide(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One 1-to-4 midpoint subdivision (flat: the surface is unchanged)."""
-    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    uniq, inv = np.unique(e, axis=0, return_inverse=True)
-    mid = v[uniq].mean(axis=1)
-    m = inv.ravel().reshape(3, -1).T + len(v)
-    a, b, c = f.T
-    ab, bc, ca = m.T
-    faces = np.concatenate(
-        [np.stack(x, 1) for x in ([a, ab, ca], [ab, b, bc], [ca, bc, c], [ab, bc, ca])]
-    )
-    return np.concatenate([v, mid]), faces
-
-
 def variant(scene, size: str):
     """The scene with its model at ~10k (decimated), ~100k (as is) or ~1.6M (subdivided)."""
     o = next(o for o in scene.objects if o.name == MODEL_OBJECT)
@@ -82,6 +68,8 @@ def variant(scene, size: str):
 
         v, f = fast_simplification.simplify(v, f, target_reduction=0.9)
     elif size == "1.6M":
+        from harness.procedural import midpoint_subdivide
+
         for _ in range(2):
             v, f = midpoint_subdivide(v, f)
     return _scene_with(scene, MODEL_OBJECT, np.asarray(v, np.float64), np.asarray(f, np.int64))

@@ -102,10 +102,10 @@ def main(argv: list[str] | None = None) -> int:
     paths = {"100k": base}
     for size, level in (("400k", 1), ("1600k", 2)):
         p = refined / f"happy_buddha_{size}.ply"
-        if size in args.sizes and not p.is_file():
-            from experiments.refine_model import main as refine
-
-            refine([str(base), "--levels", str(level), "--out", str(refined)])
+        if size in args.sizes and not p.is_file():  # the documented command
+            cmd = [sys.executable, "-m", "experiments.refine_model", str(base), "--levels",
+                   str(level), "--out", str(refined)]  # fmt: skip
+            subprocess.run(cmd, check=True)
         paths[size] = p
     out_root = Path(args.out)
     env = dict(os.environ)

@@ -2,7 +2,7 @@
 
 Run ``.venv/bin/python -m experiments.refine_model MESH --levels 1 2 --noise 1e-4 --out DIR``:
 every level splits each triangle into four (the 1-to-4 midpoint subdivision of
-:func:`experiments.bench_radiosity.midpoint_subdivide`), then moves every vertex
+:func:`harness.procedural.midpoint_subdivide`), then moves every vertex
 added by that level along a seeded Gaussian of standard deviation ``noise`` (in
 the normalised units of :mod:`harness.mesh`, where the model's radius is 0.5), so
 the refined faces are not coplanar: a flat subdivision would give the ray engine
@@ -32,7 +32,7 @@ def refine(
     vertices : (V', 3) float64
     faces : (4**levels · F, 3) int64
     """
-    from experiments.bench_radiosity import midpoint_subdivide
+    from harness.procedural import midpoint_subdivide
 
     rng = np.random.default_rng(seed)
     v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)

@@ -14,6 +14,34 @@ from harness.errors import HarnessError
 from harness.mesh import Mesh, from_arrays
 
 
+def midpoint_subdivide(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One 1-to-4 midpoint subdivision (flat: the surface is unchanged).
+
+    Parameters
+    ----------
+    v : (V, 3) float
+    f : (F, 3) int
+
+    Returns
+    -------
+    vertices : (V + E, 3) float64
+        ``v`` then one midpoint per edge.
+    faces : (4F, 3) int64
+        The corner triangles at each original corner, then the middle ones; children of
+        face ``i`` are faces ``i + k·F``.
+    """
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    uniq, inv = np.unique(e, axis=0, return_inverse=True)
+    mid = v[uniq].mean(axis=1)
+    m = inv.ravel().reshape(3, -1).T + len(v)
+    a, b, c = f.T
+    ab, bc, ca = m.T
+    faces = np.concatenate(
+        [np.stack(x, 1) for x in ([a, ab, ca], [ab, b, bc], [ca, bc, c], [ab, bc, ca])]
+    )
+    return np.concatenate([v, mid]), faces
+
+
 def _quad_grid(nu: int, nv: int, wrap_u: bool = False) -> np.ndarray:
     """Triangles of an (nu+1) x (nv+1) vertex grid (u-major); two per cell, (F, 3) int64.
 

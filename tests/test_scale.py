@@ -1,0 +1,52 @@
+"""Scaling plumbing: refined models, the stage profile, progress quiet off a terminal."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from harness.cli import main
+from harness.procedural import midpoint_subdivide, teacup
+
+
+def test_midpoint_subdivision_keeps_the_surface():
+    from harness.mesh import from_arrays
+
+    cup = teacup()
+    v, f = midpoint_subdivide(cup.vertices, cup.faces)
+    fine = from_arrays(v, f, normalise=False)
+    assert fine.n_faces == 4 * cup.n_faces
+    np.testing.assert_allclose(fine.areas.sum(), cup.areas.sum(), rtol=1e-12)
+    # the children of face i are faces i + k·F and add up to its area normal
+    kids = fine.area_normals.reshape(4, cup.n_faces, 3).sum(axis=0)
+    np.testing.assert_allclose(kids, cup.area_normals, atol=1e-15)
+
+
+def test_refined_ply_round_trip(tmp_path):
+    from experiments.refine_model import main as refine
+    from harness.mesh import load_mesh
+
+    assert refine(["procedural:teacup", "--levels", "1", "--noise", "1e-3", "--out",
+                   str(tmp_path)]) == 0  # fmt: skip
+    (path,) = tmp_path.glob("*.ply")
+    assert path.name == "teacup_4k.ply"
+    mesh = load_mesh(path, normalise=False)
+    cup = teacup()
+    v, f = midpoint_subdivide(cup.vertices, cup.faces)
+    np.testing.assert_array_equal(mesh.faces, f)
+    moved = np.linalg.norm(mesh.vertices - v, axis=1)
+    assert (moved[: len(cup.vertices)] == 0).all()  # only the new vertices are jittered
+    assert 1e-4 < moved[len(cup.vertices) :].mean() < 1e-2
+
+
+def test_profile_records_every_stage(tmp_path, capsys):
+    prof = tmp_path / "prof.csv"
+    out = tmp_path / "o"
+    assert main(["exceptions", "procedural:teacup", "--directions", "36", "--out", str(out),
+                 "--profile", str(prof)]) == 0  # fmt: skip
+    rows = pd.read_csv(prof)
+    stages = ["load", "hierarchy", "attributes", "rays_stats", "frame", "write"]
+    assert rows["stage"].tolist() == stages
+    assert (rows["wall_s"] > 0).all() and (rows["cpu_s"] >= 0).all()
+    assert (rows["peak_rss_mb"] >= rows["rss_mb"] * 0.5).all()
+    assert "it/s" not in capsys.readouterr().err  # no bars: stderr is not a terminal here
