@@ -18,6 +18,10 @@ Beside each run's ``table4.csv`` it records:
   CPU time during the run, and the exponents of wall and CPU-s against faces fitted by
   least squares in log-log over all models (same value in every row).
 
+``state_bytes.csv``: bytes per face of each structure alive during the rays + statistics
+stage, from the ``nbytes`` of the real arrays of the 100k Buddha (the per-node structures
+have two rows per face).
+
 With ``--executor dask`` each model also runs with ``--executor dask`` (a 2-worker
 ``LocalCluster``) and the rows say so, with ``identical`` telling whether its
 ``table4.csv`` (timing columns aside) and ``clusters.csv`` equal the local run's bit for bit.
@@ -65,6 +69,58 @@ def run_cli(mesh: str, out: Path, extra: list[str], env: dict[str, str]) -> dict
         "steal_pct": 100.0 * steal / (busy + steal) if busy + steal > 0 else float("nan"),
         "stages": pd.read_csv(prof),
     }
+
+
+def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
+    """Bytes per face of each structure alive during the rays + statistics stage (``nbytes``
+    of the real arrays of ``spec``; per-block arrays for ``block`` directions)."""
+    from harness.attributes import compute_attributes
+    from harness.config import StatsConfig
+    from harness.estimators import pack
+    from harness.hierarchy import cached_hierarchy
+    from harness.pipeline import load_for_run
+    from harness.stats import ExceptionStats
+    from harness.vpa import _kid_boxes, _lca_table, _preorder, _Setup
+
+    mesh = load_for_run(spec)
+    tree, _ = cached_hierarchy(mesh)
+    attrs = compute_attributes(mesh, tree)
+    packed = pack(attrs)
+    stats = ExceptionStats(attrs.A, attrs.n_faces, 484, StatsConfig())
+    setup = _Setup(mesh, tree, np.eye(3), "centroid", 1, 0)
+    st, lg, node = _lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
+    kid = _kid_boxes(setup.box, tree.left, tree.right, node, tree.n_faces)
+    pre = _preorder(tree.left, tree.right, tree.root, tree.n_faces, node)
+    C, F = tree.n_nodes, mesh.n_faces
+
+    def size(*arrays) -> int:
+        return sum(a.nbytes for a in arrays)
+
+    groups = {
+        "mesh": size(mesh.vertices, mesh.faces, mesh.triangles, mesh.area_normals, mesh.areas,
+                     mesh.centroids),
+        "tree": size(*tree.arrays().values()),
+        "attributes (freed after packing)": size(attrs.S, attrs.frame, attrs.center,
+                                                 attrs.half_extents, attrs.side_areas,
+                                                 attrs.nupa_obb, attrs.nupa_world),
+        "packed attributes": packed.rows.nbytes,
+        "statistics": size(stats.A, stats.n_faces, stats.n_exc, stats.dx_max, stats.dx_argmax,
+                           stats._sums, stats._part, stats._nviol, stats._worst),
+        "vpa tables": size(setup.pts, setup.af, setup.box, st, lg, node, kid, *pre),
+        "vpa block (val_t, cnt_t, val, the previous val)": block * C * (8 + 4 + 8 + 8),
+        "nupa block": block * C * 8,
+        "front pairs": int(size(*_pairs(setup.af, block))),
+    }  # fmt: skip
+    return pd.DataFrame(
+        {"structure": list(groups), "bytes_per_face": [v / F for v in groups.values()]}
+    )
+
+
+def _pairs(af: np.ndarray, block: int):
+    from harness.directions import sphere_directions
+    from harness.vpa import _front_pairs
+
+    return _front_pairs(af, sphere_directions(484)[:block].copy(), 0, block)
 
 
 def same_results(a: Path, b: Path) -> bool:
@@ -147,6 +203,9 @@ def main(argv: list[str] | None = None) -> int:
                       f"{row['rays_stats_cores']:.2f}), peak {r['peak_rss_mb']:.0f} MB "
                       f"({row['bytes_per_face']:.0f} B/face above base), "
                       f"steal {r['steal_pct']:.0f}%", flush=True)  # fmt: skip
+    sb = state_bytes(str(base))
+    atomic_write_csv(out_root / "state_bytes.csv", sb)
+    print(sb.to_string(index=False))
     frame = pd.DataFrame(rows)
     for _, group in frame.groupby("executor"):
         idx = group.index

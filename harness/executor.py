@@ -192,7 +192,7 @@ def run_exceptions_dask(
     tiles: dict[int, np.ndarray] = {}
     next_tile = 0
     with (
-        stages.stage("rays_stats", **info, tasks=len(tasks), workers=n_workers),
+        stages.stage("rays_stats", spinner=False, **info, tasks=len(tasks), workers=n_workers),
         stages.bar(
             len(dirs), f"{mesh.name}: rays + statistics ({n_workers} workers)", "dir"
         ) as bar,

@@ -152,26 +152,29 @@ def run_exceptions(
             from harness.hierarchy import cached_hierarchy
 
             tree, cached = cached_hierarchy(mesh, config.hierarchy)
-    with stages.stage("attributes", **info):
-        attrs = compute_attributes(mesh, tree)
     dirs = sphere_directions(config.directions.count, config.directions.method)
     D, C = len(dirs), tree.n_nodes
     est = config.vpa.estimator
-    stats = ExceptionStats(attrs.A, attrs.n_faces, D, config.stats)
+    with stages.stage("attributes", **info):
+        attrs = compute_attributes(mesh, tree)
+        stats = ExceptionStats(attrs.A, attrs.n_faces, D, config.stats)
+        # without areas to keep, the fused kernel computes the estimators inside the
+        # statistics (bit-identical to the per-estimator arrays, see harness.stats) from the
+        # packed rows; the statistics hold A and the face counts: the rest can go
+        packed = None if keep_areas else pack(attrs)
+        if packed is not None:
+            attrs = None
     areas: dict[str, np.ndarray] | None = None
     if keep_areas:
         names = [*ESTIMATORS, *([f"vpa_{est}"] if est != "none" else [])]
         areas = {k: np.empty((C, D)) for k in names}
-    # without areas to keep, the fused kernel computes the estimators inside the statistics
-    # (bit-identical to the per-estimator arrays, see harness.stats)
-    packed = pack(attrs) if areas is None else None
     with (
-        stages.stage("rays_stats", **info),
+        stages.stage("rays_stats", spinner=False, **info),
         stages.bar(D, f"{mesh.name}: rays + statistics", "dir") as bar,
     ):
         rays = accumulate(
-            mesh, tree, attrs if areas is not None else None, packed, dirs, config, stats,
-            areas=areas, on_block=lambda sl, r: _advance(bar, sl, r),
+            mesh, tree, attrs, packed, dirs, config, stats, areas=areas,
+            on_block=lambda sl, r: _advance(bar, sl, r),
         )  # fmt: skip
     seconds = time.perf_counter() - t0
     with stages.stage("frame", **info):

@@ -12,6 +12,7 @@ quiet when stderr is not a TTY, as in CI logs) and never with ``progress=False``
 from __future__ import annotations
 
 import resource
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -76,16 +77,24 @@ class Stages:
         self.rows: list[dict[str, Any]] = []
 
     @contextmanager
-    def stage(self, name: str, **info: Any) -> Iterator[dict[str, Any]]:
+    def stage(self, name: str, spinner: bool = True, **info: Any) -> Iterator[dict[str, Any]]:
         """Time the ``with`` body as stage ``name``; ``info`` (and what the body adds to the
-        yielded dict) is stored with it."""
+        yielded dict) is stored with it. ``spinner``: a bar with the stage's name and running
+        time (for stages without a bar of their own)."""
         row: dict[str, Any] = {"stage": name, **info}
+        spin = (
+            self._spinner(f"{info['model']}: {name}" if "model" in info else name)
+            if spinner
+            else None
+        )
         reset = _reset_peak()
         busy0, steal0 = steal_jiffies()
         w0, c0 = time.perf_counter(), time.process_time()
         try:
             yield row
         finally:
+            if spin is not None:
+                spin()
             wall, cpu = time.perf_counter() - w0, time.process_time() - c0
             busy, steal = (a - b for a, b in zip(steal_jiffies(), (busy0, steal0), strict=True))
             row.update(
@@ -98,7 +107,30 @@ class Stages:
             )
             self.rows.append(row)
 
-    def bar(self, total: int, desc: str, unit: str = "it"):
+    def _spinner(self, desc: str):
+        """Show ``desc`` and the elapsed time, refreshed twice a second; returns the stopper
+        (None when no bar is shown)."""
+        bar = self.bar(None, desc)
+        if bar.disable:
+            return None
+        bar.bar_format = "{desc}: {elapsed}"
+        done = threading.Event()
+
+        def refresh() -> None:
+            while not done.wait(0.5):
+                bar.refresh()
+
+        thread = threading.Thread(target=refresh, daemon=True)
+        thread.start()
+
+        def stop() -> None:
+            done.set()
+            thread.join()
+            bar.close()
+
+        return stop
+
+    def bar(self, total: int | None, desc: str, unit: str = "it"):
         """A tqdm bar (a no-op object when progress is off or stderr is not a terminal)."""
         from tqdm.auto import tqdm
 
