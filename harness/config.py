@@ -11,6 +11,7 @@ in ``[params]`` and are validated by the experiment's own dataclass
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -30,6 +31,13 @@ class HierarchyConfig:
     orientation: float = 1.0
     shape: float = 1.0
 
+    def __post_init__(self) -> None:
+        weights = {"fit": self.fit, "orientation": self.orientation, "shape": self.shape}
+        for key, w in weights.items():
+            _require(key, w, math.isfinite(w) and w >= 0, "a finite number >= 0")
+        if not any(weights.values()):
+            raise HarnessError("fit, orientation, shape: all weights are 0 (no cost to cluster by)")
+
 
 @dataclass(frozen=True)
 class DirectionsConfig:
@@ -37,6 +45,9 @@ class DirectionsConfig:
 
     count: int = 484
     method: str = "stratified"
+
+    def __post_init__(self) -> None:
+        _require("count", self.count, self.count >= 1, ">= 1")
 
 
 @dataclass(frozen=True)
@@ -47,6 +58,11 @@ class VpaConfig:
     samples: int = 1
     seed: int = 0
     threads: int = 2
+
+    def __post_init__(self) -> None:
+        _require("samples", self.samples, self.samples >= 1, ">= 1")
+        _require("seed", self.seed, 0 <= self.seed < 2**63, "in 0..2^63-1")
+        _require("threads", self.threads, self.threads >= 1, ">= 1")
 
 
 @dataclass(frozen=True)
@@ -63,6 +79,21 @@ class StatsConfig:
     eps: float = 1e-12
     min_faces: int = 16
     block: int = 32
+
+    def __post_init__(self) -> None:
+        t = tuple(self.thresholds)
+        ok = all(isinstance(x, int | float) and math.isfinite(x) and x >= 0 for x in t)
+        _require("thresholds", list(t), ok and len(t) > 0, "one or more finite numbers >= 0")
+        _require("thresholds", list(t), len(set(t)) == len(t), "distinct values")
+        _require("eps", self.eps, math.isfinite(self.eps) and self.eps >= 0, "a finite number >= 0")
+        _require("min_faces", self.min_faces, self.min_faces >= 1, ">= 1")
+        _require("block", self.block, self.block >= 1, ">= 1")
+
+
+def _require(key: str, value: Any, ok: bool, what: str) -> None:
+    """Raise the one-line error ``key must be WHAT, got VALUE`` unless ``ok``."""
+    if not ok:
+        raise HarnessError(f"{key} must be {what}, got {value!r}")
 
 
 SECTIONS: dict[str, type] = {
@@ -99,14 +130,19 @@ class Config:
     stats: StatsConfig = field(default_factory=StatsConfig)
     params: Any = None
     source: str = ""
+    #: Folder the run writes into instead of ``out/name`` (the CLI's staging folder,
+    #: :func:`harness.io.output_folder`); not part of the saved config.
+    staging: str = field(default="", compare=False, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (JSON-able), the resolved config saved with results."""
-        return dataclasses.asdict(self)
+        out = dataclasses.asdict(self)
+        out.pop("staging")
+        return out
 
     @property
     def out_dir(self) -> Path:
-        return Path(self.out) / self.name
+        return Path(self.staging) if self.staging else Path(self.out) / self.name
 
 
 TOP_LEVEL = ("experiment", "name", "models", "out", "params", *SECTIONS)
@@ -182,14 +218,33 @@ def config_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Config:
     models = raw.get("models", [])
     if isinstance(models, str):
         models = [models]
+    name = raw.get("name", Path(source).stem)
+    if not isinstance(name, str) or not _plain_name(name):
+        raise HarnessError(
+            f"{source}: name must be a plain folder name (no '/', '\\', '..' or control "
+            f"characters), got {name!r}"
+        )
+    out = raw.get("out", "results")
+    if not isinstance(out, str) or not out:
+        raise HarnessError(f"{source}: out must be a folder path, got {out!r}")
     return Config(
         experiment=kind,
-        name=str(raw.get("name", Path(source).stem)),
+        name=name,
         models=_check_type(source, "models", models, tuple[str, ...]),
-        out=str(raw.get("out", "results")),
+        out=out,
         params=build_section(params_cls, raw.get("params", {}), f"{source} [params]"),
         source=source,
         **sections,
+    )
+
+
+def _plain_name(name: str) -> bool:
+    """A single, visible path component: no separators, not '.' or '..', no control chars."""
+    return (
+        bool(name.strip())
+        and name not in (".", "..")
+        and not any(c in name for c in "/\\\0")
+        and name.isprintable()
     )
 
 
@@ -200,12 +255,20 @@ def load_config(path: str | Path) -> Config:
     return config_from_dict(raw, str(path))
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file; a missing or malformed file is a one-line :class:`HarnessError`."""
+def read_toml(path: str | Path, what: str = "config") -> dict[str, Any]:
+    """Parse a TOML file; a missing, unreadable or malformed file is a one-line HarnessError."""
     p = Path(path)
+    if p.is_dir():
+        raise HarnessError(f"{p}: is a folder, not a {what} file")
     if not p.is_file():
-        raise HarnessError(f"{p}: no such config file")
+        raise HarnessError(f"{p}: no such {what} file")
     try:
-        return tomllib.loads(p.read_text())
+        text = p.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise HarnessError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise HarnessError(f"{p}: not UTF-8 text (byte {exc.start}); TOML must be UTF-8") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise HarnessError(f"{p}: invalid TOML ({exc})") from None

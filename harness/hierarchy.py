@@ -39,15 +39,17 @@ smaller-area root becomes the left child), and these nodes have
 Internal node ``F + k`` is the ``k``-th merge (:func:`harness.tree.from_merges`).
 
 **Ties and invariance.** Costs depend only on rotation-invariant quantities
-of the normalised mesh, so a rotated or scaled scan gives the same tree up to
-rounding; measured on a 3,000-face bunny crop and a bumpy grid, the trees are
-identical (tests/test_hierarchy.py). An exactly regular flat grid is
-different: its costs tie exactly, and the tie-break (lowest dual-edge id)
-then grows long two-cell-wide strips, because the shape cost compares with
-``max(γ₁, γ₂)`` and so makes absorbing a small piece into an elongated
-cluster cheap. Any perturbation (a rotation, heights of 1e-7) breaks the
-ties in a geometry-driven order and gives near-square clusters; the tree
-then depends on rounding (max depth 587–856 on a rotated 32x32 grid).
+of the normalised mesh, but symmetric meshes (surfaces of revolution, regular
+grids) have many costs that are equal in exact arithmetic and differ only by
+rounding, which changes with a rotation, a translation or a scale of the
+input. The heap therefore compares keys with a tolerance (:data:`RTOL`,
+:data:`ATOL`): keys within it tie, and ties go to the lower dual-edge id,
+which depends only on the face order (dual edges are sorted by face pair).
+So the tree of a symmetric model is the same after a one-ulp nudge, a
+translation by 1e6 or a scale by 1e±6 (tests/test_hierarchy.py); on an
+exactly regular flat grid the ties grow long two-cell-wide strips, because
+the shape cost compares with ``max(γ₁, γ₂)`` and so makes absorbing a small
+piece into an elongated cluster cheap. The root joins compare areas the same way.
 """
 
 from __future__ import annotations
@@ -66,7 +68,7 @@ from harness.tree import ClusterTree, from_merges
 log = logging.getLogger(__name__)
 
 #: Bump when the clustering result for the same input changes (cache key part).
-CODE_VERSION = "hierarchy-1"
+CODE_VERSION = "hierarchy-2"
 
 # Columns of the per-cluster moment table.
 _N, _SP, _SPP, _SW, _SWN, _SWNN, _SN, _SA, _P = 0, 1, 4, 10, 11, 14, 20, 23, 24
@@ -203,9 +205,22 @@ def _pair_cost(mom, tmp, a, b, shared, w_fit, w_orient, w_shape):
 # hk[h], hi[h]: key and item at heap position h; pos[item]: position of item (-1 if absent).
 
 
+#: Keys closer than ``RTOL·max(|k1|, |k2|) + ATOL`` tie (then the smaller item wins), so that
+#: costs equal in exact arithmetic (symmetric meshes) compare equal however they round. A
+#: translation by 1e6 moves a normalised vertex by ~1e-10, which changes the costs of small
+#: faces by up to ~1e-7 relative; 1e-6 covers that (measured on the procedural models).
+RTOL = 1e-6
+ATOL = 1e-9
+
+
 @numba.njit(cache=True)
 def _less(k1, i1, k2, i2):
-    return k1 < k2 or (k1 == k2 and i1 < i2)
+    tol = RTOL * max(abs(k1), abs(k2)) + ATOL
+    if k1 < k2 - tol:
+        return True
+    if k1 > k2 + tol:
+        return False
+    return i1 < i2
 
 
 @numba.njit(cache=True)
@@ -564,11 +579,15 @@ def cached_hierarchy(
         try:
             tree = load_tree(path)
         except HarnessError as exc:
-            log.warning("ignoring unreadable cache entry: %s", exc)
+            log.warning("rebuilding unreadable cache entry: %s", exc)
         else:
             if tree.n_faces == mesh.n_faces:
                 return tree, True
-            log.warning("ignoring cache entry %s: wrong face count", path)
+            log.warning("rebuilding cache entry %s: wrong face count", path)
     tree = build_hierarchy(mesh, weights)
-    tree.save(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tree.save(path)
+    except OSError as exc:  # a read-only or misplaced cache must not fail the run
+        log.warning("cache %s unusable (%s); hierarchy not cached", path.parent, exc)
     return tree, False

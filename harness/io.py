@@ -1,9 +1,19 @@
-"""Atomic output: write to a temporary file beside the target, then rename."""
+"""Atomic output: write to a temporary file beside the target, then rename.
+
+A run with several output files stages them in a temporary folder beside the
+target folder (:func:`output_folder`) and swaps it in at the end, so a run's
+outputs appear together or not at all and no file of an earlier run survives
+beside them. Output paths are checked (:func:`check_output_dir`,
+:func:`check_output_file`) before any computation. Files get the permissions
+the umask gives (``mkstemp`` alone would leave them 0600).
+"""
 
 from __future__ import annotations
 
 import json
+import math
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -14,6 +24,8 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from harness.errors import HarnessError
+
 
 @contextmanager
 def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
@@ -21,6 +33,7 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=suffix)
+    os.fchmod(fd, 0o666 & ~_umask())
     os.close(fd)
     try:
         yield Path(tmp)
@@ -37,8 +50,119 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 
 
 def atomic_write_json(path: str | Path, obj: object) -> None:
-    """Write ``obj`` as indented JSON atomically."""
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
+    """Write ``obj`` as indented JSON atomically; NaN and infinities become ``null``."""
+    text = json.dumps(_json_safe(obj), indent=2, sort_keys=True, default=str, allow_nan=False)
+    atomic_write_text(path, text + "\n")
+
+
+def _json_safe(obj: object) -> object:
+    """``obj`` with non-finite floats replaced by None (JSON has no NaN)."""
+    if isinstance(obj, float | np.floating):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _json_safe(obj.tolist())
+    if isinstance(obj, np.integer | np.bool_):
+        return obj.item()
+    return obj
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _blocking_file(path: Path) -> Path | None:
+    """The first existing non-folder on the way from ``path`` up to the root, if any."""
+    for p in [path, *path.parents]:
+        if p.exists() or p.is_symlink():
+            return None if p.is_dir() else p
+    return None
+
+
+def check_output_dir(path: str | Path, what: str = "--out") -> Path:
+    """Refuse an output folder that is a file, lies under a file, or cannot be created.
+
+    Also refuses an existing folder holding files that are not a harness run's
+    (:func:`output_folder` would replace them). Returns the path.
+    """
+    p = Path(path)
+    block = _blocking_file(p)
+    if block is not None:
+        detail = "is a file" if block == p else f"{block} is a file"
+        raise HarnessError(f"{what} {p}: {detail}, not a folder")
+    if p.is_dir() and any(p.iterdir()) and not (p / MARKER).exists():
+        raise HarnessError(
+            f"{what} {p}: folder exists and holds files of no harness run "
+            "(choose a new folder or empty it)"
+        )
+    existing = next(q for q in [p, *p.parents] if q.exists())
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise HarnessError(f"{what} {p}: {existing} is not writable")
+    return p
+
+
+def check_output_file(path: str | Path, what: str = "--out") -> Path:
+    """Refuse an output file that is a folder, lies under a file or in an unwritable folder."""
+    p = Path(path)
+    if p.is_dir():
+        raise HarnessError(f"{what} {p}: is a folder, not a file")
+    block = _blocking_file(p.parent)
+    if block is not None:
+        raise HarnessError(f"{what} {p}: {block} is a file, not a folder")
+    existing = next(q for q in p.parents if q.exists())
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise HarnessError(f"{what} {p}: {existing} is not writable")
+    return p
+
+
+MARKER = ".harness-run"
+"""Empty file that marks a folder written by :func:`output_folder` (safe to replace)."""
+
+
+@contextmanager
+def output_folder(path: str | Path, what: str = "--out") -> Iterator[Path]:
+    """Stage a run's outputs in a new folder beside ``path``; swap it in on success.
+
+    Yields the empty staging folder. On normal exit it replaces ``path``
+    (an earlier run's folder is removed); on any exception it is deleted and
+    ``path`` is left as it was. ``path`` is checked first (:func:`check_output_dir`).
+    """
+    target = check_output_dir(path, what)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.tmp-"))
+    try:
+        os.chmod(stage, 0o777 & ~_umask())
+        (stage / MARKER).touch()
+        yield stage
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    old = None
+    if target.exists():
+        old = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.old-"))
+        os.replace(target, old / "run")
+    os.replace(stage, target)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def unique_names(names: list[str]) -> list[str]:
+    """``names`` made distinct by appending ``-2``, ``-3``, … to repeats (order kept)."""
+    seen: set[str] = set()
+    out = []
+    for name in names:
+        new, k = name, 1
+        while new in seen:
+            k += 1
+            new = f"{name}-{k}"
+        seen.add(new)
+        out.append(new)
+    return out
 
 
 def atomic_savez(path: str | Path, **arrays: np.ndarray) -> None:

@@ -10,17 +10,16 @@ clustering costs and ray offsets do not depend on how the model is turned).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from harness.errors import HarnessError
+from harness.meshfiles import FORMATS  # noqa: F401  (re-exported: the readable formats)
 
 log = logging.getLogger(__name__)
-
-FORMATS = (".ply", ".obj", ".stl", ".off")
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,6 +40,8 @@ class Mesh:
         Model units per normalised unit.
     offset : (3,) float64
         Model-space position of the normalised origin.
+    welded : int
+        Vertices of the file merged into an exactly coincident one (STL, glTF).
     """
 
     vertices: np.ndarray
@@ -49,6 +50,7 @@ class Mesh:
     source_face: np.ndarray | None = None
     scale: float = 1.0
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    welded: int = 0
 
     @property
     def n_faces(self) -> int:
@@ -136,11 +138,9 @@ def from_arrays(
         source_face = np.arange(len(f), dtype=np.int64)
     scale, offset = 1.0, np.zeros(3)
     if normalise:
-        used = v[np.unique(f)]
-        offset = used.mean(axis=0)
-        radius = float(np.linalg.norm(used - offset, axis=1).max())
-        scale = 2.0 * radius if radius > 0 else 1.0
-        v = (v - offset) / scale
+        v, scale, offset = _normalise(v, f, name)
+    if not (_areas(v[f]) > 0).any():
+        raise HarnessError(f"{name}: all {len(f)} faces have zero area")
     return Mesh(
         vertices=np.ascontiguousarray(v),
         faces=np.ascontiguousarray(f),
@@ -151,83 +151,65 @@ def from_arrays(
     )
 
 
+def _areas(t: np.ndarray) -> np.ndarray:
+    return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+
+
+def _normalise(v: np.ndarray, f: np.ndarray, name: str) -> tuple[np.ndarray, float, np.ndarray]:
+    """Centre on the used vertices' centroid, farthest vertex at 0.5 (module docstring).
+
+    The coordinates are first scaled by a power of two (exact) so that no square
+    overflows or underflows, whatever the model's units (1e-200 or 1e200); the
+    centroid is an exactly rounded sum (``math.fsum``), so it does not depend on
+    the vertex order either.
+    """
+    import math
+
+    used = v[np.unique(f)]
+    big = float(np.abs(used).max())
+    if big == 0.0:
+        raise HarnessError(f"{name}: all vertices are at the origin (zero-size model)")
+    k = math.frexp(big)[1]
+    pre = np.ldexp(used, -k)  # |pre| < 1, exact for normal numbers
+    centre = np.array([math.fsum(pre[:, j]) for j in range(3)]) / len(pre)
+    radius = float(np.linalg.norm(pre - centre, axis=1).max())
+    if radius == 0.0:
+        raise HarnessError(f"{name}: all faces' vertices coincide (zero-size model)")
+    scale = math.ldexp(2.0 * radius, k)
+    if not math.isfinite(scale):
+        raise HarnessError(f"{name}: coordinates too large to normalise (up to {big:.3g})")
+    out = (np.ldexp(v, -k) - centre) / (2.0 * radius)
+    return out, scale, np.ldexp(centre, k)
+
+
 def load_mesh(path: str | Path, normalise: bool = True) -> Mesh:
-    """Load a PLY, OBJ, STL or OFF file without merging vertices or dropping faces.
+    """Load a mesh file (:data:`FORMATS`) with the file's own vertices and polygon order.
 
     Polygons are fan-triangulated; ``source_face`` maps each triangle to its polygon.
+    STL and glTF files have their exactly coincident vertices welded
+    (:mod:`harness.meshfiles`); ``Mesh.welded`` says how many.
 
     Raises
     ------
     HarnessError
         Missing or unreadable file, unknown format, or invalid content.
     """
-    import trimesh
+    from harness.meshfiles import read_mesh_file
 
     p = Path(path)
-    if p.suffix.lower() not in FORMATS:
-        raise HarnessError(f"{p}: unknown mesh format {p.suffix!r} (expected one of {FORMATS})")
-    if not p.is_file():
-        raise HarnessError(f"{p}: no such file")
-    try:
-        loaded = trimesh.load(p, process=False, force="mesh", maintain_order=True)
-    except Exception as exc:  # trimesh raises many types for broken files
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise HarnessError(f"{p}: cannot read mesh ({msg})") from None
-    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
-    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))))
-    source = None
-    polygons = _read_polygons(p)
-    if polygons is not None and any(len(poly) != 3 for poly in polygons):
-        # trimesh triangulates polygons itself and, for PLY and OFF, reorders the
-        # faces; rebuild from the file's own polygon list to keep face ids.
-        faces, source = triangulate(polygons)
-    if faces.size == 0:
+    raw = read_mesh_file(p)
+    if len(raw.counts) == 0:
         raise HarnessError(f"{p}: empty mesh (no faces)")
-    return from_arrays(vertices, faces, name=p.stem, source_face=source, normalise=normalise)
-
-
-def _read_polygons(path: Path) -> list[np.ndarray] | None:
-    """The file's face list as written (any polygon size), for OBJ, OFF and PLY; else None."""
-    suffix = path.suffix.lower()
-    if suffix == ".obj":
-        polys, n_vertices = [], 0
-        for line in path.read_text(errors="replace").splitlines():
-            parts = line.split()
-            if not parts:
-                continue
-            if parts[0] == "v":
-                n_vertices += 1
-            elif parts[0] == "f":
-                idx = np.array([int(t.split("/")[0]) for t in parts[1:]], dtype=np.int64)
-                polys.append(np.where(idx < 0, n_vertices + idx, idx - 1))
-        return polys
-    if suffix == ".off":
-        tokens = [
-            line.split("#")[0].split() for line in path.read_text(errors="replace").splitlines()
-        ]
-        rows = [t for t in tokens if t]
-        header = rows[0][1:] if rows[0][0].upper().endswith("OFF") and len(rows[0]) > 1 else None
-        if header is None:
-            header, rows = rows[1], rows[1:]
-        n_v, n_f = int(header[0]), int(header[1])
-        faces = rows[1 + n_v : 1 + n_v + n_f]
-        return [np.array(r[1 : 1 + int(r[0])], dtype=np.int64) for r in faces]
-    if suffix == ".ply":
-        from trimesh.exchange import ply
-
-        with open(path, "rb") as fh:
-            elements, is_ascii, _ = ply._parse_header(fh)
-            if "face" not in elements:
-                return None
-            (ply._ply_ascii if is_ascii else ply._ply_binary)(elements, fh)
-        data = elements["face"]["data"]
-        if isinstance(data, np.ndarray) and data.dtype.names:  # binary, one polygon size
-            lists = data[data.dtype.names[0]]
-            lists = lists[lists.dtype.names[-1]] if lists.dtype.names else lists
-            return list(np.asarray(lists, dtype=np.int64).reshape(len(data), -1))
-        key = "vertex_indices" if "vertex_indices" in data else next(iter(data))
-        return [np.asarray(x, dtype=np.int64) for x in data[key]]
-    return None
+    if raw.welded:
+        log.info("%s: welded %d exactly coincident vertices", p, raw.welded)
+    faces, source = triangulate_csr(raw.counts, raw.indices)
+    try:
+        mesh = from_arrays(
+            raw.vertices, faces, name=p.stem, source_face=source, normalise=normalise
+        )
+    except HarnessError as exc:  # name the file, not just its stem
+        raise HarnessError(f"{p}: {str(exc).removeprefix(f'{p.stem}: ')}") from None
+    return replace(mesh, welded=raw.welded)
 
 
 def triangulate(polygons) -> tuple[np.ndarray, np.ndarray]:
@@ -235,13 +217,27 @@ def triangulate(polygons) -> tuple[np.ndarray, np.ndarray]:
 
     Returns (F, 3) int64 triangles in polygon order and (F,) int64 polygon ids.
     """
-    tris, source = [], []
-    for i, poly in enumerate(polygons):
-        poly = np.asarray(poly, dtype=np.int64)
-        for j in range(1, len(poly) - 1):
-            tris.append((poly[0], poly[j], poly[j + 1]))
-            source.append(i)
-    return np.array(tris, dtype=np.int64).reshape(-1, 3), np.array(source, dtype=np.int64)
+    polys = [np.asarray(p, dtype=np.int64).ravel() for p in polygons]
+    counts = np.array([len(p) for p in polys], dtype=np.int64)
+    flat = np.concatenate(polys) if polys else np.zeros(0, np.int64)
+    return triangulate_csr(counts, flat)
+
+
+def triangulate_csr(counts: np.ndarray, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fan-triangulate polygons given as corner counts (P,) and concatenated indices.
+
+    Returns (F, 3) int64 triangles in polygon order and (F,) int64 polygon ids.
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    indices = np.asarray(indices, dtype=np.int64)
+    n_tri = np.maximum(counts - 2, 0)
+    source = np.repeat(np.arange(len(counts), dtype=np.int64), n_tri)
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    # j-th triangle of polygon i: corners 0, j + 1, j + 2
+    j = np.arange(len(source), dtype=np.int64) - np.repeat(np.cumsum(n_tri) - n_tri, n_tri)
+    base = first[source]
+    tris = np.stack([indices[base], indices[base + j + 1], indices[base + j + 2]], axis=1)
+    return tris.reshape(-1, 3), source
 
 
 @dataclass(frozen=True)

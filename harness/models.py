@@ -29,6 +29,8 @@ def find_model(spec: str, models: str | None = None) -> Path | None:
     p = Path(spec)
     if p.is_file():
         return p
+    if p.is_dir() and p.suffix.lower() in FORMATS:
+        raise HarnessError(f"{p}: is a folder, not a mesh file")
     for folder in search_path(models):
         for candidate in [folder / spec, *(folder / f"{spec}{ext}" for ext in FORMATS)]:
             if candidate.is_file():

@@ -258,7 +258,13 @@ def exceptions_experiment(
         raise HarnessError(f"{config.source or config.name}: no models to run")
     params = config.params if isinstance(config.params, ExceptionsParams) else ExceptionsParams()
     out = Path(out_dir) if out_dir is not None else config.out_dir
+    from dataclasses import replace
+
+    from harness.io import unique_names
+
     meshes = [resolve_model(spec, models) for spec in config.models]  # load all before running
+    names = unique_names([m.name for m in meshes])  # two files a/x.ply, b/x.ply: x, x-2
+    meshes = [m if m.name == n else replace(m, name=n) for m, n in zip(meshes, names, strict=True)]
     want_areas = areas is not None or params.areas
     if want_areas and not params.force_areas:
         for mesh in meshes:

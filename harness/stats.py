@@ -69,8 +69,12 @@ PAIRS: tuple[tuple[str, str], ...] = (
 
 
 def threshold_label(t: float) -> str:
-    """Column suffix for a threshold: 0 -> '0', 0.001 -> '0.001'."""
-    return f"{t:g}"
+    """Column suffix for a threshold, its shortest round-trip repr: 0 -> '0', 0.001 -> '0.001'.
+
+    ``float(threshold_label(t)) == t``, so distinct thresholds get distinct columns.
+    """
+    text = repr(float(t) + 0.0)  # + 0.0: -0.0 -> 0.0
+    return text.removesuffix(".0")
 
 
 class ExceptionStats:

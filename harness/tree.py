@@ -110,10 +110,12 @@ FIELDS = ("parent", "left", "right", "depth", "order", "start", "end", "joined")
 
 def load_tree(path: str | Path) -> ClusterTree:
     """Read a tree written by :meth:`ClusterTree.save`."""
+    import zipfile
+
     try:
         with np.load(path) as z:
             return ClusterTree(**{k: z[k] for k in FIELDS})
-    except (OSError, KeyError, ValueError) as exc:
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise HarnessError(f"{path}: not a cluster tree file ({exc})") from None
 
 

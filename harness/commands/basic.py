@@ -39,16 +39,31 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    import dataclasses
     import os
+    from pathlib import Path
 
     import experiments  # noqa: F401  (registers the experiment runners)
     from harness.config import EXPERIMENTS, load_config
+    from harness.errors import HarnessError
+    from harness.io import check_output_dir, output_folder
 
     if args.models:
         os.environ["HARNESS_MODEL_PATH"] = args.models
     configs = [load_config(path) for path in args.configs]  # validate all before running any
+    seen: dict[Path, str] = {}
+    for cfg in configs:
+        check_output_dir(cfg.out_dir, f"{cfg.source}: out/name")
+        folder = cfg.out_dir.resolve()
+        if folder in seen:
+            raise HarnessError(f"{cfg.source} and {seen[folder]}: both write {cfg.out_dir}")
+        seen[folder] = cfg.source
     for cfg in configs:
         _, run = EXPERIMENTS[cfg.experiment]
-        out = run(cfg)
+        # outputs staged and swapped in whole: nothing half-written, nothing stale
+        with output_folder(cfg.out_dir, f"{cfg.source}: out/name") as stage:
+            out = Path(run(dataclasses.replace(cfg, staging=str(stage))))
+        if out.is_relative_to(stage):
+            out = cfg.out_dir / out.relative_to(stage)
         print(f"{cfg.name}: wrote {out}")
     return 0

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from harness.commands import nonneg_float
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("cluster", help="build or load the face cluster hierarchy of a mesh")
@@ -14,11 +16,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="write the tree, S, A and the cluster boxes (frame, center, half_extents) as .npz",
     )
     p.add_argument("--models", help="model search path (default: $HARNESS_MODEL_PATH or ./models)")
-    p.add_argument("--fit", type=float, default=1.0, metavar="W", help="fit weight (default 1)")
     p.add_argument(
-        "--orientation", type=float, default=1.0, metavar="W", help="orientation weight (default 1)"
+        "--fit", type=nonneg_float, default=1.0, metavar="W", help="fit weight (default 1)"
     )
-    p.add_argument("--shape", type=float, default=1.0, metavar="W", help="shape weight (default 1)")
+    p.add_argument(
+        "--orientation",
+        type=nonneg_float,
+        default=1.0,
+        metavar="W",
+        help="orientation weight (default 1)",
+    )
+    p.add_argument(
+        "--shape", type=nonneg_float, default=1.0, metavar="W", help="shape weight (default 1)"
+    )
     p.add_argument("--no-cache", action="store_true", help="rebuild and do not touch the cache")
     p.set_defaults(func=cmd_cluster)
 

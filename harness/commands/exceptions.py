@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from harness.commands import nonneg_int, positive_int
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -13,14 +15,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "meshes", nargs="+", metavar="MESH", help="mesh file, model name or procedural:NAME"
     )
-    p.add_argument("--directions", type=int, default=484, metavar="N", help="direction count")
+    p.add_argument(
+        "--directions", type=positive_int, default=484, metavar="N", help="direction count"
+    )
     p.add_argument("--method", default="stratified", help="stratified (square N) or fibonacci")
     p.add_argument(
         "--estimator", default="centroid", help="VPA estimator: centroid, stratified or none"
     )
     p.add_argument(
         "--samples",
-        type=int,
+        type=positive_int,
         default=None,
         metavar="K",
         help="samples per face (default 1 for centroid, 4 for stratified)",
@@ -30,9 +34,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--areas", metavar="FILE", help="also write every (C, D) array to FILE.npz")
     p.add_argument("--force-areas", action="store_true", help="allow --areas on large models")
     p.add_argument("--models", help="model search path")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="VPA sample seed")
-    p.add_argument("--threads", type=int, default=2, metavar="T", help="ray-casting threads")
-    p.add_argument("--block", type=int, default=32, metavar="B", help="directions per block")
+    p.add_argument("--seed", type=nonneg_int, default=0, metavar="S", help="VPA sample seed")
+    p.add_argument(
+        "--threads", type=positive_int, default=2, metavar="T", help="ray-casting threads"
+    )
+    p.add_argument(
+        "--block", type=positive_int, default=32, metavar="B", help="directions per block"
+    )
     p.set_defaults(func=cmd_exceptions)
 
 
@@ -49,8 +57,10 @@ def parse_thresholds(text: str) -> tuple[float, ...]:
         raise HarnessError(
             f"--thresholds: expected comma-separated numbers like 0,0.001,0.01, got {text!r}"
         ) from None
-    if not values or not all(math.isfinite(v) for v in values):
-        raise HarnessError(f"--thresholds: need finite numbers, got {text!r}")
+    if not values or not all(math.isfinite(v) and v >= 0 for v in values):
+        raise HarnessError(f"--thresholds: need finite numbers >= 0, got {text!r}")
+    if len(set(values)) != len(values):
+        raise HarnessError(f"--thresholds: values must be distinct, got {text!r}")
     return values
 
 
@@ -74,10 +84,19 @@ def cmd_exceptions(args: argparse.Namespace) -> int:
         params=ExceptionsParams(areas=False, force_areas=args.force_areas),
         source="harness exceptions",
     )
+    from pathlib import Path
+
+    from harness.io import check_output_dir, check_output_file, output_folder
+
     check_config(config)
-    out = exceptions_experiment(
-        config, out_dir=args.out, areas=args.areas, models=args.models, progress=True
-    )
+    check_output_dir(args.out)
+    if args.areas:
+        check_output_file(args.areas, "--areas")
+    with output_folder(args.out) as stage:  # all outputs appear together, or none
+        exceptions_experiment(
+            config, out_dir=stage, areas=args.areas, models=args.models, progress=True
+        )
+    out = Path(args.out)
     import pandas as pd
 
     table = pd.read_csv(out / "table4.csv")

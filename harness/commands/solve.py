@@ -16,27 +16,41 @@ import argparse
 import os
 from pathlib import Path
 
+from harness.commands import nonneg_int, positive_float, positive_int
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("solve", help="face cluster radiosity solve of a scene file")
     p.add_argument("scene", metavar="SCENE", help="scene file (configs/scenes/*.toml)")
     p.add_argument("--norm", choices=["L1", "L2", "Linf"], default="L1", help="refinement norm")
-    p.add_argument("--epsilon", type=float, help="refinement threshold (default: the solver's)")
+    p.add_argument(
+        "--epsilon", type=positive_float, help="refinement threshold (default: the solver's)"
+    )
     p.add_argument("--out", help="output folder (default: results/solve/<scene name>)")
     _common(p)
     p.set_defaults(func=cmd_solve)
 
     p = sub.add_parser("reference", help="Monte-Carlo reference radiosity on the input faces")
     p.add_argument("scene", metavar="SCENE", help="scene file (configs/scenes/*.toml)")
-    p.add_argument("--rays", type=int, default=256, help="gather rays per face (default 256)")
     p.add_argument(
-        "--light-samples", type=int, default=64, help="direct-light samples per face (default 64)"
+        "--rays", type=positive_int, default=256, help="gather rays per face (default 256)"
     )
     p.add_argument(
-        "--area-boost", type=int, default=16, help="max sample multiplier of large faces (16)"
+        "--light-samples",
+        type=nonneg_int,
+        default=64,
+        help="direct-light samples per face (default 64)",
     )
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--tol", type=float, default=1e-6, help="Jacobi tolerance (default 1e-6)")
+    p.add_argument(
+        "--area-boost",
+        type=positive_int,
+        default=16,
+        help="max sample multiplier of large faces (16)",
+    )
+    p.add_argument("--seed", type=nonneg_int, default=0, help="random seed (default 0)")
+    p.add_argument(
+        "--tol", type=positive_float, default=1e-6, help="Jacobi tolerance (default 1e-6)"
+    )
     p.add_argument("--out", help="output folder (default: results/reference/<scene name>)")
     _common(p)
     p.set_defaults(func=cmd_reference)
@@ -50,7 +64,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--models", help="model search path (default: $HARNESS_MODEL_PATH or ./models)")
-    p.add_argument("--threads", type=int, default=2, help="ray-tracing threads (default 2)")
+    p.add_argument(
+        "--threads", type=positive_int, default=2, help="ray-tracing threads (default 2)"
+    )
     p.add_argument("--no-image", action="store_true", help="skip render.png")
 
 
@@ -65,16 +81,43 @@ def _load(args: argparse.Namespace):
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    from harness.io import atomic_write_csv, atomic_write_json
+    from harness.io import check_output_dir, output_folder
     from harness.radiosity import solver
-    from harness.radiosity.output import write_outputs
 
+    out = check_output_dir(args.out or Path("results/solve") / Path(args.scene).stem)
     scene = _load(args)
-    out = Path(args.out or Path("results/solve") / Path(args.scene).stem)
     kwargs = {"norm": args.norm}
     if args.epsilon is not None:
         kwargs["epsilon"] = args.epsilon
     result = solver.solve(scene, threads=args.threads, **kwargs)
+    _check_finite(result.B, args.scene)
+    with output_folder(out) as stage:
+        _write_solve(stage, args, scene, result)
+    st = result.stats
+    print(
+        f"solve: {st['iterations']} iterations, {st['links']} links, {st['rays']} rays, "
+        f"{st['seconds']:.1f} s; wrote {out}"
+    )
+    return 0
+
+
+def _check_finite(B, scene: str) -> None:
+    """Refuse a radiosity that overflowed (emission too large for float64)."""
+    import numpy as np
+
+    from harness.errors import HarnessError
+
+    if not np.isfinite(B).all():
+        raise HarnessError(
+            f"{scene}: key 'emission': the radiosity overflows float64 (emission too large)"
+        )
+
+
+def _write_solve(out: Path, args: argparse.Namespace, scene, result) -> None:
+    """faces.csv, PLYs, render.png, solve.csv and summary.json of a solve into ``out``."""
+    from harness.io import atomic_write_csv, atomic_write_json
+    from harness.radiosity.output import write_outputs
+
     write_outputs(out, scene, result.B, image=not args.no_image, threads=args.threads)
     atomic_write_csv(out / "solve.csv", result.history)
     st = result.stats
@@ -84,11 +127,6 @@ def cmd_solve(args: argparse.Namespace) -> int:
             "seconds_nodes", "seconds", "emitted", "absorbed")  # fmt: skip
     summary = {"scene": str(args.scene), **{k: st[k] for k in keys}}
     atomic_write_json(out / "summary.json", summary)
-    print(
-        f"solve: {st['iterations']} iterations, {st['links']} links, {st['rays']} rays, "
-        f"{st['seconds']:.1f} s; wrote {out}"
-    )
-    return 0
 
 
 def cmd_reference(args: argparse.Namespace) -> int:
@@ -96,7 +134,7 @@ def cmd_reference(args: argparse.Namespace) -> int:
     import pandas as pd
 
     from harness.errors import HarnessError
-    from harness.io import atomic_write_csv
+    from harness.io import atomic_write_csv, check_output_dir, output_folder
     from harness.radiosity.output import write_outputs
     from harness.radiosity.reference import reference_solve
 
@@ -106,8 +144,8 @@ def cmd_reference(args: argparse.Namespace) -> int:
         raise HarnessError(f"--light-samples: need 0 or at least 2, got {args.light_samples}")
     if args.area_boost < 1:
         raise HarnessError(f"--area-boost: need at least 1, got {args.area_boost}")
+    out = check_output_dir(args.out or Path("results/reference") / Path(args.scene).stem)
     scene = _load(args)
-    out = Path(args.out or Path("results/reference") / Path(args.scene).stem)
     r = reference_solve(
         scene,
         args.rays,
@@ -117,7 +155,7 @@ def cmd_reference(args: argparse.Namespace) -> int:
         light_samples=args.light_samples,
         area_boost=args.area_boost,
     )
-    write_outputs(out, scene, r.B, r.noise, image=not args.no_image, threads=args.threads)
+    _check_finite(r.B, args.scene)
     w = scene.areas / scene.areas.sum()
     row = {
         "scene": str(args.scene),
@@ -136,7 +174,9 @@ def cmd_reference(args: argparse.Namespace) -> int:
         "escaped_fraction": float(np.mean(r.hits == -1)),
         "back_fraction": float(np.mean(r.hits == -2)),
     }
-    atomic_write_csv(out / "reference.csv", pd.DataFrame([row]))
+    with output_folder(out) as stage:
+        write_outputs(stage, scene, r.B, r.noise, image=not args.no_image, threads=args.threads)
+        atomic_write_csv(stage / "reference.csv", pd.DataFrame([row]))
     print(
         f"reference: {r.rays} rays, {r.iterations} iterations "
         f"({'converged' if r.converged else 'NOT converged'}), {r.seconds:.1f} s; wrote {out}"
@@ -145,36 +185,32 @@ def cmd_reference(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    import numpy as np
 
-    from harness.errors import HarnessError
-    from harness.io import atomic_write_csv, atomic_write_json
-    from harness.radiosity.compare import as_table, compare
-    from harness.radiosity.output import NOISE_COLUMNS, read_faces_csv
+    import logging
+
+    from harness.io import atomic_write_csv, atomic_write_json, check_output_file
+    from harness.radiosity.compare import as_table, check_same_faces, compare
+    from harness.radiosity.output import NOISE_COLUMNS, faces_csv_path, read_faces_csv
 
     sol, ref = read_faces_csv(args.solution), read_faces_csv(args.reference)
-    if len(sol) != len(ref):
-        raise HarnessError(
-            f"{args.solution} vs {args.reference}: faces.csv have {len(sol)} and {len(ref)} rows"
-        )
-    same = (sol["object"].astype(str).to_numpy() == ref["object"].astype(str).to_numpy()) & (
-        sol["face"].to_numpy() == ref["face"].to_numpy()
-    )
-    if not same.all():
-        k = int(np.flatnonzero(~same)[0])
-        raise HarnessError(
-            f"{args.solution} vs {args.reference}: faces.csv differ at row {k} "
-            f"({sol['object'][k]} face {sol['face'][k]} vs "
-            f"{ref['object'][k]} face {ref['face'][k]})"
-        )
-    if not np.allclose(sol["area"], ref["area"], rtol=1e-6, atol=0):
-        raise HarnessError(f"{args.solution} vs {args.reference}: face areas differ (other scene?)")
+    check_same_faces(sol, ref, args.solution, args.reference)
+    out = Path(args.out) if args.out else faces_csv_path(args.solution).parent / "compare.csv"
+    if out.is_dir():
+        out = out / "compare.csv"
+    check_output_file(out, "--out")
+    check_output_file(out.with_suffix(".json"), "--out")
     cols = ["B_r", "B_g", "B_b"]
     noise = ref[list(NOISE_COLUMNS)].to_numpy() if set(NOISE_COLUMNS) <= set(ref.columns) else None
     result = compare(sol[cols].to_numpy(), ref[cols].to_numpy(), ref["area"].to_numpy(), noise)
+    for c in ("r", "g", "b"):
+        if not result[f"mean_ref_{c}"] > 0:
+            logging.getLogger(__name__).warning(
+                "%s: channel %s is 0 in the reference: its relative errors are undefined (empty)",
+                args.reference,
+                c,
+            )
     table = as_table(result)
     print(table.to_string(index=False, float_format=lambda x: f"{x:.4g}"))
-    out = Path(args.out or Path(args.solution) / "compare.csv")
     atomic_write_csv(out, table)
     atomic_write_json(out.with_suffix(".json"), result)
     print(f"wrote {out} and {out.with_suffix('.json')}")

@@ -8,6 +8,8 @@ import logging
 import os
 import sys
 
+from harness.commands import positive_int
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sweep", help="parameter sweeps over config values (configs/sweeps/*.toml)")
@@ -30,7 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     q = ssub.add_parser("run", help="run the jobs not finished yet (finished jobs are skipped)")
     common(q)
-    q.add_argument("--jobs", "-j", type=int, default=1, metavar="N", help="worker processes")
+    q.add_argument(
+        "--jobs", "-j", type=positive_int, default=1, metavar="N", help="worker processes"
+    )
     q.add_argument("--executor", choices=("local", "dask"), default="local")
     q.add_argument(
         "--scheduler",

@@ -98,6 +98,37 @@ def compare(
     return out
 
 
+def check_same_faces(sol: pd.DataFrame, ref: pd.DataFrame, sol_name: str, ref_name: str) -> None:
+    """Refuse two ``faces.csv`` tables that do not list the same faces of the same scene.
+
+    Raises
+    ------
+    HarnessError
+        Different row counts, objects or face ids, or face areas (another scene).
+    """
+    from harness.errors import HarnessError
+
+    where = f"{sol_name} vs {ref_name}"
+    if len(sol) != len(ref):
+        raise HarnessError(f"{where}: faces.csv have {len(sol)} and {len(ref)} rows (other scene?)")
+    same = (sol["object"].astype(str).to_numpy() == ref["object"].astype(str).to_numpy()) & (
+        sol["face"].to_numpy() == ref["face"].to_numpy()
+    )
+    if not same.all():
+        k = int(np.flatnonzero(~same)[0])
+        raise HarnessError(
+            f"{where}: faces.csv differ at row {k} ({sol['object'].iloc[k]} face "
+            f"{sol['face'].iloc[k]} vs {ref['object'].iloc[k]} face {ref['face'].iloc[k]})"
+        )
+    if not np.allclose(sol["area"], ref["area"], rtol=1e-6, atol=0):
+        raise HarnessError(f"{where}: face areas differ (other scene?)")
+    if not (ref["area"].to_numpy() > 0).any():
+        raise HarnessError(f"{ref_name}: every face has zero area")
+    refB = ref[["B_r", "B_g", "B_b"]].to_numpy()
+    if not (refB @ LUMA > 0).any():
+        raise HarnessError(f"{ref_name}: the reference is black (radiosity 0 everywhere)")
+
+
 def as_table(result: dict[str, float]) -> pd.DataFrame:
     """The errors of :func:`compare` as a tidy table: one row per (norm, channel).
 

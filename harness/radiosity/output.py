@@ -65,18 +65,42 @@ def read_faces_csv(path: str | Path) -> pd.DataFrame:
     Raises
     ------
     HarnessError
-        Missing file or missing columns.
+        Missing, unreadable or empty file, missing columns, non-numeric or
+        non-finite values, negative areas.
     """
-    p = Path(path)
-    if p.is_dir():
-        p = p / "faces.csv"
+    p = faces_csv_path(path)
     if not p.is_file():
         raise HarnessError(f"{p}: no such file (expected a faces.csv from solve or reference)")
-    frame = pd.read_csv(p)
+    try:
+        frame = pd.read_csv(p)
+    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError) as exc:
+        why = "empty file" if isinstance(exc, pd.errors.EmptyDataError) else "not a CSV file"
+        raise HarnessError(f"{p}: {why} (expected a faces.csv from solve or reference)") from None
     missing = [c for c in FACE_COLUMNS if c not in frame.columns]
     if missing:
         raise HarnessError(f"{p}: missing columns {missing} (expected {', '.join(FACE_COLUMNS)})")
+    if frame.empty:
+        raise HarnessError(f"{p}: no faces (header only)")
+    numeric = ["face", "area", "B_r", "B_g", "B_b", *(c for c in NOISE_COLUMNS if c in frame)]
+    for col in numeric:
+        values = pd.to_numeric(frame[col], errors="coerce").to_numpy(dtype=np.float64)
+        bad = ~np.isfinite(values)
+        if col == "area":
+            bad |= values < 0
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise HarnessError(
+                f"{p}: column {col!r} row {k + 2}: {frame[col].iloc[k]!r} is not a finite "
+                f"{'number >= 0' if col == 'area' else 'number'} ({int(bad.sum())} such rows)"
+            )
+        frame[col] = values.astype(np.int64) if col == "face" else values
     return frame
+
+
+def faces_csv_path(path: str | Path) -> Path:
+    """The ``faces.csv`` a path names: the file itself, or ``faces.csv`` in a folder."""
+    p = Path(path)
+    return p / "faces.csv" if p.is_dir() else p
 
 
 def tone_map(scene: Scene, B: np.ndarray, exposure: float | None = None) -> np.ndarray:
@@ -114,7 +138,9 @@ def exposure_level(scene: Scene, B: np.ndarray) -> float:
 
 
 def _safe_name(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]", "_", name)
+    """A file name from an object name: never a path ('/' and '..' cannot survive)."""
+    safe = re.sub(r"[^A-Za-z0-9_.-]", "_", name)
+    return "_" + safe if safe.startswith(".") else safe
 
 
 def write_ply(path: str | Path, vertices: np.ndarray, faces: np.ndarray, colours: np.ndarray):
@@ -144,11 +170,18 @@ def write_ply(path: str | Path, vertices: np.ndarray, faces: np.ndarray, colours
 
 
 def write_object_plys(out_dir: str | Path, scene: Scene, colours: np.ndarray) -> list[Path]:
-    """One PLY per object, ``<out_dir>/<object name>.ply``, scene units, tone-mapped colours."""
+    """One PLY per object, ``<out_dir>/<object name>.ply``, scene units, tone-mapped colours.
+
+    Names are made file-safe (other characters become ``_``) and then distinct
+    (:func:`harness.io.unique_names`: objects "a b" and "a_b" give ``a_b.ply``, ``a_b-2.ply``).
+    """
+    from harness.io import unique_names
+
     paths = []
+    names = unique_names([_safe_name(o.name) for o in scene.objects])
     for k, obj in enumerate(scene.objects):
         a, b = scene.object_ranges[k]
-        p = Path(out_dir) / f"{_safe_name(obj.name)}.ply"
+        p = Path(out_dir) / f"{names[k]}.ply"
         write_ply(p, obj.mesh.vertices, obj.mesh.faces, colours[a:b])
         paths.append(p)
     return paths

@@ -25,7 +25,6 @@ face's back is absorbed.
 from __future__ import annotations
 
 import logging
-import tomllib
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -196,7 +195,10 @@ def _vec3(value: Any, where: str, key: str) -> np.ndarray:
         and len(value) == 3
         and all(isinstance(x, int | float) and not isinstance(x, bool) for x in value)
     ):
-        return np.asarray(value, dtype=np.float64)
+        out = np.asarray(value, dtype=np.float64)
+        if np.isfinite(out).all():
+            return out
+        raise HarnessError(f"{where}: key {key!r}: values must be finite, got {value!r}")
     raise HarnessError(f"{where}: key {key!r}: expected 3 numbers, got {value!r}")
 
 
@@ -278,10 +280,14 @@ def room(
     Mesh
         Unnormalised (scene units); closed and consistently wound when all six sides are built.
     """
-    sx, sy, sz = (float(x) for x in size)
-    n = int(subdivisions)
-    if n < 1 or min(sx, sy, sz) <= 0:
-        raise HarnessError(f"room: need subdivisions >= 1 and positive size, got {n}, {size}")
+    sx, sy, sz = _numbers(size, 3, "room", "size")
+    n = _count(subdivisions, "room")
+    if min(sx, sy, sz) <= 0:
+        raise HarnessError(f"room: key 'size': need positive values, got {size}")
+    if isinstance(sides, str):
+        sides = (sides,)
+    if not isinstance(sides, list | tuple):
+        raise HarnessError(f"room: key 'sides': expected a list of names, got {sides!r}")
     bad = [s for s in sides if s not in ROOM_SIDES]
     if bad or not sides:
         raise HarnessError(f"room: unknown sides {bad} (choose from {', '.join(ROOM_SIDES)})")
@@ -316,15 +322,33 @@ def ceiling_light(
     name: str = "light",
 ) -> Mesh:
     """A horizontal rectangle at z = ``height`` facing down (-z), ``subdivisions²`` quads."""
-    w, d = (float(x) for x in size)
-    n = int(subdivisions)
-    if n < 1 or min(w, d) <= 0:
-        raise HarnessError(
-            f"ceiling_light: need subdivisions >= 1 and positive size, got {n}, {size}"
-        )
-    corner = np.array([center[0] - w / 2, center[1] - d / 2, float(height)])
+    w, d = _numbers(size, 2, "ceiling_light", "size")
+    cx, cy = _numbers(center, 2, "ceiling_light", "center")
+    (h,) = _numbers([height], 1, "ceiling_light", "height")
+    n = _count(subdivisions, "ceiling_light")
+    if min(w, d) <= 0:
+        raise HarnessError(f"ceiling_light: key 'size': need positive values, got {size}")
+    corner = np.array([cx - w / 2, cy - d / 2, h])
     v, f = _grid_quad(corner, np.array([0, d, 0.0]), np.array([w, 0, 0.0]), n, n)
     return from_arrays(v, f, name=name, normalise=False)
+
+
+def _numbers(value: Any, n: int, what: str, key: str) -> tuple[float, ...]:
+    """``n`` finite numbers from a list/tuple parameter, or a one-line error naming ``key``."""
+    if (
+        isinstance(value, list | tuple | np.ndarray)
+        and len(value) == n
+        and all(isinstance(x, int | float | np.number) and not isinstance(x, bool) for x in value)
+        and np.isfinite(np.asarray(value, dtype=np.float64)).all()
+    ):
+        return tuple(float(x) for x in value)
+    raise HarnessError(f"{what}: key {key!r}: expected {n} finite numbers, got {value!r}")
+
+
+def _count(value: Any, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise HarnessError(f"{what}: key 'subdivisions': expected an integer >= 1, got {value!r}")
+    return int(value)
 
 
 SCENE_GENERATORS = {"room": room, "ceiling_light": ceiling_light}
@@ -344,7 +368,9 @@ def _procedural(name: str, params: dict[str, Any], where: str) -> Mesh:
         raise HarnessError(f"{where}: key 'mesh': unknown procedural:{name} (choose from {valid})")
     try:
         return fn(**kwargs)
-    except TypeError as exc:
+    except HarnessError as exc:
+        raise HarnessError(f"{where}: key 'params': {exc}") from None
+    except (TypeError, ValueError, IndexError, OverflowError) as exc:
         raise HarnessError(f"{where}: key 'params': bad parameters for {name} ({exc})") from None
 
 
@@ -358,6 +384,8 @@ def _resolve_mesh(spec: Any, params: dict[str, Any], base: Path, where: str) -> 
     if params:
         raise HarnessError(f"{where}: key 'params': only procedural meshes take parameters")
     local = base / spec
+    if local.is_dir():
+        raise HarnessError(f"{where}: key 'mesh': {local} is a folder, not a mesh file")
     path = local if local.is_file() else find_model(spec)
     if path is None:
         searched = ", ".join([str(base), *(str(p) for p in search_path())])
@@ -404,8 +432,8 @@ def make_object(raw: dict[str, Any], base: Path = Path("."), where: str = "objec
         if isinstance(scale, int | float) and not isinstance(scale, bool)
         else _vec3(scale, where, "scale")
     )
-    if not (scale > 0).all():
-        raise HarnessError(f"{where}: key 'scale': must be > 0, got {scale.tolist()}")
+    if not ((scale > 0) & np.isfinite(scale)).all():
+        raise HarnessError(f"{where}: key 'scale': must be finite and > 0, got {scale.tolist()}")
     rot = _vec3(raw.get("rotate_deg", [0.0, 0.0, 0.0]), where, "rotate_deg")
     shift = _vec3(raw.get("translate", [0.0, 0.0, 0.0]), where, "translate")
     flip = raw.get("flip", False)
@@ -416,7 +444,10 @@ def make_object(raw: dict[str, Any], base: Path = Path("."), where: str = "objec
         raise HarnessError(f"{where}: key 'name': expected a non-empty string, got {name!r}")
     mesh = _resolve_mesh(raw["mesh"], params, base, where)
     name = name or mesh.name
-    mesh = transform_mesh(mesh, scale, rot, shift, name=name, flip=flip)
+    try:
+        mesh = transform_mesh(mesh, scale, rot, shift, name=name, flip=flip)
+    except HarnessError as exc:  # e.g. every face zero-area or overflowing at this scale
+        raise HarnessError(f"{where}: {exc}") from None
     return SceneObject(name=name, mesh=mesh, reflectance=rho, emission=emit)
 
 
@@ -454,13 +485,10 @@ def make_scene(objects: list[SceneObject], source: str = "<memory>") -> Scene:
 
 def load_scene(path: str | Path) -> Scene:
     """Read a scene file (see module docstring); mesh paths are relative to the file."""
+    from harness.config import read_toml
+
     p = Path(path)
-    if not p.is_file():
-        raise HarnessError(f"{p}: no such scene file")
-    try:
-        raw = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise HarnessError(f"{p}: invalid TOML ({exc})") from None
+    raw = read_toml(p, "scene")
     unknown = sorted(set(raw) - set(TOP_KEYS))
     if unknown:
         raise HarnessError(
