@@ -43,7 +43,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     import os
     from pathlib import Path
 
-    import experiments  # noqa: F401  (registers the experiment runners)
     from harness.config import EXPERIMENTS, load_config
     from harness.errors import HarnessError
     from harness.io import check_output_dir, output_folder

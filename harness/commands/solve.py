@@ -7,7 +7,9 @@
   (:func:`harness.radiosity.reference.reference_solve`); ``faces.csv`` with noise
   columns, ``reference.csv`` (one summary row), PLYs, ``render.png``.
 * ``compare SOLUTION_DIR REFERENCE_DIR`` — L1 / L2 / L∞ errors (see
-  :mod:`harness.radiosity.compare`), printed and written as CSV and JSON.
+  :mod:`harness.radiosity.compare`), printed and written as CSV and JSON, and the
+  object-relative errors per object and brightness quintile
+  (:func:`~harness.radiosity.compare.breakdown`) as ``<out>_objects.csv``.
 """
 
 from __future__ import annotations
@@ -189,7 +191,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     import logging
 
     from harness.io import atomic_write_csv, atomic_write_json, check_output_file
-    from harness.radiosity.compare import as_table, check_same_faces, compare
+    from harness.radiosity.compare import as_table, breakdown, check_same_faces, compare
     from harness.radiosity.output import NOISE_COLUMNS, faces_csv_path, read_faces_csv
 
     sol, ref = read_faces_csv(args.solution), read_faces_csv(args.reference)
@@ -199,6 +201,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         out = out / "compare.csv"
     check_output_file(out, "--out")
     check_output_file(out.with_suffix(".json"), "--out")
+    check_output_file(out.with_name(out.stem + "_objects.csv"), "--out")
     cols = ["B_r", "B_g", "B_b"]
     noise = ref[list(NOISE_COLUMNS)].to_numpy() if set(NOISE_COLUMNS) <= set(ref.columns) else None
     result = compare(sol[cols].to_numpy(), ref[cols].to_numpy(), ref["area"].to_numpy(), noise)
@@ -211,7 +214,17 @@ def cmd_compare(args: argparse.Namespace) -> int:
             )
     table = as_table(result)
     print(table.to_string(index=False, float_format=lambda x: f"{x:.4g}"))
+    groups = breakdown(
+        sol[cols].to_numpy(), ref[cols].to_numpy(), ref["area"].to_numpy(),
+        ref["object"].astype(str).to_numpy(), noise,
+    )  # fmt: skip
+    shown = ["scope", "object", "quintile", "faces", "bias", "L1", "L2", "Linf"]
+    shown += [c for c in ("noise_L1",) if c in groups.columns]
+    print("luminance, relative to each group's mean (quintile 1 = darkest fifth by area):")
+    print(groups[shown].to_string(index=False, float_format=lambda x: f"{x:.4g}"))
+    per_object = out.with_name(out.stem + "_objects.csv")
     atomic_write_csv(out, table)
+    atomic_write_csv(per_object, groups)
     atomic_write_json(out.with_suffix(".json"), result)
-    print(f"wrote {out} and {out.with_suffix('.json')}")
+    print(f"wrote {out}, {per_object} and {out.with_suffix('.json')}")
     return 0
