@@ -433,7 +433,7 @@ def make_object(raw: dict[str, Any], base: Path = Path("."), where: str = "objec
         else _vec3(scale, where, "scale")
     )
     if not ((scale > 0) & np.isfinite(scale)).all():
-        raise HarnessError(f"{where}: key 'scale': must be finite and > 0, got {scale.tolist()}")
+        raise HarnessError(f"{where}: key 'scale': must be > 0 and finite, got {scale.tolist()}")
     rot = _vec3(raw.get("rotate_deg", [0.0, 0.0, 0.0]), where, "rotate_deg")
     shift = _vec3(raw.get("translate", [0.0, 0.0, 0.0]), where, "translate")
     flip = raw.get("flip", False)
