@@ -41,6 +41,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--block", type=positive_int, default=32, metavar="B", help="directions per block"
     )
+    p.add_argument(
+        "--clusters",
+        choices=["csv", "parquet", "none"],
+        default="csv",
+        help="per-cluster table: clusters.csv, clusters.parquet (columnar) or none",
+    )
+    p.add_argument(
+        "--executor",
+        choices=["local", "dask"],
+        default="local",
+        help="dask: directions as tasks on Dask workers (identical results)",
+    )
+    p.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address (tcp://host:8786)")
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=2,
+        metavar="N",
+        help="LocalCluster workers (no --scheduler)",
+    )
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--profile",
+        metavar="FILE",
+        help="write each stage's wall and CPU seconds, memory and steal share to FILE (CSV)",
+    )
     p.set_defaults(func=cmd_exceptions)
 
 
@@ -65,6 +91,8 @@ def parse_thresholds(text: str) -> tuple[float, ...]:
 
 
 def cmd_exceptions(args: argparse.Namespace) -> int:
+    import pandas as pd
+
     from harness.config import Config, DirectionsConfig, StatsConfig, VpaConfig
     from harness.pipeline import ExceptionsParams, check_config, exceptions_experiment
 
@@ -81,26 +109,35 @@ def cmd_exceptions(args: argparse.Namespace) -> int:
             estimator=args.estimator, samples=samples, seed=args.seed, threads=args.threads
         ),
         stats=StatsConfig(thresholds=parse_thresholds(args.thresholds), block=args.block),
-        params=ExceptionsParams(areas=False, force_areas=args.force_areas),
+        params=ExceptionsParams(areas=False, force_areas=args.force_areas, clusters=args.clusters),
         source="harness exceptions",
     )
     from pathlib import Path
 
     from harness.io import check_output_dir, check_output_file, output_folder
+    from harness.stages import Stages
 
     check_config(config)
-    check_output_dir(args.out)
-    if args.areas:
-        check_output_file(args.areas, "--areas")
+    check_output_dir(args.out)  # every output path checked before computing
+    for flag, path in (("--areas", args.areas), ("--profile", args.profile)):
+        if path:
+            check_output_file(path, flag)
+    stages = Stages(progress=not args.quiet)
     with output_folder(args.out) as stage:  # all outputs appear together, or none
         exceptions_experiment(
-            config, out_dir=stage, areas=args.areas, models=args.models, progress=True
-        )
+            config, out_dir=stage, areas=args.areas, models=args.models, stages=stages,
+            executor=args.executor, scheduler=args.scheduler, workers=args.workers,
+        )  # fmt: skip
     out = Path(args.out)
-    import pandas as pd
+    if args.profile:
+        from harness.io import atomic_write_csv
 
+        atomic_write_csv(args.profile, pd.DataFrame(stages.rows))
     table = pd.read_csv(out / "table4.csv")
     cols = [c for c in table.columns if c.startswith(("pct_gt", "avg_max", "max_ge"))]
     print(table[["model", *cols, "rays", "seconds"]].to_string(index=False))
-    print(f"wrote {out / 'table4.csv'} and {out / 'clusters.csv'}")
+    wrote = [out / "table4.csv"]
+    if args.clusters != "none" and (out / f"clusters.{args.clusters}").is_file():
+        wrote.append(out / f"clusters.{args.clusters}")
+    print(f"wrote {' and '.join(str(p) for p in wrote)}")
     return 0

@@ -15,7 +15,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 from harness.commands import nonneg_int, positive_float, positive_int
@@ -73,11 +72,11 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def _load(args: argparse.Namespace):
+    from harness.models import use_models
     from harness.radiosity.scene import load_scene
 
-    if args.models:
-        os.environ["HARNESS_MODEL_PATH"] = args.models
-    scene = load_scene(args.scene)
+    with use_models(args.models):
+        scene = load_scene(args.scene)
     print(f"{args.scene}: {len(scene.objects)} objects, {scene.n_faces} faces")
     return scene
 
@@ -187,44 +186,33 @@ def cmd_reference(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-
     import logging
 
+    from harness.api import compare
     from harness.io import atomic_write_csv, atomic_write_json, check_output_file
-    from harness.radiosity.compare import as_table, breakdown, check_same_faces, compare
-    from harness.radiosity.output import NOISE_COLUMNS, faces_csv_path, read_faces_csv
+    from harness.radiosity.output import faces_csv_path
 
-    sol, ref = read_faces_csv(args.solution), read_faces_csv(args.reference)
-    check_same_faces(sol, ref, args.solution, args.reference)
     out = Path(args.out) if args.out else faces_csv_path(args.solution).parent / "compare.csv"
     if out.is_dir():
         out = out / "compare.csv"
-    check_output_file(out, "--out")
-    check_output_file(out.with_suffix(".json"), "--out")
-    check_output_file(out.with_name(out.stem + "_objects.csv"), "--out")
-    cols = ["B_r", "B_g", "B_b"]
-    noise = ref[list(NOISE_COLUMNS)].to_numpy() if set(NOISE_COLUMNS) <= set(ref.columns) else None
-    result = compare(sol[cols].to_numpy(), ref[cols].to_numpy(), ref["area"].to_numpy(), noise)
-    for c in ("r", "g", "b"):
-        if not result[f"mean_ref_{c}"] > 0:
+    per_object = out.with_name(out.stem + "_objects.csv")
+    for path in (out, out.with_suffix(".json"), per_object):
+        check_output_file(path, "--out")
+    c = compare(args.solution, args.reference)
+    for ch in ("r", "g", "b"):
+        if not c.result[f"mean_ref_{ch}"] > 0:
             logging.getLogger(__name__).warning(
                 "%s: channel %s is 0 in the reference: its relative errors are undefined (empty)",
                 args.reference,
-                c,
+                ch,
             )
-    table = as_table(result)
-    print(table.to_string(index=False, float_format=lambda x: f"{x:.4g}"))
-    groups = breakdown(
-        sol[cols].to_numpy(), ref[cols].to_numpy(), ref["area"].to_numpy(),
-        ref["object"].astype(str).to_numpy(), noise,
-    )  # fmt: skip
+    print(c.table.to_string(index=False, float_format=lambda x: f"{x:.4g}"))
     shown = ["scope", "object", "quintile", "faces", "bias", "L1", "L2", "Linf"]
-    shown += [c for c in ("noise_L1",) if c in groups.columns]
+    shown += [col for col in ("noise_L1",) if col in c.groups.columns]
     print("luminance, relative to each group's mean (quintile 1 = darkest fifth by area):")
-    print(groups[shown].to_string(index=False, float_format=lambda x: f"{x:.4g}"))
-    per_object = out.with_name(out.stem + "_objects.csv")
-    atomic_write_csv(out, table)
-    atomic_write_csv(per_object, groups)
-    atomic_write_json(out.with_suffix(".json"), result)
+    print(c.groups[shown].to_string(index=False, float_format=lambda x: f"{x:.4g}"))
+    atomic_write_csv(out, c.table)
+    atomic_write_csv(per_object, c.groups)
+    atomic_write_json(out.with_suffix(".json"), c.result)
     print(f"wrote {out}, {per_object} and {out.with_suffix('.json')}")
     return 0

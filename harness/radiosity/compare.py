@@ -85,6 +85,10 @@ def compare(
         return np.concatenate([x, (x @ LUMA)[:, None]], axis=1)
 
     mean = w @ with_luma(R[keep])
+    if not mean[3] > 0:
+        from harness.errors import HarnessError
+
+        raise HarnessError("compare: the reference is black (mean luminance 0): no relative error")
     err = np.abs(with_luma(B[keep] - R[keep]))
     out: dict[str, float] = {"faces": int(keep.sum())}
     for c, m in zip(CHANNELS, mean, strict=True):
@@ -102,37 +106,6 @@ def compare(
             out[f"noise_{norm}"] = out[f"noise_{norm}_Y"]
             out[f"below_noise_{norm}"] = bool(out[norm] <= NOISE_FACTOR * out[f"noise_{norm}"])
     return out
-
-
-def check_same_faces(sol: pd.DataFrame, ref: pd.DataFrame, sol_name: str, ref_name: str) -> None:
-    """Refuse two ``faces.csv`` tables that do not list the same faces of the same scene.
-
-    Raises
-    ------
-    HarnessError
-        Different row counts, objects or face ids, or face areas (another scene).
-    """
-    from harness.errors import HarnessError
-
-    where = f"{sol_name} vs {ref_name}"
-    if len(sol) != len(ref):
-        raise HarnessError(f"{where}: faces.csv have {len(sol)} and {len(ref)} rows (other scene?)")
-    same = (sol["object"].astype(str).to_numpy() == ref["object"].astype(str).to_numpy()) & (
-        sol["face"].to_numpy() == ref["face"].to_numpy()
-    )
-    if not same.all():
-        k = int(np.flatnonzero(~same)[0])
-        raise HarnessError(
-            f"{where}: faces.csv differ at row {k} ({sol['object'].iloc[k]} face "
-            f"{sol['face'].iloc[k]} vs {ref['object'].iloc[k]} face {ref['face'].iloc[k]})"
-        )
-    if not np.allclose(sol["area"], ref["area"], rtol=1e-6, atol=0):
-        raise HarnessError(f"{where}: face areas differ (other scene?)")
-    if not (ref["area"].to_numpy() > 0).any():
-        raise HarnessError(f"{ref_name}: every face has zero area")
-    refB = ref[["B_r", "B_g", "B_b"]].to_numpy()
-    if not (refB @ LUMA > 0).any():
-        raise HarnessError(f"{ref_name}: the reference is black (radiosity 0 everywhere)")
 
 
 QUINTILES = 5
