@@ -11,6 +11,7 @@ the umask gives (``mkstemp`` alone would leave them 0600).
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import shutil
@@ -25,6 +26,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from harness.errors import HarnessError
+
+log = logging.getLogger(__name__)
 
 
 @contextmanager
@@ -87,19 +90,17 @@ def _blocking_file(path: Path) -> Path | None:
 def check_output_dir(path: str | Path, what: str = "--out") -> Path:
     """Refuse an output folder that is a file, lies under a file, or cannot be created.
 
-    Also refuses an existing folder holding files that are not a harness run's
-    (:func:`output_folder` would replace them). Returns the path.
+    Also refuses the working folder and its ancestors (:func:`output_folder`
+    moves the old folder away). Returns the path.
     """
     p = Path(path)
     block = _blocking_file(p)
     if block is not None:
         detail = "is a file" if block == p else f"{block} is a file"
         raise HarnessError(f"{what} {p}: {detail}, not a folder")
-    if p.is_dir() and any(p.iterdir()) and not (p / MARKER).exists():
-        raise HarnessError(
-            f"{what} {p}: folder exists and holds files of no harness run "
-            "(choose a new folder or empty it)"
-        )
+    cwd = Path.cwd().resolve()
+    if p.resolve() == cwd or p.resolve() in cwd.parents:
+        raise HarnessError(f"{what} {p}: is the working folder or holds it (choose a subfolder)")
     existing = next(q for q in [p, *p.parents] if q.exists())
     if not os.access(existing, os.W_OK | os.X_OK):
         raise HarnessError(f"{what} {p}: {existing} is not writable")
@@ -128,9 +129,12 @@ MARKER = ".harness-run"
 def output_folder(path: str | Path, what: str = "--out") -> Iterator[Path]:
     """Stage a run's outputs in a new folder beside ``path``; swap it in on success.
 
-    Yields the empty staging folder. On normal exit it replaces ``path``
-    (an earlier run's folder is removed); on any exception it is deleted and
-    ``path`` is left as it was. ``path`` is checked first (:func:`check_output_dir`).
+    Yields the empty staging folder. On normal exit it replaces ``path``: an
+    earlier run's folder (it holds :data:`MARKER`) is removed; a folder with
+    anything else is kept, renamed ``<path>.old-<n>`` (with a warning), so no
+    file of the user's is lost and none survives beside the new outputs. On any
+    exception the staging folder is deleted and ``path`` is left as it was.
+    ``path`` is checked first (:func:`check_output_dir`).
     """
     target = check_output_dir(path, what)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -143,7 +147,14 @@ def output_folder(path: str | Path, what: str = "--out") -> Iterator[Path]:
         shutil.rmtree(stage, ignore_errors=True)
         raise
     old = None
-    if target.exists():
+    if target.is_dir() and any(target.iterdir()) and not (target / MARKER).exists():
+        k = 1
+        while target.with_name(f"{target.name}.old-{k}").exists():
+            k += 1
+        keep = target.with_name(f"{target.name}.old-{k}")
+        os.replace(target, keep)
+        log.warning("%s %s held files of no harness run: moved to %s", what, target, keep)
+    elif target.exists():
         old = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.old-"))
         os.replace(target, old / "run")
     os.replace(stage, target)

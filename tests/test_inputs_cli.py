@@ -172,10 +172,15 @@ def test_out_under_a_regular_file_fails_before_computing(capsys, tmp_path, cup):
     )
 
 
-def test_out_folder_of_foreign_files_is_refused(capsys, tmp_path, cup):
+def test_out_folder_of_foreign_files_is_kept_aside(capsys, caplog, tmp_path, cup, monkeypatch):
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "notes.txt").write_text("keep me")
-    assert_clean_error(capsys, exceptions_args(cup, tmp_path / "mine"), tmp_path)
+    assert main([str(a) for a in exceptions_args(cup, tmp_path / "mine")]) == 0
+    assert (tmp_path / "mine.old-1" / "notes.txt").read_text() == "keep me"
+    assert not (tmp_path / "mine" / "notes.txt").exists()
+    assert "moved to" in caplog.text
+    monkeypatch.chdir(tmp_path)
+    assert_clean_error(capsys, exceptions_args(cup, "."), tmp_path, "working folder")
 
 
 def test_rerun_replaces_the_whole_folder_and_failures_leave_it(capsys, tmp_path, cup):

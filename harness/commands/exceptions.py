@@ -123,12 +123,14 @@ def cmd_exceptions(args: argparse.Namespace) -> int:
         if path:
             check_output_file(path, flag)
     stages = Stages(progress=not args.quiet)
-    with output_folder(args.out) as stage:  # all outputs appear together, or none
-        exceptions_experiment(
-            config, out_dir=stage, areas=args.areas, models=args.models, stages=stages,
-            executor=args.executor, scheduler=args.scheduler, workers=args.workers,
-        )  # fmt: skip
     out = Path(args.out)
+    kwargs = dict(areas=args.areas, models=args.models, stages=stages, executor=args.executor,
+                  scheduler=args.scheduler, workers=args.workers)  # fmt: skip
+    if args.executor == "dask" and len(args.meshes) > 1:  # a restart-safe collection: in place
+        exceptions_experiment(config, out_dir=out, **kwargs)
+    else:
+        with output_folder(out) as stage:  # all outputs appear together, or none
+            exceptions_experiment(config, out_dir=stage, **kwargs)
     if args.profile:
         from harness.io import atomic_write_csv
 
