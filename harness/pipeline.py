@@ -14,7 +14,7 @@ import logging
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +26,7 @@ from harness.config import Config
 from harness.directions import sphere_directions
 from harness.errors import HarnessError
 from harness.estimators import ESTIMATORS, Packed, pack
+from harness.io import unique_names
 from harness.mesh import Mesh
 from harness.stages import Stages
 from harness.stats import SUM_TILE, ExceptionStats, threshold_label
@@ -403,6 +404,8 @@ def exceptions_experiment(
         with stages.stage("load", model=spec) as row:
             meshes.append(load_for_run(spec, models))
             row["faces"] = meshes[-1].n_faces
+    names = unique_names([m.name for m in meshes])  # two files a/x.ply, b/x.ply: x, x-2
+    meshes = [m if m.name == n else replace(m, name=n) for m, n in zip(meshes, names, strict=True)]
     if want_areas and not params.force_areas:
         for mesh in meshes:
             if mesh.n_faces > MAX_AREA_FACES:
