@@ -48,28 +48,58 @@ def assert_energy(scene, result, closed, rtol=0.01):
     np.testing.assert_allclose(absorbed + lost, emitted, rtol=rtol)
 
 
-@pytest.fixture(scope="module")
-def furnace_box():
-    return make_scene([obj("box", room((1.0, 1.0, 1.0), 2), rho=0.5, emit=1.0)])
+E_RGB = np.array([1.0, 2.0, 3.0])
+RHO_RGB = np.array([0.5, 0.6, 0.7])
 
 
-@pytest.mark.parametrize("leaf", ["thesis", "balance"])
-def test_furnace_box_every_face(furnace_box, leaf):
-    """Closed box, uniform E and ρ: B = E/(1 − ρ) = 2 on every face, and no power is lost."""
-    r = solve(furnace_box, epsilon=1e-5, visibility_rays=256, leaf=leaf)
-    np.testing.assert_allclose(r.B, 2.0, rtol=0.01)
-    assert_energy(furnace_box, r, closed=True, rtol=0.005)
+def furnace(kind):
+    """Closed scenes with uniform E = (1, 2, 3) and ρ = (0.5, 0.6, 0.7): B = (2, 5, 10)."""
+    if kind == "box":  # the 2 × 1 × 3 box of issue 16, 768 faces
+        meshes = [room((2.0, 1.0, 3.0), 8)]
+    elif kind == "sphere":  # inside of a sphere, 1280 faces
+        meshes = [transform_mesh(sphere(3, 1.0, normalise=False), flip=True)]
+    else:  # a closed room holding a procedural statue: a bumpy sphere over a box (no contact)
+        ball = sphere(3, 0.5, normalise=False)
+        v = ball.vertices * (1.0 + 0.25 * np.sin(5 * ball.vertices[:, [0]] / 0.5) ** 2)
+        statue = from_arrays(
+            v + np.array([1.0, 1.0, 1.2]), ball.faces, name="statue", normalise=False
+        )
+        pedestal = transform_mesh(room((1.0, 1.0, 1.0), 2), 0.4, None, np.array([0.8, 0.8, 0.05]))
+        pedestal = transform_mesh(pedestal, 1.0, flip=True)  # outward, 0.05 above the floor
+        meshes = [room((2.0, 2.0, 2.0), 6), statue, pedestal]
+    objs = [SceneObject(f"o{i}", m, RHO_RGB, E_RGB) for i, m in enumerate(meshes)]
+    return make_scene(objs)
+
+
+@pytest.mark.parametrize(
+    ("kind", "eps", "rtol"),
+    [("box", DEFAULT_EPSILON, 0.01), ("box", 1e-5, 0.002), ("sphere", DEFAULT_EPSILON, 0.01),
+     ("sphere", 1e-5, 0.002), ("statue", DEFAULT_EPSILON, 0.1)],
+)  # fmt: skip
+def test_furnace_every_face(kind, eps, rtol):
+    """Closed scene, uniform E and ρ, final gather of 4 pairs: B = E/(1 − ρ) at every face.
+
+    Measured worst face (blue, the largest ρ) on the box without the gather: 13.2% at the
+    default epsilon, 5.2% at 1e-5; with it 0.6% and 0.2%. The room with a statue is NOT
+    within 1%: 9.3% at the worst face (the box under the statue), partly visible sources
+    sampled by 4 pairs per (face, link); the test pins that level and the mean.
+    """
+    scene = furnace(kind)
+    r = solve(scene, epsilon=eps, gather_samples=4)
+    mean = (scene.areas[:, None] * r.B).sum(axis=0) / scene.areas.sum()
+    np.testing.assert_allclose(mean, E_RGB / (1 - RHO_RGB), rtol=0.01)
+    np.testing.assert_allclose(r.B, np.broadcast_to(E_RGB / (1 - RHO_RGB), r.B.shape), rtol=rtol)
+    assert_energy(scene, r, closed=True, rtol=0.01 if kind == "statue" else 0.005)
     assert r.stats["converged"]
 
 
-def test_furnace_sphere_balance():
-    """Closed inward sphere: curved clusters; the balance leaf rule keeps energy to 1%."""
-    s = transform_mesh(sphere(1, 1.0, normalise=False), flip=True)
-    scene = make_scene([obj("s", s, rho=0.5, emit=1.0)])
-    r = solve(scene, epsilon=1e-5, visibility_rays=128, leaf="balance")
-    np.testing.assert_allclose(r.B, 2.0, rtol=0.02)
-    np.testing.assert_allclose((r.B[:, 0] * scene.areas).sum() / scene.areas.sum(), 2.0, rtol=0.01)
-    assert_energy(scene, r, closed=True)
+@pytest.mark.parametrize("leaf", ["thesis", "balance"])
+def test_furnace_without_gather(leaf):
+    """The hierarchical solution alone (no final gather) keeps every face and the energy."""
+    scene = make_scene([obj("box", room((1.0, 1.0, 1.0), 2), rho=0.5, emit=1.0)])
+    r = solve(scene, epsilon=1e-5, visibility_rays=256, leaf=leaf, gather_samples=0)
+    np.testing.assert_allclose(r.B, 2.0, rtol=0.01)
+    assert_energy(scene, r, closed=True, rtol=0.005)
 
 
 def parallel_squares(n=2):

@@ -94,6 +94,8 @@ import numpy as np
 import pandas as pd
 
 from harness.errors import HarnessError
+from harness.radiosity import gather
+from harness.radiosity.gather import final_gather, gather_passes
 from harness.radiosity.links import make_links
 from harness.radiosity.scene import Scene
 from harness.radiosity.volume import SceneNodes, build_nodes
@@ -540,6 +542,8 @@ def solve(
     tol: float = 1e-4,
     threads: int = 2,
     nodes: SceneNodes | None = None,
+    gather_samples: int = 0,
+    gather_iter: int = 50,
 ) -> SolveResult:
     """Solve radiosity on a scene with face cluster hierarchical radiosity (module docstring).
 
@@ -566,6 +570,13 @@ def solve(
         Ray-tracing threads.
     nodes : SceneNodes, optional
         Prebuilt :func:`~harness.radiosity.volume.build_nodes` of ``scene`` (reuse across solves).
+    gather_samples : int
+        Sample pairs per (face, link) of the final gather (:mod:`harness.radiosity.gather`);
+        0 (default): none, the faces share their leaf's flux. Its cost grows with the links
+        near each face: fine for the furnaces of tests/test_solver.py (4: ~0.7M pairs for 768
+        faces), ~2,000 pairs per face (211M) at 1 on room_buddha, so off by default.
+    gather_iter : int
+        Most Jacobi passes of the gather on its fixed pairs.
 
     Returns
     -------
@@ -613,6 +624,24 @@ def solve(
                 converged = True
                 break
         Bf, Hf, leaf_of = st.faces(mode)
+        rays_solve = st.rays_cast
+        t_gather = time.perf_counter()
+        passes = 0
+        if gather_samples > 0:
+            L = st.links
+            lv = np.unique(leaf_of[leaf_of >= 0])
+            lv = lv[~nodes.is_face[lv]]
+            src = np.concatenate([L["a"], L["b"], lv])
+            rcv = np.concatenate([L["b"], L["a"], lv])
+            pf, pg, coef, cast = final_gather(
+                nodes, rays, st.to_unit, st.step, src, rcv, scene.areas,
+                int(gather_samples), seed, gather.NEAR,
+            )  # fmt: skip
+            st.rays_cast += cast
+            Bf, Hf, passes = gather_passes(
+                pf, pg, coef, Bf, scene.emission, scene.reflectance, gather_iter, tol
+            )
+        t_gather = time.perf_counter() - t_gather
     if not converged:
         log.warning("solve: no convergence after %d iterations (change %.3g)", max_iter, change)
     A = scene.areas[:, None]
@@ -637,6 +666,9 @@ def solve(
         "change": float(change),
         "threshold": st.thr,
         "seconds_nodes": t_nodes,
+        "seconds_gather": t_gather,
+        "rays_gather": st.rays_cast - rays_solve,
+        "gather_passes": passes,
         "seconds_hierarchy": nodes.seconds_hierarchy,
         "seconds_attributes": nodes.seconds_attributes,
         "seconds": time.perf_counter() - t_start,
