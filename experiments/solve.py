@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from harness.config import Config, register_experiment
+from harness.errors import HarnessError
 from harness.io import atomic_write_csv, atomic_write_json
 from harness.radiosity.compare import compare
 from harness.radiosity.output import read_faces_csv, write_faces_csv
@@ -39,12 +40,32 @@ class SolveParams:
     threads: int = 2
     reference: str = ""
 
+    def __post_init__(self) -> None:
+        for key, ok in (
+            ("max_iter", self.max_iter >= 1),
+            ("tol", np.isfinite(self.tol) and self.tol > 0),
+            ("threads", self.threads >= 1),
+            ("seed", self.seed >= 0),
+            ("visibility_rays", self.visibility_rays >= 1),
+            ("epsilon", np.isfinite(self.epsilon) and self.epsilon > 0),
+        ):
+            if not ok:
+                raise HarnessError(f"{key} must be > 0 (>= 0 for seed), got {getattr(self, key)!r}")
+
 
 @register_experiment("solve", SolveParams)
 def run(config: Config) -> Path:
     p: SolveParams = config.params
     out = config.out_dir
     scene = load_scene(p.scene)
+    ref = None
+    if p.reference:  # checked before solving: a reference of another scene fails first
+        from harness.api import check_same_faces
+        from harness.radiosity.output import faces_frame
+
+        ref = read_faces_csv(p.reference)
+        mine = faces_frame(scene, np.zeros((scene.n_faces, 3)))
+        check_same_faces(mine, ref, f"{config.source}: scene {p.scene}", p.reference)
     write_run_info(config, out)
     r = solve(
         scene,
@@ -58,11 +79,12 @@ def run(config: Config) -> Path:
         tol=p.tol,
         threads=p.threads,
     )
+    if not np.isfinite(r.B).all():
+        raise HarnessError(f"{p.scene}: key 'emission': the radiosity overflows float64")
     path = write_faces_csv(out / "faces.csv", scene, r.B)
     atomic_write_csv(out / "solve.csv", r.history)
     atomic_write_json(out / "stats.json", r.stats)
-    if p.reference:
-        ref = read_faces_csv(p.reference)
+    if ref is not None:
         B_ref = ref[["B_r", "B_g", "B_b"]].to_numpy()
         noise = None
         if {"noise_r", "noise_g", "noise_b"} <= set(ref.columns):

@@ -40,12 +40,31 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    import dataclasses
+    from pathlib import Path
+
     from harness.api import run
     from harness.config import load_config
+    from harness.errors import HarnessError
+    from harness.io import check_output_dir, output_folder
     from harness.models import use_models
 
     configs = [load_config(path) for path in args.configs]  # validate all before running any
+    if args.out:
+        configs = [dataclasses.replace(cfg, out=str(args.out)) for cfg in configs]
+    seen: dict[Path, str] = {}
+    for cfg in configs:  # every output folder checked before anything runs
+        check_output_dir(cfg.out_dir, f"{cfg.source}: out/name")
+        folder = cfg.out_dir.resolve()
+        if folder in seen:
+            raise HarnessError(f"{cfg.source} and {seen[folder]}: both write {cfg.out_dir}")
+        seen[folder] = cfg.source
     with use_models(args.models):
         for cfg in configs:
-            print(f"{cfg.name}: wrote {run(cfg, args.out)}")
+            # outputs staged and swapped in whole: nothing half-written, nothing stale
+            with output_folder(cfg.out_dir, f"{cfg.source}: out/name") as stage:
+                out = run(dataclasses.replace(cfg, staging=str(stage)))
+            if out.is_relative_to(stage):
+                out = cfg.out_dir / out.relative_to(stage)
+            print(f"{cfg.name}: wrote {out}")
     return 0
