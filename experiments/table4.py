@@ -47,7 +47,9 @@ class Table4Params:
     factor bounds from the main pass's sums. ``pair_census_models`` are also
     diagnosed at every exception pair (cluster, direction), not only at each
     cluster's worst direction (:func:`harness.census.exception_pairs`), or at a uniform random
-    sample of ``pair_sample`` of them (seeded by ``crosscheck_seed``; 0 = all).
+    sample of ``pair_sample`` of them (seeded by ``crosscheck_seed``; 0 = all). With
+    ``exact_census`` the diagnosis samples nothing: exact layer terms and exact VPA
+    (:func:`harness.census.diagnose_and_classify`), classes without tolerance.
     """
 
     stratified_models: tuple[str, ...] = ()
@@ -63,6 +65,7 @@ class Table4Params:
     crosscheck_samples: int = 64
     crosscheck_seed: int = 0
     form_factors: bool = True
+    exact_census: bool = False
     rel_tol: float = 0.25
 
     @property
@@ -122,18 +125,22 @@ def _measure(m: common.Prepared, config: Config, dirs, acc: _Measured) -> None:
         s3["model"] = m.spec
         acc.summaries.append(s3)
     worst = census.worst_pairs(clusters, m.attrs.A, thr)
-    acc.diags.append(_census(m, worst, dirs, thr, conv))
+    acc.diags.append(_census(m, worst, dirs, thr, conv, p.exact_census, config.vpa.threads))
     if m.spec in p.pair_census_models:
         pairs = census.exception_pairs(m.mesh, m.tree, m.attrs, dirs, config)
         total = len(pairs)
         pairs = census.sample_pairs(pairs, p.pair_sample, p.crosscheck_seed)
         acc.pair_counts.append((m.spec, total, len(pairs)))
-        acc.pair_diags.append(_census(m, pairs.reset_index(drop=True), dirs, thr, conv))
+        acc.pair_diags.append(
+            _census(m, pairs.reset_index(drop=True), dirs, thr, conv, p.exact_census,
+                    config.vpa.threads)
+        )  # fmt: skip
     if p.crosscheck:
         acc.checks.append(
             census.crosscheck_vpa(
                 m.mesh, m.tree, acc.diags[-1], dirs, p.crosscheck, p.crosscheck_samples, thr,
-                p.converge_tol, p.crosscheck_seed,
+                census.EXACT_ROUNDING if p.exact_census else p.converge_tol, p.crosscheck_seed,
+                "vpa_exact" if p.exact_census else "vpa_layers",
             )
         )  # fmt: skip
     if p.form_factors:
@@ -143,8 +150,8 @@ def _measure(m: common.Prepared, config: Config, dirs, acc: _Measured) -> None:
     acc.done.append(m)
 
 
-def _census(m: common.Prepared, pairs: pd.DataFrame, dirs, thr, conv) -> pd.DataFrame:
-    diag = census.diagnose_and_classify(m.mesh, m.tree, pairs, dirs, thr, conv)
+def _census(m: common.Prepared, pairs: pd.DataFrame, dirs, thr, conv, exact, threads):
+    diag = census.diagnose_and_classify(m.mesh, m.tree, pairs, dirs, thr, conv, exact, threads)
     diag.insert(0, "model", m.spec)
     return diag
 
@@ -265,24 +272,7 @@ def _report_diagnosis(rep, config: Config, acc: _Measured) -> None:
     else:
         rep.csv(diag, "diagnosis")
         frac = census.diagnosis_fractions(diag, thr, p.min_faces)
-        rep.text(
-            f"Scope: every cluster with an exception (Δx > {labels[0]}), at its worst direction "
-            "(the direction of its Δx_max); a cluster counts at threshold t when its Δx_max > t. "
-            "Per pair: the exact areas α of the projected boundary's regions of each winding "
-            "number w (Eq. 51), and, from sample points on every face "
-            f"({p.converge_samples} per face on clusters of ≥ {p.min_faces} faces, "
-            f"{p.converge_samples_small} on smaller ones), the area where w ≥ 1 but the "
-            "nearest layer is back-facing (`covered`) and the VPA of the cluster alone "
-            "(converged; the excess left is e = SUPA − VPA). Since S·ω − VPA ≤ "
-            "Σ_{w≥2}(w−1)α + covered, a class is given only when the mechanism's area "
-            "accounts for e, within the converged estimate's resolution "
-            f"{p.converge_tol:g}·A: `artifact` e/A ≤ t + {p.converge_tol:g} (the exception "
-            "goes with the converged VPA); else `w_ge_2` Σ_{w≥2}(w−1)α ≥ e − tol·A; else "
-            "`covered` (adding the covered area) ≥ e − tol·A; else `neither`. "
-            f"Pairs left `neither` are re-estimated once with {census.REFINE_FACTOR}× the "
-            "points per face (`refined`) and classified again. `w_ge_2_present` is the share "
-            "with any region of w ≥ 2 (the rule read as presence only)."
-        )
+        rep.text(_scope_exact(labels) if p.exact_census else _scope_sampled(labels, p))
         rep.table(
             frac.rename(columns=FRACTION_HEADERS),
             "Exception clusters per model, threshold and size (all, or ≥ min_faces faces), by "
@@ -325,6 +315,44 @@ def _report_diagnosis(rep, config: Config, acc: _Measured) -> None:
             "with either",
             csv="diagnosis_crosscheck_summary",
         )
+
+
+def _scope_sampled(labels, p: Table4Params) -> str:
+    return (
+        f"Scope: every cluster with an exception (Δx > {labels[0]}), at its worst direction "
+        "(the direction of its Δx_max); a cluster counts at threshold t when its Δx_max > t. "
+        "Per pair: the exact areas α of the projected boundary's regions of each winding "
+        "number w (Eq. 51), and, from sample points on every face "
+        f"({p.converge_samples} per face on clusters of ≥ {p.min_faces} faces, "
+        f"{p.converge_samples_small} on smaller ones), the area where w ≥ 1 but the "
+        "nearest layer is back-facing (`covered`) and the VPA of the cluster alone "
+        "(converged; the excess left is e = SUPA − VPA). Since S·ω − VPA ≤ "
+        "Σ_{w≥2}(w−1)α + covered, a class is given only when the mechanism's area "
+        "accounts for e, within the converged estimate's resolution "
+        f"{p.converge_tol:g}·A: `artifact` e/A ≤ t + {p.converge_tol:g} (the exception "
+        "goes with the converged VPA); else `w_ge_2` Σ_{w≥2}(w−1)α ≥ e − tol·A; else "
+        "`covered` (adding the covered area) ≥ e − tol·A; else `neither`. "
+        f"Pairs left `neither` are re-estimated once with {census.REFINE_FACTOR}× the "
+        "points per face (`refined`) and classified again. `w_ge_2_present` is the share "
+        "with any region of w ≥ 2 (the rule read as presence only)."
+    )
+
+
+def _scope_exact(labels) -> str:
+    return (
+        f"Scope: every cluster with an exception (Δx > {labels[0]}), at its worst direction "
+        "(the direction of its Δx_max); a cluster counts at threshold t when its Δx_max > t. "
+        "Per pair, all exact (no sampling, `harness.exact_layers`): the areas α of the "
+        "projected boundary's regions of each winding number w (Eq. 51), the VPA of the "
+        "cluster alone (the excess left is e = SUPA − VPA), the area where w ≥ 1 but the "
+        "nearest face is back-facing (`covered`), and the rest of the identity S·ω − VPA = "
+        "Σ_{w≥2}(w−1)α + covered − ∫_{w≤0}(−w + [front nearest]). Classes, with no "
+        f"tolerance beyond float rounding ({census.EXACT_ROUNDING:g}·A): `artifact` e/A ≤ t "
+        "(the true VPA has no exception: the centroid estimator's error made it); else "
+        "`w_ge_2` Σ_{w≥2}(w−1)α ≥ e; else `covered` (adding the covered area) ≥ e, which the "
+        "identity guarantees, so `neither` is empty. `w_ge_2_present` is the share with any "
+        "region of w ≥ 2 (the rule read as presence only)."
+    )
 
 
 #: Report headers of :func:`harness.census.diagnosis_fractions`' columns.

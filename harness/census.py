@@ -34,6 +34,10 @@ log = logging.getLogger(__name__)
 #: Classes of :func:`classify`, in the order they are tried.
 CLASSES = ("w_ge_2", "covered", "artifact", "neither")
 
+#: Resolution of the exact census (a fraction of the cluster's area): float64 rounding of
+#: exact areas only (the winding identity holds to ~1e-13·A, tests/test_exact_census.py).
+EXACT_ROUNDING = 1e-9
+
 #: Points per face are multiplied by this for the pairs no mechanism accounts for.
 REFINE_FACTOR = 16
 
@@ -108,12 +112,20 @@ def diagnose_pairs(
     return pd.concat(parts).loc[pairs.index]
 
 
-def classify(diag: pd.DataFrame, thresholds: tuple[float, ...], tol: float) -> pd.DataFrame:
+def classify(
+    diag: pd.DataFrame,
+    thresholds: tuple[float, ...],
+    tol: float,
+    vpa: str = "vpa_layers",
+    covered: str = "covered_w_pos_area",
+    over: str = "excess_w_ge_2",
+) -> pd.DataFrame:
     """Which mechanism accounts for each diagnosed exception, per threshold.
 
     With ``e = (SUPA − VPA_conv)`` the excess left under the converged VPA
-    (``vpa_layers``) and ``A`` the cluster's area, ``S·ω − VPA ≤
-    Σ_{w≥2}(w − 1)α + covered`` (:mod:`harness.winding`) says what geometry can
+    (column ``vpa``; the exact census passes ``vpa_exact``, ``covered_exact``,
+    ``excess_w_ge_2_exact`` and ``tol`` = :data:`EXACT_ROUNDING`) and ``A`` the cluster's
+    area, ``S·ω − VPA ≤ Σ_{w≥2}(w − 1)α + covered`` (:mod:`harness.winding`) says what geometry can
     produce it. For a pair with an exception at threshold t (``exc_gt_<t>``,
     the centroid estimator's Δx > t):
 
@@ -133,14 +145,14 @@ def classify(diag: pd.DataFrame, thresholds: tuple[float, ...], tol: float) -> p
     """
     supa = np.maximum(diag["s_dot_w"].to_numpy(), 0.0)
     area = diag["area"].to_numpy()
-    e = supa - diag["vpa_layers"].to_numpy()
-    over = diag["excess_w_ge_2"].to_numpy()
-    cov = diag["covered_w_pos_area"].to_numpy()
+    e = supa - diag[vpa].to_numpy()
+    w2 = diag[over].to_numpy()
+    cov = diag[covered].to_numpy()
     out = diag.assign(excess_converged=e, dx_converged=e / area)
     slack = e - tol * area
     for t in thresholds:
         cls = np.select(
-            [e / area <= t + tol, over >= slack, over + cov >= slack],
+            [e / area <= t + tol, w2 >= slack, w2 + cov >= slack],
             ["artifact", "w_ge_2", "covered"],
             "neither",
         )
@@ -223,13 +235,30 @@ def diagnose_and_classify(
     dirs: np.ndarray,
     thresholds: tuple[float, ...],
     conv: Convergence,
+    exact: bool = False,
+    threads: int = 2,
 ) -> pd.DataFrame:
     """Diagnose and :func:`classify` ``pairs`` of one mesh, refining the unexplained ones once.
 
     Pairs left ``neither`` at any threshold are diagnosed again with
     :meth:`Convergence.refined` sampling (a sampled VPA a little low is the only
     way the bound's inequality can fail) and classified again; ``refined`` marks them.
+
+    With ``exact``, no sampling: the exact region areas plus the exact layer terms of
+    :func:`harness.exact_layers.exact_layers` (``vpa_exact``, ``covered_exact``, …), and
+    :func:`classify` on them with only :data:`EXACT_ROUNDING` of slack. By the winding
+    identity no exception is then left ``neither``.
     """
+    if exact:
+        from harness.exact_layers import exact_layers
+
+        diag = exact_layers(mesh, tree, diagnose_exceptions(mesh, tree, pairs, dirs, 0), dirs,
+                            threads)  # fmt: skip
+        diag = classify(diag, thresholds, EXACT_ROUNDING, "vpa_exact", "covered_exact",
+                        "excess_w_ge_2_exact")  # fmt: skip
+        diag["refined"] = False
+        log.info("%s: %d exception pairs diagnosed exactly", mesh.name, len(diag))
+        return diag
     diag = diagnose_pairs(mesh, tree, pairs, dirs, conv.samples, conv.samples_small, conv.min_faces)
     diag = classify(diag, thresholds, conv.tol)
     redo = (diag.filter(like="class_gt_") == "neither").any(axis=1).to_numpy()
@@ -256,6 +285,7 @@ def crosscheck_vpa(
     thresholds: tuple[float, ...],
     tol: float,
     rng: np.random.Generator | int,
+    vpa: str = "vpa_layers",
 ) -> pd.DataFrame:
     """The converged VPA of ``n`` random diagnosed pairs against the ray engine's.
 
@@ -264,7 +294,8 @@ def crosscheck_vpa(
     VPA (rays through embree instead of 2D layers). Returns the chosen rows of
     ``diag`` (``classify``-ed) with ``vpa_rays``, ``diff`` = (vpa_rays −
     vpa_layers)/A and ``same_class`` (at the largest threshold, classifying
-    with ``vpa_rays`` instead).
+    with ``vpa_rays`` instead). ``vpa`` names the census's VPA column (``vpa_exact``
+    for the exact census, whose columns are then used).
     """
     rng = np.random.default_rng(rng)
     pick = np.sort(rng.choice(len(diag), min(n, len(diag)), replace=False))
@@ -273,11 +304,15 @@ def crosscheck_vpa(
         select.cluster_vpa(mesh, tree.faces_of(int(c)), dirs[[k]], "stratified", samples)[0]
         for c, k in zip(sub["cluster"], sub["direction"], strict=True)
     ]
-    alt = classify(sub.assign(vpa_layers=rays), thresholds, tol)
+    if vpa != "vpa_layers":  # the exact census: rays against the exact VPA
+        alt = classify(sub.assign(**{vpa: rays}), thresholds, tol, vpa, "covered_exact",
+                       "excess_w_ge_2_exact")  # fmt: skip
+    else:
+        alt = classify(sub.assign(vpa_layers=rays), thresholds, tol)
     col = f"class_gt_{threshold_label(max(thresholds))}"
     return sub.assign(
         vpa_rays=rays,
-        diff=(np.asarray(rays) - sub["vpa_layers"]) / sub["area"],
+        diff=(np.asarray(rays) - sub[vpa]) / sub["area"],
         same_class=alt[col] == sub[col],
     )
 
@@ -310,6 +345,9 @@ def diagnosis_fractions(
     w ≥ 2 (``w_ge_2_present``), and magnitudes: the medians of Δx, of the
     converged Δx and of the two mechanisms' areas over the cluster's area.
     """
+    exact = "covered_exact" in diag.columns  # the exact census's columns
+    cov_col = "covered_exact" if exact else "covered_w_pos_area"
+    w2_col = "excess_w_ge_2_exact" if exact else "excess_w_ge_2"
     rows = []
     for model, g in diag.groupby("model", sort=False):
         for t in thresholds:
@@ -329,8 +367,8 @@ def diagnosis_fractions(
                         "w_ge_2_present": 100 * float(sub["has_w_ge_2"].mean()),
                         "median_dx": sub["dx"].median(),
                         "median_dx_converged": sub["dx_converged"].median(),
-                        "median_excess_w_ge_2": (sub["excess_w_ge_2"] / sub["area"]).median(),
-                        "median_covered": (sub["covered_w_pos_area"] / sub["area"]).median(),
+                        "median_excess_w_ge_2": (sub[w2_col] / sub["area"]).median(),
+                        "median_covered": (sub[cov_col] / sub["area"]).median(),
                     }
                 )
     return pd.DataFrame(rows)

@@ -20,6 +20,10 @@ and with the exact region areas ``α_w`` (:func:`harness.winding._slab_areas`)
 so that, to rounding (chapter4-math.md §6)::
 
     S·ω − VPA = Σ_{w≥2} (w − 1) α + covered − (Σ_{w<0} (−w) α + front_w_le_0).
+
+This needs one nearest face almost everywhere: faces within ``DEPTH_TOL`` of each other
+(coincident) do not hide each other, so each counts where they overlap, in the VPA as
+in :mod:`harness.exact`, and the identity is off by their overlap.
 """
 
 from __future__ import annotations

@@ -1,0 +1,155 @@
+"""Exact census: the winding identity with every term exact, analytic layer areas, and an
+exact classification with no class left unexplained."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import real_model_path
+from test_exact import _stress_mesh, _two_sheets
+
+from harness.attributes import compute_attributes
+from harness.census import Convergence, diagnose_and_classify, exception_pairs, sample_pairs
+from harness.config import Config, DirectionsConfig, StatsConfig, VpaConfig
+from harness.directions import sphere_directions
+from harness.exact import exact_vpa
+from harness.exact_layers import exact_layers
+from harness.hierarchy import build_hierarchy
+from harness.mesh import from_arrays, load_mesh
+from harness.procedural import overlapping_fold, sawtooth_sheet, teacup
+from harness.tree import from_merges
+
+THR = (0.0, 0.001, 0.01)
+
+
+def _all_pairs(mesh, tree, n_dirs):
+    c = np.arange(mesh.n_faces, tree.n_nodes)
+    return pd.DataFrame(
+        {"cluster": np.repeat(c, n_dirs), "direction": np.tile(np.arange(n_dirs), len(c))}
+    )
+
+
+def _identity_gap(lay):
+    """(S·ω − VPA) − (Σ_{w≥2}(w−1)α + covered − Σ_{w<0}(−w)α − front_w_le_0)."""
+    lhs = lay["s_dot_w_exact"] - lay["vpa_exact"]
+    rhs = (lay["excess_w_ge_2_exact"] + lay["covered_exact"] - lay["neg_winding"]
+           - lay["front_w_le_0"])  # fmt: skip
+    return (lhs - rhs).to_numpy()
+
+
+def _without_duplicates(mesh):
+    """The mesh without faces that coincide with an earlier one (either orientation): the
+    identity counts one nearest layer per point, the VPA every coincident front face."""
+    key = np.sort(mesh.faces, axis=1)
+    _, first = np.unique(key, axis=0, return_index=True)
+    return from_arrays(mesh.vertices, mesh.faces[np.sort(first)], normalise=False)
+
+
+MESHES = {
+    "fold": overlapping_fold,
+    "teacup": lambda: teacup(12),
+    "sawtooth": lambda: sawtooth_sheet(teeth=4, segments=3),
+    "two_sheets": lambda: _without_duplicates(_two_sheets()),
+    "stress": lambda: _without_duplicates(_stress_mesh()),
+}
+
+
+@pytest.mark.parametrize("name", sorted(MESHES))
+def test_winding_identity_holds_exactly_on_every_cluster(name):
+    mesh = MESHES[name]()
+    tree = build_hierarchy(mesh)
+    dirs = sphere_directions(16)
+    lay = exact_layers(mesh, tree, _all_pairs(mesh, tree, len(dirs)), dirs)
+    area = tree.range_sums(mesh.areas)[lay["cluster"]]
+    # 1e-9 of the cluster's area, or the areas' absolute rounding (1e-15 of the unit box
+    # the normalised mesh fits) for the slivers of the stress mesh
+    assert (np.abs(_identity_gap(lay)) <= 1e-9 * area + 1e-15).all()
+    # the layer map's VPA is the exact engine's (the whole tree in one pass)
+    ex = exact_vpa(mesh, tree, dirs)[lay["cluster"], lay["direction"]]
+    np.testing.assert_allclose(lay["vpa_exact"], ex, rtol=0, atol=1e-12 * area.max())
+    s_dot_w = tree.range_sums(mesh.area_normals @ dirs.T)[lay["cluster"], lay["direction"]]
+    np.testing.assert_allclose(lay["s_dot_w_exact"], s_dot_w, rtol=0, atol=1e-12 * area.max())
+    for col in ("covered_exact", "front_w_le_0", "silhouette_exact", "neg_winding"):
+        assert (lay[col] >= 0).all()
+    assert (lay["silhouette_exact"] >= lay["vpa_exact"] - 1e-9 * area - 1e-15).all()
+    if name in ("fold", "teacup"):
+        assert (lay["covered_exact"] > 1e-6 * area).any() or (lay["excess_w_ge_2_exact"] > 0).any()
+
+
+def test_stacked_squares_covered_by_a_back_sheet():
+    """Two front unit squares (z = 0, 0.5) under a back-facing one (z = 1), seen from +z:
+    w = 1 everywhere, the nearest face is the back one, so covered = 1, VPA = 0, S·ω = 1,
+    silhouette 1. With the back sheet shifted by 1/2 in x: w = 2 on the uncovered half
+    (VPA 1/2), w = 1 under the back sheet (covered 1/2), w = −1 beyond (silhouette 3/2)."""
+    sq = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    quad = np.array([[0, 1, 2], [0, 2, 3]])
+    for shift, want in ((0.0, dict(covered=1.0, vpa=0.0, sil=1.0)),
+                        (0.5, dict(covered=0.5, vpa=0.5, sil=1.5))):  # fmt: skip
+        v = np.concatenate([sq, sq + np.array([0, 0, 0.5]), sq + np.array([shift, 0, 1.0])])
+        f = np.concatenate([quad, quad + 4, quad[:, ::-1] + 8])
+        mesh = from_arrays(v, f, normalise=False)
+        tree = from_merges(6, np.array([0, 2, 4, 6, 8]), np.array([1, 3, 5, 7, 9]))
+        up = np.array([[0.0, 0.0, 1.0]])
+        lay = exact_layers(mesh, tree, pd.DataFrame({"cluster": [tree.root], "direction": [0]}), up)
+        r = lay.iloc[0]
+        np.testing.assert_allclose(
+            [r["covered_exact"], r["vpa_exact"], r["silhouette_exact"]],
+            [want["covered"], want["vpa"], want["sil"]],
+            atol=1e-12,
+        )
+        np.testing.assert_allclose(r["s_dot_w_exact"], 1.0, atol=1e-12)
+        assert abs(_identity_gap(lay)[0]) < 1e-12
+
+
+def _config(n_dirs):
+    return Config(
+        experiment="exceptions",
+        name="t",
+        directions=DirectionsConfig(count=n_dirs, method="stratified"),
+        vpa=VpaConfig(estimator="centroid"),
+        stats=StatsConfig(thresholds=THR, block=16),
+    )
+
+
+def _exact_census(mesh, tree, n_dirs, sample=0):
+    dirs = sphere_directions(n_dirs)
+    attrs = compute_attributes(mesh, tree)
+    pairs = exception_pairs(mesh, tree, attrs, dirs, _config(n_dirs))
+    pairs = sample_pairs(pairs, sample, 0).reset_index(drop=True)
+    diag = diagnose_and_classify(mesh, tree, pairs, dirs, THR, Convergence(), exact=True)
+    return dirs, diag
+
+
+def _check_census(mesh, tree, dirs, diag):
+    assert len(diag) > 0
+    area = diag["area"].to_numpy()
+    assert (np.abs(_identity_gap(diag)) <= 1e-9 * area).all()
+    ex = exact_vpa(mesh, tree, dirs)[diag["cluster"], diag["direction"]]
+    np.testing.assert_allclose(diag["vpa_exact"], ex, rtol=0, atol=1e-12 * area.max())
+    dx_true = (np.maximum(diag["s_dot_w_exact"], 0) - ex) / area
+    for t in THR:
+        cls = diag[f"class_gt_{t:g}"]
+        exc = diag[f"exc_gt_{t:g}"]
+        assert (cls[exc] != "").all() and (cls[~exc] == "").all()
+        assert not (cls == "neither").any()
+        # artifacts are exactly the pairs the true VPA does not make exceptions
+        np.testing.assert_array_equal(cls[exc] == "artifact", dx_true[exc] <= t + 1e-9)
+    return diag
+
+
+def test_exact_census_classifies_every_exception_of_a_teacup():
+    mesh = teacup()
+    tree = build_hierarchy(mesh)
+    dirs, diag = _exact_census(mesh, tree, 64)
+    diag = _check_census(mesh, tree, dirs, diag)
+    cls = diag["class_gt_0"]
+    assert (cls == "artifact").any() and (cls != "artifact").any()
+
+
+@pytest.mark.real
+def test_exact_census_on_sampled_exception_pairs_of_a_statue():
+    mesh = load_mesh(real_model_path("happy_buddha_100k"))
+    tree = build_hierarchy(mesh)
+    dirs, diag = _exact_census(mesh, tree, 16, sample=150)
+    _check_census(mesh, tree, dirs, diag)
