@@ -2,7 +2,8 @@
 
 Each command module defines ``register(subparsers)``, which adds its parser and
 sets ``func(args) -> int``. Bad input (:class:`HarnessError`) prints one line
-and exits 2; Ctrl-C exits 130.
+and exits 2; Ctrl-C exits 130 and SIGTERM 143, both after the same cleanup (staged
+outputs removed, worker processes stopped).
 """
 
 from __future__ import annotations
@@ -10,7 +11,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import signal
 import sys
+import threading
 
 from harness.errors import HarnessError
 
@@ -21,6 +24,15 @@ COMMANDS = [
     "harness.commands.sweep",
     "harness.commands.solve",
 ]
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that cleanup (staging folders, worker
+    processes) runs as for Ctrl-C; the exit code is then 143."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated()
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -52,14 +64,17 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(levelname)s %(name)s: %(message)s",
     )
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return int(args.func(args) or 0)
     except HarnessError as exc:
         print(f"harness: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("harness: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        terminated = isinstance(exc, Terminated)
+        print(f"harness: {'terminated' if terminated else 'interrupted'}", file=sys.stderr)
+        return 128 + signal.SIGTERM if terminated else 130
     except OSError as exc:  # an unusable output or input path the checks did not foresee
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"harness: error: {where}{exc.strerror or exc}", file=sys.stderr)

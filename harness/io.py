@@ -137,6 +137,7 @@ def output_folder(path: str | Path, what: str = "--out") -> Iterator[Path]:
     ``path`` is checked first (:func:`check_output_dir`).
     """
     target = check_output_dir(path, what)
+    created = [p for p in [target.parent, *target.parent.parents] if not p.exists()]
     target.parent.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.tmp-"))
     try:
@@ -145,6 +146,11 @@ def output_folder(path: str | Path, what: str = "--out") -> Iterator[Path]:
         yield stage
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
+        for p in created:  # folders made for the run, innermost first
+            try:
+                p.rmdir()
+            except OSError:
+                break
         raise
     old = None
     if target.is_dir() and any(target.iterdir()) and not (target / MARKER).exists():

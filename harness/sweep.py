@@ -531,10 +531,10 @@ def _run_local(
                 done = _failure(job, exc)
             on_done(job, done)
     except BaseException:
-        for fut in futures:
-            fut.cancel()
         # Running jobs are stopped, not waited for, and their partial folders removed
         # (they are redone next time). ProcessPoolExecutor has no public terminate.
+        # Futures are not cancelled first: the pool's manager thread then marks them
+        # all broken, instead of failing on cancelled ones (InvalidStateError noise).
         procs = list((getattr(pool, "_processes", None) or {}).values())
         for proc in procs:
             proc.terminate()
@@ -593,6 +593,24 @@ def _run_dask(
             cluster.close()
 
 
+def _check_reachable(scheduler: str, timeout: float = 5.0) -> None:
+    """Refuse a Dask scheduler address that no server answers (before anything is written)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(scheduler if "://" in scheduler else f"tcp://{scheduler}")
+    try:
+        host, port = parts.hostname, parts.port or 8786
+    except ValueError as exc:
+        raise HarnessError(f"--scheduler {scheduler}: bad address ({exc})") from None
+    if not host:
+        raise HarnessError(f"--scheduler {scheduler}: bad address (expected tcp://HOST:PORT)")
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        raise HarnessError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+
+
 def _remove_stale_temps(root: Path) -> None:
     """Temporary files (harness.io names them ``.<target>.*``) a killed sweep left in ``root``."""
     for tmp in root.glob(".*"):
@@ -644,6 +662,14 @@ def run_sweep(
         importlib.import_module(module)
     jobs = expand(sweep)
     root = sweep_root(sweep, out)
+    # everything checked before the first file is written
+    if root.exists() and not root.is_dir():
+        raise HarnessError(f"{sweep.source}: sweep folder {root} is a file")
+    blocking = next((p for p in root.parents if p.exists() and not p.is_dir()), None)
+    if blocking is not None:
+        raise HarnessError(f"{sweep.source}: sweep folder {root}: {blocking} is a file")
+    if scheduler:
+        _check_reachable(scheduler)
     root.mkdir(parents=True, exist_ok=True)
     _remove_stale_temps(root)
     atomic_write_json(

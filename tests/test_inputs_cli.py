@@ -439,3 +439,47 @@ def test_fuzz_mesh_files_load_or_fail_cleanly(tmp_path, suffix, edits):
         assert np.isfinite(mesh.vertices).all()
         assert np.abs(mesh.vertices).max() <= 0.5 + 1e-12
         assert (mesh.areas > 0).any()
+
+
+# ---- harness run: validate before writing ------------------------------------------------
+
+SOLVE_CONFIG = """experiment = "solve"
+name = "s"
+out = "{out}"
+[params]
+scene = "{scene}"
+{extra}
+"""
+
+
+@pytest.mark.parametrize(
+    ("extra", "match"),
+    [
+        ('norm = "L7"', "norm"),
+        ("max_iter = 0", "max_iter"),
+        ("tol = -1.0", "tol"),
+        ('reference = "{other}"', "rows"),
+    ],
+)
+def test_run_solve_bad_settings_write_nothing(capsys, tmp_path, extra, match):
+    scene = tmp_path / "s.toml"
+    scene.write_text(SCENE)
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "faces.csv").write_text(GOOD_FACES)
+    cfg = tmp_path / "run.toml"
+    extra = extra.format(other=other)
+    cfg.write_text(SOLVE_CONFIG.format(out=tmp_path / "results", scene=scene, extra=extra))
+    assert_clean_error(capsys, ["run", cfg], tmp_path, match)
+    assert not (tmp_path / "results").exists()
+
+
+def test_zero_area_emitter_is_named(capsys, tmp_path):
+    (tmp_path / "flat.obj").write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
+    p = tmp_path / "s.toml"
+    p.write_text(
+        SCENE.split('[[object]]\nname = "light"')[0]
+        + '[[object]]\nname = "lamp"\nmesh = "flat.obj"\nreflectance = 0.0\nemission = 1.0\n'
+    )
+    line = assert_clean_error(capsys, ["solve", p, "--out", tmp_path / "o"], tmp_path, "zero area")
+    assert "flat.obj" in line and "s.toml" in line

@@ -392,7 +392,10 @@ def _resolve_mesh(spec: Any, params: dict[str, Any], base: Path, where: str) -> 
         raise HarnessError(
             f"{where}: key 'mesh': {spec!r} not found (searched {searched}; set HARNESS_MODEL_PATH)"
         )
-    return load_mesh(path, normalise=False)
+    try:
+        return load_mesh(path, normalise=False)
+    except HarnessError as exc:
+        raise HarnessError(f"{where}: key 'mesh': {exc}") from None
 
 
 def make_object(raw: dict[str, Any], base: Path = Path("."), where: str = "object") -> SceneObject:

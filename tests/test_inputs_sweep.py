@@ -1,0 +1,46 @@
+"""Signals to ``harness sweep run``: every child ends, stderr has no thread or semaphore noise."""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import pytest
+from test_sweep import _cli, _finished, _sleepy_sweep, wait_for
+
+
+def _group_gone(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_ends_every_child_quietly(tmp_path, sig):
+    path, jobs, root = _sleepy_sweep(tmp_path)
+    proc = _cli(path, "--jobs", "2", start_new_session=True)
+    try:
+        wait_for(lambda: _finished(root) or proc.poll() is not None)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+        wait_for(lambda: _group_gone(proc.pid), timeout=20)  # forkserver, workers, tracker
+    finally:
+        if not _group_gone(proc.pid):
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == (130 if sig == signal.SIGINT else 128 + signal.SIGTERM), err
+    for noise in ("Traceback", "Exception in thread", "InvalidStateError", "leaked", "semaphore"):
+        assert noise not in err, err
+    finished = _finished(root)
+    assert 1 <= len(finished) < len(jobs)
+    assert {p.name for p in (root / "jobs").iterdir()} == finished
+
+
+def test_unreachable_scheduler_writes_nothing(tmp_path, capsys):
+    from test_inputs_cli import assert_clean_error
+
+    path, _, root = _sleepy_sweep(tmp_path)
+    argv = ["sweep", "run", path, "--plugin", "test_sweep", "--executor", "dask"]
+    assert_clean_error(capsys, [*argv, "--scheduler", "tcp://127.0.0.1:1"], tmp_path, "connect")
+    assert not root.exists()
