@@ -34,7 +34,7 @@ from harness.tree import ClusterTree
 
 log = logging.getLogger(__name__)
 
-VPA_ESTIMATORS = ("centroid", "stratified", "none")
+VPA_ESTIMATORS = ("centroid", "stratified", "exact", "none")
 EXECUTORS = ("local", "dask")
 CLUSTER_FORMATS = ("csv", "parquet", "none")
 #: Above this many faces, keeping every (C, D) area array needs ``force_areas``.
@@ -73,8 +73,8 @@ def _check_settings(config: Config) -> None:
         )
     if v.samples < 1:
         raise HarnessError(f"[vpa] samples must be >= 1, got {v.samples}")
-    if v.estimator == "centroid" and v.samples != 1:
-        raise HarnessError(f"[vpa] samples: the centroid estimator uses 1, got {v.samples}")
+    if v.estimator in ("centroid", "exact") and v.samples != 1:
+        raise HarnessError(f"[vpa] samples: the {v.estimator} estimator uses 1, got {v.samples}")
     if v.threads < 1:
         raise HarnessError(f"[vpa] threads must be >= 1, got {v.threads}")
     s = config.stats
@@ -126,7 +126,8 @@ def run_exceptions(
     summary : dict
         One flat row: model, faces, clusters, directions, estimator, samples,
         the :meth:`ExceptionStats.summary` numbers, ``viol_pct_<upper>_<lower>``
-        and ``viol_max_<upper>_<lower>`` per bound check, rays, seconds.
+        and ``viol_max_<upper>_<lower>`` per bound check, rays (0 for ``exact``, which
+        adds ``pairs_clipped``), seconds.
     clusters : DataFrame
         One row per cluster (:meth:`ExceptionStats.clusters` plus model,
         depth and the argmax direction's xyz), including ``supa_sum`` and
@@ -288,7 +289,11 @@ def summarize(
     for row in stats.bounds().itertuples():
         summary[f"viol_pct_{row.upper}_{row.lower}"] = row.pct_violated
         summary[f"viol_max_{row.upper}_{row.lower}"] = row.max_excess
-    summary.update(rays=rays, seconds=round(seconds, 3), hierarchy_cached=cached)
+    # the exact estimator traces no rays; its work is the (face, occluder) pairs it clips
+    summary.update(rays=0 if est == "exact" else rays)
+    if est == "exact":
+        summary["pairs_clipped"] = rays
+    summary.update(seconds=round(seconds, 3), hierarchy_cached=cached)
     return summary, _cluster_frame(stats, mesh, tree, dirs)
 
 
@@ -338,6 +343,7 @@ def table4_frame(summaries: list[dict[str, Any]], thresholds: tuple[float, ...])
         "avg_max_exc",
         "max_ge16",
         "rays",
+        "pairs_clipped",
         "seconds",
     ]
     lead = [c for c in lead if c in frame.columns]
