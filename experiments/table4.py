@@ -187,15 +187,8 @@ def _report_table4(rep, config: Config, table: pd.DataFrame, n_dirs: int, done) 
         "Table 4 side by side with the thesis (internal avg max = over clusters with an exception)",
         csv="table4_vs_thesis",
     )
-    bars = side.melt(
-        id_vars=["model", "source"],
-        value_vars=[f"% Δx>{t}" for t in labels],
-        var_name="threshold",
-        value_name="percent",
-    )
-    bars["threshold"] = bars["threshold"].str.replace("% Δx>", "").astype(float)
     rep.figure(
-        plots.plot_exception_rates(bars),
+        plots.plot_exception_rates(census.exception_rates(side, config.stats.thresholds)),
         "table4_bars",
         "Table 4 as bars: exception percentages, measured and the thesis's.",
     )

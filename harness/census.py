@@ -420,3 +420,16 @@ def thesis_side_by_side(
                 }
             )
     return pd.DataFrame(rows)
+
+
+def exception_rates(side: pd.DataFrame, thresholds: tuple[float, ...]) -> pd.DataFrame:
+    """:func:`thesis_side_by_side` as long rows (model, source, threshold, percent) to plot."""
+    labels = [threshold_label(t) for t in thresholds]
+    bars = side.melt(
+        id_vars=["model", "source"],
+        value_vars=[f"% Δx>{t}" for t in labels],
+        var_name="threshold",
+        value_name="percent",
+    )
+    bars["threshold"] = bars["threshold"].str.replace("% Δx>", "").astype(float)
+    return bars

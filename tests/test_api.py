@@ -169,3 +169,18 @@ def test_compare_checks_the_face_lists(tmp_path):
         harness.compare(faces.assign(object=["a", "a", "c"]), faces)
     with pytest.raises(harness.HarnessError, match="have 2 and 3 rows"):
         harness.compare(faces.iloc[:2], faces)
+
+
+def test_exceptions_run_prints_the_rows_and_writes_a_report(tmp_path, capsys):
+    cfg = tmp_path / "d.toml"
+    cfg.write_text(
+        'experiment = "exceptions"\nname = "d"\nmodels = ["procedural:teacup"]\n'
+        "[directions]\ncount = 16\n"
+    )
+    assert main(["run", str(cfg), "--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    table = pd.read_csv(tmp_path / "d" / "table4.csv")
+    assert f"{table['pct_gt_0'][0]:.4g}" in printed and "measured, all nodes" in printed
+    report = (tmp_path / "d" / "report.md").read_text()
+    assert "![" in report and (tmp_path / "d" / "table4_bars.png").is_file()
+    assert sorted(p.name for p in (tmp_path / "d").glob("*.csv")) == ["clusters.csv", "table4.csv"]
