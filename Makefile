@@ -10,7 +10,7 @@ $(STAMP): pyproject.toml experiments/pyproject.toml
 	$(BIN)/pip install -q -e ".[test]" -e ./experiments
 	touch $(STAMP)
 
-.PHONY: setup run test lint format bench reproduce
+.PHONY: setup run test lint format docs bench reproduce
 setup: $(STAMP)
 
 run: $(STAMP)
@@ -19,11 +19,16 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/python docs/build_api.py
 	$(BIN)/pytest -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+
+# API reference from the docstrings (pdoc) -> docs/api/; fails on any warning.
+docs: $(STAMP)
+	$(BIN)/python docs/build_api.py
 
 format: $(STAMP)
 	$(BIN)/ruff format .

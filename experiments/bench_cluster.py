@@ -3,7 +3,7 @@
 Run ``.venv/bin/python -m experiments.bench_cluster [--models PATH]``. Builds
 the hierarchy of every real ~100k-face model found on the model search path
 and of bumpy procedural grids of 100,352 faces (224x224, the size of the grid
-the original ``qcluster`` was timed on, chapter4-math.md §14) and 500,000
+the original ``qcluster`` was timed on, docs/math.md §14) and 500,000
 faces (500x500), each in a fresh process, and writes
 ``results/bench_cluster/bench_cluster.csv``: model, faces, nodes, seconds
 (wall clock of the whole :func:`~harness.hierarchy.build_hierarchy` call,

@@ -209,10 +209,11 @@ def _report_table4(rep, config: Config, table: pd.DataFrame, n_dirs: int, done) 
             f"largest max: {verdict(r[big_col], big, p.rel_tol)}",
         )
     top01 = table[f"pct_gt_{labels[-1]}"].max()
+    cap = census.THESIS_MAX_PCT
     rep.claim(
-        f"“No model has more than 0.2% exceptions where Δx > {labels[-1]}.”",
+        f"“No model has more than {cap:g}% exceptions where Δx > {labels[-1]}.”",
         f"largest over models (all nodes): {top01:.3f} %",
-        "reproduced" if top01 <= 0.2 else f"differs ({top01:.3f} % > 0.2 %)",
+        "reproduced" if top01 <= cap else f"differs ({top01:.3f} % > {cap:g} %)",
     )
     rep.heading("Why the numbers differ")
     h = config.hierarchy

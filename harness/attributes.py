@@ -1,8 +1,8 @@
-"""Per-cluster attributes (chapter4-math.md §1): sums, oriented boxes, six-axis NUPA samples.
+"""Per-cluster attributes (docs/math.md §1): sums, oriented boxes, six-axis NUPA samples.
 
 Every array is indexed by cluster id (``C`` nodes of a :class:`~harness.tree.ClusterTree`).
 
-Choices (chapter4-math.md §1 marks them as such):
+Choices (docs/math.md §1 marks them as such):
 
 * **Box z axis**: the normal of the least-squares plane through the cluster's
   *face corners* (every face adds its three corners, so a vertex shared by k

@@ -44,6 +44,9 @@ THESIS = {
     "isis_94k": ("Isis", (0.24, 0.18, 0.05), 0.0015, 0.068),
 }
 
+#: The thesis's claim on Table 4: no model above this percentage at the last threshold.
+THESIS_MAX_PCT = 0.2
+
 
 @dataclass(frozen=True)
 class Convergence:

@@ -25,7 +25,7 @@ from harness.errors import HarnessError
 
 @dataclass(frozen=True)
 class HierarchyConfig:
-    """Weights of the three face clustering cost terms (chapter4-math.md §14)."""
+    """Weights of the three face clustering cost terms (docs/math.md §14)."""
 
     fit: float = 1.0
     orientation: float = 1.0

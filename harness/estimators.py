@@ -1,4 +1,4 @@
-"""Unoccluded projected-area estimators (chapter4-math.md §2–4), one signature for all.
+"""Unoccluded projected-area estimators (docs/math.md §2–4), one signature for all.
 
 Every estimator is ``f(attrs, dirs) -> (C, D) float64`` for a block of
 directions ``dirs (D, 3)`` (unit vectors): value ``[c, k]`` for cluster ``c``

@@ -1,4 +1,4 @@
-"""Internal form factors of clusters and their bounds (chapter4-math.md §10, Eqs. 66–72).
+"""Internal form factors of clusters and their bounds (docs/math.md §10, Eqs. 66–72).
 
 Enclose a cluster in a huge sphere. Its visible external area is
 ``A_ext = (1/π) ∮ VPA(ω) dω`` (Eq. 68), its external form factor ``A_ext / A``

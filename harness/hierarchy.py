@@ -6,7 +6,7 @@ edges give none. A dual edge carries the length of the mesh edges it stands
 for. Contracting the cheapest dual edge merges its two clusters; parallel dual
 edges to a common neighbour then combine (their lengths add) and every dual
 edge of the merged cluster is re-costed. Costs follow MixKit's ``MxDualSlim``
-(chapter4-math.md §14), with a correct 3x3 eigenvalue and every component laid
+(docs/math.md §14), with a correct 3x3 eigenvalue and every component laid
 out:
 
 * **fit**: each face adds one homogeneous point per corner (``Σ p pᵀ``,

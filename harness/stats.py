@@ -7,7 +7,7 @@ direction index. Memory is O(C) per statistic, never O(C·D); every per-cluster
 accumulation runs over the directions in index order, so the results are
 bit-identical however the directions are split into blocks.
 
-Definitions (chapter4-math.md §2, §13):
+Definitions (docs/math.md §2, §13):
 
 * ``Δx = (SUPA − VPA) / A``; a cluster of zero area has ``Δx = 0`` (it has no
   projected area to get wrong).

@@ -2,7 +2,7 @@
 
 ``VPA_C(ω)`` is the projected area ``∫ (n·ω)⁺ dA`` of the part of cluster ``C``
 that ``C`` itself does not hide, seen from infinitely far away along ``ω``
-(``chapter4-math.md`` §2). Two estimators share one engine:
+(``docs/math.md`` §2). Two estimators share one engine:
 
 * ``centroid`` (the thesis's): one ray per face from its centre; a face that
   reaches no other face of ``C`` counts with its clipped projected area ``(a_f·ω)⁺``.

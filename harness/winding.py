@@ -1,4 +1,4 @@
-"""Winding numbers of a cluster's projected boundary (chapter4-math.md §6, Eqs. 50, 51).
+"""Winding numbers of a cluster's projected boundary (docs/math.md §6, Eqs. 50, 51).
 
 Project a cluster along ``ω`` onto the plane ⊥ ``ω`` with an orthonormal basis
 ``(u, v)``, ``u × v = ω``: a face whose normal points along ``+ω`` (front-facing,

@@ -1,4 +1,4 @@
-"""Internal form factors and their bounds (chapter4-math.md §10, Eqs. 66–72)."""
+"""Internal form factors and their bounds (docs/math.md §10, Eqs. 66–72)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Winding numbers of projected cluster boundaries (chapter4-math.md §6, Eqs. 50, 51)."""
+"""Winding numbers of projected cluster boundaries (docs/math.md §6, Eqs. 50, 51)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Making links: sampled transfer, its bounds (chapter4-math.md §8) and which end to split (§9).
+"""Making links: sampled transfer, its bounds (docs/math.md §8) and which end to split (§9).
 
 A link joins two face clusters ``a < b`` (global node ids, disjoint subtrees)
 and carries both directions. It is evaluated from ``M`` sample pairs:

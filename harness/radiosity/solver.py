@@ -1,4 +1,4 @@
-"""Face cluster radiosity (chapter4-math.md §12): links, refinement, gather, push-pull.
+"""Face cluster radiosity (docs/math.md §12): links, refinement, gather, push-pull.
 
 The algorithm, and the choices it makes (see also :mod:`harness.radiosity.links`
 for how a link is evaluated and :mod:`harness.radiosity.volume` for the node space):
