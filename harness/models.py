@@ -16,7 +16,7 @@ from contextlib import contextmanager
 from contextvars import ContextVar
 from pathlib import Path
 
-from harness.errors import ModelNotFound
+from harness.errors import HarnessError, ModelNotFound
 from harness.mesh import FORMATS, Mesh, check_mesh, load_mesh
 
 log = logging.getLogger(__name__)
@@ -56,6 +56,8 @@ def find_model(spec: str, models: str | None = None) -> Path | None:
     p = Path(spec)
     if p.is_file():
         return p
+    if p.is_dir() and p.suffix.lower() in FORMATS:
+        raise HarnessError(f"{p}: is a folder, not a mesh file")
     for folder in search_path(models):
         for candidate in [folder / spec, *(folder / f"{spec}{ext}" for ext in FORMATS)]:
             if candidate.is_file():

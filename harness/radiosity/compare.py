@@ -85,6 +85,10 @@ def compare(
         return np.concatenate([x, (x @ LUMA)[:, None]], axis=1)
 
     mean = w @ with_luma(R[keep])
+    if not mean[3] > 0:
+        from harness.errors import HarnessError
+
+        raise HarnessError("compare: the reference is black (mean luminance 0): no relative error")
     err = np.abs(with_luma(B[keep] - R[keep]))
     out: dict[str, float] = {"faces": int(keep.sum())}
     for c, m in zip(CHANNELS, mean, strict=True):
@@ -111,19 +115,21 @@ def _group_row(e: np.ndarray, r: np.ndarray, a: np.ndarray, s: np.ndarray | None
     """Luminance norms of one group: errors ``e``, reference ``r``, areas ``a`` (n,)."""
     w = a / a.sum()
     m = float(w @ r)
+    # a black group (reflectance 0, no emission) has no relative error: NaN, not a crash
+    inv = 1.0 / m if m > 0 else float("nan")
     ae = np.abs(e)
     row = {
         "faces": len(e),
         "area": float(a.sum()),
         "mean_ref": m,
-        "bias": float(w @ e) / m,
-        "L1": float(w @ ae) / m,
-        "L2": float(np.sqrt(w @ (e * e))) / m,
-        "Linf": float(ae.max()) / m,
+        "bias": float(w @ e) * inv,
+        "L1": float(w @ ae) * inv,
+        "L2": float(np.sqrt(w @ (e * e))) * inv,
+        "Linf": float(ae.max()) * inv,
     }
     if s is not None:
-        row["noise_L1"] = float(w @ s) / m
-        row["noise_L2"] = float(np.sqrt(w @ (s * s))) / m
+        row["noise_L1"] = float(w @ s) * inv
+        row["noise_L2"] = float(np.sqrt(w @ (s * s))) * inv
     return row
 
 
