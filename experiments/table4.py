@@ -140,7 +140,6 @@ def _measure(m: common.Prepared, config: Config, dirs, acc: _Measured) -> None:
             census.crosscheck_vpa(
                 m.mesh, m.tree, acc.diags[-1], dirs, p.crosscheck, p.crosscheck_samples, thr,
                 census.EXACT_ROUNDING if p.exact_census else p.converge_tol, p.crosscheck_seed,
-                "vpa_exact" if p.exact_census else "vpa_layers",
             )
         )  # fmt: skip
     if p.form_factors:

@@ -288,7 +288,6 @@ def crosscheck_vpa(
     thresholds: tuple[float, ...],
     tol: float,
     rng: np.random.Generator | int,
-    vpa: str = "vpa_layers",
 ) -> pd.DataFrame:
     """The converged VPA of ``n`` random diagnosed pairs against the ray engine's.
 
@@ -297,8 +296,8 @@ def crosscheck_vpa(
     VPA (rays through embree instead of 2D layers). Returns the chosen rows of
     ``diag`` (``classify``-ed) with ``vpa_rays``, ``diff`` = (vpa_rays −
     vpa_layers)/A and ``same_class`` (at the largest threshold, classifying
-    with ``vpa_rays`` instead). ``vpa`` names the census's VPA column (``vpa_exact``
-    for the exact census, whose columns are then used).
+    with ``vpa_rays`` instead). For an exact census (``vpa_exact`` in ``diag``) the rays
+    are compared with the exact VPA and classified on the exact columns.
     """
     rng = np.random.default_rng(rng)
     pick = np.sort(rng.choice(len(diag), min(n, len(diag)), replace=False))
@@ -307,7 +306,8 @@ def crosscheck_vpa(
         select.cluster_vpa(mesh, tree.faces_of(int(c)), dirs[[k]], "stratified", samples)[0]
         for c, k in zip(sub["cluster"], sub["direction"], strict=True)
     ]
-    if vpa != "vpa_layers":  # the exact census: rays against the exact VPA
+    vpa = "vpa_exact" if "vpa_exact" in diag.columns else "vpa_layers"
+    if vpa == "vpa_exact":  # the exact census: rays against the exact VPA
         alt = classify(sub.assign(**{vpa: rays}), thresholds, tol, vpa, "covered_exact",
                        "excess_w_ge_2_exact")  # fmt: skip
     else:
