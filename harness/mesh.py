@@ -252,10 +252,16 @@ class MeshReport:
     nonmanifold_edges: int
     inconsistent_edges: int
     components: int
+    welded_vertices: int = 0
 
     def warnings(self) -> list[str]:
         """One line per condition present, saying how it is handled."""
         out = []
+        if self.welded_vertices:
+            out.append(
+                f"{self.welded_vertices} exactly coincident vertices welded "
+                "(the format stores each triangle's corners)"
+            )
         if self.degenerate_faces:
             out.append(
                 f"{self.degenerate_faces} zero-area faces: kept (they add no area and no normal)"
@@ -362,4 +368,5 @@ def check_mesh(mesh: Mesh) -> MeshReport:
         nonmanifold_edges=nonmanifold,
         inconsistent_edges=inconsistent,
         components=int(n_comp),
+        welded_vertices=int(mesh.welded),
     )

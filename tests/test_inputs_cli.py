@@ -404,6 +404,10 @@ SEEDS = {
     b"0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 1 2\n3 0 1 3\n3 0 2 3\n3 1 2 3\n",
     ".stl": b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n"
     b"vertex 0 1 0\nendloop\nendfacet\nendsolid t\n",
+    ".stl_binary": b"\0" * 80
+    + struct.pack("<I", 2)
+    + struct.pack("<12fH", 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0)
+    + struct.pack("<12fH", 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0),
 }
 
 
@@ -428,7 +432,7 @@ def test_fuzz_mesh_files_load_or_fail_cleanly(tmp_path, suffix, edits):
             del data[pos : pos + 1 + len(blob)]
         else:
             del data[pos:]
-    p = tmp_path / f"fuzz{suffix}"
+    p = tmp_path / f"fuzz{suffix.removesuffix('_binary')}"
     p.write_bytes(bytes(data))
     try:
         mesh = load_mesh(p)

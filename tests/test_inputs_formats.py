@@ -120,6 +120,7 @@ def test_every_format_keeps_the_triangles_and_their_order(files, name):
     if name.endswith(".stl"):  # every corner stored separately: welded back to the PLY's count
         assert len(m.vertices) == len(v)
         assert m.welded == 3 * len(f) - len(v)
+        assert f"{m.welded} exactly coincident vertices welded" in report.warnings()[0]
 
 
 def test_same_table4_from_every_format(files):
