@@ -487,3 +487,20 @@ def test_zero_area_emitter_is_named(capsys, tmp_path):
     )
     line = assert_clean_error(capsys, ["solve", p, "--out", tmp_path / "o"], tmp_path, "zero area")
     assert "flat.obj" in line and "s.toml" in line
+
+
+def test_threshold_labels_round_trip_and_stay_distinct(tmp_path, cup):
+    import pandas as pd
+
+    from harness.stats import threshold_label
+
+    for t in (0.0, 0.001, 0.0010000001, 1e-7, 0.1 + 0.2, 12.0, 1e300):
+        assert float(threshold_label(t)) == t
+    assert threshold_label(0.0) == "0" and threshold_label(0.001) == "0.001"
+    out = tmp_path / "out"
+    argv = exceptions_args(cup, out, "--thresholds", "0.001,0.0010000001")
+    argv += ["--areas", out / "areas.npz"]  # inside --out: must survive the folder swap
+    assert main([str(a) for a in argv]) == 0
+    cols = pd.read_csv(out / "table4.csv").columns
+    assert {"pct_gt_0.001", "pct_gt_0.0010000001"} <= set(cols)
+    assert (out / "areas.npz").is_file()

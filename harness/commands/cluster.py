@@ -45,6 +45,10 @@ def cmd_cluster(args: argparse.Namespace) -> int:
 
     if args.out and not args.out.endswith(".npz"):
         raise HarnessError(f"--out {args.out}: must be a .npz file")
+    if args.out:
+        from harness.io import check_output_file
+
+        check_output_file(args.out, "--out")  # before the (long) clustering
     mesh = resolve_model(args.mesh, args.models)
     weights = HierarchyConfig(fit=args.fit, orientation=args.orientation, shape=args.shape)
     t0 = time.perf_counter()

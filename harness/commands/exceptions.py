@@ -130,6 +130,9 @@ def cmd_exceptions(args: argparse.Namespace) -> int:
         exceptions_experiment(config, out_dir=out, **kwargs)
     else:
         with output_folder(out) as stage:  # all outputs appear together, or none
+            if args.areas and Path(args.areas).resolve().is_relative_to(out.resolve()):
+                # inside --out: staged too, or the swap would drop it
+                kwargs["areas"] = stage / Path(args.areas).resolve().relative_to(out.resolve())
             exceptions_experiment(config, out_dir=stage, **kwargs)
     if args.profile:
         from harness.io import atomic_write_csv
