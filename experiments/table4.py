@@ -201,15 +201,8 @@ def _report_table4(rep, config: Config, table: pd.DataFrame, n_dirs: int, done) 
         "Table 4 side by side with the thesis (internal avg max = over clusters with an exception)",
         csv="table4_vs_thesis",
     )
-    bars = side.melt(
-        id_vars=["model", "source"],
-        value_vars=[f"% Δx>{t}" for t in labels],
-        var_name="threshold",
-        value_name="percent",
-    )
-    bars["threshold"] = bars["threshold"].str.replace("% Δx>", "").astype(float)
     rep.figure(
-        plots.plot_exception_rates(bars),
+        plots.plot_exception_rates(census.exception_rates(side, config.stats.thresholds)),
         "table4_bars",
         "Table 4 as bars: exception percentages, measured and the thesis's.",
     )
@@ -230,10 +223,11 @@ def _report_table4(rep, config: Config, table: pd.DataFrame, n_dirs: int, done) 
             f"largest max: {verdict(r[big_col], big, p.rel_tol)}",
         )
     top01 = table[f"pct_gt_{labels[-1]}"].max()
+    cap = census.THESIS_MAX_PCT
     rep.claim(
-        f"“No model has more than 0.2% exceptions where Δx > {labels[-1]}.”",
+        f"“No model has more than {cap:g}% exceptions where Δx > {labels[-1]}.”",
         f"largest over models (all nodes): {top01:.3f} %",
-        "reproduced" if top01 <= 0.2 else f"differs ({top01:.3f} % > 0.2 %)",
+        "reproduced" if top01 <= cap else f"differs ({top01:.3f} % > {cap:g} %)",
     )
     rep.heading("Why the numbers differ")
     h = config.hierarchy

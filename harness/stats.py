@@ -17,7 +17,7 @@ and the tile sums of separate workers add in tile order
 :meth:`~ExceptionStats.merge`, :meth:`~ExceptionStats.add_tile_sums`), so a
 distributed run gives a local run's results bit for bit.
 
-Definitions (chapter4-math.md §2, §13):
+Definitions (docs/math.md §2, §13):
 
 * ``Δx = (SUPA − VPA) / A``; a cluster of zero area has ``Δx = 0`` (it has no
   projected area to get wrong).
