@@ -1,7 +1,7 @@
 """Figs. 63, 64: projected area over the sphere, ω·PA(ω), for a flat and a curved cup cluster.
 
-The clusters are Fig. 60's pair (:func:`harness.select.choose_pair`):
-the small flat one ("cup bottom") and its less planar ancestor ("cup side").
+The clusters: a nearly flat one whose bounds differ visibly (:func:`visible_flat`) and its
+less planar ancestor with ≥ ``ancestor_factor``× the faces ("cup side").
 Directions are a latitude-longitude grid in each cluster's own box frame, so
 box z (its best-fit plane normal) is up in every plot. Actual = NUPA
 (unoccluded).
@@ -69,6 +69,22 @@ def surfaces(m: common.Prepared, label: str, c: int, p: Fig63Params) -> pd.DataF
     )
 
 
+def visible_flat(m: common.Prepared, dirs: np.ndarray, p: Fig63Params) -> int:
+    """A nearly flat cluster whose bounds differ visibly (as the thesis's Fig. 63): of the
+    clusters with ``min_faces``..4·``min_faces`` faces and hardly any back lobe (NUPA along
+    box −z below 5% of the area), the one with the largest RMS width (upper − lower)/A over
+    ``dirs``. (A cluster with the smallest error, e.g. the cup's planar bottom, draws three
+    coinciding surfaces.)"""
+    r = select.rms_bound_errors(m.attrs, dirs)
+    size = m.tree.sizes
+    back = m.attrs.nupa_obb[:, 5] / np.maximum(m.attrs.A, 1e-300)
+    ok = (size >= p.min_faces) & (size <= 4 * p.min_faces) & (back < 0.05)
+    if not ok.any():
+        ok = size >= p.min_faces
+    width = np.where(ok, np.nan_to_num(r["rms_width"], nan=-1.0), -1.0)
+    return int(np.argmax(width))
+
+
 @register_experiment("fig63_64", Fig63Params)
 def run(config: Config) -> Path:
     p: Fig63Params = config.params
@@ -77,19 +93,19 @@ def run(config: Config) -> Path:
     m = next(common.models(config, skipped, "fig63_64"), None)
     if not common.skipped_note(rep, skipped, m is not None):
         return rep.write()
-    flat, anc, _ = select.choose_pair(
-        m.tree, m.attrs, common.directions(config), p.min_faces, p.ancestor_factor
-    )
+    flat = visible_flat(m, common.directions(config), p)
+    anc = select.grown_ancestor(m.tree, flat, p.ancestor_factor)
     rep.text(
-        f"Model `{m.spec}` (the first of {', '.join(config.models)} found). Clusters: Fig. 60's "
-        f"pair by `harness.select` (small flat with ≥ {p.min_faces} faces; ancestor with ≥ "
+        f"Model `{m.spec}` (the first of {', '.join(config.models)} found). Clusters: the "
+        f"nearly flat one ({p.min_faces}–{4 * p.min_faces} faces, back lobe < 5% of its area) "
+        f"with the widest bounds (RMS (upper − lower)/A); its ancestor with ≥ "
         f"{p.ancestor_factor:g}× the faces). Grid {p.n_lat} × {p.n_lon} in the cluster's box "
         "frame; surfaces are ω·PA(ω), so a lobe's extent along ω is the projected area seen "
         "from ω.\n\n" + common.tree_note([m])
     )
     rows = []
     for stem, label, c, fig in (
-        ("fig63", "flat (cup bottom)", flat, "63"),
+        ("fig63", "nearly flat", flat, "63"),
         ("fig64", "curved (cup side)", anc, "64"),
     ):
         df = surfaces(m, label, c, p)

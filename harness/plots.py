@@ -90,6 +90,10 @@ def _binned_mean(x: np.ndarray, y: np.ndarray, bins: int) -> tuple[np.ndarray, n
     return mid[keep], tot[keep] / cnt[keep]
 
 
+#: Above this depth :func:`plot_rms_vs_depth` uses a log depth axis.
+LOG_DEPTH = 100
+
+
 def plot_rms_vs_depth(
     df: pd.DataFrame, bounds: tuple[str, ...] = ("upper", "lower"), title: str | None = None
 ) -> Figure:
@@ -107,23 +111,32 @@ def plot_rms_vs_depth(
     Returns
     -------
     Figure with one panel per model: every cluster as a faint dot, the mean
-    per depth as a line.
+    per depth as a line. A panel whose hierarchy is deeper than :data:`LOG_DEPTH`
+    (e.g. fandisk's chains, depth > 1,000) plots depth + 1 on a log axis, so its
+    shallow levels, where the error is, are not squeezed against the left edge.
     """
     _require(df, ["model", "depth", "bound", "rms"], "plot_rms_vs_depth")
     models = list(dict.fromkeys(df["model"]))
     fig, axes = _grid(len(models))
     for ax, model in zip(axes, models, strict=True):
         sub = df[df["model"] == model]
+        log_x = sub["depth"].max() > LOG_DEPTH
+        shift = 1 if log_x else 0
         for b in bounds:
             s = sub[sub["bound"] == b]
             if s.empty:
                 continue
             c = COLORS.get(b, None)
-            ax.scatter(s["depth"], s["rms"], s=2, alpha=0.15, color=c, linewidths=0)
+            ax.scatter(s["depth"] + shift, s["rms"], s=2, alpha=0.15, color=c, linewidths=0)
             mean = s.groupby("depth")["rms"].mean()
-            ax.plot(mean.index, mean.values, color=c, lw=1.5, label=f"{BOUND_NAMES.get(b, b)}")
+            ax.plot(mean.index + shift, mean.values, color=c, lw=1.5,
+                    label=f"{BOUND_NAMES.get(b, b)}")  # fmt: skip
         ax.set_title(model)
-        ax.set_xlabel("node depth (root = 0)")
+        if log_x:
+            ax.set_xscale("log")
+            ax.set_xlabel("node depth + 1 (root = 1, log scale)")
+        else:
+            ax.set_xlabel("node depth (root = 0)")
         ax.set_ylabel("RMS error over directions / cluster area")
         ax.set_ylim(bottom=0)
         ax.legend(fontsize=8, loc="upper right")

@@ -153,3 +153,28 @@ def test_exact_census_on_sampled_exception_pairs_of_a_statue():
     tree = build_hierarchy(mesh)
     dirs, diag = _exact_census(mesh, tree, 16, sample=150)
     _check_census(mesh, tree, dirs, diag)
+
+
+def test_table4_experiment_with_exact_rows_and_exact_census(tmp_path):
+    """configs/table4_exact.toml's settings on a procedural model: an exact row beside the
+    centroid one in table4.csv, and an exact census with no `neither`."""
+    from experiments.table4 import Table4Params, run
+
+    cfg = Config(
+        experiment="table4",
+        name="t",
+        models=("procedural:teacup",),
+        out=str(tmp_path),
+        directions=DirectionsConfig(count=16, method="stratified"),
+        stats=StatsConfig(thresholds=THR, block=16),
+        params=Table4Params(exact_models=("procedural:teacup",), exact_census=True,
+                            crosscheck=5, form_factors=False),
+    )  # fmt: skip
+    out = run(cfg).parent
+    table = pd.read_csv(out / "table4.csv")
+    assert table["estimator"].tolist() == ["centroid", "exact"]
+    assert table.loc[1, "rays"] == 0 and table.loc[1, "pairs_clipped"] > 0
+    diag = pd.read_csv(out / "diagnosis.csv", keep_default_na=False)
+    assert len(diag) and not (diag.filter(like="class_gt_") == "neither").any().any()
+    assert "vpa_exact" in diag.columns
+    assert "no tolerance beyond float rounding" in (out / "report.md").read_text()
