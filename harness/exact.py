@@ -149,8 +149,8 @@ def _piece(px, py, pz, nrm, f, g, buf, hp):
     """Hiding piece ``H = proj(f) ∩ proj(g) ∩ {z_g − z_f > DEPTH_TOL}``, in coordinates
     relative to ``f``'s first corner: its four lines (g's edges, counter-clockwise, and the
     depth line) as rows ``(A, B, C)`` of ``hp`` (inside: ``A x + B y + C >= 0``), and its
-    vertices in ``buf[0], buf[1]`` (``buf`` (4, 8) scratch). Returns the vertex count
-    (0 if empty)."""
+    vertices in ``buf[0], buf[1]`` (``buf`` (5, 8)). Returns the vertex count
+    (0 if empty); ``buf[4]`` is scratch."""
     ox, oy, oz = px[f, 0], py[f, 0], pz[f, 0]
     for e in range(3):
         k0 = e if nrm[g, 2] > 0.0 else 2 - e  # counter-clockwise
@@ -170,7 +170,7 @@ def _piece(px, py, pz, nrm, f, g, buf, hp):
     for k in range(3):
         ax[k], ay[k] = px[f, k] - ox, py[f, k] - oy
     n = 3
-    vals = np.empty(8)
+    vals = buf[4]
     for e in range(4):
         for i in range(n):
             vals[i] = hp[e, 0] * ax[i] + hp[e, 1] * ay[i] + hp[e, 2]
@@ -201,10 +201,13 @@ def _direction(tri, an, mag, frame, st, lg, leaf_slot, split_slot, val, cnt, sta
     n_f = len(tri)
     stamp = np.full(n_f, -1, np.int64)
     zlo, zhi = np.empty(n_f), np.empty(n_f)
+    bx0, bx1, by0, by1 = np.empty(n_f), np.empty(n_f), np.empty(n_f), np.empty(n_f)
     for f in range(n_f):
         zlo[f], zhi[f] = pz[f].min(), pz[f].max()
-    buf = np.empty((4, 8))
+        bx0[f], bx1[f], by0[f], by1[f] = px[f].min(), px[f].max(), py[f].min(), py[f].max()
+    buf = np.empty((5, 8))
     hp = np.empty((4, 3))
+    scratch = np.empty((7, 64))
     pcap = 64
     php = np.empty((pcap, 4, 3))
     pbox = np.empty((pcap, 4))
@@ -226,7 +229,7 @@ def _direction(tri, an, mag, frame, st, lg, leaf_slot, split_slot, val, cnt, sta
         if not live[f]:
             continue
         i0, i1, k0, k1 = _cells(px[f], py[f], x0, y0, hx, hy, g)
-        fx0, fx1, fy0, fy1 = px[f].min(), px[f].max(), py[f].min(), py[f].max()
+        fx0, fx1, fy0, fy1 = bx0[f], bx1[f], by0[f], by1[f]
         for k in range(3):
             tx[k], ty[k] = px[f, k] - px[f, 0], py[f, k] - py[f, 0]
         a_full = area(tx, ty, 3)
@@ -243,8 +246,7 @@ def _direction(tri, an, mag, frame, st, lg, leaf_slot, split_slot, val, cnt, sta
                         continue
                     stamp[h] = f
                     if (
-                        px[h].max() <= fx0 or px[h].min() >= fx1
-                        or py[h].max() <= fy0 or py[h].min() >= fy1
+                        bx1[h] <= fx0 or bx0[h] >= fx1 or by1[h] <= fy0 or by0[h] >= fy1
                         or zhi[h] <= zlo[f] + DEPTH_TOL
                     ):  # fmt: skip
                         continue
@@ -280,7 +282,7 @@ def _direction(tri, an, mag, frame, st, lg, leaf_slot, split_slot, val, cnt, sta
                 if n_vis == 0:
                     continue
                 tmp, tstart, n_vis, left = subtract(
-                    vis, vstart, n_vis, php[p], 4, pbox[p], tmp, tstart, tiny
+                    vis, vstart, n_vis, php[p], 4, pbox[p], tmp, tstart, tiny, scratch
                 )
                 vis, tmp = tmp, vis
                 vstart, tstart = tstart, vstart

@@ -103,21 +103,22 @@ def _append(out, start, n_out, xs, ys, n):
 
 
 @numba.njit(cache=True, nogil=True)
-def subtract(poly, pstart, n_poly, hp, hn, hbox, out, ostart, tiny):
+def subtract(poly, pstart, n_poly, hp, hn, hbox, out, ostart, tiny, scratch):
     """Polygons ``0..n_poly-1`` of the flat list (``poly`` (2, cap), offsets ``pstart``) minus
     the convex region ``{A x + B y + C >= 0}`` over the rows ``(A, B, C)`` of ``hp[:hn]``,
     whose part in the polygons lies in the box ``hbox`` (x0, x1, y0, y1); into the flat
-    list ``out``, ``ostart`` (grown if needed). Returns ``out, ostart, n_out, area_out``.
+    list ``out``, ``ostart`` (grown if needed). ``scratch`` (7, S) is working space (a
+    larger one is made if a polygon needs it). Returns ``out, ostart, n_out, area_out``.
 
     The region is given by its lines, not its vertices: a short edge between two nearly
     coincident vertices would give a line of arbitrary direction."""
     cap = 8
     for p in range(n_poly):
         cap = max(cap, pstart[p + 1] - pstart[p] + hn + 2)
-    cx, cy = np.empty(cap), np.empty(cap)
-    ix, iy = np.empty(cap), np.empty(cap)
-    qx, qy = np.empty(cap), np.empty(cap)
-    vals = np.empty(cap)
+    if cap > scratch.shape[1]:
+        scratch = np.empty((7, 2 * cap))
+    cx, cy, ix, iy = scratch[0], scratch[1], scratch[2], scratch[3]
+    qx, qy, vals = scratch[4], scratch[5], scratch[6]
     ostart[0] = 0
     n_out = 0
     total = 0.0

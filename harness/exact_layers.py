@@ -57,8 +57,9 @@ LAYER_FLOATS = (
 def _visible(px, py, pz, nrm, f, grid, stamp, tiny):
     """Visible region of face ``f`` (counter-clockwise) among the faces of the grid, as a flat
     polygon list ``(poly, start, n)`` in coordinates relative to ``f``'s first corner."""
-    buf = np.empty((4, 8))
+    buf = np.empty((5, 8))
     hp = np.empty((4, 3))
+    scratch = np.empty((7, 64))
     vis = np.empty((2, 64))
     vs = np.zeros(16, np.int64)
     tmp = np.empty((2, 64))
@@ -89,7 +90,7 @@ def _visible(px, py, pz, nrm, f, grid, stamp, tiny):
                     continue
                 box = np.array([buf[0, :m].min(), buf[0, :m].max(), buf[1, :m].min(),
                                 buf[1, :m].max()])  # fmt: skip
-                tmp, ts, n_vis, _ = subtract(vis, vs, n_vis, hp, 4, box, tmp, ts, tiny)
+                tmp, ts, n_vis, _ = subtract(vis, vs, n_vis, hp, 4, box, tmp, ts, tiny, scratch)
                 vis, tmp = tmp, vis
                 vs, ts = ts, vs
     return vis, vs, n_vis
