@@ -34,7 +34,7 @@ def run(config: Config) -> Path:
     # validate all before running any; every report goes under this run's out folder
     configs = [dataclasses.replace(load_config(c), out=config.out) for c in p.configs]
     out = Path(config.out)
-    write_run_info(config, out / config.name)
+    write_run_info(config, config.out_dir)
     rows, sections = [], []
     t_all = time.perf_counter()
     for cfg in tqdm(configs, desc="all", unit="experiment"):

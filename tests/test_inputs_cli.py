@@ -504,3 +504,14 @@ def test_threshold_labels_round_trip_and_stay_distinct(tmp_path, cup):
     cols = pd.read_csv(out / "table4.csv").columns
     assert {"pct_gt_0.001", "pct_gt_0.0010000001"} <= set(cols)
     assert (out / "areas.npz").is_file()
+
+
+def test_run_stages_the_whole_folder(tmp_path, cup):
+    p = _run_config(tmp_path, cup, "")
+    assert main(["run", str(p)]) == 0
+    out = tmp_path / "results" / "bad"
+    assert {"table4.csv", "config.json", "env.json"} <= {q.name for q in out.iterdir()}
+    (out / "stale.txt").write_text("old")
+    assert main(["run", str(p)]) == 0
+    assert not (out / "stale.txt").exists() and (out / "table4.csv").is_file()
+    assert sorted(q.name for q in (tmp_path / "results").iterdir()) == ["bad"]
