@@ -96,3 +96,21 @@ def test_in_process_registration_wins_and_is_listed():
         assert EXPERIMENTS[cfg.experiment][1](cfg) == 3
     finally:
         EXPERIMENTS.unregister("test_layering_kind")
+
+
+def test_sweep_workers_find_installed_kinds_without_imports(tmp_path):
+    """Worker processes resolve an installed kind by its entry point (no ``imports``)."""
+    from harness.sweep import expand, run_sweep, sweep_from_dict
+
+    raw = {
+        "experiment": "hierarchy",
+        "name": "layering",
+        "out": str(tmp_path),
+        "models": ["procedural:teacup"],
+        "sweep": {"hierarchy.fit": [1.0, 2.0]},
+    }
+    sweep = sweep_from_dict(raw, "layering.toml")
+    result = run_sweep(sweep, workers=2, imports=())
+    assert (result.ok, result.failed) == (2, 0)
+    for job in expand(sweep):
+        assert (result.root / "jobs" / job.id / "hierarchy.csv").is_file()
