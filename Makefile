@@ -7,7 +7,9 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml experiments/pyproject.toml
 	test -d $(VENV) || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e ".[test]" -e ./experiments
+	# PYTHONWARNINGS: setuptools warns on every editable install that a folder named like
+	# the package may shadow it (here the folder is the package)
+	PYTHONWARNINGS=ignore $(BIN)/pip install -q -e ".[test]" -e ./experiments
 	touch $(STAMP)
 
 .PHONY: setup run test lint format docs bench reproduce
