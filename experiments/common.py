@@ -14,13 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm.auto import tqdm
 
-from harness.attributes import ClusterAttrs, compute_attributes
+from harness.api import load
+from harness.attributes import ClusterAttrs
 from harness.config import Config
 from harness.directions import sphere_directions
 from harness.errors import ModelNotFound
-from harness.hierarchy import cached_hierarchy
 from harness.mesh import Mesh
-from harness.models import resolve_model
 from harness.report import Report, write_run_info
 from harness.tree import ClusterTree
 
@@ -42,10 +41,9 @@ class Prepared:
 def prepare(spec: str, config: Config) -> Prepared:
     """Load ``spec``, build (or load the cached) hierarchy, compute the attributes."""
     t0 = time.perf_counter()
-    mesh = resolve_model(spec)
-    tree, cached = cached_hierarchy(mesh, config.hierarchy)
-    attrs = compute_attributes(mesh, tree)
-    return Prepared(spec, mesh, tree, attrs, time.perf_counter() - t0, cached)
+    m = load(spec, weights=config.hierarchy)
+    attrs = m.attributes
+    return Prepared(spec, m.mesh, m.tree, attrs, time.perf_counter() - t0, bool(m.tree_from_cache))
 
 
 def models(config: Config, skipped: list[str], desc: str) -> Iterator[Prepared]:

@@ -88,18 +88,23 @@ class MeasuredMesh:
         self.name = name or mesh.name
         self.weights = weights or HierarchyConfig()
         self.cache = cache
+        #: Whether :attr:`tree` came from the cache (None until it is computed).
+        self.tree_from_cache: bool | None = None
 
     def __repr__(self) -> str:
         return f"MeasuredMesh({self.name!r}, {self.mesh.n_faces} faces)"
 
     @cached_property
     def tree(self) -> ClusterTree:
-        """The face cluster hierarchy (:func:`harness.hierarchy.build_hierarchy`)."""
+        """The face cluster hierarchy (:func:`harness.hierarchy.build_hierarchy`);
+        :attr:`tree_from_cache` says whether the cache had it."""
         from harness.hierarchy import build_hierarchy, cached_hierarchy
 
         if not self.cache:
+            self.tree_from_cache = False
             return build_hierarchy(self.mesh, self.weights)
-        return cached_hierarchy(self.mesh, self.weights)[0]
+        tree, self.tree_from_cache = cached_hierarchy(self.mesh, self.weights)
+        return tree
 
     @cached_property
     def attributes(self) -> ClusterAttrs:
