@@ -17,7 +17,7 @@ interior point. Summing the pieces by ``w`` and the sign of ``f`` gives exactly
 
 and with the exact region areas ``α_w`` (:func:`harness.winding._slab_areas`)
 ``excess_w_ge_2_exact`` = Σ_{w≥2} (w − 1) α_w and ``neg_winding`` = Σ_{w<0} (−w) α_w,
-so that, to rounding (chapter4-math.md §6)::
+so that, to rounding (docs/math.md §6)::
 
     S·ω − VPA = Σ_{w≥2} (w − 1) α + covered − (Σ_{w<0} (−w) α + front_w_le_0).
 
