@@ -323,7 +323,7 @@ def read_toml(path: str | Path, what: str = "config") -> dict[str, Any]:
     if not p.is_file():
         raise HarnessError(f"{p}: no such {what} file")
     try:
-        text = p.read_bytes().decode("utf-8")
+        text = p.read_bytes().decode("utf-8-sig")  # a byte-order mark is not content
     except OSError as exc:
         raise HarnessError(f"{p}: cannot read ({exc.strerror or exc})") from None
     except UnicodeDecodeError as exc:

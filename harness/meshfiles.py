@@ -61,6 +61,7 @@ def read_mesh_file(path: Path) -> RawMesh:
         data = path.read_bytes()
     except OSError as exc:
         raise HarnessError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    data = data.removeprefix(b"\xef\xbb\xbf")  # a UTF-8 byte-order mark
     if not data.strip():
         raise HarnessError(f"{path}: empty file")
     _check_magic(path, suffix, data)
@@ -95,7 +96,8 @@ def _check_magic(path: Path, suffix: str, data: bytes) -> None:
 
 
 def _text(path: Path, data: bytes) -> str:
-    return data.decode("utf-8", errors="replace")
+    """The file as text: UTF-8 (a byte-order mark dropped), undecodable bytes replaced."""
+    return data.decode("utf-8-sig", errors="replace")
 
 
 def _number(path: Path, where: str, token: str) -> float:

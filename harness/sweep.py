@@ -540,13 +540,18 @@ def _run_local(
             proc.terminate()
         for proc in procs:
             proc.join(timeout=30)
-        for p in payloads:
-            folder = Path(p["folder"])
-            if folder.is_dir() and read_done(folder, p["id"]) is None:
-                shutil.rmtree(folder, ignore_errors=True)
+        _remove_unfinished(payloads)
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _remove_unfinished(payloads: list[dict[str, Any]]) -> None:
+    """Delete the folders of jobs stopped mid-run (no done.json): they are redone next time."""
+    for p in payloads:
+        folder = Path(p["folder"])
+        if folder.is_dir() and read_done(folder, p["id"]) is None:
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def _run_dask(
@@ -562,7 +567,9 @@ def _run_dask(
         except (OSError, TimeoutError) as exc:
             raise HarnessError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
     else:
-        quiet = logging.INFO if log.isEnabledFor(logging.INFO) else logging.WARNING
+        # workers log errors only (a cancelled task's warnings after Ctrl-C are noise;
+        # failures reach done.json), unless -v
+        quiet = logging.INFO if log.isEnabledFor(logging.INFO) else logging.ERROR
         with _sigint_ignored():  # the spawned workers inherit it: Ctrl-C is the driver's
             cluster = LocalCluster(
                 n_workers=workers,
@@ -586,6 +593,7 @@ def _run_dask(
     except BaseException:
         if futures:
             client.cancel(futures)
+        _remove_unfinished(payloads)
         raise
     finally:
         client.close()

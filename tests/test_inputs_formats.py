@@ -197,6 +197,21 @@ def test_obj_with_texture_and_normal_indices_and_negative_indices(tmp_path):
     assert check_mesh(m).components == 1
 
 
+def test_byte_order_marks_and_crlf_are_not_content(tmp_path):
+    obj = tmp_path / "bom.obj"
+    obj.write_bytes(b"\xef\xbb\xbfv 0 0 0\r\nv 1 0 0\r\nv 0 1 0\r\nf 1 2 3\r\n")
+    off = tmp_path / "bom.off"
+    off.write_bytes(b"\xef\xbb\xbfOFF\r\n3 1 0\r\n0 0 0\r\n1 0 0\r\n0 1 0\r\n3 0 1 2\r\n")
+    stl = tmp_path / "bom.stl"
+    stl.write_bytes(
+        b"\xef\xbb\xbfsolid a\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n"
+        b"vertex 0 1 0\nendloop\nendfacet\nendsolid a\n"
+    )
+    for p in (obj, off, stl):
+        m = load_mesh(p, normalise=False)
+        np.testing.assert_array_equal(m.vertices[m.faces[0]], [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+
+
 def test_off_variants(tmp_path):
     p = tmp_path / "c.off"
     p.write_text(

@@ -44,3 +44,20 @@ def test_unreachable_scheduler_writes_nothing(tmp_path, capsys):
     argv = ["sweep", "run", path, "--plugin", "test_sweep", "--executor", "dask"]
     assert_clean_error(capsys, [*argv, "--scheduler", "tcp://127.0.0.1:1"], tmp_path, "connect")
     assert not root.exists()
+
+
+def test_ctrl_c_on_dask_is_one_line_and_drops_partial_jobs(tmp_path):
+    """The LocalCluster's workers log errors only: no CancelledError warnings after Ctrl-C."""
+    path, jobs, root = _sleepy_sweep(tmp_path)
+    proc = _cli(path, "--jobs", "2", "--executor", "dask", start_new_session=True)
+    try:
+        wait_for(lambda: _finished(root) or proc.poll() is not None, timeout=120)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        wait_for(lambda: _group_gone(proc.pid), timeout=20)
+    finally:
+        if not _group_gone(proc.pid):
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    assert err.strip() == "harness: interrupted", err
+    assert {p.name for p in (root / "jobs").iterdir()} == _finished(root)
