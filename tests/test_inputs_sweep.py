@@ -60,4 +60,5 @@ def test_ctrl_c_on_dask_is_one_line_and_drops_partial_jobs(tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 130, err
     assert err.strip() == "harness: interrupted", err
+    assert 1 <= len(_finished(root)) < len(jobs)
     assert {p.name for p in (root / "jobs").iterdir()} == _finished(root)
