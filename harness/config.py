@@ -267,9 +267,13 @@ def config_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Config:
     if not isinstance(kind, str):
         raise HarnessError(f"{source}: missing 'experiment' (one of {', '.join(EXPERIMENTS)})")
     if kind not in EXPERIMENTS:
-        raise HarnessError(
-            f"{source}: unknown experiment {kind!r} (one of {', '.join(sorted(EXPERIMENTS))})"
+        known = sorted(EXPERIMENTS)
+        hint = (
+            f"one of {', '.join(known)}"
+            if known
+            else f"no {ENTRY_POINT_GROUP} entry points installed: `pip install ./experiments`"
         )
+        raise HarnessError(f"{source}: unknown experiment {kind!r} ({hint})")
     params_cls, _ = EXPERIMENTS[kind]
     sections = {
         key: build_section(cls, raw.get(key, {}), f"{source} [{key}]")

@@ -114,3 +114,10 @@ def test_sweep_workers_find_installed_kinds_without_imports(tmp_path):
     assert (result.ok, result.failed) == (2, 0)
     for job in expand(sweep):
         assert (result.root / "jobs" / job.id / "hierarchy.csv").is_file()
+
+
+def test_unknown_kind_without_installed_experiments_says_how_to_install(monkeypatch):
+    monkeypatch.setattr(type(EXPERIMENTS), "_entry_points", lambda self: {})
+    monkeypatch.setattr(EXPERIMENTS, "_registered", {})
+    with pytest.raises(HarnessError, match=r"no harness.experiments entry points installed"):
+        config_from_dict({"experiment": "table4", "name": "x"}, "x.toml")
