@@ -40,7 +40,7 @@ class Fig60Params:
 def profiles(m: common.Prepared, pair: dict[str, int], dirs: np.ndarray, p) -> pd.DataFrame:
     """Tidy per-(cluster, direction, bound) errors / A for the chosen clusters."""
     ids = np.array(list(pair.values()))
-    v = select.cluster_values(m.attrs, dirs, ids, (p.upper, p.lower, p.actual))
+    v = select.chosen_cluster_areas(m.attrs, dirs, ids, (p.upper, p.lower, p.actual))
     cos = select.cos_to_up(m.attrs, ids, dirs)
     area = m.attrs.A[ids][:, None]
     errs = {

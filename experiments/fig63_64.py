@@ -39,7 +39,7 @@ def surfaces(m: common.Prepared, label: str, c: int, p: Fig63Params) -> pd.DataF
     local = select.latlong_directions(p.n_lat, p.n_lon)
     flat = local.reshape(-1, 3)
     world = flat @ m.attrs.frame[c]  # rows of frame are the box axes
-    v = select.cluster_values(m.attrs, world, np.array([c]), (p.actual, p.lower, p.upper))
+    v = select.chosen_cluster_areas(m.attrs, world, np.array([c]), (p.actual, p.lower, p.upper))
     i, j = np.divmod(np.arange(len(flat)), local.shape[1])
     names = {
         p.actual: f"actual ({p.actual})",

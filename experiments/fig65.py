@@ -43,7 +43,7 @@ def run(config: Config) -> Path:
             m.tree, m.attrs, common.directions(config), p.min_faces, p.ancestor_factor
         )
         ids = np.array([flat, anc])
-        v = select.cluster_values(m.attrs, dirs, ids, (p.actual, *p.strategies))
+        v = select.chosen_cluster_areas(m.attrs, dirs, ids, (p.actual, *p.strategies))
         cos = select.cos_to_up(m.attrs, ids, dirs)
         for row, (label, c) in enumerate((("small", flat), ("large", anc))):
             for s in p.strategies:

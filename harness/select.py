@@ -101,7 +101,7 @@ def rms_bound_errors(
     }
 
 
-def cluster_values(
+def chosen_cluster_areas(
     attrs: ClusterAttrs,
     dirs: np.ndarray,
     clusters: np.ndarray,
