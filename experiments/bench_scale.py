@@ -22,9 +22,14 @@ Beside each run's ``table4.csv`` it records:
 stage, from the ``nbytes`` of the real arrays of the 100k Buddha (the per-node structures
 have two rows per face).
 
-With ``--executor dask`` each model also runs with ``--executor dask`` (a 2-worker
-``LocalCluster``) and the rows say so, with ``identical`` telling whether its
-``table4.csv`` (timing columns aside) and ``clusters.csv`` equal the local run's bit for bit.
+With ``--executor dask`` the models of ``--dask-sizes`` (default 400k) also run with
+``--executor dask`` (a 2-worker ``LocalCluster``, started by the command) and the rows
+say so, with ``identical`` telling whether its ``table4.csv`` (timing columns aside) and
+``clusters.csv`` equal the local run's bit for bit.
+
+The machine is shared: ``machine_cores`` is the CPU time of all its processes during the
+run over the wall time (2 = saturated) and ``others_cores`` the part not this run's, so a
+low ``cores`` with a high ``others_cores`` means other work took the cores.
 """
 
 from __future__ import annotations
@@ -61,10 +66,13 @@ def run_cli(mesh: str, out: Path, extra: list[str], env: dict[str, str]) -> dict
         raise SystemExit(f"{' '.join(cmd)} failed with exit code {proc.returncode}")
     busy, steal = (a - b for a, b in zip(steal_jiffies(), (busy0, steal0), strict=True))
     cpu = usage.ru_utime + usage.ru_stime
+    machine = busy / os.sysconf("SC_CLK_TCK") / wall
     return {
         "wall_s": wall,
         "cpu_s": cpu,
         "cores": cpu / wall,
+        "machine_cores": machine,
+        "others_cores": machine - cpu / wall,
         "peak_rss_mb": usage.ru_maxrss / 1024.0,
         "steal_pct": 100.0 * steal / (busy + steal) if busy + steal > 0 else float("nan"),
         "stages": pd.read_csv(prof),
@@ -142,8 +150,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--refined", default="results/models", help="folder of the refined statues")
     ap.add_argument("--sizes", nargs="+", default=["100k", "400k", "1600k"])
     ap.add_argument("--out", default="results/bench_scale", help="output folder")
-    ap.add_argument("--executor", choices=["local", "dask"], default="local",
-                    help="dask: also run each model on a 2-worker LocalCluster")  # fmt: skip
+    ap.add_argument(
+        "--executor",
+        choices=["local", "dask"],
+        default="local",
+        help="dask: also run the --dask-sizes on a 2-worker LocalCluster",
+    )
+    ap.add_argument("--dask-sizes", nargs="+", default=["400k"])  # fmt: skip
     args = ap.parse_args(argv)
 
     from harness.io import atomic_write_csv
@@ -171,10 +184,11 @@ def main(argv: list[str] | None = None) -> int:
                            {**env, "HARNESS_CACHE_DIR": f"{tmp}/cache_teacup"})  # fmt: skip
         base_mb = base_run["peak_rss_mb"]
         print(f"base: teacup peak RSS {base_mb:.0f} MB")
-        runs = [("local", [])] + ([("dask", ["--executor", "dask"])] if args.executor == "dask"
-                                  else [])  # fmt: skip
         for size in args.sizes:
             mesh = str(Path(paths[size]).resolve())
+            runs = [("local", [])]
+            if args.executor == "dask" and size in args.dask_sizes:
+                runs.append(("dask", ["--executor", "dask"]))
             for executor, extra in runs:
                 out = Path(tmp) / f"{size}_{executor}"
                 r = run_cli(
@@ -202,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"{r['cpu_s']:.1f} CPU-s ({r['cores']:.2f} cores; rays+stats "
                       f"{row['rays_stats_cores']:.2f}), peak {r['peak_rss_mb']:.0f} MB "
                       f"({row['bytes_per_face']:.0f} B/face above base), "
-                      f"steal {r['steal_pct']:.0f}%", flush=True)  # fmt: skip
+                      f"steal {r['steal_pct']:.0f}%, other processes {r['others_cores']:.2f} cores",
+                      flush=True)  # fmt: skip
     sb = state_bytes(str(base))
     atomic_write_csv(out_root / "state_bytes.csv", sb)
     print(sb.to_string(index=False))
