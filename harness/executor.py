@@ -127,6 +127,7 @@ def dask_client(workers: int = 2, scheduler: str | None = None) -> Iterator[Any]
             raise HarnessError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
     else:
         quiet = logging.INFO if log.isEnabledFor(logging.INFO) else logging.WARNING
+        logging.getLogger("distributed").setLevel(quiet)  # the driver's own scheduler too
         cluster = LocalCluster(
             n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
             silence_logs=quiet,

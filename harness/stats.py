@@ -82,6 +82,7 @@ PAIRS: tuple[tuple[str, str], ...] = (
 SUM_TILE = 32
 #: Sum columns: SUPA, VPA, then one squared-gap sum per entry of PAIRS.
 SUM_COLUMNS = 2 + len(PAIRS)
+_NO_PART = np.zeros((0, SUM_COLUMNS))
 
 
 def threshold_label(t: float) -> str:
@@ -125,7 +126,7 @@ class ExceptionStats:
         # sums by column: SUPA, VPA, then the squared gap of each entry of PAIRS; totals of
         # the completed tiles and the running tile's partial sums
         self._sums = np.zeros((C, SUM_COLUMNS))
-        self._part = np.zeros((C, SUM_COLUMNS))
+        self._part = _NO_PART  # allocated once a block ends inside a tile
         # one column per entry of PAIRS (a cluster's accumulators share a cache line or two)
         self._nviol = np.zeros((C, len(PAIRS)), np.int64)
         self._worst = np.zeros((C, len(PAIRS)))
@@ -134,7 +135,18 @@ class ExceptionStats:
         self.seen = np.zeros(self.n_directions, bool)
 
     def _sum(self, col: int) -> np.ndarray:
+        if self._part is _NO_PART:
+            return self._sums[:, col].copy()
         return self._sums[:, col] + self._part[:, col]
+
+    def _tiles_for(self, first: int, d: int) -> np.ndarray:
+        """The running tile sums to pass to the kernels for block ``first..first+d-1``."""
+        end = first + d
+        if self._part is _NO_PART and (
+            first % SUM_TILE or (end % SUM_TILE and end < self.n_directions)
+        ):
+            self._part = np.zeros_like(self._sums)
+        return self._part
 
     @property
     def supa_sum(self) -> np.ndarray:
@@ -183,7 +195,10 @@ class ExceptionStats:
         for col, name in enumerate(("supa", "vpa")):
             if name in arrays:
                 self.has_sum[name] = True
-                _accumulate_sum(arrays[name], first, self._sums, self._part, col)
+                _accumulate_sum(
+                    arrays[name], first, self.n_directions, self._sums,
+                    self._tiles_for(first, shape[1]), col,
+                )  # fmt: skip
         if "supa" in arrays and "vpa" in arrays:
             self.has_dx = True
             _accumulate_dx(
@@ -194,8 +209,9 @@ class ExceptionStats:
             if upper in arrays and lower in arrays:
                 self._use_pair(i)
                 _accumulate_pair(
-                    arrays[upper], arrays[lower], self.A, self.config.eps, first, i,
-                    self._sums, self._part, self._nviol, self._worst,
+                    arrays[upper], arrays[lower], self.A, self.config.eps, first,
+                    self.n_directions, i, self._sums, self._tiles_for(first, shape[1]),
+                    self._nviol, self._worst,
                 )  # fmt: skip
 
     def add_estimators(
@@ -245,8 +261,8 @@ class ExceptionStats:
         _fused_block(
             packed.rows, nupa, vpa if vpa is not None else np.empty((0, 0)),
             vpa is not None, np.ascontiguousarray(dirs.T), self.A, rows, self._thr, self.config.eps,
-            first, self._sums, self._part, self._nviol, self._worst, self.n_exc, self.dx_max,
-            self.dx_argmax,
+            first, self.n_directions, self._sums, self._tiles_for(first, d), self._nviol,
+            self._worst, self.n_exc, self.dx_max, self.dx_argmax,
         )  # fmt: skip
 
     def state(self) -> dict:
@@ -262,15 +278,15 @@ class ExceptionStats:
         at a tile boundary or at the last direction; the sums restart from 0.
 
         Called at each tile's end, it returns that tile's own sum (0 + s is s)."""
-        out = self._sums + self._part
+        out = self._sums.copy() if self._part is _NO_PART else self._sums + self._part
         self._sums[:] = 0.0
-        self._part[:] = 0.0
+        self._part = _NO_PART
         return out
 
     def add_tile_sums(self, sums: np.ndarray) -> None:
         """Add one tile's :meth:`take_tile_sums` to the totals; call in tile order, after
         every earlier tile (the last, possibly partial, tile last)."""
-        if self._part.any():
+        if self._part is not _NO_PART and self._part.any():
             raise ValueError("add_tile_sums: a tile is still being accumulated here")
         self._sums += sums
 
@@ -392,21 +408,21 @@ def _accumulate_dx(supa, vpa, A, thr, first, n_exc, dx_max, dx_argmax):
 
 
 @numba.njit(cache=True)
-def _accumulate_sum(values, first, sums, part, col):
+def _accumulate_sum(values, first, n_dirs, sums, part, col):
     C, d = values.shape
     for c in range(C):
-        _tile_sum(values[c], d, first, False, sums, part, c, col)
+        _tile_sum(values[c], d, first, n_dirs, False, sums, part, c, col)
 
 
 @numba.njit(cache=True)
-def _accumulate_pair(upper, lower, A, eps, first, i, sums, part, nviol, worst):
+def _accumulate_pair(upper, lower, A, eps, first, n_dirs, i, sums, part, nviol, worst):
     C, d = upper.shape
     xs = np.empty(d)
     for c in range(C):
         inv = _inverse(A[c])
         for k in range(d):
             xs[k] = (upper[c, k] - lower[c, k]) * inv
-        _tile_sum(xs, d, first, True, sums, part, c, 2 + i)
+        _tile_sum(xs, d, first, n_dirs, True, sums, part, c, 2 + i)
         for k in range(d):
             x = xs[k]
             if -x > eps:
@@ -416,11 +432,14 @@ def _accumulate_pair(upper, lower, A, eps, first, i, sums, part, nviol, worst):
 
 
 @numba.njit(cache=True)
-def _tile_sum(xs, d, first, square, sums, part, c, col):
+def _tile_sum(xs, d, first, n_dirs, square, sums, part, c, col):
     """Add ``xs[0..d-1]`` (directions ``first..``), or their squares, to cluster ``c``'s
     running tile sum in column ``col``, in direction order; each tile that ends in the block
-    is added to the total and the next starts from 0 (loops that vectorise)."""
-    s = part[c, col]
+    (the last one at direction ``n_dirs - 1``) is added to the total and the next starts
+    from 0 (loops that vectorise). ``part`` holds the running sums between blocks; with no
+    rows the block starts a tile and ends one."""
+    has_part = part.shape[0] > 0
+    s = part[c, col] if has_part else 0.0
     tot = sums[c, col]
     k = 0
     while k < d:
@@ -431,11 +450,12 @@ def _tile_sum(xs, d, first, square, sums, part, c, col):
         else:
             for q in range(k, end):
                 s += xs[q]
-        if (first + end) % SUM_TILE == 0:
+        if (first + end) % SUM_TILE == 0 or first + end == n_dirs:
             tot += s
             s = 0.0
         k = end
-    part[c, col] = s
+    if has_part:
+        part[c, col] = s
     sums[c, col] = tot
 
 
@@ -445,7 +465,7 @@ CHUNK = 256
 
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _fused_block(
-    rows, nupa, vpa, has_vpa, dirs_t, A, pairs, thr, eps, first,
+    rows, nupa, vpa, has_vpa, dirs_t, A, pairs, thr, eps, first, n_dirs,
     sums, part, nviol, worst, n_exc, dx_max, dx_argmax,
 ):  # fmt: skip
     """Estimators of one direction block, straight into the accumulators.
@@ -470,15 +490,15 @@ def _fused_block(
             vals[1, :] = nupa[c]
             if has_vpa:
                 vals[6, :] = vpa[c]
-            _tile_sum(vals[0], d, first, False, sums, part, c, 0)
+            _tile_sum(vals[0], d, first, n_dirs, False, sums, part, c, 0)
             if has_vpa:
-                _tile_sum(vals[6], d, first, False, sums, part, c, 1)
+                _tile_sum(vals[6], d, first, n_dirs, False, sums, part, c, 1)
             a = A[c]
             inv = _inverse(a)
             for p in range(n_pairs):
                 _scaled_gap(vals[pairs[p, 0]], vals[pairs[p, 1]], inv, xs)
                 r = pairs[p, 2]
-                _tile_sum(xs, d, first, True, sums, part, c, 2 + r)
+                _tile_sum(xs, d, first, n_dirs, True, sums, part, c, 2 + r)
                 nv = nviol[c, r]
                 w = worst[c, r]
                 for k in range(d):

@@ -351,14 +351,14 @@ def naive_ray_count(mesh: Mesh, tree: ClusterTree, dirs: np.ndarray, samples: in
 @numba.njit(cache=True, nogil=True)
 def _front_pairs(af, dirs, j0, j1):
     """(direction, DFS position) pairs with ``a_f·ω > 0`` for directions j0..j1-1,
-    direction-major (``af`` in DFS order)."""
+    direction-major (``af`` in DFS order), as two int32 arrays."""
     n = 0
     for j in range(j0, j1):
         for i in range(len(af)):
             if _dot(af, i, dirs[j]) > 0.0:
                 n += 1
-    pj = np.empty(n, np.int64)
-    pp = np.empty(n, np.int64)
+    pj = np.empty(n, np.int32)  # (half the bytes of int64: the block's largest list)
+    pp = np.empty(n, np.int32)
     n = 0
     for j in range(j0, j1):
         for i in range(len(af)):
