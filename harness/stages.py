@@ -110,10 +110,9 @@ class Stages:
     def _spinner(self, desc: str):
         """Show ``desc`` and the elapsed time, refreshed twice a second; returns the stopper
         (None when no bar is shown)."""
-        bar = self.bar(None, desc)
+        bar = self.bar(None, desc, bar_format="{desc}: {elapsed}")
         if bar.disable:
             return None
-        bar.bar_format = "{desc}: {elapsed}"
         done = threading.Event()
 
         def refresh() -> None:
@@ -130,11 +129,11 @@ class Stages:
 
         return stop
 
-    def bar(self, total: int | None, desc: str, unit: str = "it"):
+    def bar(self, total: int | None, desc: str, unit: str = "it", **kw: Any):
         """A tqdm bar (a no-op object when progress is off or stderr is not a terminal)."""
         from tqdm.auto import tqdm
 
         return tqdm(
             total=total, desc=desc, unit=unit, disable=None if self.progress else True,
-            leave=False, dynamic_ncols=True,
+            leave=False, dynamic_ncols=True, **kw,
         )  # fmt: skip
