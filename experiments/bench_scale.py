@@ -13,8 +13,9 @@ Beside each run's ``table4.csv`` it records:
   wall and CPU seconds, cores (CPU-s / wall), peak RSS during the stage, and bytes per
   face: (stage peak − base) / faces, with base the whole-process peak of the same command
   on the 1,012-face teacup (Python, numpy, numba, embree: the fixed part).
-* ``bench_scale.csv``: one row per model: faces, wall, CPU-s, cores, peak RSS (the
-  process's, from ``wait4``), bytes per face above the base, steal share of the machine's
+* ``bench_scale.csv``: one row per model: faces, wall, CPU-s (the process and the children
+  it waited for, from ``wait4``), cores, peak RSS (the largest stage peak: the driver's
+  alone with Dask), bytes per face above the base, steal share of the machine's
   CPU time during the run, and the exponents of wall and CPU-s against faces fitted by
   least squares in log-log over all models (same value in every row).
 
@@ -67,15 +68,18 @@ def run_cli(mesh: str, out: Path, extra: list[str], env: dict[str, str]) -> dict
     busy, steal = (a - b for a, b in zip(steal_jiffies(), (busy0, steal0), strict=True))
     cpu = usage.ru_utime + usage.ru_stime
     machine = busy / os.sysconf("SC_CLK_TCK") / wall
+    stages = pd.read_csv(prof)
+    # the stages reset the kernel's peak RSS (which ru_maxrss reads) at each start
+    peak = max(usage.ru_maxrss / 1024.0, float(stages["peak_rss_mb"].max()))
     return {
         "wall_s": wall,
         "cpu_s": cpu,
         "cores": cpu / wall,
         "machine_cores": machine,
         "others_cores": machine - cpu / wall,
-        "peak_rss_mb": usage.ru_maxrss / 1024.0,
+        "peak_rss_mb": peak,
         "steal_pct": 100.0 * steal / (busy + steal) if busy + steal > 0 else float("nan"),
-        "stages": pd.read_csv(prof),
+        "stages": stages,
     }
 
 
