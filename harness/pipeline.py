@@ -247,20 +247,24 @@ def accumulate(
                 on_tile((b - 1) // tile)
 
     rays = 0
+    pending: list[Future] = []
+
+    def wait() -> None:  # the statistics of the previous block are done
+        while pending:
+            pending.pop().result()
+
     with ThreadPoolExecutor(1, thread_name_prefix="stats") as pool:
-        pending: Future | None = None
-        for sl, vpa in _vpa_blocks(mesh, tree, dirs, config, j0, j1):
+        # the engine writes each block into the arrays of the previous one, after ``wait``
+        for sl, vpa in _vpa_blocks(mesh, tree, dirs, config, j0, j1, wait):
             block_vpa = None
             if vpa is not None:
                 block_vpa, n_rays = vpa
                 rays += n_rays
-            if pending is not None:
-                pending.result()
-            pending = pool.submit(add_block, sl, block_vpa)
+            wait()
+            pending.append(pool.submit(add_block, sl, block_vpa))
             if on_block is not None:
                 on_block(sl, rays)
-        if pending is not None:
-            pending.result()
+        wait()
     return rays
 
 
@@ -305,8 +309,9 @@ def _cluster_frame(stats: ExceptionStats, mesh: Mesh, tree: ClusterTree, dirs: n
     return clusters
 
 
-def _vpa_blocks(mesh, tree, dirs, config, j0, j1):
-    """Yield ``(slice, (vpa, rays) or None)`` per block of directions ``j0..j1-1``."""
+def _vpa_blocks(mesh, tree, dirs, config, j0, j1, reuse):
+    """Yield ``(slice, (vpa, rays) or None)`` per block of directions ``j0..j1-1`` (``reuse``:
+    see :func:`harness.vpa.vpa_blocks`)."""
     block = config.stats.block
     if config.vpa.estimator == "none":
         for i in range(j0, j1, block):
@@ -317,7 +322,7 @@ def _vpa_blocks(mesh, tree, dirs, config, j0, j1):
     v = config.vpa
     for sl, vpa, _n_visible, rays in vpa_blocks(
         mesh, tree, dirs[j0:j1], estimator=v.estimator, samples=v.samples, seed=v.seed,
-        threads=v.threads, block=block,
+        threads=v.threads, block=block, reuse=reuse,
     ):  # fmt: skip
         yield slice(j0 + sl.start, j0 + sl.stop), (vpa, rays)
 

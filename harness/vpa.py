@@ -54,7 +54,7 @@ import itertools
 import logging
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numba
 import numpy as np
@@ -587,6 +587,7 @@ def vpa_blocks(
     block: int = 32,
     *,
     with_counts: bool = False,
+    reuse: Callable[[], None] | None = None,
 ) -> Iterator[tuple[slice, np.ndarray, np.ndarray | None, int]]:
     """VPA of every cluster, one block of directions at a time (one shared ray per sample).
 
@@ -609,6 +610,11 @@ def vpa_blocks(
     with_counts : bool
         Also yield the visible-sample counts (otherwise ``None``: writing them costs about as
         much as writing the VPA).
+    reuse : callable, optional
+        Write every block into the same arrays (memory: one block's result less for a caller
+        that works on block j while block j + 1 is traced): ``reuse()`` is called before a
+        block's results overwrite the previous one's and must return only once the caller
+        is done with them.
 
     Yields
     ------
@@ -639,14 +645,16 @@ def vpa_blocks(
     pairs_per_chunk = max(1, MAX_RAYS // setup.k)
     val_t = np.zeros((min(block, len(setup.dirs)), tr.n_nodes))
     cnt_t = np.zeros(val_t.shape, np.int32)
+    val = cnt = None
     with RayScene(mesh, threads, order=tr.order) as scene:
         for j0 in range(0, len(setup.dirs), block):
             t0 = time.perf_counter()
             sl = slice(j0, min(j0 + block, len(setup.dirs)))
             dblk = np.ascontiguousarray(setup.dirs[sl])
             rblk = np.ascontiguousarray(setup.rdirs[sl])
-            val = np.empty((tr.n_nodes, len(dblk)))
-            cnt = np.empty((tr.n_nodes, len(dblk)) if with_counts else (0, 0), np.int32)
+            if reuse is None or val is None or len(dblk) != val.shape[1]:
+                val = np.empty((tr.n_nodes, len(dblk)))
+                cnt = np.empty((tr.n_nodes, len(dblk)) if with_counts else (0, 0), np.int32)
             # column ranges per thread, 8 columns (one cache line of val) apart
             jparts = _split(len(dblk), scene.threads, align=8)
             found = _pmap(scene, _front_pairs, jparts, setup.af, dblk)
@@ -670,6 +678,8 @@ def vpa_blocks(
                     setup.af, dblk, val_t, cnt_t,
                 )  # fmt: skip
             _pmap(scene, _subtree_sums, jparts, val_t, cnt_t, right_at)
+            if reuse is not None:
+                reuse()
             _pmap(
                 scene, _write_out, _split(tr.n_nodes, scene.threads), val_t[: len(dblk)],
                 cnt_t[: len(dblk)], node_at, val, cnt, with_counts,
