@@ -119,7 +119,7 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
         "statistics": size(stats.A, stats.n_faces, stats.n_exc, stats.dx_max, stats.dx_argmax,
                            stats._sums, stats._part, stats._nviol, stats._worst),
         "vpa tables": size(setup.pts, setup.af, setup.box, st, lg, node, kid, *pre),
-        "vpa block (val_t, cnt_t, val, the previous val)": block * C * (8 + 4 + 8 + 8),
+        "vpa block (val_t, cnt_t, val)": block * C * (8 + 4 + 8),
         "nupa block": block * C * 8,
         "front pairs": int(size(*_pairs(setup.af, block))),
     }  # fmt: skip
