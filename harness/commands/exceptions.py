@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from harness.commands import nonneg_int, positive_int
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -13,14 +15,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "meshes", nargs="+", metavar="MESH", help="mesh file, model name or procedural:NAME"
     )
-    p.add_argument("--directions", type=int, default=484, metavar="N", help="direction count")
+    p.add_argument(
+        "--directions", type=positive_int, default=484, metavar="N", help="direction count"
+    )
     p.add_argument("--method", default="stratified", help="stratified (square N) or fibonacci")
     p.add_argument(
-        "--estimator", default="centroid", help="VPA estimator: centroid, stratified or none"
+        "--estimator", default="centroid", help="VPA estimator: centroid, stratified, exact or none"
     )
     p.add_argument(
         "--samples",
-        type=int,
+        type=positive_int,
         default=None,
         metavar="K",
         help="samples per face (default 1 for centroid, 4 for stratified)",
@@ -30,9 +34,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--areas", metavar="FILE", help="also write every (C, D) array to FILE.npz")
     p.add_argument("--force-areas", action="store_true", help="allow --areas on large models")
     p.add_argument("--models", help="model search path")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="VPA sample seed")
-    p.add_argument("--threads", type=int, default=2, metavar="T", help="ray-casting threads")
-    p.add_argument("--block", type=int, default=32, metavar="B", help="directions per block")
+    p.add_argument("--seed", type=nonneg_int, default=0, metavar="S", help="VPA sample seed")
+    p.add_argument(
+        "--threads", type=positive_int, default=2, metavar="T", help="ray-casting threads"
+    )
+    p.add_argument(
+        "--block", type=positive_int, default=32, metavar="B", help="directions per block"
+    )
     p.add_argument(
         "--clusters",
         choices=["csv", "parquet", "none"],
@@ -47,7 +55,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address (tcp://host:8786)")
     p.add_argument(
-        "--workers", type=int, default=2, metavar="N", help="LocalCluster workers (no --scheduler)"
+        "--workers",
+        type=positive_int,
+        default=2,
+        metavar="N",
+        help="LocalCluster workers (no --scheduler)",
     )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.add_argument(
@@ -71,8 +83,10 @@ def parse_thresholds(text: str) -> tuple[float, ...]:
         raise HarnessError(
             f"--thresholds: expected comma-separated numbers like 0,0.001,0.01, got {text!r}"
         ) from None
-    if not values or not all(math.isfinite(v) for v in values):
-        raise HarnessError(f"--thresholds: need finite numbers, got {text!r}")
+    if not values or not all(math.isfinite(v) and v >= 0 for v in values):
+        raise HarnessError(f"--thresholds: need finite numbers >= 0, got {text!r}")
+    if len(set(values)) != len(values):
+        raise HarnessError(f"--thresholds: values must be distinct, got {text!r}")
     return values
 
 
@@ -80,7 +94,6 @@ def cmd_exceptions(args: argparse.Namespace) -> int:
     import pandas as pd
 
     from harness.config import Config, DirectionsConfig, StatsConfig, VpaConfig
-    from harness.errors import HarnessError
     from harness.pipeline import ExceptionsParams, check_config, exceptions_experiment
 
     samples = (
@@ -99,16 +112,25 @@ def cmd_exceptions(args: argparse.Namespace) -> int:
         params=ExceptionsParams(areas=False, force_areas=args.force_areas, clusters=args.clusters),
         source="harness exceptions",
     )
-    check_config(config)
+    from pathlib import Path
+
+    from harness.io import check_output_dir, check_output_file, output_folder
     from harness.stages import Stages
 
+    check_config(config)
+    check_output_dir(args.out)  # every output path checked before computing
+    for flag, path in (("--areas", args.areas), ("--profile", args.profile)):
+        if path:
+            check_output_file(path, flag)
     stages = Stages(progress=not args.quiet)
-    if args.workers < 1:
-        raise HarnessError(f"--workers {args.workers}: must be at least 1")
-    out = exceptions_experiment(
-        config, out_dir=args.out, areas=args.areas, models=args.models, stages=stages,
-        executor=args.executor, scheduler=args.scheduler, workers=args.workers,
-    )  # fmt: skip
+    out = Path(args.out)
+    kwargs = dict(areas=args.areas, models=args.models, stages=stages, executor=args.executor,
+                  scheduler=args.scheduler, workers=args.workers)  # fmt: skip
+    if args.executor == "dask" and len(args.meshes) > 1:  # a restart-safe collection: in place
+        exceptions_experiment(config, out_dir=out, **kwargs)
+    else:
+        with output_folder(out) as stage:  # all outputs appear together, or none
+            exceptions_experiment(config, out_dir=stage, **kwargs)
     if args.profile:
         from harness.io import atomic_write_csv
 
