@@ -7,10 +7,12 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml experiments/pyproject.toml
 	test -d $(VENV) || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e ".[test]" -e ./experiments
+	# PYTHONWARNINGS: setuptools warns on every editable install that a folder named like
+	# the package may shadow it (here the folder is the package)
+	PYTHONWARNINGS=ignore $(BIN)/pip install -q -e ".[test]" -e ./experiments
 	touch $(STAMP)
 
-.PHONY: setup run test lint format bench reproduce
+.PHONY: setup run test lint format docs bench reproduce
 setup: $(STAMP)
 
 run: $(STAMP)
@@ -19,11 +21,16 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/python docs/build_api.py
 	$(BIN)/pytest -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+
+# API reference from the docstrings (pdoc) -> docs/api/; fails on any warning.
+docs: $(STAMP)
+	$(BIN)/python docs/build_api.py
 
 format: $(STAMP)
 	$(BIN)/ruff format .

@@ -2,7 +2,7 @@
 
 ``VPA_C(ω)`` is the projected area ``∫ (n·ω)⁺ dA`` of the part of cluster ``C``
 that ``C`` itself does not hide, seen from infinitely far away along ``ω``
-(``chapter4-math.md`` §2). ``exact`` computes it analytically (:mod:`harness.exact`);
+(``docs/math.md`` §2). ``exact`` computes it analytically (:mod:`harness.exact`);
 two sampling estimators share one ray engine:
 
 * ``centroid`` (the thesis's): one ray per face from its centre; a face that

@@ -404,6 +404,10 @@ SEEDS = {
     b"0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 1 2\n3 0 1 3\n3 0 2 3\n3 1 2 3\n",
     ".stl": b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n"
     b"vertex 0 1 0\nendloop\nendfacet\nendsolid t\n",
+    ".stl_binary": b"\0" * 80
+    + struct.pack("<I", 2)
+    + struct.pack("<12fH", 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0)
+    + struct.pack("<12fH", 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0),
 }
 
 
@@ -428,7 +432,7 @@ def test_fuzz_mesh_files_load_or_fail_cleanly(tmp_path, suffix, edits):
             del data[pos : pos + 1 + len(blob)]
         else:
             del data[pos:]
-    p = tmp_path / f"fuzz{suffix}"
+    p = tmp_path / f"fuzz{suffix.removesuffix('_binary')}"
     p.write_bytes(bytes(data))
     try:
         mesh = load_mesh(p)
@@ -439,3 +443,64 @@ def test_fuzz_mesh_files_load_or_fail_cleanly(tmp_path, suffix, edits):
         assert np.isfinite(mesh.vertices).all()
         assert np.abs(mesh.vertices).max() <= 0.5 + 1e-12
         assert (mesh.areas > 0).any()
+
+
+# ---- harness run: validate before writing ------------------------------------------------
+
+SOLVE_CONFIG = """experiment = "solve"
+name = "s"
+out = "{out}"
+[params]
+scene = "{scene}"
+{extra}
+"""
+
+
+@pytest.mark.parametrize(
+    ("extra", "match"),
+    [
+        ('norm = "L7"', "norm"),
+        ("max_iter = 0", "max_iter"),
+        ("tol = -1.0", "tol"),
+        ('reference = "{other}"', "rows"),
+    ],
+)
+def test_run_solve_bad_settings_write_nothing(capsys, tmp_path, extra, match):
+    scene = tmp_path / "s.toml"
+    scene.write_text(SCENE)
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "faces.csv").write_text(GOOD_FACES)
+    cfg = tmp_path / "run.toml"
+    extra = extra.format(other=other)
+    cfg.write_text(SOLVE_CONFIG.format(out=tmp_path / "results", scene=scene, extra=extra))
+    assert_clean_error(capsys, ["run", cfg], tmp_path, match)
+    assert not (tmp_path / "results").exists()
+
+
+def test_zero_area_emitter_is_named(capsys, tmp_path):
+    (tmp_path / "flat.obj").write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
+    p = tmp_path / "s.toml"
+    p.write_text(
+        SCENE.split('[[object]]\nname = "light"')[0]
+        + '[[object]]\nname = "lamp"\nmesh = "flat.obj"\nreflectance = 0.0\nemission = 1.0\n'
+    )
+    line = assert_clean_error(capsys, ["solve", p, "--out", tmp_path / "o"], tmp_path, "zero area")
+    assert "flat.obj" in line and "s.toml" in line
+
+
+def test_threshold_labels_round_trip_and_stay_distinct(tmp_path, cup):
+    import pandas as pd
+
+    from harness.stats import threshold_label
+
+    for t in (0.0, 0.001, 0.0010000001, 1e-7, 0.1 + 0.2, 12.0, 1e300):
+        assert float(threshold_label(t)) == t
+    assert threshold_label(0.0) == "0" and threshold_label(0.001) == "0.001"
+    out = tmp_path / "out"
+    argv = exceptions_args(cup, out, "--thresholds", "0.001,0.0010000001")
+    argv += ["--areas", out / "areas.npz"]  # inside --out: must survive the folder swap
+    assert main([str(a) for a in argv]) == 0
+    cols = pd.read_csv(out / "table4.csv").columns
+    assert {"pct_gt_0.001", "pct_gt_0.0010000001"} <= set(cols)
+    assert (out / "areas.npz").is_file()
