@@ -53,6 +53,20 @@ def test_dask_run_is_bit_identical_to_local(tmp_path, scheduler):
     assert (local / "clusters.csv").read_bytes() == (dask / "clusters.csv").read_bytes()
 
 
+def test_exact_estimator_runs_distributed_the_same(tmp_path, scheduler):
+    """The exact estimator reaches the workers through the same block task: two tiles, two
+    tasks, the local run's clusters.csv byte for byte."""
+    local, dask = tmp_path / "local", tmp_path / "dask"
+    model = ["procedural:teacup", "--directions", "64", "--estimator", "exact", "-q"]
+    assert main(["exceptions", *model, "--out", str(local)]) == 0
+    dask_args = ["--out", str(dask), "--executor", "dask", "--scheduler", scheduler]
+    assert main(["exceptions", *model, *dask_args]) == 0
+    pd.testing.assert_frame_equal(
+        _table(local / "table4.csv"), _table(dask / "table4.csv"), check_exact=True
+    )
+    assert (local / "clusters.csv").read_bytes() == (dask / "clusters.csv").read_bytes()
+
+
 def test_collection_restart_safe_and_columnar(tmp_path, scheduler):
     """Two models: one row each; a rerun redoes only the model without a done.json; parquet
     clusters equal the CSV ones."""
