@@ -13,8 +13,9 @@ Beside each run's ``table4.csv`` it records:
   wall and CPU seconds, cores (CPU-s / wall), peak RSS during the stage, and bytes per
   face: (stage peak − base) / faces, with base the whole-process peak of the same command
   on the 1,012-face teacup (Python, numpy, numba, embree: the fixed part).
-* ``bench_scale.csv``: one row per model: faces, wall, CPU-s, cores, peak RSS (the
-  process's, from ``wait4``), bytes per face above the base, steal share of the machine's
+* ``bench_scale.csv``: one row per model: faces, wall, CPU-s (the process and the children
+  it waited for, from ``wait4``), cores, peak RSS (the largest stage peak: the driver's
+  alone with Dask), bytes per face above the base, steal share of the machine's
   CPU time during the run, and the exponents of wall and CPU-s against faces fitted by
   least squares in log-log over all models (same value in every row).
 
@@ -22,9 +23,14 @@ Beside each run's ``table4.csv`` it records:
 stage, from the ``nbytes`` of the real arrays of the 100k Buddha (the per-node structures
 have two rows per face).
 
-With ``--executor dask`` each model also runs with ``--executor dask`` (a 2-worker
-``LocalCluster``) and the rows say so, with ``identical`` telling whether its
-``table4.csv`` (timing columns aside) and ``clusters.csv`` equal the local run's bit for bit.
+With ``--executor dask`` the models of ``--dask-sizes`` (default 400k) also run with
+``--executor dask`` (a 2-worker ``LocalCluster``, started by the command) and the rows
+say so, with ``identical`` telling whether its ``table4.csv`` (timing columns aside) and
+``clusters.csv`` equal the local run's bit for bit.
+
+The machine is shared: ``machine_cores`` is the CPU time of all its processes during the
+run over the wall time (2 = saturated) and ``others_cores`` the part not this run's, so a
+low ``cores`` with a high ``others_cores`` means other work took the cores.
 """
 
 from __future__ import annotations
@@ -61,13 +67,19 @@ def run_cli(mesh: str, out: Path, extra: list[str], env: dict[str, str]) -> dict
         raise SystemExit(f"{' '.join(cmd)} failed with exit code {proc.returncode}")
     busy, steal = (a - b for a, b in zip(steal_jiffies(), (busy0, steal0), strict=True))
     cpu = usage.ru_utime + usage.ru_stime
+    machine = busy / os.sysconf("SC_CLK_TCK") / wall
+    stages = pd.read_csv(prof)
+    # the stages reset the kernel's peak RSS (which ru_maxrss reads) at each start
+    peak = max(usage.ru_maxrss / 1024.0, float(stages["peak_rss_mb"].max()))
     return {
         "wall_s": wall,
         "cpu_s": cpu,
         "cores": cpu / wall,
-        "peak_rss_mb": usage.ru_maxrss / 1024.0,
+        "machine_cores": machine,
+        "others_cores": machine - cpu / wall,
+        "peak_rss_mb": peak,
         "steal_pct": 100.0 * steal / (busy + steal) if busy + steal > 0 else float("nan"),
-        "stages": pd.read_csv(prof),
+        "stages": stages,
     }
 
 
@@ -107,7 +119,7 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
         "statistics": size(stats.A, stats.n_faces, stats.n_exc, stats.dx_max, stats.dx_argmax,
                            stats._sums, stats._part, stats._nviol, stats._worst),
         "vpa tables": size(setup.pts, setup.af, setup.box, st, lg, node, kid, *pre),
-        "vpa block (val_t, cnt_t, val, the previous val)": block * C * (8 + 4 + 8 + 8),
+        "vpa block (val_t, cnt_t, val)": block * C * (8 + 4 + 8),
         "nupa block": block * C * 8,
         "front pairs": int(size(*_pairs(setup.af, block))),
     }  # fmt: skip
@@ -142,8 +154,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--refined", default="results/models", help="folder of the refined statues")
     ap.add_argument("--sizes", nargs="+", default=["100k", "400k", "1600k"])
     ap.add_argument("--out", default="results/bench_scale", help="output folder")
-    ap.add_argument("--executor", choices=["local", "dask"], default="local",
-                    help="dask: also run each model on a 2-worker LocalCluster")  # fmt: skip
+    ap.add_argument(
+        "--executor",
+        choices=["local", "dask"],
+        default="local",
+        help="dask: also run the --dask-sizes on a 2-worker LocalCluster",
+    )
+    ap.add_argument("--dask-sizes", nargs="+", default=["400k"])  # fmt: skip
     args = ap.parse_args(argv)
 
     from harness.io import atomic_write_csv
@@ -171,10 +188,11 @@ def main(argv: list[str] | None = None) -> int:
                            {**env, "HARNESS_CACHE_DIR": f"{tmp}/cache_teacup"})  # fmt: skip
         base_mb = base_run["peak_rss_mb"]
         print(f"base: teacup peak RSS {base_mb:.0f} MB")
-        runs = [("local", [])] + ([("dask", ["--executor", "dask"])] if args.executor == "dask"
-                                  else [])  # fmt: skip
         for size in args.sizes:
             mesh = str(Path(paths[size]).resolve())
+            runs = [("local", [])]
+            if args.executor == "dask" and size in args.dask_sizes:
+                runs.append(("dask", ["--executor", "dask"]))
             for executor, extra in runs:
                 out = Path(tmp) / f"{size}_{executor}"
                 r = run_cli(
@@ -202,7 +220,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"{r['cpu_s']:.1f} CPU-s ({r['cores']:.2f} cores; rays+stats "
                       f"{row['rays_stats_cores']:.2f}), peak {r['peak_rss_mb']:.0f} MB "
                       f"({row['bytes_per_face']:.0f} B/face above base), "
-                      f"steal {r['steal_pct']:.0f}%", flush=True)  # fmt: skip
+                      f"steal {r['steal_pct']:.0f}%, other processes {r['others_cores']:.2f} cores",
+                      flush=True)  # fmt: skip
     sb = state_bytes(str(base))
     atomic_write_csv(out_root / "state_bytes.csv", sb)
     print(sb.to_string(index=False))
