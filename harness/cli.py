@@ -2,8 +2,8 @@
 
 Each command module defines ``register(subparsers)``, which adds its parser and
 sets ``func(args) -> int``. Bad input (:class:`HarnessError`) prints one line
-and exits 2; Ctrl-C exits 130 and SIGTERM 143, both after the same cleanup (staged
-outputs removed, worker processes stopped).
+and exits 2; Ctrl-C exits 130, SIGTERM 143 and SIGHUP 129, all after the same cleanup
+(staged outputs removed, worker processes stopped).
 """
 
 from __future__ import annotations
@@ -27,12 +27,16 @@ COMMANDS = [
 
 
 class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised in the main thread so that cleanup (staging folders, worker
-    processes) runs as for Ctrl-C; the exit code is then 143."""
+    """SIGTERM or SIGHUP, raised in the main thread so that cleanup (staging folders,
+    worker processes) runs as for Ctrl-C; the exit code is then 128 + the signal number."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
 
 
-def _on_sigterm(signum: int, frame: object) -> None:
-    raise Terminated()
+def _on_signal(signum: int, frame: object) -> None:
+    raise Terminated(signum)
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -65,7 +69,9 @@ def main(argv: list[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _on_sigterm)
+        for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+            if sig is not None:
+                signal.signal(sig, _on_signal)
     try:
         return int(args.func(args) or 0)
     except HarnessError as exc:
@@ -74,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt as exc:
         terminated = isinstance(exc, Terminated)
         print(f"harness: {'terminated' if terminated else 'interrupted'}", file=sys.stderr)
-        return 128 + signal.SIGTERM if terminated else 130
+        return 128 + exc.signum if terminated else 130
     except OSError as exc:  # an unusable output or input path the checks did not foresee
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"harness: error: {where}{exc.strerror or exc}", file=sys.stderr)

@@ -17,7 +17,9 @@ def _group_gone(pgid: int) -> bool:
     return False
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize(
+    "sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=["SIGINT", "SIGTERM", "SIGHUP"]
+)
 def test_signal_ends_every_child_quietly(tmp_path, sig):
     path, jobs, root = _sleepy_sweep(tmp_path)
     proc = _cli(path, "--jobs", "2", start_new_session=True)
@@ -29,7 +31,7 @@ def test_signal_ends_every_child_quietly(tmp_path, sig):
     finally:
         if not _group_gone(proc.pid):
             os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == (130 if sig == signal.SIGINT else 128 + signal.SIGTERM), err
+    assert proc.returncode == (130 if sig == signal.SIGINT else 128 + sig), err
     for noise in ("Traceback", "Exception in thread", "InvalidStateError", "leaked", "semaphore"):
         assert noise not in err, err
     finished = _finished(root)
