@@ -16,6 +16,16 @@ reused, computed there if missing; ``--eps-L1/--eps-L2/--eps-Linf`` lists; ``--n
   numba compilation is excluded by a warm-up solve), links, rays, nodes touched, absorbed /
   emitted power, and the L1 / L2 / L∞ errors against the reference; one curve per setting,
   the reference's time and noise marked.
+* ``versus.csv`` and ``versus.png`` (``--versus``): the solver's error-vs-time curve (an
+  epsilon list) beside that of the Monte-Carlo gather it is judged against,
+  ``reference_solve`` at low sample counts (``--versus-samples`` gather-ray / light-sample
+  pairs, seed 7, so it is not the reference's own samples), both against the saved
+  reference: overall L1 and the statue's object-relative L1, wall and CPU seconds
+  side by side in one process.
+* ``ablation.csv`` (``--ablation``): at the default epsilon, one setting swapped at a time
+  for its finer counterpart, with the statue's L1 and its change against the default:
+  64 visibility samples per link instead of 16, the larger-projected-area split rule, each
+  leaf rule (``balance``, ``none``), and with ``--ablation-gather m`` the final gather.
 * ``scaling.csv``: the same scene with the model decimated (fast-simplification) to ~10k
   faces, as is (~100k), and midpoint-subdivided twice (~1.6M), each in a fresh process:
   hierarchy/attribute seconds, solve seconds at a fixed epsilon (the solver's default),
@@ -237,6 +247,114 @@ def sweep(scene_path: str, ref_dir: Path, rays: int, eps: dict[str, list[float]]
     plot(df, ref_seconds, noise["noise_L1"], out / "error_vs_time.png")
 
 
+def _timed(fn):
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - t0, time.process_time() - c0
+
+
+def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples: list[str],
+           out: Path) -> pd.DataFrame:  # fmt: skip
+    """Solver and low-sample Monte-Carlo gather, error against the saved reference."""
+    from harness.io import atomic_write_csv
+    from harness.radiosity.compare import compare
+    from harness.radiosity.reference import reference_solve
+    from harness.radiosity.scene import load_scene
+    from harness.radiosity.solver import solve
+    from harness.radiosity.volume import build_nodes
+
+    scene = load_scene(scene_path)
+    B_ref = _reference(scene, ref_dir, rays)[0]
+    (nodes, t_nodes, c_nodes) = _timed(lambda: build_nodes(scene))
+    solve(scene, epsilon=0.1, nodes=nodes, max_iter=2)  # warm-up
+    reference_solve(scene, rays_per_face=2, light_samples=2, seed=1)  # warm-up
+    rows = []
+
+    def row(method, setting, B, wall, cpu, extra):
+        per = per_object(scene, B, B_ref)
+        rows.append({"method": method, "setting": setting, "seconds": wall, "cpu_seconds": cpu,
+                     "L1": compare(B, B_ref, scene.areas)["L1"], **per, **extra})  # fmt: skip
+        logging.info("%s", rows[-1])
+        atomic_write_csv(out / "versus.csv", pd.DataFrame(rows))
+
+    for e in eps:
+        r, wall, cpu = _timed(lambda e=e: solve(scene, epsilon=e, nodes=nodes))
+        row("solver", f"epsilon={e:g}", r.B, wall, cpu, {"rays": r.stats["rays"],
+            "seconds_nodes": t_nodes, "cpu_seconds_nodes": c_nodes})  # fmt: skip
+    for pair in samples:
+        n, m = (int(x) for x in pair.split("/"))
+        r, wall, cpu = _timed(
+            lambda n=n, m=m: reference_solve(scene, rays_per_face=n, light_samples=m, seed=7)
+        )
+        row("gather", f"rays={n} light={m}", r.B, wall, cpu, {"rays": r.rays})
+    df = pd.DataFrame(rows)
+    plot_versus(df, out / "versus.png")
+    return df
+
+
+def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int) -> pd.DataFrame:
+    """One setting at a time swapped for a finer one at the default epsilon (module doc)."""
+    from harness.io import atomic_write_csv
+    from harness.radiosity.compare import compare
+    from harness.radiosity.scene import load_scene
+    from harness.radiosity.solver import solve
+    from harness.radiosity.volume import build_nodes
+
+    scene = load_scene(scene_path)
+    B_ref = _reference(scene, ref_dir, rays)[0]
+    nodes = build_nodes(scene)
+    solve(scene, epsilon=0.1, nodes=nodes, max_iter=2)  # warm-up
+    variants = [
+        ("default", {}),
+        ("64 visibility samples per link", {"visibility_rays": 64}),
+        ("split by larger projected area", {"subdivide": "area"}),
+        ("leaf rule balance", {"leaf": "balance"}),
+        ("leaf rule none", {"leaf": "none"}),
+    ]
+    if gather > 0:
+        variants.append((f"final gather, {gather} pairs", {"gather_samples": gather}))
+    rows = []
+    for name, kw in variants:
+        r, wall, cpu = _timed(lambda kw=kw: solve(scene, nodes=nodes, **kw))
+        per = per_object(scene, r.B, B_ref)
+        rows.append({"variant": name, "seconds": wall, "cpu_seconds": cpu,
+                     "L1": compare(r.B, B_ref, scene.areas)["L1"], **per})  # fmt: skip
+        logging.info("%s", rows[-1])
+    df = pd.DataFrame(rows)
+    key = f"L1_{MODEL_OBJECT}"
+    df["statue_change"] = df[key] - df[key].iloc[0]
+    atomic_write_csv(out / "ablation.csv", df)
+    return df
+
+
+def plot_versus(df: pd.DataFrame, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from harness.io import atomic_path
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    panels = [("L1", "overall (area-weighted)"), (f"L1_{MODEL_OBJECT}", "statue (object-relative)")]
+    for ax, (key, title) in zip(axes, panels, strict=True):
+        for method, g in df.groupby("method"):
+            g = g.sort_values("seconds")
+            ax.plot(g["seconds"], g[key], "o-", label=method)
+            for _, r in g.iterrows():
+                ax.annotate(r["setting"], (r["seconds"], r[key]), fontsize=6)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("wall seconds")
+        ax.set_ylabel("L1 of luminance vs reference")
+        ax.set_title(title)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
+    plt.close(fig)
+
+
 def plot(df: pd.DataFrame, ref_seconds: float, ref_noise: float, path: Path) -> None:
     import matplotlib
 
@@ -276,6 +394,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-sweep", action="store_true")
     ap.add_argument("--no-scaling", action="store_true")
     ap.add_argument("--sizes", nargs="+", default=["10k", "100k", "1.6M"])
+    ap.add_argument("--versus", action="store_true", help="solver vs low-sample gather")
+    ap.add_argument("--versus-eps", type=float, nargs="+", default=[1e-3, 3e-4, 1e-4, 3e-5])
+    ap.add_argument(
+        "--versus-samples", nargs="+", default=["4/2", "8/2", "16/4", "32/8"],
+        help="gather rays / light samples per face of the Monte-Carlo gather",
+    )  # fmt: skip
+    ap.add_argument("--ablation", action="store_true", help="one approximation at a time")
+    ap.add_argument("--ablation-gather", type=int, default=0, help="final gather pairs (0: skip)")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
@@ -285,6 +411,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     OUT.mkdir(parents=True, exist_ok=True)
     ref_dir.mkdir(parents=True, exist_ok=True)
+    if args.versus:
+        versus(args.scene, ref_dir, args.rays, args.versus_eps, args.versus_samples, OUT)
+    if args.ablation:
+        ablation(args.scene, ref_dir, args.rays, OUT, args.ablation_gather)
+    if args.versus or args.ablation:
+        return 0
     if not args.no_sweep:
         eps = {"L1": args.eps_L1, "L2": args.eps_L2, "Linf": args.eps_Linf}
         sweep(args.scene, ref_dir, args.rays, eps, OUT)

@@ -8,9 +8,10 @@ import pytest
 from harness.errors import HarnessError
 from harness.mesh import from_arrays
 from harness.procedural import grid, sphere
+from harness.radiosity.pushpull import flux_share
 from harness.radiosity.reference import hit_fractions, reference_solve, trace_scene
 from harness.radiosity.scene import SceneObject, make_scene, room, transform_mesh
-from harness.radiosity.solver import DEFAULT_EPSILON, flux_share, solve
+from harness.radiosity.solver import DEFAULT_EPSILON, solve
 
 
 def obj(name, mesh, rho=0.0, emit=0.0):

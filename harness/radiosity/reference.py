@@ -23,7 +23,10 @@ term is an unbiased estimate of the occluded part of the first, so ``D̂_s`` is 
 for the point irradiance; it is exact (no noise at all) wherever the emitters are
 wholly visible or wholly hidden behind their own back sides, so noise is confined to
 partial shadow, and the near-singular kernel next to an emitter costs nothing unless it
-is also occluded. ``D_i`` is the mean of ``D̂_s``. Visibility is one shadow ray per pair
+is also occluded. ``D_i`` is the mean of ``D̂_s``, clipped at 0: the control variate
+can overshoot on a face in partial shadow (on room_buddha at 64 samples it made ~150 faces
+negative by more than three times their noise estimate), and the true ``D_i`` is never
+negative, so the clipped mean is never farther from it. Visibility is one shadow ray per pair
 with positive kernel, from ``x + ε n_x`` towards ``y + ε n_y`` stopping at ``1 −``
 :data:`SHADOW_EPSILON` of the segment (pbrt style); any hit except on the two end faces
 occludes (a back side blocks light too). The analytic sum costs ``M`` Lambert
@@ -616,7 +619,7 @@ def direct_light(
             under = on_faces(xp, own, c.cover_ptr, c.cover_idx, c.tri, c.tol) >= 0
             unocc[under] = 0.0
         samples = unocc.reshape(b, n, 3)
-        D[faces] = samples.mean(axis=1)
+        D[faces] = np.maximum(samples.mean(axis=1), 0.0)  # D >= 0: never farther from it
         e = np.empty((b, 3))
         _pair_stderr(samples, e)
         err[faces] = e

@@ -47,7 +47,7 @@ for how a link is evaluated and :mod:`harness.radiosity.volume` for the node spa
 * **Gather.** Per link and RGB channel, ``Φ_own[b] += B_a K_ab`` (flux) and
   ``I_own[b] += B_a T_ab`` (irradiance vector), and the same for ``a``.
 * **Push** (energy-consistent). Top-down, a child's flux is its own plus its
-  share of its parent's (:func:`flux_share`): the children's clipped vector
+  share of its parent's (:func:`.pushpull.flux_share`): the children's clipped vector
   fluxes ``w_c = (I_parent · S_c)⁺`` split the parent's flux ``Φ_p`` as
   ``Φ_p w_c / Σw`` when ``Φ_p ≤ Σw`` and ``w_c + (Φ_p − Σw) A_c / A_p`` beyond (the
   part the vector sum cancelled, by area), so what a node gathers is exactly
@@ -69,7 +69,7 @@ for how a link is evaluated and :mod:`harness.radiosity.volume` for the node spa
   largest change of a node's radiosity is below ``tol`` times the largest
   radiosity and no link or self-interaction was refined in the iteration.
 * **Per-face output.** The faces of a solution leaf ``c`` share its flux ``Φ``
-  by :func:`flux_share` with ``w_f = (I_c · a_f)⁺`` (the leaf's irradiance vector
+  by :func:`.pushpull.flux_share` with ``w_f = (I_c · a_f)⁺`` (the leaf's irradiance vector
   clipped by each face's own normal) and the face areas, so that the faces
   receive exactly ``Φ``, giving an external irradiance ``h_f``; then ``thesis``:
   ``H_f = h_f A/A_ext``, ``balance``: ``B_f = (E + ρ h_f)/(1 − ρ F_int)``,
@@ -89,7 +89,6 @@ import logging
 import time
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 import pandas as pd
 
@@ -97,6 +96,7 @@ from harness.errors import HarnessError
 from harness.radiosity import gather
 from harness.radiosity.gather import final_gather, gather_passes
 from harness.radiosity.links import make_links
+from harness.radiosity.pushpull import face_output, gather_flux, push_pull
 from harness.radiosity.scene import Scene
 from harness.radiosity.volume import SceneNodes, build_nodes
 from harness.rays import RayScene, step_distance
@@ -143,6 +143,54 @@ class SolveResult:
     leaf_of_face: np.ndarray | None = None
 
 
+@dataclass(frozen=True)
+class SolveOptions:
+    """Settings of one solve that the solver state reads (see :func:`solve`)."""
+
+    norm: str
+    epsilon: float
+    subdivide: str
+    visibility_rays: int
+    seed: int
+
+
+@dataclass
+class LinkSet:
+    """The kept links (a[i], b[i]) and what the gather and re-refinement need of them.
+
+    ``Tab, Tba`` (n, 3) irradiance vectors, ``Kab, Kba`` (n,) fluxes per unit radiosity
+    (:func:`~harness.radiosity.links.make_links`), ``gdiff`` (n,) the bound width, ``side``
+    (n,) int8 the end to split (:meth:`_Solver.split_side`).
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    Tab: np.ndarray
+    Tba: np.ndarray
+    Kab: np.ndarray
+    Kba: np.ndarray
+    gdiff: np.ndarray
+    side: np.ndarray
+
+    @classmethod
+    def empty(cls) -> LinkSet:
+        i, v, f = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0)
+        return cls(i, i, v, v, f, f, f, np.zeros(0, np.int8))
+
+    def __len__(self) -> int:
+        return len(self.a)
+
+    def take(self, keep: np.ndarray) -> LinkSet:
+        return LinkSet(*(getattr(self, k)[keep] for k in _LINK_FIELDS))
+
+    def extend(self, more: list[LinkSet]) -> None:
+        for k in _LINK_FIELDS:
+            setattr(self, k, np.concatenate([getattr(self, k), *(getattr(m_, k) for m_ in more)]))
+
+
+_LINK_FIELDS = ("a", "b", "Tab", "Tba", "Kab", "Kba", "gdiff", "side")
+
+
 def _check(norm: str, subdivide: str, leaf: str, epsilon: float, rays: int) -> None:
     for name, value, valid in (
         ("norm", norm, NORMS),
@@ -155,137 +203,6 @@ def _check(norm: str, subdivide: str, leaf: str, epsilon: float, rays: int) -> N
         raise HarnessError(f"solve: epsilon must be a positive number, got {epsilon!r}")
     if int(rays) < 1:
         raise HarnessError(f"solve: visibility_rays must be >= 1, got {rays!r}")
-
-
-@numba.njit(cache=True)
-def _gather(a, b, Tab, Tba, Kab, Kba, B, I, P):
-    for i in range(len(a)):
-        for ch in range(3):
-            ba = B[a[i], ch]
-            bb = B[b[i], ch]
-            P[b[i], ch] += ba * Kab[i]
-            P[a[i], ch] += bb * Kba[i]
-            for j in range(3):
-                I[b[i], ch, j] += ba * Tab[i, j]
-                I[a[i], ch, j] += bb * Tba[i, j]
-
-
-@numba.njit(cache=True)
-def _leaf_b(phi, E, rho, A, fint, mode):
-    if mode == 0:
-        aext = A * (1.0 - fint)
-        return E + rho * phi / aext if aext > 0 else E
-    if A <= 0:
-        return E
-    if mode == 1:
-        return (E + rho * phi / A) / (1.0 - rho * fint)
-    return E + rho * phi / A
-
-
-@numba.njit(cache=True)
-def _push_pull(sol, parent, left, right, expanded, is_volume, obj, S, A, fint, E, rho, Iown, Itot,
-               Pown, Ptot, B, mode):  # fmt: skip
-    """Top-down push (clipped per channel), leaf radiosity, bottom-up pull over ``sol``.
-
-    ``sol`` lists the solution nodes in descending id order (parents first).
-    """
-    for c in sol:
-        p = parent[c]
-        for ch in range(3):
-            Ptot[c, ch] = Pown[c, ch]
-            for j in range(3):
-                Itot[c, ch, j] = Iown[c, ch, j]
-        if p >= 0 and not is_volume[p]:
-            l, r = left[p], right[p]
-            for ch in range(3):
-                wl = max(
-                    Itot[p, ch, 0] * S[l, 0] + Itot[p, ch, 1] * S[l, 1] + Itot[p, ch, 2] * S[l, 2],
-                    0.0,
-                )
-                wr = max(
-                    Itot[p, ch, 0] * S[r, 0] + Itot[p, ch, 1] * S[r, 1] + Itot[p, ch, 2] * S[r, 2],
-                    0.0,
-                )
-                wc = wl if c == l else wr
-                Ptot[c, ch] += flux_share(Ptot[p, ch], wc, wl + wr, A[c], A[l] + A[r])
-                if wc > 0:
-                    for j in range(3):
-                        Itot[c, ch, j] += Itot[p, ch, j]
-    for idx in range(len(sol) - 1, -1, -1):
-        c = sol[idx]
-        if expanded[c]:
-            l, r = left[c], right[c]
-            for ch in range(3):
-                if A[c] > 0:
-                    B[c, ch] = (B[l, ch] * A[l] + B[r, ch] * A[r]) / A[c]
-                else:
-                    B[c, ch] = 0.5 * (B[l, ch] + B[r, ch])
-        else:
-            o = obj[c]
-            for ch in range(3):
-                B[c, ch] = _leaf_b(Ptot[c, ch], E[o, ch], rho[o, ch], A[c], fint[c], mode)
-
-
-@numba.njit(cache=True)
-def flux_share(phi, w, w_sum, area, a_sum):
-    """Share of flux ``phi`` of a part with clipped vector flux ``w`` and area ``area``.
-
-    The parts of a node (its two children, or a leaf's faces) with clipped vector
-    fluxes ``w_i = (I · S_i)⁺`` (summing to ``w_sum``) and areas ``A_i`` (summing to
-    ``a_sum``) share ``phi`` as ``phi w_i / w_sum`` when ``phi <= w_sum`` (as the vector
-    says, scaled down), else ``w_i + (phi − w_sum) A_i / a_sum`` (the excess, light the
-    vector sum cancelled, by area). The shares sum to ``phi``; none exceeds the part's own
-    vector flux plus its area times the node's mean irradiance.
-    """
-    if phi <= 0.0:
-        return 0.0
-    if phi <= w_sum:
-        return phi * w / w_sum
-    if a_sum > 0:
-        return w + (phi - w_sum) * area / a_sum
-    return w
-
-
-@numba.njit(cache=True)
-def _face_output(leaves, gstart, gend, gorder, S, A, fint, obj, E, rho, an, areas, Itot, Ptot,
-                 mode, Bf, Hf, leaf_of):  # fmt: skip
-    for c in leaves:
-        o = obj[c]
-        for ch in range(3):
-            phi = Ptot[c, ch]
-            sw = 0.0
-            for p in range(gstart[c], gend[c]):
-                f = gorder[p]
-                d = (
-                    Itot[c, ch, 0] * an[f, 0]
-                    + Itot[c, ch, 1] * an[f, 1]
-                    + Itot[c, ch, 2] * an[f, 2]
-                )
-                sw += max(d, 0.0)
-            e, r, fi = E[o, ch], rho[o, ch], fint[c]
-            aext = A[c] * (1.0 - fi)
-            for p in range(gstart[c], gend[c]):
-                f = gorder[p]
-                leaf_of[f] = c
-                d = (
-                    Itot[c, ch, 0] * an[f, 0]
-                    + Itot[c, ch, 1] * an[f, 1]
-                    + Itot[c, ch, 2] * an[f, 2]
-                )
-                h = 0.0
-                if areas[f] > 0:
-                    h = flux_share(phi, max(d, 0.0), sw, areas[f], A[c]) / areas[f]
-                if mode == 0:
-                    H = h * A[c] / aext if aext > 0 else 0.0
-                    b = e + r * H
-                elif mode == 1:
-                    b = (e + r * h) / (1.0 - r * fi)
-                    H = h + fi * b
-                else:
-                    H = h
-                    b = e + r * H
-                Bf[f, ch] = b
-                Hf[f, ch] = H
 
 
 def oracle_seed(seed: int) -> int:
@@ -301,11 +218,11 @@ def transfer_seed(seed: int) -> int:
 class _Solver:
     """State of one solve (internal; see :func:`solve`)."""
 
-    def __init__(self, scene: Scene, nodes: SceneNodes, rays: RayScene, opts: dict) -> None:
+    def __init__(self, scene: Scene, nodes: SceneNodes, rays: RayScene, opts: SolveOptions) -> None:
         self.scene, self.nodes, self.rays = scene, nodes, rays
-        self.M = int(opts["visibility_rays"])
-        self.seed = int(opts["seed"])
-        self.subdivide = opts["subdivide"]
+        self.M = int(opts.visibility_rays)
+        self.seed = int(opts.seed)
+        self.subdivide = opts.subdivide
         N = nodes.n_nodes
         m = scene.mesh
         self.to_unit = (m.offset, float(m.scale))
@@ -315,9 +232,9 @@ class _Solver:
         self.E_obj, self.rho_obj = E_obj, rho_obj
         power = float((scene.areas * scene.emission.mean(axis=1)).sum())
         a_tot = float(scene.areas.sum())
-        norm = opts["norm"]
+        norm = opts.norm
         self.thr = (
-            float(opts["epsilon"]) * power * {"L1": 1.0, "L2": a_tot**-0.5, "Linf": 1 / a_tot}[norm]
+            float(opts.epsilon) * power * {"L1": 1.0, "L2": a_tot**-0.5, "Linf": 1 / a_tot}[norm]
         )
         A = nodes.A
         safe = np.where(A > 0, A, np.inf)
@@ -335,16 +252,7 @@ class _Solver:
         self.Itot = np.zeros((N, 3, 3))
         self.Pown = np.zeros((N, 3))
         self.Ptot = np.zeros((N, 3))
-        self.links = {
-            "a": np.zeros(0, np.int64),
-            "b": np.zeros(0, np.int64),
-            "Tab": np.zeros((0, 3)),
-            "Tba": np.zeros((0, 3)),
-            "Kab": np.zeros(0),
-            "Kba": np.zeros(0),
-            "gdiff": np.zeros(0),
-            "side": np.zeros(0, np.int8),
-        }
+        self.links = LinkSet.empty()
         self.rays_cast = 0
         self.links_made = 0
 
@@ -443,18 +351,8 @@ class _Solver:
                     transfer_seed(self.seed),
                 )  # fmt: skip
                 self.rays_cast += cast
-                kept.append(
-                    {
-                        "a": ea[keep],
-                        "b": eb[keep],
-                        "Tab": T["Tab"],
-                        "Tba": T["Tba"],
-                        "Kab": T["Kab"],
-                        "Kba": T["Kba"],
-                        "gdiff": L["gdiff"][keep],
-                        "side": side[keep],
-                    }
-                )
+                Tk = (T["Tab"], T["Tba"], T["Kab"], T["Kba"])
+                kept.append(LinkSet(ea[keep], eb[keep], *Tk, L["gdiff"][keep], side[keep]))
                 if go.any():
                     sa, sb, f = self.split(ea[go], eb[go], side[go] == 1)
                     new_a.append(sa)
@@ -468,22 +366,20 @@ class _Solver:
                 self.force[f] = True
                 X = f
         if kept:
-            for k in self.links:
-                self.links[k] = np.concatenate([self.links[k], *(d[k] for d in kept)])
+            self.links.extend(kept)
         self.links_made += made
         return made
 
     def rerefine(self) -> int:
         """Re-check every link and every leaf self-interaction with the current radiosity."""
         n, L = self.nodes, self.links
-        err = self.link_error(L["a"], L["b"], L["gdiff"])
-        go = (err > self.thr) & (L["side"] >= 0)
+        err = self.link_error(L.a, L.b, L.gdiff)
+        go = (err > self.thr) & (L.side >= 0)
         pa = pb = np.zeros(0, np.int64)
         X = np.zeros(0, np.int64)
         if go.any():
-            sa, sb, f = self.split(L["a"][go], L["b"][go], L["side"][go] == 1)
-            for k in L:
-                L[k] = L[k][~go]
+            sa, sb, f = self.split(L.a[go], L.b[go], L.side[go] == 1)
+            self.links = L = L.take(~go)
             pa, pb = sa, sb
             f = f[~self.expanded[f]]
             self.force[f] = True
@@ -503,10 +399,8 @@ class _Solver:
         old = self.B[sol].copy()
         self.Iown[sol] = 0.0
         self.Pown[sol] = 0.0
-        _gather(
-            L["a"], L["b"], L["Tab"], L["Tba"], L["Kab"], L["Kba"], self.B, self.Iown, self.Pown
-        )
-        _push_pull(
+        gather_flux(L.a, L.b, L.Tab, L.Tba, L.Kab, L.Kba, self.B, self.Iown, self.Pown)
+        push_pull(
             sol, n.parent, n.left, n.right, self.expanded, n.is_volume, n.obj, n.S, n.A,
             n.fint_lo, self.E_obj, self.rho_obj, self.Iown, self.Itot, self.Pown, self.Ptot,
             self.B, mode,
@@ -522,7 +416,7 @@ class _Solver:
         Bf = np.zeros((F, 3))
         Hf = np.zeros((F, 3))
         leaf_of = np.full(F, -1, np.int64)
-        _face_output(
+        face_output(
             leaves, n.gstart, n.gend, n.gorder, n.S, n.A, n.fint_lo, n.obj, self.E_obj,
             self.rho_obj, n.area_normals, self.scene.areas, self.Itot, self.Ptot, mode, Bf, Hf,
             leaf_of,
@@ -588,9 +482,7 @@ def solve(
         nodes = build_nodes(scene)
     t_nodes = time.perf_counter() - t_start
     mode = _LEAF_CODE[leaf]
-    opts = dict(
-        norm=norm, epsilon=epsilon, subdivide=subdivide, visibility_rays=visibility_rays, seed=seed
-    )
+    opts = SolveOptions(norm, float(epsilon), subdivide, int(visibility_rays), int(seed))
     rows = []
     with RayScene(scene.mesh, threads=threads) as rays:
         st = _Solver(scene, nodes, rays, opts)
@@ -611,7 +503,7 @@ def solve(
             rows.append(
                 {
                     "iteration": it,
-                    "links": len(st.links["a"]),
+                    "links": len(st.links),
                     "links_made": made,
                     "nodes_touched": int(st.touched.sum()),
                     "rays": st.rays_cast - rays_before,
@@ -631,8 +523,8 @@ def solve(
             L = st.links
             lv = np.unique(leaf_of[leaf_of >= 0])
             lv = lv[~nodes.is_face[lv]]
-            src = np.concatenate([L["a"], L["b"], lv])
-            rcv = np.concatenate([L["b"], L["a"], lv])
+            src = np.concatenate([L.a, L.b, lv])
+            rcv = np.concatenate([L.b, L.a, lv])
             pf, pg, coef, cast = final_gather(
                 nodes, rays, st.to_unit, st.step, src, rcv, scene.areas,
                 int(gather_samples), seed, gather.NEAR,
@@ -657,7 +549,7 @@ def solve(
         "faces": scene.n_faces,
         "nodes": nodes.n_nodes,
         "nodes_touched": int(st.touched.sum()),
-        "links": len(st.links["a"]),
+        "links": len(st.links),
         "links_made": st.links_made,
         "solution_leaves": len(np.unique(leaf_of)),
         "rays": st.rays_cast,
