@@ -23,8 +23,9 @@ reused, computed there if missing; ``--eps-L1/--eps-L2/--eps-Linf`` lists; ``--n
   reference: overall L1 and the statue's object-relative L1, wall and CPU seconds
   side by side in one process.
 * ``ablation.csv`` (``--ablation``): at the default epsilon, one setting swapped at a time
-  for its finer counterpart, with the statue's L1 and its change against the default:
-  64 visibility samples per link instead of 16, the larger-projected-area split rule, each
+  for its finer (or, for transfer resampling, coarser) counterpart, with the statue's L1
+  and its change against the default: no transfer resampling, 64 visibility samples per
+  link instead of 16, the larger-projected-area split rule, each
   leaf rule (``balance``, ``none``), and with ``--ablation-gather m`` the final gather.
 * ``scaling.csv``: the same scene with the model decimated (fast-simplification) to ~10k
   faces, as is (~100k), and midpoint-subdivided twice (~1.6M), each in a fresh process:
@@ -306,6 +307,7 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int) 
     solve(scene, epsilon=0.1, nodes=nodes, max_iter=2)  # warm-up
     variants = [
         ("default", {}),
+        ("no transfer resampling", {"max_samples": 16}),
         ("64 visibility samples per link", {"visibility_rays": 64}),
         ("split by larger projected area", {"subdivide": "area"}),
         ("leaf rule balance", {"leaf": "balance"}),

@@ -10,7 +10,7 @@ from harness.mesh import from_arrays
 from harness.procedural import grid, sphere
 from harness.radiosity.pushpull import flux_share
 from harness.radiosity.reference import hit_fractions, reference_solve, trace_scene
-from harness.radiosity.scene import SceneObject, make_scene, room, transform_mesh
+from harness.radiosity.scene import SceneObject, load_scene, make_scene, room, transform_mesh
 from harness.radiosity.solver import DEFAULT_EPSILON, solve
 
 
@@ -230,6 +230,22 @@ def test_energy_empty_room(eps):
     """
     scene = empty_room()
     r = solve(scene, epsilon=eps, visibility_rays=16)
+    assert_energy(scene, r, closed=False)
+
+
+@pytest.mark.parametrize("seed", [2, 5])
+def test_energy_cornell_seeds(seed):
+    """Cornell scene (a sphere resting on the floor) at the defaults: absorbed + escaped =
+    emitted to 1%, at the two seeds of 0-5 that were furthest off (all six measured in
+    the README, Known limits).
+
+    The near-contact links' 16-sample transfers are heavy-tailed; the links whose oracle
+    samples predict a noisy transfer get more samples (max_samples). Measured without that:
+    97.5-99.5% over seeds 0-5 (102.3% at seed 0 before the tie-robust hierarchy); with it
+    99.2-100.5%.
+    """
+    scene = load_scene("configs/scenes/cornell.toml")
+    r = solve(scene, seed=seed)
     assert_energy(scene, r, closed=False)
 
 

@@ -344,11 +344,16 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
         ``Ḡ − G̲``.
     e_a, e_b, p_a, p_b : (n,) float64
         Attributed errors (Eq. 65) and mean upper projected areas.
+    s_ab, s_ba : (n,) float64
+        Standard errors of ``K_ab`` and ``K_ba`` from their samples' spread (0 between two
+        single faces).
     """
     n, M = inv_pr2.shape
     Tab = np.zeros((n, 3))
     Tba = np.zeros((n, 3))
     Kab = np.zeros(n)
+    s_ab = np.zeros(n)
+    s_ba = np.zeros(n)
     Kba = np.zeros(n)
     gdiff = np.zeros(n)
     e_a = np.zeros(n)
@@ -398,8 +403,12 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
             ny = np.sqrt(an[fyk, 0] ** 2 + an[fyk, 1] ** 2 + an[fyk, 2] ** 2)
             pa = A[a[i]] * cy / ny if (cy > 0.0 and ny > 0.0 and not hid_a[i, k]) else 0.0
             pb = A[b[i]] * cx / nx if (cx > 0.0 and nx > 0.0 and not hid_b[i, k]) else 0.0
-            Kab[i] += pa * ga * pb
-            Kba[i] += pb * gb * pa
+            kab = pa * ga * pb
+            kba = pb * gb * pa
+            Kab[i] += kab
+            Kba[i] += kba
+            s_ab[i] += kab * kab
+            s_ba[i] += kba * kba
         gdiff[i] = max(qmax - qmin, 0.0)
         ca, cb = a[i], b[i]
         if is_face[ca] and is_face[cb] and A[ca] > 0 and A[cb] > 0:
@@ -423,6 +432,11 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
             Kba[i] = max(Tba[i, 0] * S[ca, 0] + Tba[i, 1] * S[ca, 1] + Tba[i, 2] * S[ca, 2], 0.0)
         Kab[i] /= M
         Kba[i] /= M
+        if is_face[ca] and is_face[cb]:  # Lambert's formula: no point-kernel variance
+            s_ab[i] = s_ba[i] = 0.0
+        elif M > 1:
+            s_ab[i] = np.sqrt(max(s_ab[i] / M - Kab[i] ** 2, 0.0) / (M - 1))
+            s_ba[i] = np.sqrt(max(s_ba[i] / M - Kba[i] ** 2, 0.0) / (M - 1))
         for j in range(3):
             Tab[i, j] = Tab[i, j] / M if Kab[i] > 0 else 0.0
             Tba[i, j] = Tba[i, j] / M if Kba[i] > 0 else 0.0
@@ -430,7 +444,7 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
         e_b[i] /= M
         p_a[i] /= M
         p_b[i] /= M
-    return Tab, Tba, Kab, Kba, gdiff, e_a, e_b, p_a, p_b
+    return Tab, Tba, Kab, Kba, gdiff, e_a, e_b, p_a, p_b, s_ab, s_ba
 
 
 @numba.njit(cache=True)
@@ -584,7 +598,7 @@ def make_links(
     Returns
     -------
     links : dict of arrays
-        ``a, b, Tab (n, 3), Tba (n, 3), Kab, Kba, gdiff, e_a, e_b, p_a, p_b``.
+        ``a, b, Tab (n, 3), Tba (n, 3), Kab, Kba, gdiff, e_a, e_b, p_a, p_b, s_ab, s_ba``.
     rays_cast : int
     """
     a = np.ascontiguousarray(a, dtype=np.int64)
@@ -614,11 +628,11 @@ def make_links(
         cov_x = on_faces(x.reshape(-1, 3), fx.ravel(), *cov).reshape(vis.shape) >= 0
         cov_y = on_faces(y.reshape(-1, 3), fy.ravel(), *cov).reshape(vis.shape) >= 0
         vis_ab, vis_ba = vis & ~cov_x, vis & ~cov_y
-    Tab, Tba, Kab, Kba, gdiff, e_a, e_b, p_a, p_b = finish_links(
+    Tab, Tba, Kab, Kba, gdiff, e_a, e_b, p_a, p_b, s_ab, s_ba = finish_links(
         nodes.S, nodes.A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis_ab, vis_ba,
         hid_a, hid_b, fy, fx, nodes.area_normals, nodes.is_face, nodes.gstart, nodes.gorder,
         nodes.tri,
     )  # fmt: skip
     out = {"a": a, "b": b, "Tab": Tab, "Tba": Tba, "Kab": Kab, "Kba": Kba, "gdiff": gdiff}
-    out.update(e_a=e_a, e_b=e_b, p_a=p_a, p_b=p_b)
+    out.update(e_a=e_a, e_b=e_b, p_a=p_a, p_b=p_b, s_ab=s_ab, s_ba=s_ba)
     return out, cast

@@ -114,6 +114,17 @@ reference with 0.15% noise, 3.8 s of iterations on 2 cores (1e-3: 5.2%, 1.0 s; 3
 DEFAULT_RAYS = 16
 """Default samples (visibility rays) per link (32 at 1e-4: 2.5%, 19 s, measured before the
 visible-projected-area flux)."""
+DEFAULT_MAX_SAMPLES = 256
+"""Most samples of a kept link's transfer estimate (:meth:`_Solver.samples_needed`).
+Measured at the default epsilon, against ``max_samples = visibility_rays`` (none added):
+Cornell (absorbed + escaped) / emitted at seeds 0–5 99.2–100.5% (97.5–99.5%); room_buddha
+Buddha L1 23.8% (28.1%), overall 2.84% (2.97%), 21k of 46k links re-made, 3× the CPU time
+(64 samples for every link instead: 15.1%, 2.34%, 6×)."""
+DEFAULT_REL_NOISE = 0.1
+"""A kept link's transfer gets more samples while its predicted relative standard error
+exceeds this (:meth:`_Solver.samples_needed`)."""
+RESAMPLE = 4
+"""Factor by which a noisy link's samples grow each time it is re-made."""
 ATTRIBUTION_FLOOR = 1e-3
 """Below this fraction of Ḡ − G̲ the attributed errors are ignored (the area rule decides)."""
 
@@ -152,6 +163,8 @@ class SolveOptions:
     subdivide: str
     visibility_rays: int
     seed: int
+    max_samples: int
+    rel_noise: float
 
 
 @dataclass
@@ -160,7 +173,9 @@ class LinkSet:
 
     ``Tab, Tba`` (n, 3) irradiance vectors, ``Kab, Kba`` (n,) fluxes per unit radiosity
     (:func:`~harness.radiosity.links.make_links`), ``gdiff`` (n,) the bound width, ``side``
-    (n,) int8 the end to split (:meth:`_Solver.split_side`).
+    (n,) int8 the end to split (:meth:`_Solver.split_side`), ``s_ab, s_ba, k_ab, k_ba``
+    (n,) the oracle's ``M``-sample transfer estimates and their standard errors and ``m`` (n,) the
+    samples of the kept transfer.
     """
 
     a: np.ndarray
@@ -171,11 +186,16 @@ class LinkSet:
     Kba: np.ndarray
     gdiff: np.ndarray
     side: np.ndarray
+    s_ab: np.ndarray
+    s_ba: np.ndarray
+    k_ab: np.ndarray
+    k_ba: np.ndarray
+    m: np.ndarray
 
     @classmethod
     def empty(cls) -> LinkSet:
         i, v, f = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0)
-        return cls(i, i, v, v, f, f, f, np.zeros(0, np.int8))
+        return cls(i, i, v, v, f, f, f, np.zeros(0, np.int8), f, f, f, f, i)
 
     def __len__(self) -> int:
         return len(self.a)
@@ -188,7 +208,14 @@ class LinkSet:
             setattr(self, k, np.concatenate([getattr(self, k), *(getattr(m_, k) for m_ in more)]))
 
 
-_LINK_FIELDS = ("a", "b", "Tab", "Tba", "Kab", "Kba", "gdiff", "side")
+_LINK_FIELDS = ("a", "b", "Tab", "Tba", "Kab", "Kba", "gdiff", "side", "s_ab", "s_ba", "k_ab",
+                "k_ba", "m")  # fmt: skip
+_T_FIELDS = ("Tab", "Tba", "Kab", "Kba", "s_ab", "s_ba")
+
+
+def _ratio(s: np.ndarray, k: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(k > 0, s / k, 0.0)
 
 
 def _check(norm: str, subdivide: str, leaf: str, epsilon: float, rays: int) -> None:
@@ -221,6 +248,8 @@ class _Solver:
     def __init__(self, scene: Scene, nodes: SceneNodes, rays: RayScene, opts: SolveOptions) -> None:
         self.scene, self.nodes, self.rays = scene, nodes, rays
         self.M = int(opts.visibility_rays)
+        self.max_samples = max(int(opts.max_samples), self.M)
+        self.rel_noise = float(opts.rel_noise)
         self.seed = int(opts.seed)
         self.subdivide = opts.subdivide
         N = nodes.n_nodes
@@ -346,13 +375,12 @@ class _Solver:
                 err = self.link_error(ea, eb, L["gdiff"])
                 go = (err > self.thr) & (side >= 0)
                 keep = ~go
-                T, cast = make_links(
-                    n, self.rays, self.to_unit, self.step, ea[keep], eb[keep], self.M,
-                    transfer_seed(self.seed),
-                )  # fmt: skip
-                self.rays_cast += cast
+                ka, kb = ea[keep], eb[keep]
+                oracle = [L[k][keep] for k in ("s_ab", "s_ba", "Kab", "Kba")]
+                m = self.samples_needed(ka, kb, *oracle, np.full(len(ka), self.M))
+                T = self.transfers(ka, kb, m)
                 Tk = (T["Tab"], T["Tba"], T["Kab"], T["Kba"])
-                kept.append(LinkSet(ea[keep], eb[keep], *Tk, L["gdiff"][keep], side[keep]))
+                kept.append(LinkSet(ka, kb, *Tk, L["gdiff"][keep], side[keep], *oracle, m))
                 if go.any():
                     sa, sb, f = self.split(ea[go], eb[go], side[go] == 1)
                     new_a.append(sa)
@@ -370,8 +398,58 @@ class _Solver:
         self.links_made += made
         return made
 
+    def noise_error(self, a, b, s_ab, s_ba) -> np.ndarray:
+        """Flux error of a link's transfer estimate from its samples' spread."""
+        return np.maximum(self.bm[a] * self.w[b] * s_ab, self.bm[b] * self.w[a] * s_ba)
+
+    def samples_needed(self, a, b, s_ab, s_ba, K_ab, K_ba, m0) -> np.ndarray:
+        """Transfer samples of links whose *oracle* standard errors ``s_ab, s_ba`` (from
+        ``self.M`` samples) predict a noise error above the threshold: ``m0`` times
+        :data:`RESAMPLE` to the smallest power that brings it below, at most
+        ``max_samples``. Deciding from the oracle's samples, not the transfer's own, keeps
+        the choice independent of the estimate (choosing by the transfer's own spread
+        re-made exactly the links whose samples hit the kernel's tail: on room_buddha the
+        Buddha's bias went from -4.7% to -18.9%, measured)."""
+        m = m0.copy()
+        err = self.noise_error(a, b, s_ab, s_ba)
+        rel = np.maximum(_ratio(s_ab, K_ab), _ratio(s_ba, K_ba))
+        while True:
+            pred = np.sqrt(self.M / m)
+            noisy = (err * pred > self.thr) | (rel * pred > self.rel_noise)
+            more = noisy & (m * RESAMPLE <= self.max_samples)
+            if not more.any():
+                return m
+            m[more] *= RESAMPLE
+
+    def transfers(self, a: np.ndarray, b: np.ndarray, m: np.ndarray) -> dict:
+        """Transfer estimates of links from ``m[i]`` samples each (independent seed)."""
+        T = {k: np.zeros((len(a), 3) if k in ("Tab", "Tba") else len(a)) for k in _T_FIELDS}
+        for mc in np.unique(m):
+            idx = np.flatnonzero(m == mc)
+            R, cast = make_links(
+                self.nodes, self.rays, self.to_unit, self.step, a[idx], b[idx], int(mc),
+                transfer_seed(self.seed),
+            )  # fmt: skip
+            self.rays_cast += cast
+            for k in _T_FIELDS:
+                T[k][idx] = R[k]
+        return T
+
+    def resample(self) -> None:
+        """Re-make the kept links whose predicted transfer noise now exceeds the threshold."""
+        L = self.links
+        m = self.samples_needed(L.a, L.b, L.s_ab, L.s_ba, L.k_ab, L.k_ba, L.m)
+        idx = np.flatnonzero(m > L.m)
+        if not len(idx):
+            return
+        T = self.transfers(L.a[idx], L.b[idx], m[idx])
+        for k in ("Tab", "Tba", "Kab", "Kba"):
+            getattr(L, k)[idx] = T[k]
+        L.m[idx] = m[idx]
+
     def rerefine(self) -> int:
         """Re-check every link and every leaf self-interaction with the current radiosity."""
+        self.resample()
         n, L = self.nodes, self.links
         err = self.link_error(L.a, L.b, L.gdiff)
         go = (err > self.thr) & (L.side >= 0)
@@ -438,6 +516,8 @@ def solve(
     nodes: SceneNodes | None = None,
     gather_samples: int = 0,
     gather_iter: int = 50,
+    max_samples: int = DEFAULT_MAX_SAMPLES,
+    rel_noise: float = DEFAULT_REL_NOISE,
 ) -> SolveResult:
     """Solve radiosity on a scene with face cluster hierarchical radiosity (module docstring).
 
@@ -471,6 +551,10 @@ def solve(
         faces), ~2,000 pairs per face (211M) at 1 on room_buddha, so off by default.
     gather_iter : int
         Most Jacobi passes of the gather on its fixed pairs.
+    max_samples : int
+        Most samples of a kept link's transfer: a link whose oracle samples predict a
+        transfer standard error times radiosity above the threshold gets 4× the samples
+        (repeatedly, re-checked every iteration), up to this (``visibility_rays``: never).
 
     Returns
     -------
@@ -482,7 +566,10 @@ def solve(
         nodes = build_nodes(scene)
     t_nodes = time.perf_counter() - t_start
     mode = _LEAF_CODE[leaf]
-    opts = SolveOptions(norm, float(epsilon), subdivide, int(visibility_rays), int(seed))
+    opts = SolveOptions(
+        norm, float(epsilon), subdivide, int(visibility_rays), int(seed), int(max_samples),
+        float(rel_noise),
+    )  # fmt: skip
     rows = []
     with RayScene(scene.mesh, threads=threads) as rays:
         st = _Solver(scene, nodes, rays, opts)
@@ -545,6 +632,8 @@ def solve(
         "subdivide": subdivide,
         "leaf": leaf,
         "visibility_rays": int(visibility_rays),
+        "max_samples": int(max_samples),
+        "resampled_links": int((st.links.m > st.M).sum()),
         "seed": int(seed),
         "faces": scene.n_faces,
         "nodes": nodes.n_nodes,
