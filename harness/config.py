@@ -26,7 +26,7 @@ from harness.errors import HarnessError
 
 @dataclass(frozen=True)
 class HierarchyConfig:
-    """Weights of the three face clustering cost terms (chapter4-math.md §14)."""
+    """Weights of the three face clustering cost terms (docs/math.md §14)."""
 
     fit: float = 1.0
     orientation: float = 1.0
@@ -53,7 +53,8 @@ class DirectionsConfig:
 
 @dataclass(frozen=True)
 class VpaConfig:
-    """VPA estimator: ``centroid`` (the thesis's) or ``stratified`` with ``samples`` per face."""
+    """VPA estimator: ``centroid`` (the thesis's), ``stratified`` with ``samples`` per face, or
+    ``exact`` (analytic, :mod:`harness.exact`)."""
 
     estimator: str = "centroid"
     samples: int = 1
