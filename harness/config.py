@@ -267,9 +267,13 @@ def config_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Config:
     if not isinstance(kind, str):
         raise HarnessError(f"{source}: missing 'experiment' (one of {', '.join(EXPERIMENTS)})")
     if kind not in EXPERIMENTS:
-        raise HarnessError(
-            f"{source}: unknown experiment {kind!r} (one of {', '.join(sorted(EXPERIMENTS))})"
+        known = sorted(EXPERIMENTS)
+        hint = (
+            f"one of {', '.join(known)}"
+            if known
+            else f"no {ENTRY_POINT_GROUP} entry points installed: `pip install ./experiments`"
         )
+        raise HarnessError(f"{source}: unknown experiment {kind!r} ({hint})")
     params_cls, _ = EXPERIMENTS[kind]
     sections = {
         key: build_section(cls, raw.get(key, {}), f"{source} [{key}]")
@@ -323,7 +327,7 @@ def read_toml(path: str | Path, what: str = "config") -> dict[str, Any]:
     if not p.is_file():
         raise HarnessError(f"{p}: no such {what} file")
     try:
-        text = p.read_bytes().decode("utf-8")
+        text = p.read_bytes().decode("utf-8-sig")  # a byte-order mark is not content
     except OSError as exc:
         raise HarnessError(f"{p}: cannot read ({exc.strerror or exc})") from None
     except UnicodeDecodeError as exc:
