@@ -14,6 +14,9 @@ Run ``.venv/bin/python -m experiments.bench_exact [--model happy_buddha_100k] [-
   |VPA − exact| / A over all (cluster, direction) pairs and over the occluded ones (exact
   VPA below the projected front area), and the Table 4 rates (% of pairs with Δx > t over
   all nodes) with each estimator beside the exact ones.
+* ``bounds.csv`` (``--bounds-only``, ``--model`` may list several): on the same directions,
+  the exact VPA's pairs that are NaN, negative or above the cluster's projected front area
+  (each should be 0).
 """
 
 from __future__ import annotations
@@ -137,6 +140,30 @@ def bench_error(model: str, n_dirs: int, every: int, ks: list[int], threads: int
     return df
 
 
+def bench_bounds(model: str, n_dirs: int, every: int, threads: int) -> pd.DataFrame:
+    """Counts over every (cluster, direction) pair of the exact VPA that is NaN, negative or
+    above the cluster's projected front area Σ (a_f·ω)⁺ (each should be zero)."""
+    from harness.directions import sphere_directions
+    from harness.exact import exact_vpa
+    from harness.hierarchy import build_hierarchy
+    from harness.models import resolve_model
+
+    _warm_up()
+    mesh = resolve_model(model)
+    tree = build_hierarchy(mesh)
+    dirs = sphere_directions(n_dirs)[::every]
+    ex = exact_vpa(mesh, tree, dirs, threads=threads)
+    per_face = np.clip(mesh.area_normals[tree.order] @ dirs.T, 0, None)
+    csum = np.vstack([np.zeros(len(dirs)), np.cumsum(per_face, axis=0)])
+    front = csum[tree.end] - csum[tree.start]
+    slack = 1e-12 * np.abs(csum[-1])[None, :]  # the prefix sums' rounding
+    return pd.DataFrame([{
+        "model": model, "directions": len(dirs), "pairs": int(ex.size),
+        "nan": int(np.isnan(ex).sum()), "negative": int((ex < 0).sum()),
+        "above_front": int((ex > front + slack).sum()),
+    }])  # fmt: skip
+
+
 def _plot(err: pd.DataFrame, path: Path) -> None:
     import matplotlib
 
@@ -164,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ks", default="1,4,16,64")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--skip-pipeline", action="store_true")
+    ap.add_argument("--bounds-only", action="store_true", help="only write bounds.csv")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
@@ -173,6 +201,12 @@ def main(argv: list[str] | None = None) -> int:
     OUT.mkdir(parents=True, exist_ok=True)
     from harness.io import atomic_write_csv
 
+    every = max(1, a.dirs // a.error_dirs)
+    if a.bounds_only:
+        b = pd.concat([bench_bounds(m, a.dirs, every, a.threads) for m in a.model.split(",")])
+        atomic_write_csv(OUT / "bounds.csv", b)
+        print(b.to_string(index=False))
+        return 0
     if not a.skip_pipeline:
         pipe = bench_pipeline(a.model, a.dirs, a.threads)
         atomic_write_csv(OUT / "pipeline.csv", pipe)
@@ -180,7 +214,6 @@ def main(argv: list[str] | None = None) -> int:
                 "pairs_per_s_per_core", "ratio_to_centroid_wall", "ratio_to_centroid_cpu",
                 "pct_gt_0", "pct_gt_0.01"]  # fmt: skip
         print(pipe[[c for c in cols if c in pipe]].to_string(index=False))
-    every = max(1, a.dirs // a.error_dirs)
     err = bench_error(a.model, a.dirs, every, [int(k) for k in a.ks.split(",")], a.threads)
     atomic_write_csv(OUT / "error.csv", err)
     _plot(err, OUT / "error.png")
