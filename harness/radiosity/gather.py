@@ -29,11 +29,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from harness.radiosity.links import _lambert, _point, _u01
+from harness.radiosity.links import _R2_1, _R2_2, _lambert, _point, _u01, triangle_point
 from harness.radiosity.volume import SceneNodes, on_faces
 
-_R2_1 = 0.7548776662466927
-_R2_2 = 0.5698402909980532
 _SALT = 0x5EED5EED
 """Hash key of a receiving face's own points (shared by all its sources)."""
 NEAR = 1.0
@@ -119,11 +117,7 @@ def _walk(src, rcv, lo, hi, m, near, seed, left, right, is_face, box_lo, box_hi,
                 for k in range(m):
                     u1 = (h1 + k * _R2_1) % 1.0
                     u2 = (h2 + k * _R2_2) % 1.0
-                    sq = np.sqrt(u1)
-                    b1, b2 = sq * (1.0 - u2), sq * u2
-                    b0 = 1.0 - b1 - b2
-                    for j in range(3):
-                        out_x[n, j] = b0 * tri[f, 0, j] + b1 * tri[f, 1, j] + b2 * tri[f, 2, j]
+                    triangle_point(tri, f, u1, u2, out_x[n])
                     v1 = (h3 + k * _R2_1) % 1.0
                     v2 = (h4 + k * _R2_2) % 1.0
                     g = _point(s, v1, v2, gstart, gend, gorder, cum, tri, out_y[n])

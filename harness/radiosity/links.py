@@ -165,12 +165,18 @@ def _point(c, u1, u2, gstart, gend, gorder, cum, tri, out):
         v = x - (p - s0)
     v = min(max(v, 0.0), 1.0)
     f = gorder[p]
+    triangle_point(tri, f, v, u2, out)
+    return f
+
+
+@numba.njit(cache=True)
+def triangle_point(tri, f, v, u, out):
+    """Area-uniform point of triangle f from (v, u) in [0, 1]² (√-map), into ``out``."""
     sq = np.sqrt(v)
-    b1, b2 = sq * (1.0 - u2), sq * u2
+    b1, b2 = sq * (1.0 - u), sq * u
     b0 = 1.0 - b1 - b2
     for k in range(3):
         out[k] = b0 * tri[f, 0, k] + b1 * tri[f, 1, k] + b2 * tri[f, 2, k]
-    return f
 
 
 @numba.njit(cache=True)
