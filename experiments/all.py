@@ -16,7 +16,8 @@ from pathlib import Path
 import pandas as pd
 from tqdm.auto import tqdm
 
-from harness.config import EXPERIMENTS, Config, load_config, register_experiment
+from harness.api import run as run_config
+from harness.config import Config, load_config, register_experiment
 from harness.io import atomic_write_text
 from harness.report import markdown_table, read_verdicts, write_run_info
 
@@ -39,8 +40,7 @@ def run(config: Config) -> Path:
     t_all = time.perf_counter()
     for cfg in tqdm(configs, desc="all", unit="experiment"):
         t0 = time.perf_counter()
-        _, fn = EXPERIMENTS[cfg.experiment]
-        report = Path(fn(cfg))
+        report = run_config(cfg)  # each experiment's folder staged and swapped in whole
         seconds = time.perf_counter() - t0
         v = read_verdicts(report.parent)
         rel = report.resolve().relative_to(out.resolve())

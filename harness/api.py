@@ -372,13 +372,22 @@ def check_same_faces(sol: pd.DataFrame, ref: pd.DataFrame, sol_name: str, ref_na
 def run(config: str | Path | Config, out: str | Path | None = None) -> Path:
     """Run an experiment config (file or :class:`Config`) as ``harness run`` does.
 
-    ``out`` replaces the config's ``out`` folder; results go to ``out/<name>``.
-    Returns the path the experiment reports (its folder or ``report.md``).
+    ``out`` replaces the config's ``out`` folder; results go to ``out/<name>``,
+    staged in a temporary folder and swapped in whole when the run succeeds
+    (:func:`harness.io.output_folder`), unless ``config.staging`` already names
+    the folder to write. Returns the path the experiment reports (its folder or
+    ``report.md``), at its final place.
     """
     from harness.config import EXPERIMENTS, load_config
+    from harness.io import output_folder
 
     cfg = load_config(config) if isinstance(config, str | Path) else config
     if out is not None:
         cfg = dataclasses.replace(cfg, out=str(out))
     _, runner = EXPERIMENTS[cfg.experiment]
-    return Path(runner(cfg))
+    if cfg.staging:
+        return Path(runner(cfg))
+    final = cfg.out_dir
+    with output_folder(final, f"{cfg.source or cfg.name}: out/name") as stage:
+        result = Path(runner(dataclasses.replace(cfg, staging=str(stage))))
+    return final / result.relative_to(stage) if result.is_relative_to(stage) else result

@@ -381,11 +381,16 @@ def class_shares(frac: pd.DataFrame, threshold: float) -> tuple[int, dict[str, f
     """Clusters and the share (%) of each class, pooled over models, at ``threshold``.
 
     ``frac`` is :func:`diagnosis_fractions`' frame; its ``size = all`` rows are
-    weighted by their cluster counts. Keys: :data:`CLASSES` and ``w_ge_2_present``.
+    weighted by their cluster counts. Keys: :data:`CLASSES` and ``w_ge_2_present``;
+    every share is NaN when no cluster has an exception at ``threshold``.
     """
     top = frac[(frac["threshold"] == threshold) & (frac["size"] == "all")]
     n = top["clusters"].to_numpy(float)
-    pct = {c: float((n * top[c]).sum() / n.sum()) for c in (*CLASSES, "w_ge_2_present")}
+    total = n.sum()
+    pct = {
+        c: float((n * top[c]).sum() / total) if total > 0 else float("nan")
+        for c in (*CLASSES, "w_ge_2_present")
+    }
     return int(n.sum()), pct
 
 

@@ -515,3 +515,20 @@ def test_run_stages_the_whole_folder(tmp_path, cup):
     assert main(["run", str(p)]) == 0
     assert not (out / "stale.txt").exists() and (out / "table4.csv").is_file()
     assert sorted(q.name for q in (tmp_path / "results").iterdir()) == ["bad"]
+
+
+def test_all_stages_every_child_experiment(tmp_path, cup):
+    child = _run_config(tmp_path, cup, "")
+    every = tmp_path / "every.toml"
+    every.write_text(
+        f'experiment = "all"\nname = "every"\nout = "{tmp_path / "results"}"\n'
+        f'[params]\nconfigs = ["{child}"]\n'
+    )
+    assert main(["run", str(every)]) == 0
+    out = tmp_path / "results" / "bad"
+    (out / "stale.txt").write_text("old")  # a child's folder is swapped in whole, too
+    assert main(["run", str(every)]) == 0
+    assert not (out / "stale.txt").exists() and (out / "table4.csv").is_file()
+    assert (tmp_path / "results" / "index.md").is_file()
+    hidden = [q.name for q in (tmp_path / "results").iterdir() if q.name.startswith(".")]
+    assert hidden == []  # no staging folder left behind

@@ -46,7 +46,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from harness.api import run
     from harness.config import load_config
     from harness.errors import HarnessError
-    from harness.io import check_output_dir, output_folder
+    from harness.io import check_output_dir
     from harness.models import use_models
 
     configs = [load_config(path) for path in args.configs]  # validate all before running any
@@ -61,10 +61,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         seen[folder] = cfg.source
     with use_models(args.models):
         for cfg in configs:
-            # outputs staged and swapped in whole: nothing half-written, nothing stale
-            with output_folder(cfg.out_dir, f"{cfg.source}: out/name") as stage:
-                out = run(dataclasses.replace(cfg, staging=str(stage)))
-            if out.is_relative_to(stage):
-                out = cfg.out_dir / out.relative_to(stage)
+            out = run(cfg)  # staged and swapped in whole: nothing half-written, nothing stale
             print(f"{cfg.name}: wrote {out}")
     return 0
