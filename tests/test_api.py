@@ -71,7 +71,8 @@ def test_version_is_the_distribution_version():
 
 
 def test_tree_and_attributes_are_cached(cup):
-    assert cup.tree is cup.tree and cup.attributes is cup.attributes
+    tree, attrs = cup.tree, cup.attributes
+    assert cup.tree is tree and cup.attributes is attrs  # built once, then cached
     assert cup.tree.n_faces == cup.mesh.n_faces
     np.testing.assert_allclose(cup.attributes.A, cup.tree.range_sums(cup.mesh.areas))
 
