@@ -281,8 +281,9 @@ def run_collection(
     thresholds = config.stats.thresholds
     threads = _task_threads(scheduler, workers, config)
     with dask_client(workers, scheduler) as client:
-        if len(specs) == 1:
-            spec, wspec = specs[0]
+
+        def run_one(spec: str, wspec: str, folder: Path) -> None:
+            """Load, run on the workers and write one model's tables into ``folder``."""
             with stages.stage("load", model=spec) as row:
                 mesh = load_for_run(wspec)
                 row["faces"] = mesh.n_faces
@@ -290,8 +291,11 @@ def run_collection(
                 wspec, mesh, config, client, stages, threads=threads
             )
             with stages.stage("write", faces=mesh.n_faces):
-                atomic_write_csv(out / "table4.csv", table4_frame([summary], thresholds))
-                write_clusters(out, [frame], params.clusters)
+                atomic_write_csv(folder / "table4.csv", table4_frame([summary], thresholds))
+                write_clusters(folder, [frame], params.clusters)
+
+        if len(specs) == 1:
+            run_one(*specs[0], out)
             return
         rows = []
         for (spec, wspec), name in zip(specs, names, strict=True):
@@ -302,17 +306,9 @@ def run_collection(
                 rows.append(pd.read_csv(folder / "table4.csv"))
                 continue
             done.unlink(missing_ok=True)
-            with stages.stage("load", model=spec) as row:
-                mesh = load_for_run(wspec)
-                row["faces"] = mesh.n_faces
-            summary, frame = run_exceptions_dask(
-                wspec, mesh, config, client, stages, threads=threads
-            )
-            with stages.stage("write", faces=mesh.n_faces):
-                atomic_write_csv(folder / "table4.csv", table4_frame([summary], thresholds))
-                write_clusters(folder, [frame], params.clusters)
-                atomic_write_json(done, {"model": spec, "settings": key})
-            del mesh, frame
+            run_one(spec, wspec, folder)
+            atomic_write_json(done, {"model": spec, "settings": key})
             rows.append(pd.read_csv(folder / "table4.csv"))
             atomic_write_csv(out / "table4.csv", pd.concat(rows, ignore_index=True))
+        atomic_write_csv(out / "table4.csv", pd.concat(rows, ignore_index=True))
         atomic_write_csv(out / "table4.csv", pd.concat(rows, ignore_index=True))
