@@ -23,8 +23,6 @@ import logging
 import math
 import os
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -111,34 +109,6 @@ def run_range(task: RangeTask) -> dict[str, Any]:
         "rays": rays,
         "seconds": time.perf_counter() - t0,
     }
-
-
-@contextmanager
-def dask_client(workers: int = 2, scheduler: str | None = None) -> Iterator[Any]:
-    """A client of the scheduler at ``scheduler``, else of a ``LocalCluster`` of ``workers``
-    single-threaded worker processes (started and closed here)."""
-    from distributed import Client, LocalCluster
-
-    cluster = None
-    if scheduler:
-        try:
-            client = Client(scheduler, timeout="20s")
-        except (OSError, TimeoutError) as exc:
-            raise HarnessError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
-    else:
-        quiet = logging.INFO if log.isEnabledFor(logging.INFO) else logging.WARNING
-        logging.getLogger("distributed").setLevel(quiet)  # the driver's own scheduler too
-        cluster = LocalCluster(
-            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-            silence_logs=quiet,
-        )  # fmt: skip
-        client = Client(cluster)
-    try:
-        yield client
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
 
 
 def run_exceptions_dask(
@@ -280,7 +250,10 @@ def run_collection(
     key = _run_key(config)
     thresholds = config.stats.thresholds
     threads = _task_threads(scheduler, workers, config)
-    with dask_client(workers, scheduler) as client:
+    from harness.sweep import dask_client
+
+    # the local cluster's warnings are kept (no Ctrl-C noise to hide here)
+    with dask_client(workers, scheduler, logging.WARNING) as client:
 
         def run_one(spec: str, wspec: str, folder: Path) -> None:
             """Load, run on the workers and write one model's tables into ``folder``."""

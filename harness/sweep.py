@@ -554,11 +554,17 @@ def _remove_unfinished(payloads: list[dict[str, Any]]) -> None:
             shutil.rmtree(folder, ignore_errors=True)
 
 
-def _run_dask(
-    payloads: list[dict[str, Any]], workers: int, scheduler: str | None, on_done: OnDone
-) -> None:
+@contextmanager
+def dask_client(
+    workers: int = 2, scheduler: str | None = None, quiet: int = logging.ERROR
+) -> Iterator[Any]:
+    """A client of the scheduler at ``scheduler``, else of a ``LocalCluster`` of ``workers``
+    single-threaded worker processes (started and closed here).
+
+    The local cluster's logs stop below level ``quiet`` (INFO with ``-v``), and its workers
+    are started with SIGINT ignored, so Ctrl-C reaches the driver alone.
+    """
     from distributed import Client, LocalCluster
-    from distributed import as_completed as dask_completed
 
     cluster = None
     if scheduler:
@@ -567,38 +573,49 @@ def _run_dask(
         except (OSError, TimeoutError) as exc:
             raise HarnessError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
     else:
-        # workers log errors only (a cancelled task's warnings after Ctrl-C are noise;
-        # failures reach done.json), unless -v
-        quiet = logging.INFO if log.isEnabledFor(logging.INFO) else logging.ERROR
+        level = logging.INFO if log.isEnabledFor(logging.INFO) else quiet
+        logging.getLogger("distributed").setLevel(level)  # the driver's own scheduler too
         with _sigint_ignored():  # the spawned workers inherit it: Ctrl-C is the driver's
             cluster = LocalCluster(
                 n_workers=workers,
                 threads_per_worker=1,
                 processes=True,
                 dashboard_address=":0",
-                silence_logs=quiet,
+                silence_logs=level,
             )
         client = Client(cluster)
-    futures = []
     try:
-        futures = [client.submit(run_job, p, pure=False) for p in payloads]
-        by_key = {f.key: p for f, p in zip(futures, payloads, strict=True)}
-        for fut in dask_completed(futures):
-            job = by_key[fut.key]
-            try:
-                done = fut.result()
-            except Exception as exc:
-                done = _failure(job, exc)
-            on_done(job, done)
-    except BaseException:
-        if futures:
-            client.cancel(futures)
-        _remove_unfinished(payloads)
-        raise
+        yield client
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _run_dask(
+    payloads: list[dict[str, Any]], workers: int, scheduler: str | None, on_done: OnDone
+) -> None:
+    from distributed import as_completed as dask_completed
+
+    # workers log errors only (a cancelled task's warnings after Ctrl-C are noise;
+    # failures reach done.json), unless -v
+    with dask_client(workers, scheduler, logging.ERROR) as client:
+        futures = []
+        try:
+            futures = [client.submit(run_job, p, pure=False) for p in payloads]
+            by_key = {f.key: p for f, p in zip(futures, payloads, strict=True)}
+            for fut in dask_completed(futures):
+                job = by_key[fut.key]
+                try:
+                    done = fut.result()
+                except Exception as exc:
+                    done = _failure(job, exc)
+                on_done(job, done)
+        except BaseException:
+            if futures:
+                client.cancel(futures)
+            _remove_unfinished(payloads)
+            raise
 
 
 def _check_reachable(scheduler: str, timeout: float = 5.0) -> None:
