@@ -52,7 +52,7 @@ import numba
 import numpy as np
 
 from harness.errors import HarnessError
-from harness.exact_clip import area, clip_keep, subtract
+from harness.exact_clip import area, box_of, clip_keep, subtract
 from harness.mesh import Mesh
 from harness.tree import ClusterTree
 
@@ -64,8 +64,9 @@ EDGE_ON = 1e-12
 """Faces with ``|a·ω| <= EDGE_ON·|a|`` are edge-on."""
 TINY = 1e-13
 """Pieces with at most this fraction of the face's projected area are dropped."""
-STATS = ("pairs", "pieces", "front_faces")
-"""Per-direction counters: (face, occluder) pairs clipped, hiding pieces kept, front faces."""
+STATS = ("pairs", "pieces", "front_faces", "candidates")
+"""Per-direction counters: (face, occluder) pairs clipped, hiding pieces kept, front faces,
+candidate occluders (those a face's early stop spares are not clipped)."""
 
 
 def frames(dirs: np.ndarray) -> np.ndarray:
@@ -144,42 +145,69 @@ def _cells(xs, ys, x0, y0, hx, hy, g):
     return i0, i1, k0, k1
 
 
-@numba.njit(cache=True, nogil=True)
-def _piece(px, py, pz, nrm, f, g, buf, hp):
+@numba.njit(cache=True, nogil=True, inline="always")
+def _piece(px, py, pz, nrm, slope, f, g, buf, lines, hp):
     """Hiding piece ``H = proj(f) ∩ proj(g) ∩ {z_g − z_f > DEPTH_TOL}``, in coordinates
-    relative to ``f``'s first corner: its four lines (g's edges, counter-clockwise, and the
-    depth line) as rows ``(A, B, C)`` of ``hp`` (inside: ``A x + B y + C >= 0``), and its
-    vertices in ``buf[0], buf[1]`` (``buf`` (5, 8)). Returns the vertex count
-    (0 if empty); ``buf[4]`` is scratch."""
+    relative to ``f``'s first corner: of its four lines (g's edges, counter-clockwise, and
+    the depth line; rows ``(A, B, C)``, inside ``A x + B y + C >= 0``) the ``hn`` that cut
+    ``proj(f)`` into ``hp[:hn]`` (the others hold on all of it, so within ``proj(f)`` they
+    change nothing), and its vertices in ``buf[0], buf[1]`` (``buf`` (5, 8), ``buf[4]``
+    scratch; ``lines`` (4, 3) scratch). Returns ``(n, hn)``: the vertex count (0 if empty)
+    and the lines kept (0: ``H`` is all of ``proj(f)``)."""
     ox, oy, oz = px[f, 0], py[f, 0], pz[f, 0]
     for e in range(3):
         k0 = e if nrm[g, 2] > 0.0 else 2 - e  # counter-clockwise
         k1 = (e + 1) % 3 if nrm[g, 2] > 0.0 else (4 - e) % 3
         x0, y0 = px[g, k0] - ox, py[g, k0] - oy
         x1, y1 = px[g, k1] - ox, py[g, k1] - oy
-        hp[e, 0], hp[e, 1] = -(y1 - y0), x1 - x0
-        hp[e, 2] = (y1 - y0) * x0 - (x1 - x0) * y0
-    # depth planes z(x, y) = z0 − (nu (x − x0) + nv (y − y0)) / nw; f's through the origin
+        lines[e, 0], lines[e, 1] = -(y1 - y0), x1 - x0
+        lines[e, 2] = (y1 - y0) * x0 - (x1 - x0) * y0
+    # depth planes z(x, y) = z0 − (su (x − x0) + sv (y − y0)); f's through the origin
     gx0, gy0 = px[g, 0] - ox, py[g, 0] - oy
-    au, av = nrm[g, 0] / nrm[g, 2], nrm[g, 1] / nrm[g, 2]
-    bu, bv = nrm[f, 0] / nrm[f, 2], nrm[f, 1] / nrm[f, 2]
-    hp[3, 0], hp[3, 1] = bu - au, bv - av
-    hp[3, 2] = (pz[g, 0] - oz) + au * gx0 + av * gy0 - DEPTH_TOL
+    au, av = slope[g, 0], slope[g, 1]
+    lines[3, 0], lines[3, 1] = slope[f, 0] - au, slope[f, 1] - av
+    lines[3, 2] = (pz[g, 0] - oz) + au * gx0 + av * gy0 - DEPTH_TOL
     ax, ay = buf[0], buf[1]
     bx, by = buf[2], buf[3]
     for k in range(3):
         ax[k], ay[k] = px[f, k] - ox, py[f, k] - oy
     n = 3
+    hn = 0
     vals = buf[4]
     for e in range(4):
+        lo = 0.0
         for i in range(n):
-            vals[i] = hp[e, 0] * ax[i] + hp[e, 1] * ay[i] + hp[e, 2]
+            vals[i] = lines[e, 0] * ax[i] + lines[e, 1] * ay[i] + lines[e, 2]
+            lo = min(lo, vals[i])
+        if lo >= 0.0:
+            continue
+        hp[hn, 0], hp[hn, 1], hp[hn, 2] = lines[e, 0], lines[e, 1], lines[e, 2]
+        hn += 1
         n = clip_keep(ax, ay, n, vals, bx, by)
         if n < 3:
-            return 0
+            return 0, 0
         for i in range(n):
             ax[i], ay[i] = bx[i], by[i]
-    return n
+    return n, hn
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _may_hide(px, py, pz, slope, f, h):
+    """False if ``h`` cannot hide any of ``f``: ``z_h − z_f <= DEPTH_TOL`` at the corners of
+    ``proj(h)`` or at those of ``proj(f)`` (the depth difference is linear, and the hiding
+    piece lies in both triangles). Adjacent faces that do not overlap in projection all
+    fail one of the two."""
+    near = False
+    for k in range(3):
+        dz = pz[h, k] - pz[f, 0] + slope[f, 0] * (px[h, k] - px[f, 0])
+        near = near or dz + slope[f, 1] * (py[h, k] - py[f, 0]) > DEPTH_TOL
+    if not near:
+        return False
+    for k in range(3):
+        dz = pz[h, 0] - pz[f, k] - slope[h, 0] * (px[f, k] - px[h, 0])
+        if dz - slope[h, 1] * (py[f, k] - py[h, 0]) > DEPTH_TOL:
+            return True
+    return False
 
 
 @numba.njit(cache=True, nogil=True)
@@ -193,30 +221,105 @@ def _lca(st, lg, i, j):
 
 
 @numba.njit(cache=True, nogil=True)
+def _sort_desc(key, idx, n):
+    """``idx[:n]`` reordered by decreasing ``key[idx]`` (insertion sort: the lists are short;
+    stable, so the order is deterministic)."""
+    for a in range(1, n):
+        v = idx[a]
+        kv = key[v]
+        b = a - 1
+        while b >= 0 and key[idx[b]] < kv:
+            idx[b + 1] = idx[b]
+            b -= 1
+        idx[b + 1] = v
+
+
+@numba.njit(cache=True, nogil=True)
+def _boxes(px, py, pz, nrm, live):
+    """Per face: projected box and depth range ``(x0, x1, y0, y1, z0, z1)`` (F, 6), and the
+    depth slopes ``(nu/nw, nv/nw)`` of live faces (F, 2; 0 for edge-on ones)."""
+    n_f = len(px)
+    box = np.empty((n_f, 6))
+    slope = np.zeros((n_f, 2))
+    for f in range(n_f):
+        box[f, 0], box[f, 1] = px[f].min(), px[f].max()
+        box[f, 2], box[f, 3] = py[f].min(), py[f].max()
+        box[f, 4], box[f, 5] = pz[f].min(), pz[f].max()
+        if live[f]:
+            slope[f, 0], slope[f, 1] = nrm[f, 0] / nrm[f, 2], nrm[f, 1] / nrm[f, 2]
+    return box, slope
+
+
+@numba.njit(cache=True, nogil=True)
+def _candidates(f, px, py, box, pz, slope, grid, stamp, st, lg, cand):
+    """The faces that may hide some of ``f`` (projected boxes overlap, nearer somewhere,
+    :func:`_may_hide`) with the depth and split of their LCA with ``f``: rows
+    ``(h, depth, split)`` of ``cand`` (grown as needed). Returns ``cand`` and the count.
+    With ``st`` of size 0 the LCA is not looked up."""
+    x0, y0, hx, hy, g, cstart, cfaces = grid
+    i0, i1, k0, k1 = _cells(px[f], py[f], x0, y0, hx, hy, g)
+    fx0, fx1, fy0, fy1, fz0 = box[f, 0], box[f, 1], box[f, 2], box[f, 3], box[f, 4] + DEPTH_TOL
+    n_c = 0
+    for i in range(i0, i1 + 1):
+        for k in range(k0, k1 + 1):
+            c = i * g + k
+            for q in range(cstart[c], cstart[c + 1]):
+                h = cfaces[q]
+                if stamp[h] == f:
+                    continue
+                stamp[h] = f
+                if (
+                    box[h, 1] <= fx0 or box[h, 0] >= fx1 or box[h, 3] <= fy0
+                    or box[h, 2] >= fy1 or box[h, 5] <= fz0 or h == f
+                ):  # fmt: skip
+                    continue
+                if not _may_hide(px, py, pz, slope, f, h):
+                    continue
+                if n_c == len(cand):
+                    grown = np.empty((2 * n_c, 3), np.int64)
+                    grown[:n_c] = cand
+                    cand = grown
+                cand[n_c, 0] = h
+                if st.size:
+                    cand[n_c, 1], cand[n_c, 2] = _lca(st, lg, f, h)
+                n_c += 1
+    return cand, n_c
+
+
+@numba.njit(cache=True, nogil=True)
 def _direction(tri, an, mag, frame, st, lg, leaf_slot, split_slot, val, cnt, stats):
     """One direction: every front face's ``+a_f·ω`` at its leaf slot and ``−Δ`` at the LCA
-    slots of its hiders, into the pre-order rows ``val``, ``cnt``; ``stats`` (STATS)."""
+    slots of its hiders, into the pre-order rows ``val``, ``cnt``; ``stats`` (STATS).
+
+    A face's candidate occluders are ordered by decreasing LCA depth and clipped one
+    level at a time; once nothing of the face is left, the shallower levels are not
+    clipped (it is hidden in every ancestor above)."""
     px, py, pz, nrm, live = _project(tri, an, mag, frame)
-    x0, y0, hx, hy, g, cstart, cfaces = _grid(px, py, live)
+    grid = _grid(px, py, live)
+    box, slope = _boxes(px, py, pz, nrm, live)
     n_f = len(tri)
     stamp = np.full(n_f, -1, np.int64)
-    zlo, zhi = np.empty(n_f), np.empty(n_f)
-    bx0, bx1, by0, by1 = np.empty(n_f), np.empty(n_f), np.empty(n_f), np.empty(n_f)
-    for f in range(n_f):
-        zlo[f], zhi[f] = pz[f].min(), pz[f].max()
-        bx0[f], bx1[f], by0[f], by1[f] = px[f].min(), px[f].max(), py[f].min(), py[f].max()
     buf = np.empty((5, 8))
+    lines = np.empty((4, 3))
     hp = np.empty((4, 3))
-    scratch = np.empty((7, 64))
-    pcap = 64
-    php = np.empty((pcap, 4, 3))
-    pbox = np.empty((pcap, 4))
-    plev = np.empty(pcap, np.int64)
-    psplit = np.empty(pcap, np.int64)
-    vis = np.empty((2, 64))
-    vstart = np.zeros(16, np.int64)
-    tmp = np.empty((2, 64))
-    tstart = np.zeros(16, np.int64)
+    scratch = np.empty((8, 64))
+    cand = np.empty((64, 3), np.int64)
+    cidx = np.empty(64, np.int64)
+    php = np.empty((64, 4, 3))
+    phn = np.empty(64, np.int64)
+    pbox = np.empty((64, 4))
+    vis, vstart, varea, vbox = (
+        np.empty((2, 64)),
+        np.zeros(16, np.int64),
+        np.empty(15),
+        np.empty((15, 4)),
+    )
+    tmp, tstart, tarea, tbox = (
+        np.empty((2, 64)),
+        np.zeros(16, np.int64),
+        np.empty(15),
+        np.empty((15, 4)),
+    )
     tx, ty = np.empty(3), np.empty(3)
     for f in range(n_f):
         w_f = nrm[f, 2]
@@ -228,80 +331,78 @@ def _direction(tri, an, mag, frame, st, lg, leaf_slot, split_slot, val, cnt, sta
         cnt[x] += 1
         if not live[f]:
             continue
-        i0, i1, k0, k1 = _cells(px[f], py[f], x0, y0, hx, hy, g)
-        fx0, fx1, fy0, fy1 = bx0[f], bx1[f], by0[f], by1[f]
         for k in range(3):
             tx[k], ty[k] = px[f, k] - px[f, 0], py[f, k] - py[f, 0]
         a_full = area(tx, ty, 3)
         if not a_full > 0.0:
             continue
         tiny = TINY * a_full
-        n_p = 0
-        for i in range(i0, i1 + 1):
-            for k in range(k0, k1 + 1):
-                c = i * g + k
-                for q in range(cstart[c], cstart[c + 1]):
-                    h = cfaces[q]
-                    if h == f or stamp[h] == f:
-                        continue
-                    stamp[h] = f
-                    if (
-                        bx1[h] <= fx0 or bx0[h] >= fx1 or by1[h] <= fy0 or by0[h] >= fy1
-                        or zhi[h] <= zlo[f] + DEPTH_TOL
-                    ):  # fmt: skip
-                        continue
-                    stats[0] += 1
-                    m = _piece(px, py, pz, nrm, f, h, buf, hp)
-                    if m == 0 or area(buf[0], buf[1], m) <= tiny:
-                        continue
-                    if n_p == pcap:
-                        pcap *= 2
-                        php, pbox, plev, psplit = _grow(php, pbox, plev, psplit, pcap)
-                    php[n_p] = hp
-                    pbox[n_p, 0], pbox[n_p, 1] = buf[0, :m].min(), buf[0, :m].max()
-                    pbox[n_p, 2], pbox[n_p, 3] = buf[1, :m].min(), buf[1, :m].max()
-                    plev[n_p], psplit[n_p] = _lca(st, lg, f, h)
-                    n_p += 1
-        if n_p == 0:
+        cand, n_c = _candidates(f, px, py, box, pz, slope, grid, stamp, st, lg, cand)
+        if n_c == 0:
             continue
-        stats[1] += n_p
-        order = np.argsort(-plev[:n_p], kind="mergesort")
+        stats[3] += n_c
+        if n_c > len(cidx):
+            cidx = np.empty(len(cand), np.int64)
+            php, phn, pbox = (
+                np.empty((len(cand), 4, 3)),
+                np.empty(len(cand), np.int64),
+                np.empty((len(cand), 4)),
+            )
+        for r in range(n_c):
+            cidx[r] = r
+        _sort_desc(cand[:, 1], cidx, n_c)
         vis[0, :3], vis[1, :3] = tx, ty
         vstart[0], vstart[1] = 0, 3
+        varea[0] = a_full
+        box_of(tx, ty, 3, vbox[0])
         n_vis = 1
         scale = w_f / a_full
         before = w_f
         r = 0
-        while r < n_p:
-            lev = plev[order[r]]
-            node = split_slot[psplit[order[r]]]
-            left = a_full
-            while r < n_p and plev[order[r]] == lev:
-                p = order[r]
+        while r < n_c:
+            lev = cand[cidx[r], 1]
+            node = split_slot[cand[cidx[r], 2]]
+            n_p = 0
+            whole = False
+            while r < n_c and cand[cidx[r], 1] == lev:
+                h = cand[cidx[r], 0]
                 r += 1
-                if n_vis == 0:
+                stats[0] += 1
+                m, hn = _piece(px, py, pz, nrm, slope, f, h, buf, lines, hp)
+                if m == 0:
                     continue
-                tmp, tstart, n_vis, left = subtract(
-                    vis, vstart, n_vis, php[p], 4, pbox[p], tmp, tstart, tiny, scratch
-                )
+                if hn == 0:  # hides all of f
+                    whole = True
+                    break
+                if area(buf[0], buf[1], m) <= tiny:
+                    continue
+                php[n_p, :hn] = hp[:hn]
+                phn[n_p] = hn
+                box_of(buf[0], buf[1], m, pbox[n_p])
+                n_p += 1
+            if whole:
+                n_vis = 0
+            elif n_p == 0:
+                continue
+            stats[1] += n_p + whole
+            left = 0.0
+            for p in range(n_p):
+                if n_vis == 0:
+                    break
+                tmp, tstart, tarea, tbox, n_vis, left = subtract(
+                    vis, vstart, varea, vbox, n_vis, php[p], phn[p], pbox[p], tmp, tstart,
+                    tarea, tbox, tiny, scratch,
+                )  # fmt: skip
                 vis, tmp = tmp, vis
                 vstart, tstart = tstart, vstart
+                varea, tarea = tarea, varea
+                vbox, tbox = tbox, vbox
             after = left * scale if n_vis else 0.0
             val[node] -= before - after
             if n_vis == 0:
                 cnt[node] -= 1
                 break
             before = after
-
-
-@numba.njit(cache=True, nogil=True)
-def _grow(php, pbox, plev, psplit, cap):
-    n = len(plev)
-    a, b = np.empty((cap, 4, 3)), np.empty((cap, 4))
-    a[:n], b[:n] = php, pbox
-    c, d = np.empty(cap, np.int64), np.empty(cap, np.int64)
-    c[:n], d[:n] = plev, psplit
-    return a, b, c, d
 
 
 @numba.njit(cache=True, parallel=True)

@@ -12,7 +12,8 @@ held as vertex arrays ``xs``, ``ys`` (counter-clockwise, ``n`` used entries):
   along ``H``'s lines in turn, the part outside each line is kept and the rest
   carried on; what is left at the end lies inside ``H`` and is dropped. Polygons
   outside ``H``'s box, or wholly on the outer side of one of its lines, are copied
-  unchanged.
+  unchanged. Each polygon of a list carries its area and box, so a copied one costs
+  no arithmetic.
 * :func:`area`: the shoelace formula, relative to the first vertex.
 
 Pieces of area at most ``tiny`` are dropped (slivers from cuts through shared
@@ -103,38 +104,72 @@ def _append(out, start, n_out, xs, ys, n):
 
 
 @numba.njit(cache=True, nogil=True)
-def subtract(poly, pstart, n_poly, hp, hn, hbox, out, ostart, tiny, scratch):
-    """Polygons ``0..n_poly-1`` of the flat list (``poly`` (2, cap), offsets ``pstart``) minus
-    the convex region ``{A x + B y + C >= 0}`` over the rows ``(A, B, C)`` of ``hp[:hn]``,
-    whose part in the polygons lies in the box ``hbox`` (x0, x1, y0, y1); into the flat
-    list ``out``, ``ostart`` (grown if needed). ``scratch`` (7, S) is working space (a
-    larger one is made if a polygon needs it). Returns ``out, ostart, n_out, area_out``.
+def _keep(out, start, oarea, obox, n_out, xs, ys, n, a, box):
+    """Append a polygon with its area ``a`` and box ``box`` (x0, x1, y0, y1) to the flat
+    list ``out``, ``start`` and its rows ``oarea`` (cap,), ``obox`` (cap, 4), growing all as
+    needed; returns them."""
+    out, start = _append(out, start, n_out, xs, ys, n)
+    if n_out >= len(oarea):
+        cap = len(start)
+        grown = np.empty(cap)
+        grown[:n_out] = oarea[:n_out]
+        oarea = grown
+        grown2 = np.empty((cap, 4))
+        grown2[:n_out] = obox[:n_out]
+        obox = grown2
+    oarea[n_out] = a
+    for k in range(4):
+        obox[n_out, k] = box[k]
+    return out, start, oarea, obox
+
+
+@numba.njit(cache=True, nogil=True)
+def box_of(xs, ys, n, box):
+    """The box (x0, x1, y0, y1) of ``xs[:n], ys[:n]`` into ``box`` (4,)."""
+    box[0], box[1], box[2], box[3] = xs[0], xs[0], ys[0], ys[0]
+    for i in range(1, n):
+        box[0], box[1] = min(box[0], xs[i]), max(box[1], xs[i])
+        box[2], box[3] = min(box[2], ys[i]), max(box[3], ys[i])
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def subtract(poly, pstart, parea, pbox, n_poly, hp, hn, hbox, out, ostart, oarea, obox, tiny,
+             scratch):  # fmt: skip
+    """Polygons ``0..n_poly-1`` of the flat list (``poly`` (2, cap), offsets ``pstart``, areas
+    ``parea`` and boxes ``pbox`` (cap, 4)) minus the convex region ``{A x + B y + C >= 0}``
+    over the rows ``(A, B, C)`` of ``hp[:hn]``, whose part in the polygons lies in the box
+    ``hbox`` (x0, x1, y0, y1); into the flat list ``out``, ``ostart``, ``oarea``, ``obox``
+    (grown if needed). ``scratch`` (8, S) is working space (a larger one is made if a
+    polygon needs it). Returns ``out, ostart, oarea, obox, n_out, area_out``.
 
     The region is given by its lines, not its vertices: a short edge between two nearly
-    coincident vertices would give a line of arbitrary direction."""
+    coincident vertices would give a line of arbitrary direction. Inlined into its callers
+    (a call passes and returns a dozen arrays, which cost more than the small cases)."""
     cap = 8
     for p in range(n_poly):
         cap = max(cap, pstart[p + 1] - pstart[p] + hn + 2)
     if cap > scratch.shape[1]:
-        scratch = np.empty((7, 2 * cap))
+        scratch = np.empty((8, 2 * cap))
     cx, cy, ix, iy = scratch[0], scratch[1], scratch[2], scratch[3]
-    qx, qy, vals = scratch[4], scratch[5], scratch[6]
+    qx, qy, vals, box = scratch[4], scratch[5], scratch[6], scratch[7]
     ostart[0] = 0
     n_out = 0
     total = 0.0
     for p in range(n_poly):
         s0, s1 = pstart[p], pstart[p + 1]
         n = s1 - s0
+        if (
+            pbox[p, 1] <= hbox[0] or pbox[p, 0] >= hbox[1]
+            or pbox[p, 3] <= hbox[2] or pbox[p, 2] >= hbox[3]
+        ):  # fmt: skip
+            out, ostart, oarea, obox = _keep(out, ostart, oarea, obox, n_out, poly[0, s0:s1],
+                                             poly[1, s0:s1], n, parea[p], pbox[p])  # fmt: skip
+            n_out += 1
+            total += parea[p]
+            continue
         cx[:n] = poly[0, s0:s1]
         cy[:n] = poly[1, s0:s1]
-        if (
-            cx[:n].max() <= hbox[0] or cx[:n].min() >= hbox[1]
-            or cy[:n].max() <= hbox[2] or cy[:n].min() >= hbox[3]
-        ):  # fmt: skip
-            out, ostart = _append(out, ostart, n_out, cx, cy, n)
-            n_out += 1
-            total += area(cx, cy, n)
-            continue
+        whole = True
         for e in range(hn):
             lo = hi = 0.0
             for i in range(n):
@@ -143,14 +178,24 @@ def subtract(poly, pstart, n_poly, hp, hn, hbox, out, ostart, tiny, scratch):
             if lo >= 0.0:  # wholly on the inner side of this line
                 continue
             if hi <= 0.0:  # wholly outside the region
-                out, ostart = _append(out, ostart, n_out, cx, cy, n)
+                if whole:
+                    a = parea[p]
+                    box[:4] = pbox[p]
+                else:
+                    a = area(cx, cy, n)
+                    box_of(cx, cy, n, box)
+                out, ostart, oarea, obox = _keep(out, ostart, oarea, obox, n_out, cx, cy, n, a,
+                                                 box)  # fmt: skip
                 n_out += 1
-                total += area(cx, cy, n)
+                total += a
                 break
+            whole = False
             m_in, m_out = _split(cx, cy, n, vals, ix, iy, qx, qy)
             a_out = area(qx, qy, m_out)
             if a_out > tiny:
-                out, ostart = _append(out, ostart, n_out, qx, qy, m_out)
+                box_of(qx, qy, m_out, box)
+                out, ostart, oarea, obox = _keep(out, ostart, oarea, obox, n_out, qx, qy, m_out,
+                                                 a_out, box)  # fmt: skip
                 n_out += 1
                 total += a_out
             if area(ix, iy, m_in) <= tiny:
@@ -158,4 +203,4 @@ def subtract(poly, pstart, n_poly, hp, hn, hbox, out, ostart, tiny, scratch):
             n = m_in
             cx[:n] = ix[:n]
             cy[:n] = iy[:n]
-    return out, ostart, n_out, total
+    return out, ostart, oarea, obox, n_out, total

@@ -35,8 +35,8 @@ import numpy as np
 import pandas as pd
 
 from harness.errors import HarnessError
-from harness.exact import TINY, _cells, _grid, _piece, _project, frames
-from harness.exact_clip import _append, _split, area, subtract
+from harness.exact import TINY, _boxes, _candidates, _cells, _grid, _piece, _project, frames
+from harness.exact_clip import _append, _split, area, box_of, subtract
 from harness.mesh import Mesh
 from harness.tree import ClusterTree
 from harness.winding import _boundary_segments, _crossings, _slab_areas
@@ -54,45 +54,42 @@ LAYER_FLOATS = (
 
 
 @numba.njit(cache=True, nogil=True)
-def _visible(px, py, pz, nrm, f, grid, stamp, tiny):
+def _visible(px, py, pz, nrm, f, grid, box, slope, stamp, tiny):
     """Visible region of face ``f`` (counter-clockwise) among the faces of the grid, as a flat
     polygon list ``(poly, start, n)`` in coordinates relative to ``f``'s first corner."""
     buf = np.empty((5, 8))
+    lines = np.empty((4, 3))
     hp = np.empty((4, 3))
-    scratch = np.empty((7, 64))
-    vis = np.empty((2, 64))
-    vs = np.zeros(16, np.int64)
-    tmp = np.empty((2, 64))
-    ts = np.zeros(16, np.int64)
+    hbox = np.empty(4)
+    scratch = np.empty((8, 64))
+    vis, vs, va, vb = np.empty((2, 64)), np.zeros(16, np.int64), np.empty(15), np.empty((15, 4))
+    tmp, ts, ta, tb = np.empty((2, 64)), np.zeros(16, np.int64), np.empty(15), np.empty((15, 4))
     for k in range(3):
         vis[0, k], vis[1, k] = px[f, k] - px[f, 0], py[f, k] - py[f, 0]
     vs[1] = 3
+    va[0] = area(vis[0], vis[1], 3)
+    box_of(vis[0], vis[1], 3, vb[0])
     n_vis = 1
-    x0, y0, hx, hy, g, cstart, cfaces = grid
-    i0, i1, k0, k1 = _cells(px[f], py[f], x0, y0, hx, hy, g)
-    fx0, fx1, fy0, fy1 = px[f].min(), px[f].max(), py[f].min(), py[f].max()
-    zlo = pz[f].min()
-    for i in range(i0, i1 + 1):
-        for k in range(k0, k1 + 1):
-            c = i * g + k
-            for q in range(cstart[c], cstart[c + 1]):
-                h = cfaces[q]
-                if h == f or stamp[h] == f or n_vis == 0:
-                    continue
-                stamp[h] = f
-                if (
-                    px[h].max() <= fx0 or px[h].min() >= fx1
-                    or py[h].max() <= fy0 or py[h].min() >= fy1 or pz[h].max() <= zlo
-                ):  # fmt: skip
-                    continue
-                m = _piece(px, py, pz, nrm, f, h, buf, hp)
-                if m == 0 or area(buf[0], buf[1], m) <= tiny:
-                    continue
-                box = np.array([buf[0, :m].min(), buf[0, :m].max(), buf[1, :m].min(),
-                                buf[1, :m].max()])  # fmt: skip
-                tmp, ts, n_vis, _ = subtract(vis, vs, n_vis, hp, 4, box, tmp, ts, tiny, scratch)
-                vis, tmp = tmp, vis
-                vs, ts = ts, vs
+    no_lca = np.empty((0, 0), np.int64)
+    cand, n_c = _candidates(f, px, py, box, pz, slope, grid, stamp, no_lca, np.empty(0, np.int8),
+                            np.empty((16, 3), np.int64))  # fmt: skip
+    for r in range(n_c):
+        m, hn = _piece(px, py, pz, nrm, slope, f, cand[r, 0], buf, lines, hp)
+        if m == 0:
+            continue
+        if hn == 0:
+            return vis, vs, 0
+        if area(buf[0], buf[1], m) <= tiny:
+            continue
+        box_of(buf[0], buf[1], m, hbox)
+        tmp, ts, ta, tb, n_vis, _ = subtract(vis, vs, va, vb, n_vis, hp, hn, hbox, tmp, ts, ta, tb,
+                                             tiny, scratch)  # fmt: skip
+        vis, tmp = tmp, vis
+        vs, ts = ts, vs
+        va, ta = ta, va
+        vb, tb = tb, vb
+        if n_vis == 0:
+            break
     return vis, vs, n_vis
 
 
@@ -205,6 +202,7 @@ def _pair(vertices, faces, area_normals, areas, ids, frame, out):
             pz[i, 1], pz[i, 2] = pz[i, 2], pz[i, 1]
             nrm[i] = -nrm[i]
     face_grid = _grid(px, py, live)
+    box, slope = _boxes(px, py, pz, nrm, live)
     # the projected algebraic boundary: region areas and a grid of its segments
     src, dst = _boundary_segments(fv, vertices.shape[0])
     n_e = len(src)
@@ -246,7 +244,7 @@ def _pair(vertices, faces, area_normals, areas, ids, frame, out):
         if not a_full > 0.0:
             continue
         tiny = TINY * a_full
-        vis, vs, n_vis = _visible(px, py, pz, nrm, f, face_grid, stamp, tiny)
+        vis, vs, n_vis = _visible(px, py, pz, nrm, f, face_grid, box, slope, stamp, tiny)
         if n_vis == 0:
             continue
         if sign[f] > 0:
