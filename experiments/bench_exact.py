@@ -56,6 +56,7 @@ def _pipeline(model: str, estimator: str, n_dirs: int, threads: int) -> dict:
     from harness.config import Config, DirectionsConfig, StatsConfig, VpaConfig
     from harness.models import resolve_model
     from harness.pipeline import run_exceptions
+    from harness.stages import Stages
 
     _warm_up()
     mesh = resolve_model(model)
@@ -66,12 +67,16 @@ def _pipeline(model: str, estimator: str, n_dirs: int, threads: int) -> dict:
         vpa=VpaConfig(estimator=estimator, threads=threads),
         stats=StatsConfig(thresholds=THRESHOLDS),
     )
+    stages = Stages(progress=False)
     w0, c0 = time.perf_counter(), time.process_time()
-    summary, _ = run_exceptions(mesh, cfg, progress=False)[:2]
+    summary, _ = run_exceptions(mesh, cfg, progress=False, stages=stages)[:2]
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     keep = {k: v for k, v in summary.items() if isinstance(v, int | float | str)}
-    return {"wall_s": wall, "cpu_s": cpu, "peak_mb": peak, **keep}
+    per_stage = {
+        f"{r['stage']}_{k}": r[k] for r in stages.rows for k in ("wall_s", "cpu_s")
+    }  # hierarchy, attributes, rays_stats (the VPA pass and statistics), frame
+    return {"wall_s": wall, "cpu_s": cpu, "peak_mb": peak, **per_stage, **keep}
 
 
 def _in_process(model: str, estimator: str, n_dirs: int, threads: int) -> dict:
@@ -191,6 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ks", default="1,4,16,64")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--skip-pipeline", action="store_true")
+    ap.add_argument("--pipeline-only", action="store_true", help="only write pipeline.csv")
     ap.add_argument("--bounds-only", action="store_true", help="only write bounds.csv")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
@@ -212,8 +218,11 @@ def main(argv: list[str] | None = None) -> int:
         atomic_write_csv(OUT / "pipeline.csv", pipe)
         cols = ["estimator", "wall_s", "cpu_s", "peak_mb", "pairs_clipped",
                 "pairs_per_s_per_core", "ratio_to_centroid_wall", "ratio_to_centroid_cpu",
+                "rays_stats_cpu_s",
                 "pct_gt_0", "pct_gt_0.01"]  # fmt: skip
         print(pipe[[c for c in cols if c in pipe]].to_string(index=False))
+        if a.pipeline_only:
+            return 0
     err = bench_error(a.model, a.dirs, every, [int(k) for k in a.ks.split(",")], a.threads)
     atomic_write_csv(OUT / "error.csv", err)
     _plot(err, OUT / "error.png")

@@ -172,11 +172,13 @@ def run_exceptions(
         areas = {k: np.empty((C, D)) for k in names}
     with (
         stages.stage("rays_stats", spinner=False, **info),
-        stages.bar(D, f"{mesh.name}: rays + statistics", "dir") as bar,
+        stages.bar(
+            D, f"{mesh.name}: {'exact VPA' if est == 'exact' else 'rays'} + statistics", "dir"
+        ) as bar,
     ):
         rays = accumulate(
             mesh, tree, attrs, packed, dirs, config, stats, areas=areas,
-            on_block=lambda sl, r: _advance(bar, sl, r),
+            on_block=lambda sl, r: _advance(bar, sl, r, "pairs" if est == "exact" else "rays"),
         )  # fmt: skip
     seconds = time.perf_counter() - t0
     with stages.stage("frame", **info):
@@ -187,10 +189,11 @@ def run_exceptions(
     return summary, clusters, areas
 
 
-def _advance(bar, sl: slice, rays: int) -> None:
-    """Move a directions bar on by one block; its postfix shows the rays per second so far."""
+def _advance(bar, sl: slice, rays: int, unit: str = "rays") -> None:
+    """Move a directions bar on by one block; its postfix shows the rays (``exact``: the
+    (face, occluder) pairs clipped) per second so far."""
     bar.update(sl.stop - sl.start)
-    bar.set_postfix_str(f"{rays / max(bar.format_dict['elapsed'], 1e-9) / 1e6:.2f} M rays/s")
+    bar.set_postfix_str(f"{rays / max(bar.format_dict['elapsed'], 1e-9) / 1e6:.2f} M {unit}/s")
 
 
 def accumulate(
