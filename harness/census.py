@@ -1,7 +1,7 @@
 """Census of Table 4's bound exceptions: which mechanism accounts for each one.
 
 An exception is a (cluster, direction) pair with Δx = (SUPA − VPA)/A > t.
-Each pair is diagnosed by :func:`harness.winding.diagnose_exceptions` (exact
+Each pair is diagnosed by :func:`harness.winding_batch.diagnose_exceptions` (exact
 areas of the projected boundary's regions of winding ≥ 2, the front-facing
 area covered by a back-facing sheet, and the converged VPA of the cluster
 alone), then :func:`classify` names the mechanism that accounts for the excess
@@ -27,7 +27,7 @@ from harness.formfactor import internal_form_factors
 from harness.mesh import Mesh
 from harness.stats import threshold_label
 from harness.tree import ClusterTree
-from harness.winding import BATCH_FLOATS, BATCH_INTS, diagnose_exceptions
+from harness.winding_batch import BATCH_FLOATS, BATCH_INTS, diagnose_exceptions
 
 log = logging.getLogger(__name__)
 
@@ -100,7 +100,7 @@ def diagnose_pairs(
     converge_samples_small: int = 64,
     min_faces: int = 16,
 ) -> pd.DataFrame:
-    """:func:`~harness.winding.diagnose_exceptions` of each pair, sampled per cluster size.
+    """:func:`~harness.winding_batch.diagnose_exceptions` of each pair, sampled per cluster size.
 
     Pairs (``cluster``, ``direction``, ``faces``) of clusters with at least
     ``min_faces`` faces use ``converge_samples`` points per face, smaller

@@ -12,13 +12,12 @@ from harness.errors import HarnessError
 from harness.mesh import from_arrays
 from harness.winding import (
     cluster_boundary_loops,
-    diagnose,
-    diagnose_exceptions,
-    layer_counts,
     projection_basis,
     region_areas,
     winding_numbers,
 )
+from harness.winding_batch import diagnose_exceptions
+from harness.winding_layers import diagnose, layer_counts
 
 
 def shoelace(p: np.ndarray) -> float:
