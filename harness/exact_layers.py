@@ -28,18 +28,22 @@ in :mod:`harness.exact`, and the identity is off by their overlap.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
 import numba
 import numpy as np
 import pandas as pd
 
-from harness.errors import HarnessError
 from harness.exact import TINY, _boxes, _candidates, _cells, _grid, _piece, _project, frames
 from harness.exact_clip import _append, _split, area, box_of, subtract
 from harness.mesh import Mesh
 from harness.tree import ClusterTree
-from harness.winding import _boundary_segments, _crossings, _slab_areas
+from harness.winding import (
+    _boundary_segments,
+    _crossings,
+    _slab_areas,
+    check_pairs,
+    projected_segments,
+    run_pairs,
+)
 
 #: Per-pair results of :func:`exact_layers`, in column order.
 LAYER_FLOATS = (
@@ -171,8 +175,10 @@ def _cut_line(work, wstart, n_work, hp, tiny):
 
 
 @numba.njit(cache=True, nogil=True)
-def _pair(vertices, faces, area_normals, areas, ids, frame, out):
-    """One (cluster, direction) pair into ``out`` (LAYER_FLOATS)."""
+def _prepare(vertices, faces, area_normals, areas, ids, frame):
+    """The faces ``ids`` projected in ``frame`` (:func:`harness.exact._project`), back faces
+    turned counter-clockwise (corners 1, 2 swapped, normal negated) so that every face hides
+    as one; also their corner indices ``fv`` (n, 3) and signs (+1 front, −1 back, 0)."""
     n = len(ids)
     tri = np.empty((n, 3, 3))
     an = np.empty((n, 3))
@@ -186,32 +192,73 @@ def _pair(vertices, faces, area_normals, areas, ids, frame, out):
         mag[i] = areas[ids[i]]
     px, py, pz, nrm, live = _project(tri, an, mag, frame)
     sign = np.zeros(n, np.int64)
-    s_dot_w = 0.0
-    vpa = 0.0
     for i in range(n):
-        s_dot_w += nrm[i, 2]
         if nrm[i, 2] > 0.0:
             sign[i] = 1
-            if not live[i]:
-                vpa += nrm[i, 2]  # edge-on front face: counts its a·ω, as harness.exact
         elif nrm[i, 2] < 0.0:
             sign[i] = -1
-            # corners 1, 2 swapped and the normal negated: projected counter-clockwise
             px[i, 1], px[i, 2] = px[i, 2], px[i, 1]
             py[i, 1], py[i, 2] = py[i, 2], py[i, 1]
             pz[i, 1], pz[i, 2] = pz[i, 2], pz[i, 1]
             nrm[i] = -nrm[i]
+    return fv, px, py, pz, nrm, live, sign
+
+
+@numba.njit(cache=True, nogil=True)
+def _visible_fractions(vertices, faces, area_normals, areas, ids, frame):
+    """Visible fraction of each face's projection among the faces ``ids`` (0 for faces that
+    do not face ω, 1 for edge-on front faces, as :mod:`harness.exact` counts them)."""
+    _fv, px, py, pz, nrm, live, sign = _prepare(vertices, faces, area_normals, areas, ids, frame)
+    grid = _grid(px, py, live)
+    box, slope = _boxes(px, py, pz, nrm, live)
+    stamp = np.full(len(ids), -1, np.int64)
+    out = np.zeros(len(ids))
+    tx, ty = np.empty(3), np.empty(3)
+    for f in range(len(ids)):
+        if sign[f] <= 0:
+            continue
+        out[f] = 1.0
+        for k in range(3):
+            tx[k], ty[k] = px[f, k] - px[f, 0], py[f, k] - py[f, 0]
+        a_full = area(tx, ty, 3)
+        if not live[f] or not a_full > 0.0:
+            continue
+        vis, vs, n_vis = _visible(px, py, pz, nrm, f, grid, box, slope, stamp, TINY * a_full)
+        left = 0.0
+        for p in range(n_vis):
+            left += area(vis[0, vs[p] : vs[p + 1]], vis[1, vs[p] : vs[p + 1]], vs[p + 1] - vs[p])
+        out[f] = left / a_full
+    return out
+
+
+def face_visible_fraction(mesh: Mesh, face_ids: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """Exact visible fraction of each face among ``face_ids`` along ``direction`` (n,): the
+    share of its projection where it is the nearest of these faces (0 if it does not face
+    ω); ``Σ a_f·ω · fraction`` over the front faces is their exact VPA."""
+    from harness.vpa import _check_dirs
+
+    ids = np.ascontiguousarray(face_ids, np.int64)
+    fr = frames(_check_dirs(np.asarray(direction, np.float64).reshape(1, 3)))[0]
+    return _visible_fractions(mesh.vertices, mesh.faces, mesh.area_normals, mesh.areas, ids, fr)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pair(vertices, faces, area_normals, areas, ids, frame, out):
+    """One (cluster, direction) pair into ``out`` (LAYER_FLOATS)."""
+    n = len(ids)
+    fv, px, py, pz, nrm, live, sign = _prepare(vertices, faces, area_normals, areas, ids, frame)
+    s_dot_w = 0.0
+    vpa = 0.0
+    for i in range(n):
+        s_dot_w += sign[i] * nrm[i, 2]
+        if sign[i] > 0 and not live[i]:
+            vpa += nrm[i, 2]  # edge-on front face: counts its a·ω, as harness.exact
     face_grid = _grid(px, py, live)
     box, slope = _boxes(px, py, pz, nrm, live)
     # the projected algebraic boundary: region areas and a grid of its segments
     src, dst = _boundary_segments(fv, vertices.shape[0])
     n_e = len(src)
-    s0, s1 = np.empty((n_e, 2)), np.empty((n_e, 2))
-    for e in range(n_e):
-        a, b = vertices[src[e]], vertices[dst[e]]
-        for d in range(2):
-            s0[e, d] = a[0] * frame[d, 0] + a[1] * frame[d, 1] + a[2] * frame[d, 2]
-            s1[e, d] = b[0] * frame[d, 0] + b[1] * frame[d, 1] + b[2] * frame[d, 2]
+    s0, s1 = projected_segments(vertices, src, dst, frame)
     over = neg = 0.0
     if n_e:
         reg = _slab_areas(s0, s1)
@@ -286,7 +333,7 @@ def _pair(vertices, faces, area_normals, areas, ids, frame, out):
 
 
 @numba.njit(cache=True, nogil=True)
-def _rows(vertices, faces, area_normals, areas, order, start, end, nodes, frames_, rows, out):
+def _rows(vertices, faces, area_normals, areas, order, start, end, nodes, frames_, out, rows):
     for p in rows:
         c = nodes[p]
         _pair(vertices, faces, area_normals, areas, order[start[c] : end[c]], frames_[p], out[p])
@@ -320,25 +367,12 @@ def exact_layers(
     from harness.vpa import _check_dirs
 
     d = _check_dirs(dirs)
-    cl = pairs["cluster"].to_numpy(np.int64)
-    di = pairs[direction_column].to_numpy(np.int64)
-    if len(cl) and (cl.min() < 0 or cl.max() >= tree.n_nodes):
-        raise HarnessError(f"exact layers: cluster ids outside 0..{tree.n_nodes - 1}")
-    if len(di) and (di.min() < 0 or di.max() >= len(d)):
-        raise HarnessError(f"exact layers: direction indices outside 0..{len(d) - 1}")
+    cl, di = check_pairs(tree, pairs, len(d), direction_column, "exact layers")
     fr = np.ascontiguousarray(frames(d)[di]) if len(di) else np.zeros((0, 3, 3))
     out = np.full((len(cl), len(LAYER_FLOATS)), np.nan)
-    by_size = np.argsort(-(tree.end[cl] - tree.start[cl]), kind="stable")
-    n_t = max(1, min(int(threads), len(cl)))
     args = (mesh.vertices, mesh.faces, mesh.area_normals, mesh.areas, tree.order, tree.start,
-            tree.end, cl, fr)  # fmt: skip
-    with ThreadPoolExecutor(n_t) as pool:
-        jobs = [
-            pool.submit(_rows, *args, np.ascontiguousarray(by_size[t::n_t]), out)
-            for t in range(n_t)
-        ]
-        for job in jobs:
-            job.result()
+            tree.end, cl, fr, out)  # fmt: skip
+    run_pairs(_rows, tree, cl, threads, args)
     res = pairs.copy()
     for j, name in enumerate(LAYER_FLOATS):
         res[name] = out[:, j]

@@ -266,7 +266,10 @@ def plot_pa_surfaces(df: pd.DataFrame, title: str | None = None) -> Figure:
 
 
 def plot_exception_views(
-    df: pd.DataFrame, views: tuple[np.ndarray, np.ndarray], title: str | None = None
+    df: pd.DataFrame,
+    views: tuple[np.ndarray, np.ndarray],
+    title: str | None = None,
+    marked: str = "face ω and count in SUPA but are hidden within the cluster",
 ) -> Figure:
     """A cluster seen orthographically along two view directions, offending faces marked (Fig. 66).
 
@@ -279,6 +282,8 @@ def plot_exception_views(
     views : two (3,) float arrays
         View directions (towards the viewer): the first is ω, the second a
         rotated view.
+    marked : str
+        What the marked faces are, for the caption.
 
     Returns
     -------
@@ -321,8 +326,8 @@ def plot_exception_views(
     fig.suptitle(title or f"SUPA/VPA exception: {head}")
     _caption(
         fig,
-        f"{int(bad.sum())} of {len(bad)} faces (red) face ω and count in SUPA but are hidden "
-        f"within the cluster. Orthographic; shading = cos to the view.{_meta(df)}",
+        f"{int(bad.sum())} of {len(bad)} faces (red) {marked}. Orthographic; shading = cos to "
+        f"the view.{_meta(df)}",
     )
     return fig
 

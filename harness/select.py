@@ -225,6 +225,50 @@ def largest_exceptions(clusters: pd.DataFrame, k: int, min_faces: int = 16) -> p
     return sub.sort_values(["dx_max", "cluster"], ascending=[False, True]).head(k)
 
 
+def largest_disagreements(
+    exact: np.ndarray,
+    other: np.ndarray,
+    area: np.ndarray,
+    sizes: np.ndarray,
+    k: int,
+    min_faces: int = 16,
+) -> pd.DataFrame:
+    """The ``k`` clusters (≥ ``min_faces`` faces) where an estimated VPA is furthest from the
+    exact one, each at its worst direction.
+
+    Parameters
+    ----------
+    exact, other : (C, D) float
+        Exact and estimated VPA of every cluster in every direction.
+    area : (C,) float
+        Cluster areas A.
+    sizes : (C,) int
+        Faces per cluster.
+
+    Returns
+    -------
+    DataFrame
+        ``cluster, direction`` (column of the arrays), ``exact``, ``other`` and
+        ``error`` = (other − exact) / A, by decreasing ``|error|`` (ties: lower cluster id).
+    """
+    ex, ot = np.asarray(exact, np.float64), np.asarray(other, np.float64)
+    if ex.shape != ot.shape or ex.ndim != 2 or len(area) != len(ex):
+        raise HarnessError(
+            f"largest disagreements: shapes {ex.shape}, {ot.shape} and {len(area)} areas differ"
+        )
+    with np.errstate(divide="ignore", invalid="ignore"):
+        err = np.where(np.asarray(area)[:, None] > 0, (ot - ex) / np.asarray(area)[:, None], 0.0)
+    cols = np.argmax(np.abs(err), axis=1) if ex.shape[1] else np.zeros(len(ex), np.int64)
+    rows = np.arange(len(ex))
+    df = pd.DataFrame({
+        "cluster": rows, "direction": cols, "exact": ex[rows, cols], "other": ot[rows, cols],
+        "error": err[rows, cols], "faces": np.asarray(sizes),
+    })  # fmt: skip
+    df = df[(df["faces"] >= min_faces) & (df["error"] != 0)]
+    df = df.assign(size=df["error"].abs())
+    return df.sort_values(["size", "cluster"], ascending=[False, True]).head(k).drop(columns="size")
+
+
 def grown_ancestor(tree: ClusterTree, c: int, factor: float) -> int:
     """The nearest ancestor of ``c`` with at least ``factor`` × its faces (else the root)."""
     need = factor * tree.sizes[c]
