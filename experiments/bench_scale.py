@@ -92,17 +92,18 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
     from harness.hierarchy import cached_hierarchy
     from harness.pipeline import load_for_run
     from harness.stats import ExceptionStats
-    from harness.vpa import _kid_boxes, _lca_table, _preorder, _Setup
+    from harness.vpa.engine import Setup
+    from harness.vpa.tree_queries import kid_boxes, lca_table, preorder
 
     mesh = load_for_run(spec)
     tree, _ = cached_hierarchy(mesh)
     attrs = compute_attributes(mesh, tree)
     packed = pack(attrs)
     stats = ExceptionStats(attrs.A, attrs.n_faces, 484, StatsConfig())
-    setup = _Setup(mesh, tree, np.eye(3), "centroid", 1, 0)
-    st, lg, node = _lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
-    kid = _kid_boxes(setup.box, tree.left, tree.right, node, tree.n_faces)
-    pre = _preorder(tree.left, tree.right, tree.root, tree.n_faces, node)
+    setup = Setup(mesh, tree, np.eye(3), "centroid", 1, 0)
+    st, lg, node = lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
+    kid = kid_boxes(setup.box, tree.left, tree.right, node, tree.n_faces)
+    pre = preorder(tree.left, tree.right, tree.root, tree.n_faces, node)
     C, F = tree.n_nodes, mesh.n_faces
 
     def size(*arrays) -> int:
@@ -130,9 +131,9 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
 
 def _pairs(af: np.ndarray, block: int):
     from harness.directions import sphere_directions
-    from harness.vpa import _front_pairs
+    from harness.vpa.engine import front_pairs
 
-    return _front_pairs(af, sphere_directions(484)[:block].copy(), 0, block)
+    return front_pairs(af, sphere_directions(484)[:block].copy(), 0, block)
 
 
 def same_results(a: Path, b: Path) -> bool:

@@ -12,7 +12,7 @@ Run ``.venv/bin/python -m experiments.bench_vpa [--models PATH] [--dirs 484]``. 
   (``embreex_run_rays_per_s``, split over the same threads) and through the direct
   ``rtcIntersect1`` loop the engine uses (``direct_rays_per_s``), with whether the two
   give the same hits; peak resident memory.
-* ``naive_vs_shared.csv``: the per-cluster walks (:func:`harness.vpa.vpa_naive`) against the
+* ``naive_vs_shared.csv``: the per-cluster walks (:func:`harness.vpa.naive.vpa_naive`) against the
   shared rays on a ~10k-face model, same directions, same samples, side by side: seconds,
   rays, speed ratio, and whether the visible counts agree exactly.
 * ``error_vs_time.csv`` and ``error_vs_time.png``: centroid and stratified K = 1, 4, 16, 64
@@ -46,7 +46,8 @@ OUT = Path("results/bench_vpa")
 def _warm_up() -> None:
     from harness.hierarchy import build_hierarchy
     from harness.procedural import teacup
-    from harness.vpa import vpa, vpa_naive
+    from harness.vpa import vpa
+    from harness.vpa.naive import vpa_naive
 
     m = teacup(8)
     t = build_hierarchy(m)
@@ -104,7 +105,8 @@ def one_model(spec: str, models: str | None, n_dirs: int, threads: int) -> dict:
     from harness.hierarchy import build_hierarchy
     from harness.models import resolve_model
     from harness.rays import RayScene
-    from harness.vpa import naive_ray_count, vpa_blocks
+    from harness.vpa import vpa_blocks
+    from harness.vpa.naive import naive_ray_count
 
     _warm_up()
     mesh = resolve_model(spec, models)
@@ -165,7 +167,8 @@ def one_model(spec: str, models: str | None, n_dirs: int, threads: int) -> dict:
 
 def naive_vs_shared(mesh, tree, dirs, threads: int) -> dict:
     """Per-cluster walks and shared rays on the same samples, side by side."""
-    from harness.vpa import naive_ray_count, vpa_blocks, vpa_naive
+    from harness.vpa import vpa_blocks
+    from harness.vpa.naive import naive_ray_count, vpa_naive
 
     t0 = time.perf_counter()
     vn, nn, rays_naive = vpa_naive(mesh, tree, dirs, threads=threads)

@@ -334,19 +334,21 @@ def exact_blocks(
     visible faces (faces with visible area left in the cluster) and the last item is the
     number of (face, occluder) pairs clipped.
     """
-    from harness.vpa import _check_dirs, _lca_table, _preorder, _write_out
+    from harness.vpa import check_dirs
+    from harness.vpa.engine import write_out
+    from harness.vpa.tree_queries import lca_table, preorder
 
     if tree.n_faces != mesh.n_faces:
         raise HarnessError(
             f"vpa: tree has {tree.n_faces} faces but mesh {mesh.name} has {mesh.n_faces}"
         )
-    d = _check_dirs(dirs)
+    d = check_dirs(dirs)
     tr = tree
     tri = np.ascontiguousarray(mesh.triangles[tr.order])
     an = np.ascontiguousarray(mesh.area_normals[tr.order])
     mag = np.ascontiguousarray(mesh.areas[tr.order])
-    st, lg, split_node = _lca_table(tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
-    node_at, right_at, leaf_slot, split_slot = _preorder(
+    st, lg, split_node = lca_table(tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
+    node_at, right_at, leaf_slot, split_slot = preorder(
         tr.left, tr.right, tr.root, tr.n_faces, split_node
     )
     block = max(1, int(block))
@@ -365,7 +367,7 @@ def exact_blocks(
                    right_at, val_t, cnt_t, stats)  # fmt: skip
             val = np.empty((tr.n_nodes, n_d))
             cnt = np.empty((tr.n_nodes, n_d) if with_counts else (0, 0), np.int32)
-            _write_out(val_t, cnt_t, node_at, val, cnt, with_counts, 0, tr.n_nodes)
+            write_out(val_t, cnt_t, node_at, val, cnt, with_counts, 0, tr.n_nodes)
             pairs = int(stats[:, 0].sum())
             log.debug(
                 "%s: directions %d..%d exact, %d pairs clipped, %d pieces in %.2f s",

@@ -319,9 +319,9 @@ def exact_layers(
     DataFrame
         ``pairs`` with the LAYER_FLOATS columns added (normalised mesh units).
     """
-    from harness.vpa import _check_dirs
+    from harness.vpa import check_dirs
 
-    d = _check_dirs(dirs)
+    d = check_dirs(dirs)
     cl = pairs["cluster"].to_numpy(np.int64)
     di = pairs[direction_column].to_numpy(np.int64)
     if len(cl) and (cl.min() < 0 or cl.max() >= tree.n_nodes):

@@ -26,7 +26,9 @@ from harness.procedural import (
     teacup,
 )
 from harness.tree import from_merges
-from harness.vpa import lca_and_child, naive_ray_count, sample_points, vpa, vpa_blocks, vpa_naive
+from harness.vpa import sample_points, vpa, vpa_blocks
+from harness.vpa.naive import naive_ray_count, vpa_naive
+from harness.vpa.tree_queries import lca_and_child
 
 DIRS16 = sphere_directions(16)
 

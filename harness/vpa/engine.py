@@ -1,0 +1,349 @@
+"""The shared-ray VPA engine: one ray per (sample, direction) serves every cluster on the
+sample's face's chain (the method is described in :mod:`harness.vpa`).
+
+Per block of directions: :func:`front_pairs` lists the front-facing (direction, face)
+pairs; :func:`_shared_walk` traces their rays in packets of 16 through embree, whose filter
+:func:`_shared_filter` keeps each ray's deepest hiding cluster; :func:`_accumulate` adds
+``+w`` at the leaf and ``−w`` there; :func:`_subtree_sums` and :func:`write_out` turn these
+into per-cluster sums. :class:`Setup` holds what the walks read, also for the oracle
+(:mod:`harness.vpa.naive`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import time
+from collections.abc import Callable, Iterator
+
+import numba
+import numpy as np
+
+from harness.embree import (
+    CONTEXT_HEADER,
+    PACKET,
+    aligned,
+    filter_arguments,
+    intersect16,
+    packet_buffer,
+    ptr_f64,
+    ptr_i8,
+    ptr_i64,
+    set_lane,
+)
+from harness.errors import HarnessError
+from harness.mesh import Mesh
+from harness.rays import RayScene, launch_distance
+from harness.tree import ClusterTree
+from harness.vpa import check_dirs, check_estimator, sample_points
+from harness.vpa.tree_queries import (
+    BOX_PAD,
+    box_exit,
+    cluster_boxes,
+    deciding,
+    kid_boxes,
+    lca_table,
+    preorder,
+)
+
+log = logging.getLogger(__name__)
+
+MAX_RAYS = 2_000_000
+"""Rays traced at once (bounds memory: the pair lists and one int64 result per ray)."""
+
+
+@numba.njit(cache=True)
+def area_dot(a, f, w):
+    """``a[f]·w``: face ``f``'s projected area along ``w`` (``a``: (F, 3) area normals)."""
+    return a[f, 0] * w[0] + a[f, 1] * w[1] + a[f, 2] * w[2]
+
+
+class Setup:
+    """Everything the shared walk and the oracle (:mod:`harness.vpa.naive`) need, in flat
+    arrays; per-face arrays in DFS order, so walks over neighbouring faces read neighbouring
+    memory."""
+
+    def __init__(self, mesh, tree, dirs, estimator, samples, seed):
+        if tree.n_faces != mesh.n_faces:
+            raise HarnessError(
+                f"vpa: tree has {tree.n_faces} faces but mesh {mesh.name} has {mesh.n_faces}"
+            )
+        check_estimator(estimator, samples)
+        self.dirs = check_dirs(dirs)
+        # Rays travel along the float32 directions; float64 arithmetic uses those exact values.
+        self.rdirs = self.dirs.astype(np.float32).astype(np.float64)
+        self.k = int(samples)
+        self.pts = np.ascontiguousarray(
+            sample_points(mesh, estimator, samples, seed)[tree.order].reshape(-1, 3)
+        )
+        self.af = np.ascontiguousarray(mesh.area_normals[tree.order])
+        self.box = cluster_boxes(mesh, tree)
+        self.launch = launch_distance(mesh)
+
+
+# ---------------------------------------------------------------------------- shared walk
+
+
+@numba.njit(cache=True, nogil=True)
+def front_pairs(af, dirs, j0, j1):
+    """(direction, DFS position) pairs with ``a_f·ω > 0`` for directions j0..j1-1,
+    direction-major (``af`` in DFS order), as two int32 arrays."""
+    n = 0
+    for j in range(j0, j1):
+        for i in range(len(af)):
+            if area_dot(af, i, dirs[j]) > 0.0:
+                n += 1
+    pj = np.empty(n, np.int32)  # (half the bytes of int64: the block's largest list)
+    pp = np.empty(n, np.int32)
+    n = 0
+    for j in range(j0, j1):
+        for i in range(len(af)):
+            if area_dot(af, i, dirs[j]) > 0.0:
+                pj[n] = j
+                pp[n] = i
+                n += 1
+    return pj, pp
+
+
+# Filter context of the shared walk, in int64 / float64 words after embree's part: the
+# tables (addresses and sizes), then per packet lane the walk's state.
+_T_ST, _T_M, _T_LEVELS, _T_LG, _T_KID_BOX, _T_F, _T_PAD, _T_LAUNCH, _T_SEEN = range(8, 17)
+_LANES, _LANE = 24, 16
+_L_POS, _L_SPLIT, _L_FIRST, _L_STOP, _L_P, _L_W = 0, 1, 2, 3, 4, 7
+_SHARED_WORDS = _LANES + _LANE * PACKET
+assert CONTEXT_HEADER == 8 * _T_ST
+
+
+@numba.cfunc(numba.types.void(numba.types.int64), cache=True)
+def _shared_filter(args):
+    """Embree's callback for every candidate hit ``g`` of a shared ray from face ``f``
+    (primitive ids are DFS positions).
+
+    A hit inside ``nxt``'s subtree (DFS range ``first..stop-1``) raises d*: ``nxt`` becomes
+    the LCA's child on ``f``'s side, and the hit is accepted with ``tfar`` set to the exit of
+    ``nxt``'s box, so the rest of the ray is never traversed (no hit beyond it can be inside
+    ``nxt``; nested boxes make each exit no farther than the last). Once ``nxt`` is ``f``
+    itself nothing can change: ``tfar = 0`` ends the traversal. Every other candidate
+    (``f`` itself, faces outside ``nxt``) is rejected.
+    """
+    valid, context, ray_f, ray_u, hit_u, n = filter_arguments(args)
+    c = numba.carray(ptr_i64(context), _SHARED_WORDS)
+    cf = numba.carray(ptr_f64(context), _SHARED_WORDS)
+    m = c[_T_M]
+    st = numba.carray(ptr_i64(c[_T_ST]), (c[_T_LEVELS], m))
+    lg = numba.carray(ptr_i8(c[_T_LG]), c[_T_F] + 1)
+    kid_box = numba.carray(ptr_f64(c[_T_KID_BOX]), (2 * m, 8))
+    for i in range(n):
+        if valid[i] != -1:
+            continue
+        c[_T_SEEN] += 1
+        b = _LANES + _LANE * np.int64(ray_u[10 * n + i])
+        fpos = c[b + _L_POS]
+        g = np.int64(hit_u[5 * n + i])  # the hit face's DFS position
+        if g == fpos or not c[b + _L_FIRST] <= g < c[b + _L_STOP]:
+            valid[i] = 0
+            continue
+        _, split, side = deciding(st, lg, fpos, g)
+        c[b + _L_SPLIT] = split
+        row = kid_box[2 * split + side]
+        if row[7] - row[6] == 1.0:  # the child on f's side is f
+            ray_f[8 * n + i] = 0.0
+            continue
+        c[b + _L_FIRST], c[b + _L_STOP] = np.int64(row[6]), np.int64(row[7])
+        exit_p = box_exit(cf[b + _L_P : b + _L_P + 3], cf[b + _L_W : b + _L_W + 3], row)
+        ray_f[8 * n + i] = exit_p - cf[_T_LAUNCH] + cf[_T_PAD]
+
+
+@numba.njit(cache=True, nogil=True)
+def _shared_walk(
+    fn16, scene, filter_fn, tables, pj, pp, k, split, pts, rdirs, launch, pad, r0, r1,
+):  # fmt: skip
+    """Trace rays r0..r1-1 of the (pair, sample) list; ``split[r]`` gets the split of the
+    LCA of the ray's face and its deciding hit (-1 if nothing is hit): that LCA is the
+    deepest cluster hiding the sample. Returns the number of candidate hits the filter
+    examined.
+
+    One traversal per ray, in coherent packets of 16 neighbouring rays (same direction,
+    neighbouring faces in DFS order); :func:`_shared_filter` sees every hit along the ray
+    and keeps d*, so no ray is re-cast. Ray ``r`` is sample ``r % k`` of pair ``r // k``;
+    ``pts`` and the scene's primitive ids are in DFS order.
+    """
+    c, context = aligned(_SHARED_WORDS, np.int64, 64)
+    cf = c.view(np.float64)
+    c[0] = -1  # embree's instance ids: none
+    c[_T_ST : _T_F + 1] = tables
+    cf[_T_PAD], cf[_T_LAUNCH] = pad, launch
+    pk, pu, valid, addr = packet_buffer(filter_fn, np.int64(context))
+    pair, sample = r0 // k, r0 % k
+    for q in range(r0, r1, PACKET):
+        m = min(PACKET, r1 - q)
+        for lane in range(m):
+            fpos = pp[pair]
+            w = rdirs[pj[pair]]
+            p = pts[fpos * k + sample]
+            sample += 1
+            if sample == k:
+                pair, sample = pair + 1, 0
+            b = _LANES + _LANE * lane
+            c[b + _L_POS], c[b + _L_SPLIT] = fpos, -1
+            c[b + _L_FIRST], c[b + _L_STOP] = 0, c[_T_F]
+            for j in range(3):
+                cf[b + _L_P + j] = p[j]
+                cf[b + _L_W + j] = w[j]
+            o0, o1, o2 = p[0] + launch * w[0], p[1] + launch * w[1], p[2] + launch * w[2]
+            set_lane(pk, pu, valid, lane, o0, o1, o2, w[0], w[1], w[2], np.inf)
+        intersect16(fn16, scene, valid, addr, m)
+        for lane in range(m):
+            split[q + lane] = c[_LANES + _LANE * lane + _L_SPLIT]
+    return c[_T_SEEN]
+
+
+@numba.njit(cache=True, nogil=True)
+def _accumulate(pj, pp, k, split, leaf_slot, split_slot, af, dirs, val_t, cnt_t, j0, j1):
+    """Add each ray's ``+w`` at its leaf and ``−w`` at its deepest hiding cluster (the
+    node of its ``split``), directions j0..j1-1 (``pp``, ``af`` in DFS order).
+
+    ``val_t``, ``cnt_t`` are (d, C), one row per direction, in pre-order slots
+    (:func:`preorder`): rays of neighbouring faces add to neighbouring slots. Pairs are
+    direction-major, rays summed in ray order.
+    """
+    r = np.searchsorted(pj, j0) * k
+    while r < len(pj) * k and pj[r // k] < j1:
+        i = r // k
+        j, x = pj[i], leaf_slot[pp[i]]
+        w = area_dot(af, pp[i], dirs[j]) / k
+        val_t[j, x] += w
+        cnt_t[j, x] += 1
+        s = split[r]
+        if s >= 0:
+            val_t[j, split_slot[s]] -= w
+            cnt_t[j, split_slot[s]] -= 1
+        r += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _subtree_sums(val_t, cnt_t, right_at, j0, j1):
+    """Subtree sums, in place, of rows j0..j1-1 of the pre-order (d, C) accumulators."""
+    for j in range(j0, j1):
+        v, n = val_t[j], cnt_t[j]
+        for x in range(len(right_at) - 1, -1, -1):  # children (later slots) before parents
+            b = right_at[x]
+            if b >= 0:
+                v[x] += v[x + 1] + v[b]
+                n[x] += n[x + 1] + n[b]
+
+
+@numba.njit(cache=True, nogil=True)
+def write_out(val_t, cnt_t, node_at, val, cnt, with_counts, x0, x1):
+    """Slots x0..x1-1 of the summed (d, C) accumulators into the (C, d) results by node id
+    (each node's whole row, so threads never share a cache line); VPA set to exactly 0
+    where no sample is visible (and clipped at 0), counts copied if ``with_counts``. The
+    slots are zeroed for the next block."""
+    d = val.shape[1]
+    for x in range(x0, x1):
+        c = node_at[x]
+        for j in range(d):
+            y, m = val_t[j, x], cnt_t[j, x]
+            val[c, j] = 0.0 if m == 0 or y < 0.0 else y
+            if with_counts:
+                cnt[c, j] = m
+            val_t[j, x] = 0.0
+            cnt_t[j, x] = 0
+
+
+def _split(n: int, parts: int, align: int = 1) -> list[tuple[int, int]]:
+    """Up to ``parts`` contiguous ranges covering 0..n-1, cut at multiples of ``align``."""
+    units = -(-n // align)
+    cuts = np.linspace(0, units, max(1, min(parts, units)) + 1).astype(np.int64) * align
+    cuts[-1] = n
+    return [(int(a), int(b)) for a, b in itertools.pairwise(cuts) if b > a]
+
+
+def pmap(scene, kernel, ranges, *args):
+    """``kernel(*args, lo, hi)`` for each range, on the scene's threads; results in order."""
+    return scene.map(lambda r: kernel(*args, *r), ranges)
+
+
+def ray_ranges(scene, n: int) -> list[tuple[int, int]]:
+    """Ray ranges for the threads: 16 per thread (at least 4096 rays each), so walks of uneven
+    length balance (a thread idles at most one range's time at the end of a block)."""
+    return _split(n, max(1, min(16 * scene.threads, n // 4096)))
+
+
+def shared_blocks(
+    mesh: Mesh,
+    tree: ClusterTree,
+    dirs: np.ndarray,
+    estimator: str,
+    samples: int,
+    seed: int,
+    threads: int,
+    block: int,
+    with_counts: bool,
+    reuse: Callable[[], None] | None,
+) -> Iterator[tuple[slice, np.ndarray, np.ndarray | None, int]]:
+    """:func:`harness.vpa.vpa_blocks` for the sampling estimators (``centroid``,
+    ``stratified``): one shared ray per (sample, direction)."""
+    setup = Setup(mesh, tree, dirs, estimator, samples, seed)
+    if tree.n_faces * setup.k >= 2**31:
+        raise HarnessError(f"vpa: {tree.n_faces} faces × {setup.k} samples overflow the counts")
+    tr = tree
+    st, lg, split_node = lca_table(tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
+    kid_box = kid_boxes(setup.box, tr.left, tr.right, split_node, tr.n_faces)
+    node_at, right_at, leaf_slot, split_slot = preorder(
+        tr.left, tr.right, tr.root, tr.n_faces, split_node
+    )
+    tables = np.array(
+        [st.ctypes.data, st.shape[1], st.shape[0], lg.ctypes.data, kid_box.ctypes.data,
+         tr.n_faces],
+        np.int64,
+    )  # fmt: skip
+    block = max(1, int(block))
+    pairs_per_chunk = max(1, MAX_RAYS // setup.k)
+    val_t = np.zeros((min(block, len(setup.dirs)), tr.n_nodes))
+    cnt_t = np.zeros(val_t.shape, np.int32)
+    val = cnt = None
+    with RayScene(mesh, threads, order=tr.order) as scene:
+        for j0 in range(0, len(setup.dirs), block):
+            t0 = time.perf_counter()
+            sl = slice(j0, min(j0 + block, len(setup.dirs)))
+            dblk = np.ascontiguousarray(setup.dirs[sl])
+            rblk = np.ascontiguousarray(setup.rdirs[sl])
+            if reuse is None or val is None or len(dblk) != val.shape[1]:
+                val = np.empty((tr.n_nodes, len(dblk)))
+                cnt = np.empty((tr.n_nodes, len(dblk)) if with_counts else (0, 0), np.int32)
+            # column ranges per thread, 8 columns (one cache line of val) apart
+            jparts = _split(len(dblk), scene.threads, align=8)
+            found = pmap(scene, front_pairs, jparts, setup.af, dblk)
+            pj = np.concatenate([x[0] for x in found])
+            pf = np.concatenate([x[1] for x in found])
+            before = scene.rays_cast
+            seen = 0
+            for p0 in range(0, len(pj), pairs_per_chunk):
+                cj, cf = pj[p0 : p0 + pairs_per_chunk], pf[p0 : p0 + pairs_per_chunk]
+                n = len(cj) * setup.k
+                split = np.empty(n, np.int64)
+                walked = pmap(
+                    scene, _shared_walk, ray_ranges(scene, n), scene.fn16, scene.handle,
+                    _shared_filter.address, tables, cj, cf, setup.k, split, setup.pts, rblk,
+                    setup.launch, BOX_PAD,
+                )  # fmt: skip
+                seen += sum(walked)
+                scene.count(n)
+                pmap(
+                    scene, _accumulate, jparts, cj, cf, setup.k, split, leaf_slot, split_slot,
+                    setup.af, dblk, val_t, cnt_t,
+                )  # fmt: skip
+            pmap(scene, _subtree_sums, jparts, val_t, cnt_t, right_at)
+            if reuse is not None:
+                reuse()
+            pmap(
+                scene, write_out, _split(tr.n_nodes, scene.threads), val_t[: len(dblk)],
+                cnt_t[: len(dblk)], node_at, val, cnt, with_counts,
+            )  # fmt: skip
+            cast = scene.rays_cast - before
+            log.debug(
+                "%s: directions %d..%d, %d rays, %d candidate hits in %.2f s",
+                mesh.name, sl.start, sl.stop - 1, cast, seen, time.perf_counter() - t0,
+            )  # fmt: skip
+            yield sl, val, cnt if with_counts else None, cast
