@@ -14,13 +14,35 @@ ray's ``tfar`` (a miss leaves it unchanged) and the primitive id, which is the f
 id; concurrent queries on one committed scene are safe, and the compiled loops
 release the GIL, so a thread pool over both cores scales.
 
-Hygiene (trimesh issues #48, #331, #2504, PR #2520): start rays
-:func:`launch_distance` past the sample point along the ray; skip hits on the
-ray's own face by id; re-cast from :func:`step_distance` past a hit (1e-7 of
-the bounding-box diagonal: a 2e-6 step skipped surfaces 6e-7 apart on the
-Buddha) and ignore a repeated hit on the face just hit; cap the casts per ray
-(:data:`MAX_CASTS`) so a ray sliding along a plane terminates, and count the
-capped rays.
+The ray-offset policy (the one place it is set; every ray caster uses it). All offsets
+are in normalised units, from the float64 geometry, and are applied before the origin is
+cast to float32 at the call:
+
+* the unit is :func:`ray_epsilon`, ``2⁻²³ · max|p|``: the float32 spacing at the
+  model's largest coordinate, which bounds the error of casting any vertex or origin;
+  as a multiple of the normalised model's extent it does not depend on the model's
+  units;
+* a ray that may not hit its own face starts :func:`normal_offset` (``NORMAL_ULPS``
+  units) off the face *along the face normal*, on the side it travels
+  (:func:`offset_origins`, pbrt's ``OffsetRayOrigin``): in float32 it starts strictly
+  on that side of the face's plane, so it cannot re-hit the face however grazing, and
+  any surface farther than the offset is found (the reference's gather rays);
+* a ray that skips its own face by id starts :func:`launch_distance` (``LAUNCH_ULPS``
+  units) *along the ray* (the VPA engine, whose shared ray is also the pruning
+  interval): enough to leave the surface, small against the faces of a 1M-face model.
+  Hits closer than the offset are lost, so a larger one biases VPA upwards at concave
+  creases (at 1.8e-4 the rays near the crease of a groove 1/300 of the model's size
+  escaped and overstated its VPA by 2.7–6.9%, ``tests/test_vpa.py``);
+* a walk past a hit it ignores re-casts :func:`step_distance` (``1e-7`` of the
+  bounding-box diagonal, the fraction of the radiosity coincidence rule,
+  :data:`harness.radiosity.volume.COINCIDENT`: a 2e-6 step skipped surfaces 6e-7 apart
+  on the Buddha) past it and ignores a repeated hit on the face just hit; a hit on a
+  linked cluster's own face counts as hiding only :data:`HIDE_STEPS` steps off its
+  end's plane (:mod:`harness.radiosity.links`);
+* casts per ray are capped (:data:`MAX_CASTS`) so a ray sliding along a plane
+  terminates, and capped rays are counted.
+
+(trimesh issues #48, #331, #2504, PR #2520 collect the failures this avoids.)
 """
 
 from __future__ import annotations
@@ -42,31 +64,71 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 R = TypeVar("R")
 
-LAUNCH_OFFSET = 1.8e-6
-"""Launch offset factor: rays start ``(1 + max|p|) · LAUNCH_OFFSET`` past their origin.
-
-About 45 float32 ulps at the normalised model's extent: enough to leave the surface (hits
-on the ray's own face are skipped by id anyway), small against the faces of a 1M-face
-model. Hits closer than the offset are lost, so a larger one biases VPA upwards at
-concave creases: 1.8e-4 let the rays near the crease of a groove 1/300 of the model's
-size escape and overstated its VPA by 2.7–6.9% (``tests/test_vpa.py``)."""
+FLOAT32_EPS = 2.0**-23
+"""float32 machine epsilon (the spacing of float32 numbers in [1, 2))."""
+NORMAL_ULPS = 4
+"""Offset along the face normal of rays that may not hit their own face, in :func:`ray_epsilon`
+units."""
+LAUNCH_ULPS = 45
+"""Launch distance along the ray of rays that skip their own face by id, in
+:func:`ray_epsilon` units (about 2.5e-6 on a normalised model)."""
 STEP = 1e-7
-"""Re-cast step past a hit, as a fraction of the bounding-box diagonal."""
+"""Re-cast step past an ignored hit, as a fraction of the bounding-box diagonal."""
+HIDE_STEPS = 64
+"""A hit on a linked cluster's own face hides an end point only this many re-cast steps off
+the point's plane: float32 hit distances are good to a few ulps, so the point's own face,
+or a coplanar neighbour, is often found just short of it."""
 MAX_CASTS = 256
 """Casts per ray (first cast and re-casts) before a walk is cut off and counted as capped."""
 MIN_CHUNK = 16384
 """Smallest number of rays handed to one thread."""
 
 
+def ray_epsilon(mesh: Mesh) -> float:
+    """The unit of the ray offsets: ``2⁻²³ · max|p|`` over the mesh's (normalised) vertices."""
+    return FLOAT32_EPS * float(np.abs(mesh.vertices).max())
+
+
+def normal_offset(mesh: Mesh) -> float:
+    """Offset of a ray origin along its face's normal: ``NORMAL_ULPS · ray_epsilon``."""
+    return NORMAL_ULPS * ray_epsilon(mesh)
+
+
 def launch_distance(mesh: Mesh) -> float:
-    """Scale-aware launch offset ``(1 + max|p|) · 1.8e-6`` over the mesh's normalised vertices."""
-    return (1.0 + float(np.abs(mesh.vertices).max())) * LAUNCH_OFFSET
+    """Start of a ray that skips its own face by id, along the ray:
+    ``LAUNCH_ULPS · ray_epsilon``."""
+    return LAUNCH_ULPS * ray_epsilon(mesh)
 
 
 def step_distance(mesh: Mesh) -> float:
     """Re-cast step: ``1e-7 ×`` the diagonal of the mesh's (normalised) bounding box."""
     v = mesh.vertices
     return STEP * float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+
+
+def offset_origins(
+    points: np.ndarray, normals: np.ndarray, dirs: np.ndarray, offset: float
+) -> np.ndarray:
+    """Ray origins ``offset`` off their faces along the normal, on the side each ray travels.
+
+    Parameters
+    ----------
+    points : (n, 3) float64
+        Points on the faces.
+    normals : (n, 3) float64
+        Unit normals of the faces.
+    dirs : (n, 3) float
+        Ray directions (only the side ``sign(n·d)`` is used; ``n·d = 0`` goes to the front).
+    offset : float
+        :func:`normal_offset`.
+
+    Returns
+    -------
+    (n, 3) float64
+        ``p ± offset · n``, to be cast to float32 at the call.
+    """
+    side = np.where(np.einsum("ij,ij->i", normals, dirs) < 0.0, -offset, offset)
+    return points + side[:, None] * normals
 
 
 class RayScene:

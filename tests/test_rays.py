@@ -6,8 +6,16 @@ import numpy as np
 import pytest
 
 from harness.mesh import from_arrays
-from harness.procedural import grid, sphere
-from harness.rays import RayScene, launch_distance, multi_hit, step_distance
+from harness.procedural import crinkled_sheet, grid, pipe_fitting, sawtooth_sheet, sphere
+from harness.rays import (
+    RayScene,
+    launch_distance,
+    multi_hit,
+    normal_offset,
+    offset_origins,
+    ray_epsilon,
+    step_distance,
+)
 
 
 def _square(z: float, size: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -107,6 +115,75 @@ def test_launch_and_step_are_scale_free_on_normalised_meshes(scale):
     scaled = from_arrays(base.vertices * scale + 1e5, base.faces)
     np.testing.assert_allclose(launch_distance(scaled), launch_distance(base), rtol=1e-6)
     np.testing.assert_allclose(step_distance(scaled), step_distance(base), rtol=1e-6)
+    np.testing.assert_allclose(normal_offset(scaled), normal_offset(base), rtol=1e-6)
+
+
+def _face_rays(mesh, rng, per_face: int, cos_min: float = 1e-6):
+    """Rays from uniform points on every face, half into the front hemisphere and half into
+    the back, with |n·w| from ``cos_min`` (grazing) to 1."""
+    f = np.repeat(np.arange(mesh.n_faces), per_face)
+    u, v = rng.random((2, len(f)))
+    su = np.sqrt(u)
+    t = mesh.triangles[f]
+    p = (
+        (1 - su)[:, None] * t[:, 0]
+        + (su * (1 - v))[:, None] * t[:, 1]
+        + (su * v)[:, None] * t[:, 2]
+    )
+    n = mesh.normals[f]
+    tangent = np.cross(n, rng.normal(size=(len(f), 3)))
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    c = np.exp(rng.uniform(np.log(cos_min), 0.0, len(f))) * np.where(np.arange(len(f)) % 2, 1, -1)
+    w = c[:, None] * n + np.sqrt(1 - c**2)[:, None] * tangent
+    return f, p, n, w
+
+
+@pytest.mark.parametrize(
+    "mesh",
+    [sphere(3), crinkled_sheet(24, 24, amplitude=0.2), sawtooth_sheet(8), pipe_fitting()],
+    ids=["sphere", "crinkled", "sawtooth", "pipe_fitting"],
+)
+def test_normal_offset_rays_never_rehit_their_own_face(mesh):
+    """The policy's one guarantee without skipping by id: from every face, into either
+    hemisphere and however grazing (|n·w| down to 1e-6), a ray launched
+    :func:`normal_offset` off the face never hits that face."""
+    f, p, n, w = _face_rays(mesh, np.random.default_rng(0), per_face=8)
+    with RayScene(mesh) as scene:
+        face, _ = scene.intersect(offset_origins(p, n, w, normal_offset(mesh)), w)
+    assert (face >= 0).any()  # the stress meshes do hit themselves elsewhere
+    assert not (face == f).any()
+
+
+def _two_squares(gap: float):
+    """Two parallel squares of half-size 0.35 (radius < 0.5, as normalised) ``gap`` apart."""
+    h = 0.35
+    sq = np.array([[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]])
+    v = np.concatenate([sq, sq + np.array([0.0, 0.0, gap])])
+    f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    return from_arrays(v, f, name="gap", normalise=False)
+
+
+def test_a_face_at_twice_the_offsets_is_hit():
+    """A surface at twice either launch offset is found: along the normal (from points on
+    the lower square, any upward direction) and along the ray (skipping the own face)."""
+    rng = np.random.default_rng(1)
+    base = _two_squares(0.0)
+    delta, launch = normal_offset(base), launch_distance(base)
+    assert delta == 4 * ray_epsilon(base) and launch > 2 * delta
+    for gap, along in [(2 * delta, False), (2 * launch, True)]:
+        mesh = _two_squares(gap)
+        assert normal_offset(mesh) == delta and launch_distance(mesh) == launch
+        n_rays = 2000
+        p = np.column_stack([rng.uniform(-0.3, 0.3, (n_rays, 2)), np.zeros(n_rays)])
+        c = np.exp(rng.uniform(np.log(1e-2), 0.0, n_rays))  # tan θ ≤ 100: stays on the square
+        phi = rng.uniform(0, 2 * np.pi, n_rays)
+        s = np.sqrt(1 - c**2)
+        w = np.column_stack([s * np.cos(phi), s * np.sin(phi), c])
+        n = np.tile([0.0, 0.0, 1.0], (n_rays, 1))
+        o = p + launch * w if along else offset_origins(p, n, w, delta)
+        with RayScene(mesh) as scene:
+            face, _ = scene.intersect(o, w)
+        assert np.isin(face, [2, 3]).all(), (gap, along)
 
 
 def test_direct_embree_calls_agree_with_embreex_run():

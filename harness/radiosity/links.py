@@ -22,8 +22,8 @@ and carries both directions. It is evaluated from ``M`` sample pairs:
   (``1e-7`` of the scene diagonal, :func:`harness.rays.step_distance`) of either
   end; a sample whose upper projected areas vanish at either end needs no ray.
   The ray records whether it crossed a face of ``a`` (``b``) more than
-  :data:`HIDE` steps off the plane of ``y_k``'s (``x_k``'s) face: that end is
-  hidden by its own cluster along the ray. What lies at an
+  ``HIDE_STEPS`` (:mod:`harness.rays`) steps off the plane of ``y_k``'s (``x_k``'s)
+  face: that end is hidden by its own cluster along the ray. What lies at an
   end point, within that distance, is decided in float64 by the coincidence rule
   of :mod:`harness.radiosity.volume`: a sample point that a later object's
   coincident face covers (:func:`~harness.radiosity.volume.on_faces`) receives
@@ -86,19 +86,13 @@ import numba
 import numpy as np
 
 from harness.radiosity.volume import SceneNodes, on_faces
-from harness.rays import RayScene, ray_origins
+from harness.rays import HIDE_STEPS, RayScene, ray_origins
 
 log = logging.getLogger(__name__)
 
 MAX_CASTS = 64
 """Casts per visibility ray (re-casts past the linked clusters' own faces) before it counts as
 visible."""
-
-HIDE = 64
-"""A receiver's own face hides a sample point only when hit this many re-cast steps (of
-``1e-7`` of the scene diagonal) off the point's plane: float32 hit distances are good to a
-few ``6e-8`` ulps, so the point's own face, or a coplanar neighbour, is often found just
-short of it."""
 
 _R2_1 = 0.7548776662466927
 _R2_2 = 0.5698402909980532
@@ -458,7 +452,7 @@ def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vi
              self_b, p, d, py, px, ny, nx, casts, last, cap):  # fmt: skip
     """One visibility round: hits on the linked clusters' faces re-cast, others block.
 
-    A hit on ``ra``'s (``rb``'s) faces more than :data:`HIDE` steps off the plane of the
+    A hit on ``ra``'s (``rb``'s) faces more than ``HIDE_STEPS`` steps off the plane of the
     ray's start (end) face is recorded in ``self_a`` (``self_b``): that end is hidden by
     its own cluster (a hit nearer the end's plane is a coplanar neighbour, or the end's own
     face found early by float32 rounding of the hit distance).
@@ -490,9 +484,9 @@ def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vi
             h = p[i, k] + th * d[i, k]
             off_a += (h - py[i, k]) * ny[i, k]
             off_b += (h - px[i, k]) * nx[i, k]
-        if in_a and abs(off_a) > HIDE * step:
+        if in_a and abs(off_a) > HIDE_STEPS * step:
             self_a[i] = True
-        if in_b and abs(off_b) > HIDE * step:
+        if in_b and abs(off_b) > HIDE_STEPS * step:
             self_b[i] = True
         if f == last[i]:
             t_base[i] = t_base[i] + t[j] + step * 2.0 ** min(casts[i], 40)

@@ -74,11 +74,11 @@ expectation; a face whose samples all agree in one run, e.g. wholly lit, reports
 Noise carried in from other faces' estimates through the gather is not included (it
 averages over the many faces a face's rays hit).
 
-Rays start :func:`launch_offset` (4 float32 ulps at the largest coordinate, ~2.4e-7) off
-their face *along the face normal*, and a gather ray hitting its own face is re-cast from
-just past it. Not :func:`harness.rays.launch_distance`, which is along the ray: a grazing
-ray would start (almost) in its face's plane, and at the VPA engine's former 1.8e-4 a teacup
-resting 1 mm above the floor of a 4 m room sent its downward rays out under the floor.
+Rays start :func:`harness.rays.normal_offset` (4 float32 ulps at the largest coordinate,
+~2.4e-7) off their face *along the face normal*, and a gather ray hitting its own face is
+re-cast from just past it (the policy of :mod:`harness.rays`). Not
+:func:`harness.rays.launch_distance`, which is along the ray: a grazing ray would start
+(almost) in its face's plane.
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ import numpy as np
 from harness.mesh import Mesh
 from harness.radiosity.scene import Scene
 from harness.radiosity.volume import coincident_faces, coincident_tol, on_faces
-from harness.rays import RayScene, step_distance
+from harness.rays import RayScene, normal_offset, step_distance
 
 log = logging.getLogger(__name__)
 
@@ -101,8 +101,6 @@ ESCAPED = -1
 BACK = -2
 RAYS_PER_BLOCK = 1 << 20
 """Rays traced per batch (whole faces per batch; results do not depend on it)."""
-LAUNCH_ULPS = 4.0
-"""Launch offset along the normal, in float32 ulps at the mesh's largest coordinate."""
 MAX_RECASTS = 4
 """Re-casts of a ray that hit its own face (float32 rounding) before it counts as escaped."""
 SHADOW_EPSILON = 1e-4
@@ -164,11 +162,6 @@ class ReferenceResult:
     def counts(self) -> np.ndarray:
         """(F,) int64 gather rays of each face."""
         return np.diff(self.offsets)
-
-
-def launch_offset(mesh: Mesh) -> float:
-    """Normal offset of ray origins: ``LAUNCH_ULPS · eps32 · max|p|`` (normalised units)."""
-    return LAUNCH_ULPS * float(np.finfo(np.float32).eps) * float(np.abs(mesh.vertices).max())
 
 
 def _stratified_unit_square(rng: np.random.Generator, n_faces: int, n: int) -> np.ndarray:
@@ -385,7 +378,7 @@ def _gather_hits(
     tri, normals = mesh.triangles, mesh.normals
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     hits = np.empty(offsets[-1], np.int32)
-    launch, step = launch_offset(mesh), step_distance(mesh)
+    launch, step = normal_offset(mesh), step_distance(mesh)
     total = 0
     for faces, n in _count_groups(counts, RAYS_PER_BLOCK):
         points, dirs = sample_rays(tri[faces], normals[faces], n, rng)
@@ -590,7 +583,7 @@ def direct_light(
             len(em),
             counts.sum(),
         )
-    eps = launch_offset(mesh)
+    eps = normal_offset(mesh)
     shadow = 0
     for faces, n in _count_groups(counts, RAYS_PER_BLOCK):
         b = len(faces)
