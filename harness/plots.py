@@ -15,6 +15,8 @@ Column conventions (one row per observation):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pandas as pd
 from matplotlib.collections import PolyCollection
@@ -387,4 +389,71 @@ def plot_ff_width_vs_depth(df: pd.DataFrame, title: str | None = None, bins: int
         ax.set_title(model, fontsize=9)
     fig.suptitle(title or "Internal form factor bounds: width vs depth")
     _caption(fig, f"Bounds: Eq. 69 (SUPA) above, Eq. 72 (six samples) below.{_meta(df)}")
+    return fig
+
+
+def plot_sweep(
+    frame: pd.DataFrame,
+    x: str,
+    y: str | Sequence[str],
+    group: Sequence[str] = (),
+    logx: bool = False,
+    logy: bool = False,
+    title: str = "",
+):
+    """Summary metric(s) ``y`` against swept key ``x``, one line per value of ``group``.
+
+    Parameters
+    ----------
+    frame : DataFrame
+        A sweep's tidy summary (one row per job); rows with status other than
+        ``ok`` are left out.
+    x : column on the horizontal axis (numeric: sorted; else categorical, in order met).
+    y : column, or columns (one panel each).
+    group : columns whose value combinations get a line each (the other swept keys).
+    logx, logy : logarithmic axes.
+    title : figure title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.ticker import NullLocator
+
+    ys = [y] if isinstance(y, str) else list(y)
+    missing = [c for c in [x, *ys, *group] if c not in frame.columns]
+    if missing:
+        raise HarnessError(
+            f"plot: column {missing[0]!r} not in the sweep summary "
+            f"(columns: {', '.join(map(str, frame.columns))})"
+        )
+    data = frame[frame["status"] == "ok"] if "status" in frame.columns else frame
+    numeric_x = pd.api.types.is_numeric_dtype(data[x])
+    categories = list(dict.fromkeys(data[x].astype(str)))
+    fig = Figure(figsize=(5.5 * len(ys), 4.0), layout="constrained")
+    axes = fig.subplots(1, len(ys), squeeze=False)[0]
+    groups = data.groupby(list(group), sort=False) if group else [((), data)]
+    for ax, col in zip(axes, ys, strict=True):
+        for key, part in groups:
+            part = part.sort_values(x) if numeric_x else part
+            xs = part[x].to_numpy() if numeric_x else [categories.index(str(v)) for v in part[x]]
+            key = key if isinstance(key, tuple) else (key,)
+            label = ", ".join(f"{g}={v}" for g, v in zip(group, key, strict=True)) or None
+            ax.plot(xs, part[col].to_numpy(dtype=np.float64), marker="o", label=label)
+        if logx and numeric_x:
+            ax.set_xscale("log")
+        if numeric_x:  # a sweep has few x values: label exactly those
+            values = np.unique(data[x].to_numpy(dtype=np.float64))
+            ax.set_xticks(values, [f"{v:g}" for v in values])
+            ax.xaxis.set_minor_locator(NullLocator())
+        else:
+            ax.set_xticks(range(len(categories)), categories, rotation=20)
+        if logy:
+            ax.set_yscale("log")
+        ax.set_xlabel(x)
+        ax.set_ylabel(col)
+        ax.grid(alpha=0.3)
+        if group:
+            ax.legend(fontsize="small")
+    fig.suptitle(title or f"{', '.join(ys)} vs {x}")
     return fig

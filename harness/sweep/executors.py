@@ -1,0 +1,168 @@
+"""Where sweep jobs run: a local process pool (forkserver, else spawn) or a Dask cluster
+(see :mod:`harness.sweep`); both record a dead worker's job as ``failed``."""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import signal
+import socket
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import as_completed as futures_completed
+from contextlib import contextmanager
+from typing import Any
+
+from harness.errors import HarnessError
+from harness.sweep.jobs import failure_done, remove_unfinished, run_job
+
+log = logging.getLogger(__name__)
+
+
+EXECUTORS = ("local", "dask")
+
+
+def _ignore_sigint() -> None:
+    """Worker initializer: Ctrl-C is the driver's to handle (it stops the workers)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Ignore SIGINT while processes are started (a no-op outside the main thread)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+OnDone = Callable[[dict[str, Any], dict[str, Any]], None]
+
+
+def _settle(job: dict[str, Any], fut: Any, on_done: OnDone) -> None:
+    """Hand a finished future's ``done.json`` to ``on_done`` (a failed one if its worker
+    died: the job could not record that itself)."""
+    try:
+        done = fut.result()
+    except Exception as exc:
+        done = failure_done(job, exc)
+    on_done(job, done)
+
+
+def _local_context(imports: Sequence[str]) -> multiprocessing.context.BaseContext:
+    """A forkserver context preloading ``imports`` (workers start as forks of a fresh,
+    single-threaded server: no numba/embree threads inherited, no re-import per worker);
+    spawn where forkserver is not available."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["harness.sweep", *imports])  # used when the server starts
+    return ctx
+
+
+def run_local(
+    payloads: list[dict[str, Any]], workers: int, on_done: OnDone, imports: Sequence[str]
+) -> None:
+    pool = ProcessPoolExecutor(
+        max_workers=workers, mp_context=_local_context(imports), initializer=_ignore_sigint
+    )
+    futures: dict[Future, dict[str, Any]] = {}
+    try:
+        futures = {pool.submit(run_job, p): p for p in payloads}
+        for fut in futures_completed(futures):
+            _settle(futures[fut], fut, on_done)
+    except BaseException:
+        # Running jobs are stopped, not waited for, and their partial folders removed
+        # (they are redone next time). ProcessPoolExecutor has no public terminate.
+        # Futures are not cancelled first: the pool's manager thread then marks them
+        # all broken, instead of failing on cancelled ones (InvalidStateError noise).
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            proc.join(timeout=30)
+        remove_unfinished(payloads)
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+@contextmanager
+def dask_client(
+    workers: int = 2, scheduler: str | None = None, quiet: int = logging.ERROR
+) -> Iterator[Any]:
+    """A client of the scheduler at ``scheduler``, else of a ``LocalCluster`` of ``workers``
+    single-threaded worker processes (started and closed here).
+
+    The local cluster's logs stop below level ``quiet`` (INFO with ``-v``), and its workers
+    are started with SIGINT ignored, so Ctrl-C reaches the driver alone.
+    """
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise HarnessError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+    else:
+        level = logging.INFO if log.isEnabledFor(logging.INFO) else quiet
+        logging.getLogger("distributed").setLevel(level)  # the driver's own scheduler too
+        with _sigint_ignored():  # the spawned workers inherit it: Ctrl-C is the driver's
+            cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":0",
+                silence_logs=level,
+            )
+        client = Client(cluster)
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def run_dask(
+    payloads: list[dict[str, Any]], workers: int, scheduler: str | None, on_done: OnDone
+) -> None:
+    from distributed import as_completed as dask_completed
+
+    # workers log errors only (a cancelled task's warnings after Ctrl-C are noise;
+    # failures reach done.json), unless -v
+    with dask_client(workers, scheduler, logging.ERROR) as client:
+        futures = []
+        try:
+            futures = [client.submit(run_job, p, pure=False) for p in payloads]
+            by_key = {f.key: p for f, p in zip(futures, payloads, strict=True)}
+            for fut in dask_completed(futures):
+                _settle(by_key[fut.key], fut, on_done)
+        except BaseException:
+            if futures:
+                client.cancel(futures)
+            remove_unfinished(payloads)
+            raise
+
+
+def check_reachable(scheduler: str, timeout: float = 5.0) -> None:
+    """Refuse a Dask scheduler address that no server answers (before anything is written)."""
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(scheduler if "://" in scheduler else f"tcp://{scheduler}")
+    try:
+        host, port = parts.hostname, parts.port or 8786
+    except ValueError as exc:
+        raise HarnessError(f"--scheduler {scheduler}: bad address ({exc})") from None
+    if not host:
+        raise HarnessError(f"--scheduler {scheduler}: bad address (expected tcp://HOST:PORT)")
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        raise HarnessError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
