@@ -19,9 +19,10 @@ only O(C·D) allocation.
 All dot products are written out in compiled code in one fixed order, so
 ``supa`` and ``nupa`` of a single-face cluster are bit-identical.
 
-The fused path (:func:`pack`, :func:`packed_nupa`, :func:`cluster_values`) computes
-the same numbers with the same floating-point operations in the same order
-(the scalar helpers below are shared), for the statistics kernel of
+Each formula is written once, as a scalar kernel for one cluster and one direction
+(``_dot``, ``_interpolate``, ``_box_area``); the array kernels and the fused path
+(:func:`pack`, :func:`packed_nupa`, :func:`cluster_values`) both call it, so they
+give the same numbers bit for bit. The fused path serves the statistics kernel of
 :meth:`harness.stats.ExceptionStats.add_estimators`, which never builds the
 (C, D) arrays.
 """
@@ -90,10 +91,22 @@ NUPA_UPPER = ("upper_obb", "upper_aabb")
 VPA_UPPER = ("upper_obb_box", "projected_box")
 
 
+# ------------------------------------------------------------------ the formulas, once
+# Each estimator's value for one cluster and one direction, on scalars: the array kernels
+# below and the fused :func:`cluster_values` both call these, so every value is the same
+# floating-point operation in the same order on either path.
+
+
 @numba.njit(cache=True, inline="always")
 def _pos(s):
     """(s)⁺ (+0.0 for s <= 0)."""
     return s if s > 0 else 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _dot(x0, x1, x2, w0, w1, w2):
+    """``x·ω``, summed left to right."""
+    return x0 * w0 + x1 * w1 + x2 * w2
 
 
 @numba.njit(cache=True, inline="always")
@@ -107,6 +120,26 @@ def _lobe(acc, t, pp, pm):
     return acc + (-t if t < 0 else 0.0) * pm
 
 
+@numba.njit(cache=True, inline="always")
+def _interpolate(t0, t1, t2, p0, p1, p2, p3, p4, p5):
+    """Eq. 49: ``Σ_j |t_j| P(sgn t_j · e_j)`` from the direction's coordinates ``t`` on the
+    axes ``e`` and the six samples ``P(+e_0), P(−e_0), …``."""
+    return _lobe(_lobe(_lobe(0.0, t0, p0, p1), t1, p2, p3), t2, p4, p5)
+
+
+@numba.njit(cache=True, inline="always")
+def _box_area(t0, t1, t2, e0, e1, e2):
+    """Projected area of a box, ``Σ_j |t_j| side_j`` (``t``: the direction on its axes)."""
+    acc = 0.0
+    acc += abs(t0) * e0
+    acc += abs(t1) * e1
+    acc += abs(t2) * e2
+    return acc
+
+
+# ------------------------------------------------------------------------ array kernels
+
+
 @numba.njit(cache=True)
 def _clipped_dots(vecs, dirs):
     n, d = vecs.shape[0], dirs.shape[0]
@@ -114,7 +147,7 @@ def _clipped_dots(vecs, dirs):
     for c in range(n):
         v0, v1, v2 = vecs[c, 0], vecs[c, 1], vecs[c, 2]
         for k in range(d):
-            out[c, k] = _pos(v0 * dirs[k, 0] + v1 * dirs[k, 1] + v2 * dirs[k, 2])
+            out[c, k] = _pos(_dot(v0, v1, v2, dirs[k, 0], dirs[k, 1], dirs[k, 2]))
     return out
 
 
@@ -130,7 +163,7 @@ def _nupa(an, left, right, dirs):
         for f in range(n_leaves):
             v0, v1, v2 = an[f, 0], an[f, 1], an[f, 2]
             for k in range(k0, k1):
-                out[f, k] = _pos(v0 * dirs[k, 0] + v1 * dirs[k, 1] + v2 * dirs[k, 2])
+                out[f, k] = _pos(_dot(v0, v1, v2, dirs[k, 0], dirs[k, 1], dirs[k, 2]))
         for c in range(n_leaves, n):
             a, b = left[c], right[c]
             for k in range(k0, k1):
@@ -138,18 +171,25 @@ def _nupa(an, left, right, dirs):
     return out
 
 
+@numba.njit(cache=True, inline="always")
+def _on_frame(frame, c, w0, w1, w2):
+    """The direction's coordinates on cluster ``c``'s box axes (rows of ``frame[c]``)."""
+    f = frame[c]
+    t0 = _dot(f[0, 0], f[0, 1], f[0, 2], w0, w1, w2)
+    t1 = _dot(f[1, 0], f[1, 1], f[1, 2], w0, w1, w2)
+    t2 = _dot(f[2, 0], f[2, 1], f[2, 2], w0, w1, w2)
+    return t0, t1, t2
+
+
 @numba.njit(cache=True)
 def _interp_frame(frame, P, dirs):
     n, d = frame.shape[0], dirs.shape[0]
     out = np.empty((n, d))
     for c in range(n):
+        p = P[c]
         for k in range(d):
-            acc = 0.0
-            for j in range(3):
-                t = frame[c, j, 0] * dirs[k, 0] + frame[c, j, 1] * dirs[k, 1]
-                t += frame[c, j, 2] * dirs[k, 2]
-                acc = _lobe(acc, t, P[c, 2 * j], P[c, 2 * j + 1])
-            out[c, k] = acc
+            t0, t1, t2 = _on_frame(frame, c, dirs[k, 0], dirs[k, 1], dirs[k, 2])
+            out[c, k] = _interpolate(t0, t1, t2, p[0], p[1], p[2], p[3], p[4], p[5])
     return out
 
 
@@ -158,11 +198,10 @@ def _interp_world(P, dirs):
     n, d = P.shape[0], dirs.shape[0]
     out = np.empty((n, d))
     for c in range(n):
+        p = P[c]
         for k in range(d):
-            acc = 0.0
-            for j in range(3):
-                acc = _lobe(acc, dirs[k, j], P[c, 2 * j], P[c, 2 * j + 1])
-            out[c, k] = acc
+            w0, w1, w2 = dirs[k, 0], dirs[k, 1], dirs[k, 2]
+            out[c, k] = _interpolate(w0, w1, w2, p[0], p[1], p[2], p[3], p[4], p[5])
     return out
 
 
@@ -171,13 +210,10 @@ def _projected_box(frame, side, dirs):
     n, d = frame.shape[0], dirs.shape[0]
     out = np.empty((n, d))
     for c in range(n):
+        e = side[c]
         for k in range(d):
-            acc = 0.0
-            for j in range(3):
-                t = frame[c, j, 0] * dirs[k, 0] + frame[c, j, 1] * dirs[k, 1]
-                t += frame[c, j, 2] * dirs[k, 2]
-                acc += abs(t) * side[c, j]
-            out[c, k] = acc
+            t0, t1, t2 = _on_frame(frame, c, dirs[k, 0], dirs[k, 1], dirs[k, 2])
+            out[c, k] = _box_area(t0, t1, t2, e[0], e[1], e[2])
     return out
 
 
@@ -264,18 +300,11 @@ def cluster_values(rows, c, dirs_t, vals):
     v_supa, v_obb, v_box, v_world, v_pbox = vals[0], vals[2], vals[3], vals[4], vals[5]
     for k in range(len(d0)):
         w0, w1, w2 = d0[k], d1[k], d2[k]
-        v_supa[k] = _pos(s0 * w0 + s1 * w1 + s2 * w2)
-        t0 = f00 * w0 + f01 * w1
-        t0 += f02 * w2
-        t1 = f10 * w0 + f11 * w1
-        t1 += f12 * w2
-        t2 = f20 * w0 + f21 * w1
-        t2 += f22 * w2
-        v_obb[k] = _lobe(_lobe(_lobe(0.0, t0, o0, o1), t1, o2, o3), t2, o4, o5)
-        v_box[k] = _lobe(_lobe(_lobe(0.0, t0, b0, b1), t1, b2, b3), t2, b4, b5)
-        v_world[k] = _lobe(_lobe(_lobe(0.0, w0, g0, g1), w1, g2, g3), w2, g4, g5)
-        pbox = 0.0
-        pbox += abs(t0) * e0
-        pbox += abs(t1) * e1
-        pbox += abs(t2) * e2
-        v_pbox[k] = pbox
+        v_supa[k] = _pos(_dot(s0, s1, s2, w0, w1, w2))
+        t0 = _dot(f00, f01, f02, w0, w1, w2)
+        t1 = _dot(f10, f11, f12, w0, w1, w2)
+        t2 = _dot(f20, f21, f22, w0, w1, w2)
+        v_obb[k] = _interpolate(t0, t1, t2, o0, o1, o2, o3, o4, o5)
+        v_box[k] = _interpolate(t0, t1, t2, b0, b1, b2, b3, b4, b5)
+        v_world[k] = _interpolate(w0, w1, w2, g0, g1, g2, g3, g4, g5)
+        v_pbox[k] = _box_area(t0, t1, t2, e0, e1, e2)

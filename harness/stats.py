@@ -41,7 +41,8 @@ Definitions (docs/math.md §2, §13):
   over the directions, summed in direction order (the quadratures of the
   internal form factors, :func:`harness.formfactor.internal_form_factors`).
 
-:meth:`ExceptionStats.add_estimators` is the fused path: it evaluates every
+:meth:`ExceptionStats.add_estimators` is the fused path (kernels in
+:mod:`harness.stats_kernels`, each statistic written once for both paths): it evaluates every
 estimator of :data:`harness.estimators.ESTIMATORS` for a block of directions
 inside the accumulation kernel (parallel over chunks of clusters) instead of
 taking (C, d) arrays. Every value and every accumulation is
@@ -55,12 +56,18 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-import numba
 import numpy as np
 import pandas as pd
 
 from harness.config import StatsConfig
-from harness.estimators import TILE_VALUES, Packed, cluster_values, packed_nupa
+from harness.estimators import TILE_VALUES, Packed, packed_nupa
+from harness.stats_kernels import (
+    SUM_TILE,
+    accumulate_dx,
+    accumulate_pair,
+    accumulate_sum,
+    fused_block,
+)
 
 #: (upper, lower) pairs checked and RMS-accumulated when both arrays are given.
 PAIRS: tuple[tuple[str, str], ...] = (
@@ -78,8 +85,6 @@ PAIRS: tuple[tuple[str, str], ...] = (
 )
 
 
-#: Directions per tile of the sums over directions (see the module docstring).
-SUM_TILE = 32
 #: Sum columns: SUPA, VPA, then one squared-gap sum per entry of PAIRS.
 SUM_COLUMNS = 2 + len(PAIRS)
 _NO_PART = np.zeros((0, SUM_COLUMNS))
@@ -162,6 +167,12 @@ class ExceptionStats:
         """(C,) Σ over the added directions of VPA."""
         return self._sum(1)
 
+    def _checks(self) -> tuple:
+        return (float(self.config.eps), self._nviol, self._worst)
+
+    def _dx(self) -> tuple:
+        return (self._thr, self.n_exc, self.dx_max, self.dx_argmax)
+
     def _mark(self, first: int, d: int) -> None:
         if first < 0 or first + d > self.n_directions or self.seen[first : first + d].any():
             raise ValueError(f"directions {first}..{first + d - 1} out of range or added twice")
@@ -170,6 +181,10 @@ class ExceptionStats:
     def _use_pair(self, i: int) -> None:
         if PAIRS[i] not in self.pairs:
             self.pairs = dict(sorted({**self.pairs, PAIRS[i]: i}.items(), key=lambda kv: kv[1]))
+
+    def _tiles(self, first: int, d: int) -> tuple:
+        """The sum accumulators for block ``first..first+d-1`` (:mod:`harness.stats_kernels`)."""
+        return (first, self.n_directions, self._sums, self._tiles_for(first, d))
 
     def _pair_arrays(self):
         """(upper, lower), squared-gap sums, violations, worst excess of each pair in use."""
@@ -196,27 +211,18 @@ class ExceptionStats:
         if shape[0] != len(self.A):
             raise ValueError(f"blocks have {shape[0]} clusters, expected {len(self.A)}")
         self._mark(first, shape[1])
+        tiles = self._tiles(first, shape[1])
         for col, name in enumerate(("supa", "vpa")):
             if name in arrays:
                 self.has_sum[name] = True
-                _accumulate_sum(
-                    arrays[name], first, self.n_directions, self._sums,
-                    self._tiles_for(first, shape[1]), col,
-                )  # fmt: skip
+                accumulate_sum(arrays[name], tiles, col)
         if "supa" in arrays and "vpa" in arrays:
             self.has_dx = True
-            _accumulate_dx(
-                arrays["supa"], arrays["vpa"], self.A, self._thr, first,
-                self.n_exc, self.dx_max, self.dx_argmax,
-            )  # fmt: skip
+            accumulate_dx(arrays["supa"], arrays["vpa"], self.A, first, self._dx())
         for i, (upper, lower) in enumerate(PAIRS):
             if upper in arrays and lower in arrays:
                 self._use_pair(i)
-                _accumulate_pair(
-                    arrays[upper], arrays[lower], self.A, self.config.eps, first,
-                    self.n_directions, i, self._sums, self._tiles_for(first, shape[1]),
-                    self._nviol, self._worst,
-                )  # fmt: skip
+                accumulate_pair(arrays[upper], arrays[lower], self.A, i, tiles, self._checks())
 
     def add_estimators(
         self, first: int, packed: Packed, dirs: np.ndarray, vpa: np.ndarray | None = None
@@ -262,11 +268,10 @@ class ExceptionStats:
             [[names.index(PAIRS[i][0]), names.index(PAIRS[i][1]), i] for i in use], np.int64
         ).reshape(-1, 3)
         nupa = packed_nupa(packed, dirs)
-        _fused_block(
+        fused_block(
             packed.rows, nupa, vpa if vpa is not None else np.empty((0, 0)),
-            vpa is not None, np.ascontiguousarray(dirs.T), self.A, rows, self._thr, self.config.eps,
-            first, self.n_directions, self._sums, self._tiles_for(first, d), self._nviol,
-            self._worst, self.n_exc, self.dx_max, self.dx_argmax,
+            np.ascontiguousarray(dirs.T), self.A, rows, self._tiles(first, d), self._checks(),
+            self._dx(),
         )  # fmt: skip
 
     def state(self) -> dict:
@@ -393,163 +398,3 @@ class ExceptionStats:
                 }
             )
         return pd.DataFrame(rows)
-
-
-@numba.njit(cache=True)
-def _accumulate_dx(supa, vpa, A, thr, first, n_exc, dx_max, dx_argmax):
-    C, d = supa.shape
-    T = len(thr)
-    for c in range(C):
-        a = A[c]
-        for k in range(d):
-            x = (supa[c, k] - vpa[c, k]) / a if a > 0 else 0.0
-            for j in range(T):
-                if x > thr[j]:
-                    n_exc[c, j] += 1
-            if x > dx_max[c]:
-                dx_max[c] = x
-                dx_argmax[c] = first + k
-
-
-@numba.njit(cache=True)
-def _accumulate_sum(values, first, n_dirs, sums, part, col):
-    C, d = values.shape
-    for c in range(C):
-        _tile_sum(values[c], d, first, n_dirs, False, sums, part, c, col)
-
-
-@numba.njit(cache=True)
-def _accumulate_pair(upper, lower, A, eps, first, n_dirs, i, sums, part, nviol, worst):
-    C, d = upper.shape
-    xs = np.empty(d)
-    for c in range(C):
-        inv = _inverse(A[c])
-        for k in range(d):
-            xs[k] = (upper[c, k] - lower[c, k]) * inv
-        _tile_sum(xs, d, first, n_dirs, True, sums, part, c, 2 + i)
-        for k in range(d):
-            x = xs[k]
-            if -x > eps:
-                nviol[c, i] += 1
-                if -x > worst[c, i]:
-                    worst[c, i] = -x
-
-
-@numba.njit(cache=True)
-def _tile_sum(xs, d, first, n_dirs, square, sums, part, c, col):
-    """Add ``xs[0..d-1]`` (directions ``first..``), or their squares, to cluster ``c``'s
-    running tile sum in column ``col``, in direction order; each tile that ends in the block
-    (the last one at direction ``n_dirs - 1``) is added to the total and the next starts
-    from 0 (loops that vectorise). ``part`` holds the running sums between blocks; with no
-    rows the block starts a tile and ends one."""
-    has_part = part.shape[0] > 0
-    s = part[c, col] if has_part else 0.0
-    tot = sums[c, col]
-    k = 0
-    while k < d:
-        end = min(d, k + SUM_TILE - (first + k) % SUM_TILE)
-        if square:
-            for q in range(k, end):
-                s += xs[q] * xs[q]
-        else:
-            for q in range(k, end):
-                s += xs[q]
-        if (first + end) % SUM_TILE == 0 or first + end == n_dirs:
-            tot += s
-            s = 0.0
-        k = end
-    if has_part:
-        part[c, col] = s
-    sums[c, col] = tot
-
-
-#: Clusters per parallel chunk of the fused kernel.
-CHUNK = 256
-
-
-@numba.njit(cache=True, parallel=True, nogil=True)
-def _fused_block(
-    rows, nupa, vpa, has_vpa, dirs_t, A, pairs, thr, eps, first, n_dirs,
-    sums, part, nviol, worst, n_exc, dx_max, dx_argmax,
-):  # fmt: skip
-    """Estimators of one direction block, straight into the accumulators.
-
-    ``pairs`` rows are (upper value, lower value, accumulator column), values in
-    :data:`~harness.estimators.TILE_VALUES` order then ``vpa``. Chunks of
-    clusters run in parallel. Per cluster: all values of the block (a loop
-    over directions that vectorises), then per pair the scaled differences
-    (vectorised divisions) and their sums in direction order with the
-    accumulators in registers: the operations and order of
-    :func:`_accumulate_pair`, :func:`_accumulate_dx` and :func:`_accumulate_sum`.
-    """
-    C = rows.shape[0]
-    d = dirs_t.shape[1]
-    n_pairs = pairs.shape[0]
-    n_thr = len(thr)
-    for chunk in numba.prange((C + CHUNK - 1) // CHUNK):
-        vals = np.empty((7, d))
-        xs = np.empty(d)
-        for c in range(chunk * CHUNK, min(C, (chunk + 1) * CHUNK)):
-            cluster_values(rows, c, dirs_t, vals)
-            vals[1, :] = nupa[c]
-            if has_vpa:
-                vals[6, :] = vpa[c]
-            _tile_sum(vals[0], d, first, n_dirs, False, sums, part, c, 0)
-            if has_vpa:
-                _tile_sum(vals[6], d, first, n_dirs, False, sums, part, c, 1)
-            a = A[c]
-            inv = _inverse(a)
-            for p in range(n_pairs):
-                _scaled_gap(vals[pairs[p, 0]], vals[pairs[p, 1]], inv, xs)
-                r = pairs[p, 2]
-                _tile_sum(xs, d, first, n_dirs, True, sums, part, c, 2 + r)
-                nv = nviol[c, r]
-                w = worst[c, r]
-                for k in range(d):
-                    x = xs[k]
-                    if -x > eps:
-                        nv += 1
-                        if -x > w:
-                            w = -x
-                nviol[c, r] = nv
-                worst[c, r] = w
-            if has_vpa:
-                _scaled_diff(vals[0], vals[6], a, xs)
-                for j in range(n_thr):  # integer counts: any order, vectorises
-                    t = thr[j]
-                    cnt = 0
-                    for k in range(d):
-                        cnt += 1 if xs[k] > t else 0
-                    n_exc[c, j] += cnt
-                m = dx_max[c]
-                am = dx_argmax[c]
-                for k in range(d):
-                    if xs[k] > m:
-                        m = xs[k]
-                        am = first + k
-                dx_max[c] = m
-                dx_argmax[c] = am
-
-
-@numba.njit(cache=True)
-def _inverse(a):
-    """``1 / a`` for a cluster area, 0 for a zero area (its gaps count as 0)."""
-    return 1.0 / a if a > 0 else 0.0
-
-
-@numba.njit(cache=True)
-def _scaled_gap(upper, lower, inv, out):
-    """``out[k] = (upper[k] − lower[k]) · inv``: the bound checks' gaps, by a multiply (the
-    divisions dominated the fused kernel)."""
-    for k in range(len(out)):
-        out[k] = (upper[k] - lower[k]) * inv
-
-
-@numba.njit(cache=True)
-def _scaled_diff(upper, lower, a, out):
-    """``out[k] = (upper[k] − lower[k]) / a`` (0 where ``a`` is 0), as the accumulators do."""
-    if a > 0:
-        for k in range(len(out)):
-            out[k] = (upper[k] - lower[k]) / a
-    else:
-        out[:] = 0.0

@@ -1,0 +1,194 @@
+"""Compiled accumulation kernels of :class:`harness.stats.ExceptionStats` (see
+:mod:`harness.stats` for the statistics and the tiling of the sums).
+
+Each statistic is written once, for one cluster's row of values over a block of
+directions: :func:`_tile_sum` (sums in direction tiles), :func:`_gap_checks` (bound
+violations and the worst excess), :func:`_exceptions` (exception counts and Δx_max),
+fed by :func:`_scaled_gap` / :func:`_scaled_diff`. The array path
+(:func:`accumulate_sum`, :func:`accumulate_pair`, :func:`accumulate_dx`, fed with (C, d)
+arrays) and the fused path (:func:`fused_block`, fed with the packed attributes) both
+call them, so both give the same bits.
+
+The accumulators travel in three tuples:
+
+* ``tiles = (first, n_dirs, sums, part)``: the block's first direction, the total
+  number of directions, the (C, SUM_COLUMNS) sums of completed tiles and the running
+  tile's partial sums (no rows: the block starts a tile and ends one);
+* ``checks = (eps, nviol, worst)``: the violation tolerance and the (C, len(PAIRS))
+  violation counts and largest excesses;
+* ``dx = (thr, n_exc, dx_max, dx_argmax)``: the thresholds (eps added), the (C, T)
+  exception counts and each cluster's Δx maximum and its direction.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from harness.estimators import cluster_values
+
+SUM_TILE = 32
+"""Directions per tile of the sums over directions (:mod:`harness.stats`)."""
+CHUNK = 256
+"""Clusters per parallel chunk of the fused kernel."""
+# Rows of the fused kernel's per-cluster value block: the estimators in
+# harness.estimators.TILE_VALUES order (SUPA first, NUPA second), then the VPA.
+_SUPA, _NUPA, _VPA = 0, 1, 6
+
+
+@numba.njit(cache=True)
+def _tile_sum(xs, tiles, c, col, square):
+    """Add ``xs`` (directions ``first..``), or their squares, to cluster ``c``'s running
+    tile sum in column ``col``, in direction order; each tile that ends in the block (the
+    last one at direction ``n_dirs - 1``) is added to the total and the next starts from 0
+    (loops that vectorise)."""
+    first, n_dirs, sums, part = tiles
+    d = len(xs)
+    has_part = part.shape[0] > 0
+    s = part[c, col] if has_part else 0.0
+    tot = sums[c, col]
+    k = 0
+    while k < d:
+        end = min(d, k + SUM_TILE - (first + k) % SUM_TILE)
+        if square:
+            for q in range(k, end):
+                s += xs[q] * xs[q]
+        else:
+            for q in range(k, end):
+                s += xs[q]
+        if (first + end) % SUM_TILE == 0 or first + end == n_dirs:
+            tot += s
+            s = 0.0
+        k = end
+    if has_part:
+        part[c, col] = s
+    sums[c, col] = tot
+
+
+@numba.njit(cache=True)
+def _gap_checks(xs, checks, c, r):
+    """Violations (``−x > eps``) and the largest excess ``−x`` of cluster ``c``'s scaled
+    gaps ``xs``, into column ``r`` (accumulators in registers)."""
+    eps, nviol, worst = checks
+    nv = nviol[c, r]
+    w = worst[c, r]
+    for k in range(len(xs)):
+        x = xs[k]
+        if -x > eps:
+            nv += 1
+            if -x > w:
+                w = -x
+    nviol[c, r] = nv
+    worst[c, r] = w
+
+
+@numba.njit(cache=True)
+def _exceptions(xs, first, dx, c):
+    """Exception counts per threshold and the first maximum of cluster ``c``'s Δx ``xs``
+    (directions ``first..``)."""
+    thr, n_exc, dx_max, dx_argmax = dx
+    for j in range(len(thr)):  # integer counts: any order, vectorises
+        t = thr[j]
+        cnt = 0
+        for k in range(len(xs)):
+            cnt += 1 if xs[k] > t else 0
+        n_exc[c, j] += cnt
+    m = dx_max[c]
+    am = dx_argmax[c]
+    for k in range(len(xs)):
+        if xs[k] > m:
+            m = xs[k]
+            am = first + k
+    dx_max[c] = m
+    dx_argmax[c] = am
+
+
+@numba.njit(cache=True)
+def _inverse(a):
+    """``1 / a`` for a cluster area, 0 for a zero area (its gaps count as 0)."""
+    return 1.0 / a if a > 0 else 0.0
+
+
+@numba.njit(cache=True)
+def _scaled_gap(upper, lower, inv, out):
+    """``out[k] = (upper[k] − lower[k]) · inv``: the bound checks' gaps, by a multiply (the
+    divisions dominated the fused kernel)."""
+    for k in range(len(out)):
+        out[k] = (upper[k] - lower[k]) * inv
+
+
+@numba.njit(cache=True)
+def _scaled_diff(upper, lower, a, out):
+    """``out[k] = (upper[k] − lower[k]) / a`` (0 where ``a`` is 0): Δx."""
+    if a > 0:
+        for k in range(len(out)):
+            out[k] = (upper[k] - lower[k]) / a
+    else:
+        out[:] = 0.0
+
+
+@numba.njit(cache=True)
+def accumulate_sum(values, tiles, col):
+    """Tile sums of (C, d) ``values`` into column ``col``."""
+    for c in range(values.shape[0]):
+        _tile_sum(values[c], tiles, c, col, False)
+
+
+@numba.njit(cache=True)
+def accumulate_pair(upper, lower, A, r, tiles, checks):
+    """Bound check of (C, d) ``upper`` against ``lower`` into column ``r`` of the checks
+    (and ``2 + r`` of the sums: the squared scaled gaps)."""
+    C, d = upper.shape
+    xs = np.empty(d)
+    for c in range(C):
+        _scaled_gap(upper[c], lower[c], _inverse(A[c]), xs)
+        _tile_sum(xs, tiles, c, 2 + r, True)
+        _gap_checks(xs, checks, c, r)
+
+
+@numba.njit(cache=True)
+def accumulate_dx(supa, vpa, A, first, dx):
+    """Δx statistics of (C, d) ``supa`` and ``vpa`` (directions ``first..``)."""
+    C, d = supa.shape
+    xs = np.empty(d)
+    for c in range(C):
+        _scaled_diff(supa[c], vpa[c], A[c], xs)
+        _exceptions(xs, first, dx, c)
+
+
+@numba.njit(cache=True, parallel=True, nogil=True)
+def fused_block(rows, nupa, vpa, dirs_t, A, pairs, tiles, checks, dx):
+    """Estimators of one direction block, straight into the accumulators.
+
+    ``rows``: :attr:`harness.estimators.Packed.rows`; ``nupa``: the block's (C, d) NUPA;
+    ``vpa``: its (C, d) VPA, or no rows. ``pairs`` rows are (upper value, lower value,
+    accumulator column), values in :data:`~harness.estimators.TILE_VALUES` order then
+    ``vpa``. Chunks of clusters run in parallel. Per cluster: all values of the block
+    (:func:`harness.estimators.cluster_values`), then the statistics of
+    :func:`accumulate_sum`, :func:`accumulate_pair` and :func:`accumulate_dx`, by the same
+    per-cluster kernels.
+    """
+    C = rows.shape[0]
+    d = dirs_t.shape[1]
+    has_vpa = vpa.shape[0] > 0
+    first = tiles[0]
+    for chunk in numba.prange((C + CHUNK - 1) // CHUNK):
+        vals = np.empty((7, d))
+        xs = np.empty(d)
+        for c in range(chunk * CHUNK, min(C, (chunk + 1) * CHUNK)):
+            cluster_values(rows, c, dirs_t, vals)
+            vals[_NUPA, :] = nupa[c]
+            if has_vpa:
+                vals[_VPA, :] = vpa[c]
+            _tile_sum(vals[_SUPA], tiles, c, 0, False)
+            if has_vpa:
+                _tile_sum(vals[_VPA], tiles, c, 1, False)
+            inv = _inverse(A[c])
+            for p in range(pairs.shape[0]):
+                _scaled_gap(vals[pairs[p, 0]], vals[pairs[p, 1]], inv, xs)
+                r = pairs[p, 2]
+                _tile_sum(xs, tiles, c, 2 + r, True)
+                _gap_checks(xs, checks, c, r)
+            if has_vpa:
+                _scaled_diff(vals[_SUPA], vals[_VPA], A[c], xs)
+                _exceptions(xs, first, dx, c)
