@@ -205,7 +205,7 @@ class MeasuredMesh:
         """
         from harness.directions import sphere_directions
         from harness.estimators import ESTIMATORS
-        from harness.vpa import ESTIMATORS as VPA_ESTIMATORS
+        from harness.vpa import VPA_ESTIMATORS
         from harness.vpa import vpa as vpa_areas
 
         dirs = (

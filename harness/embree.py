@@ -52,6 +52,15 @@ _FORMAT_UINT3, _FORMAT_FLOAT3 = 0x5003, 0x9003
 _SCENE_FLAG_ROBUST = 1 << 2
 _SCENE_FLAG_FILTER_IN_ARGUMENTS = 1 << 3
 INVALID_ID = 0xFFFFFFFF
+# Words (float32 / uint32) of an RTCRay; in the structure-of-arrays layouts (RTCRay16,
+# the filter's RTCRayN of N lanes) field w of lane i is word w·N + i.
+RAY_ORG_X, RAY_ORG_Y, RAY_ORG_Z, RAY_TNEAR = 0, 1, 2, 3
+RAY_DIR_X, RAY_DIR_Y, RAY_DIR_Z, RAY_TIME = 4, 5, 6, 7
+RAY_TFAR, RAY_MASK, RAY_ID, RAY_FLAGS = 8, 9, 10, 11
+RAY_WORDS = 12
+"""Words of an ``RTCRay``; the ``RTCHit`` of an ``RTCRayHit`` (``RTCRayHit16``) follows them."""
+# Words of an RTCHit (the filter's RTCHitN: field h of lane i is word h·N + i).
+HIT_NG_X, HIT_NG_Y, HIT_NG_Z, HIT_U, HIT_V, HIT_PRIM_ID, HIT_GEOM_ID, HIT_INST_ID = range(8)
 RAYHIT_WORDS = 32
 """Words (float32/uint32) reserved per ``RTCRayHit`` (it uses 20; room for ``instPrimID``)."""
 PACKET = 16
@@ -99,7 +108,7 @@ def _library() -> ctypes.CDLL:
     return lib
 
 
-class Scene:
+class RtcScene:
     """A committed Embree scene of one triangle geometry (primitive id = triangle index).
 
     Robust mode, as embreex builds its scenes: embree then avoids the optimisations that let
@@ -230,11 +239,14 @@ def set_lane(f, u, valid, lane, ox, oy, oz, dx, dy, dz, tfar):
     """Put one float32 ray (``tnear = 0``, ``id = lane``) into lane ``lane`` of a
     :func:`packet_buffer`."""
     n = PACKET
-    f[lane], f[n + lane], f[2 * n + lane], f[3 * n + lane] = ox, oy, oz, 0.0
-    f[4 * n + lane], f[5 * n + lane], f[6 * n + lane], f[7 * n + lane] = dx, dy, dz, 0.0
-    f[8 * n + lane] = tfar
-    u[9 * n + lane], u[10 * n + lane], u[11 * n + lane] = INVALID_ID, lane, 0
-    u[17 * n + lane], u[18 * n + lane] = INVALID_ID, INVALID_ID
+    f[RAY_ORG_X * n + lane], f[RAY_ORG_Y * n + lane], f[RAY_ORG_Z * n + lane] = ox, oy, oz
+    f[RAY_TNEAR * n + lane] = 0.0
+    f[RAY_DIR_X * n + lane], f[RAY_DIR_Y * n + lane], f[RAY_DIR_Z * n + lane] = dx, dy, dz
+    f[RAY_TIME * n + lane] = 0.0
+    f[RAY_TFAR * n + lane] = tfar
+    u[RAY_MASK * n + lane], u[RAY_ID * n + lane], u[RAY_FLAGS * n + lane] = INVALID_ID, lane, 0
+    u[(RAY_WORDS + HIT_PRIM_ID) * n + lane] = INVALID_ID
+    u[(RAY_WORDS + HIT_GEOM_ID) * n + lane] = INVALID_ID
     valid[lane] = -1
 
 
@@ -256,22 +268,28 @@ def rayhit_buffer():
 
 
 @numba.njit(cache=True, nogil=True)
+def _set_ray(f, u, ox, oy, oz, dx, dy, dz, tfar):
+    """One float32 ray (``tnear = 0``, every mask bit, id 0) into an ``RTCRay``."""
+    f[RAY_ORG_X], f[RAY_ORG_Y], f[RAY_ORG_Z], f[RAY_TNEAR] = ox, oy, oz, 0.0
+    f[RAY_DIR_X], f[RAY_DIR_Y], f[RAY_DIR_Z], f[RAY_TIME] = dx, dy, dz, 0.0
+    f[RAY_TFAR] = tfar
+    u[RAY_MASK], u[RAY_ID], u[RAY_FLAGS] = INVALID_ID, 0, 0
+
+
+@numba.njit(cache=True, nogil=True)
 def intersect1(fn, scene, f, u, addr, ox, oy, oz, dx, dy, dz, tfar):
     """Closest hit of one float32 ray (``tnear = 0``) within ``tfar``.
 
-    ``fn``, ``scene``: :attr:`Scene.intersect`, :attr:`Scene.handle`; ``f``, ``u``,
+    ``fn``, ``scene``: :attr:`RtcScene.intersect`, :attr:`RtcScene.handle`; ``f``, ``u``,
     ``addr``: a :func:`rayhit_buffer`. Returns the primitive id (-1 on a miss) and the
     float32 hit distance (``tfar`` on a miss).
     """
-    f[0], f[1], f[2], f[3] = ox, oy, oz, 0.0
-    f[4], f[5], f[6], f[7] = dx, dy, dz, 0.0
-    f[8] = tfar
-    u[9], u[10], u[11] = INVALID_ID, 0, 0
-    u[17], u[18] = INVALID_ID, INVALID_ID
+    _set_ray(f, u, ox, oy, oz, dx, dy, dz, tfar)
+    u[RAY_WORDS + HIT_PRIM_ID], u[RAY_WORDS + HIT_GEOM_ID] = INVALID_ID, INVALID_ID
     _call3(np.uint64(fn), np.uint64(scene), addr, np.uint64(0))
-    if u[18] == INVALID_ID:
-        return -1, f[8]
-    return np.int64(u[17]), f[8]
+    if u[RAY_WORDS + HIT_GEOM_ID] == INVALID_ID:
+        return -1, f[RAY_TFAR]
+    return np.int64(u[RAY_WORDS + HIT_PRIM_ID]), f[RAY_TFAR]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -287,14 +305,11 @@ def occlusion_buffer(filter_fn, context):
 @numba.njit(cache=True, nogil=True)
 def occluded1(fn, scene, f, u, addr, ox, oy, oz, dx, dy, dz, tfar):
     """Whether one float32 ray (``tnear = 0``) within ``tfar`` hits anything the buffer's
-    filter accepts. ``fn``: :attr:`Scene.occluded`; ``f``, ``u``, ``addr``: an
+    filter accepts. ``fn``: :attr:`RtcScene.occluded`; ``f``, ``u``, ``addr``: an
     :func:`occlusion_buffer`."""
-    f[0], f[1], f[2], f[3] = ox, oy, oz, 0.0
-    f[4], f[5], f[6], f[7] = dx, dy, dz, 0.0
-    f[8] = tfar
-    u[9], u[10], u[11] = INVALID_ID, 0, 0
+    _set_ray(f, u, ox, oy, oz, dx, dy, dz, tfar)
     _call3(np.uint64(fn), np.uint64(scene), addr, addr + np.uint64(64))
-    return f[8] == -np.inf
+    return f[RAY_TFAR] == -np.inf
 
 
 def _pointer_to(nbtype):
@@ -324,14 +339,14 @@ def filter_arguments(args):
     """Unpack ``RTCFilterFunctionNArguments`` at address ``args``.
 
     Returns ``(valid, context, ray_f, ray_u, hit_u, n)``: the (n,) int32 valid mask, the
-    context's address, the ``RTCRayN`` as (12·n,) float32 and uint32 (lane ``i``'s
-    ``tfar`` at ``8n + i``, its ``id`` at ``10n + i``) and the ``RTCHitN`` as (7·n,)
-    uint32 (``primID`` at ``5n + i``).
+    context's address, the ``RTCRayN`` as (12·n,) float32 and uint32 (lane ``i``'s field
+    ``w`` at ``w·n + i``: ``tfar`` at ``RAY_TFAR·n + i``) and the ``RTCHitN`` as (7·n,)
+    uint32 (``primID`` at ``HIT_PRIM_ID·n + i``).
     """
     a = numba.carray(ptr_i64(args), 6)
     n = a[5] & 0xFFFFFFFF
     valid = numba.carray(ptr_i32(a[0]), n)
-    ray_f = numba.carray(ptr_f32(a[3]), 12 * n)
-    ray_u = numba.carray(ptr_u32(a[3]), 12 * n)
-    hit_u = numba.carray(ptr_u32(a[4]), 7 * n)
+    ray_f = numba.carray(ptr_f32(a[3]), RAY_WORDS * n)
+    ray_u = numba.carray(ptr_u32(a[3]), RAY_WORDS * n)
+    hit_u = numba.carray(ptr_u32(a[4]), HIT_INST_ID * n)  # up to geomID
     return valid, a[2], ray_f, ray_u, hit_u, n

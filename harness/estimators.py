@@ -223,6 +223,8 @@ def _projected_box(frame, side, dirs):
 _S, _FRAME, _OBB, _BOX, _WORLD, _SIDE = 0, 3, 12, 18, 24, 30
 #: Value rows of :func:`cluster_values` (``nupa`` from :func:`nupa`), then ``vpa`` if given.
 TILE_VALUES = ("supa", "nupa", "upper_obb", "upper_obb_box", "upper_aabb", "projected_box")
+ROW_SUPA, ROW_NUPA, ROW_OBB, ROW_OBB_BOX, ROW_AABB, ROW_BOX = range(len(TILE_VALUES))
+"""Their rows in :func:`cluster_values`'s output."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -283,7 +285,7 @@ def cluster_values(rows, c, dirs_t, vals):
     dirs_t : (3, d) float
         The block's directions, one row per component.
     vals : (>= 6, d) float
-        Output rows in :data:`TILE_VALUES` order; row 1 (``nupa``) is left untouched.
+        Output rows in :data:`TILE_VALUES` order; row ``ROW_NUPA`` is left untouched.
     """
     s0, s1, s2 = rows[c, _S], rows[c, _S + 1], rows[c, _S + 2]
     f00, f01, f02 = rows[c, _FRAME], rows[c, _FRAME + 1], rows[c, _FRAME + 2]
@@ -297,7 +299,8 @@ def cluster_values(rows, c, dirs_t, vals):
     g3, g4, g5 = rows[c, _WORLD + 3], rows[c, _WORLD + 4], rows[c, _WORLD + 5]
     e0, e1, e2 = rows[c, _SIDE], rows[c, _SIDE + 1], rows[c, _SIDE + 2]
     d0, d1, d2 = dirs_t[0], dirs_t[1], dirs_t[2]
-    v_supa, v_obb, v_box, v_world, v_pbox = vals[0], vals[2], vals[3], vals[4], vals[5]
+    v_supa, v_obb, v_box = vals[ROW_SUPA], vals[ROW_OBB], vals[ROW_OBB_BOX]
+    v_world, v_pbox = vals[ROW_AABB], vals[ROW_BOX]
     for k in range(len(d0)):
         w0, w1, w2 = d0[k], d1[k], d2[k]
         v_supa[k] = _pos(_dot(s0, s1, s2, w0, w1, w2))

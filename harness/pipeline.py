@@ -31,10 +31,12 @@ from harness.mesh import Mesh
 from harness.stages import Stages
 from harness.stats import SUM_TILE, ExceptionStats, threshold_label
 from harness.tree import ClusterTree
+from harness.vpa import VPA_ESTIMATORS
 
 log = logging.getLogger(__name__)
 
-VPA_ESTIMATORS = ("centroid", "stratified", "exact", "none")
+VPA_CHOICES = (*VPA_ESTIMATORS, "none")
+"""``[vpa] estimator`` values: the VPA estimators, or ``none`` (no VPA)."""
 EXECUTORS = ("local", "dask")
 CLUSTER_FORMATS = ("csv", "parquet", "none")
 #: Above this many faces, keeping every (C, D) area array needs ``force_areas``.
@@ -67,9 +69,9 @@ def check_config(config: Config) -> None:
 
 def _check_settings(config: Config) -> None:
     v = config.vpa
-    if v.estimator not in VPA_ESTIMATORS:
+    if v.estimator not in VPA_CHOICES:
         raise HarnessError(
-            f"[vpa] estimator: unknown {v.estimator!r} (one of {', '.join(VPA_ESTIMATORS)})"
+            f"[vpa] estimator: unknown {v.estimator!r} (one of {', '.join(VPA_CHOICES)})"
         )
     if v.samples < 1:
         raise HarnessError(f"[vpa] samples must be >= 1, got {v.samples}")

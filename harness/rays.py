@@ -57,7 +57,7 @@ from typing import TypeVar
 import numba
 import numpy as np
 
-from harness.embree import Scene, intersect1, rayhit_buffer
+from harness.embree import RtcScene, intersect1, rayhit_buffer
 from harness.mesh import Mesh
 
 log = logging.getLogger(__name__)
@@ -159,7 +159,7 @@ class RayScene:
     def __init__(self, mesh: Mesh, threads: int = 2, order: np.ndarray | None = None) -> None:
         self.n_faces = mesh.n_faces
         self.threads = max(1, int(threads))
-        self._scene = Scene(mesh.triangles if order is None else mesh.triangles[order])
+        self._scene = RtcScene(mesh.triangles if order is None else mesh.triangles[order])
         self.handle = self._scene.handle
         self.fn = self._scene.intersect
         self.fn16 = self._scene.intersect16

@@ -62,7 +62,10 @@ import pandas as pd
 from harness.config import StatsConfig
 from harness.estimators import TILE_VALUES, Packed, packed_nupa
 from harness.stats_kernels import (
+    SUM_PAIRS,
+    SUM_SUPA,
     SUM_TILE,
+    SUM_VPA,
     accumulate_dx,
     accumulate_pair,
     accumulate_sum,
@@ -86,7 +89,7 @@ PAIRS: tuple[tuple[str, str], ...] = (
 
 
 #: Sum columns: SUPA, VPA, then one squared-gap sum per entry of PAIRS.
-SUM_COLUMNS = 2 + len(PAIRS)
+SUM_COLUMNS = SUM_PAIRS + len(PAIRS)
 _NO_PART = np.zeros((0, SUM_COLUMNS))
 
 
@@ -160,12 +163,12 @@ class ExceptionStats:
     @property
     def supa_sum(self) -> np.ndarray:
         """(C,) Σ over the added directions of SUPA."""
-        return self._sum(0)
+        return self._sum(SUM_SUPA)
 
     @property
     def vpa_sum(self) -> np.ndarray:
         """(C,) Σ over the added directions of VPA."""
-        return self._sum(1)
+        return self._sum(SUM_VPA)
 
     def _checks(self) -> tuple:
         return (float(self.config.eps), self._nviol, self._worst)
@@ -189,7 +192,7 @@ class ExceptionStats:
     def _pair_arrays(self):
         """(upper, lower), squared-gap sums, violations, worst excess of each pair in use."""
         for pair, i in self.pairs.items():
-            yield pair, self._sum(2 + i), self._nviol[:, i], self._worst[:, i]
+            yield pair, self._sum(SUM_PAIRS + i), self._nviol[:, i], self._worst[:, i]
 
     def add(self, first: int, blocks: Mapping[str, np.ndarray]) -> None:
         """Accumulate one block of directions ``first .. first + d - 1``.
@@ -212,7 +215,7 @@ class ExceptionStats:
             raise ValueError(f"blocks have {shape[0]} clusters, expected {len(self.A)}")
         self._mark(first, shape[1])
         tiles = self._tiles(first, shape[1])
-        for col, name in enumerate(("supa", "vpa")):
+        for col, name in ((SUM_SUPA, "supa"), (SUM_VPA, "vpa")):
             if name in arrays:
                 self.has_sum[name] = True
                 accumulate_sum(arrays[name], tiles, col)
@@ -339,7 +342,7 @@ class ExceptionStats:
             cols["dx_argmax"] = self.dx_argmax
             for j, t in enumerate(self.config.thresholds):
                 cols[f"n_exc_gt_{threshold_label(t)}"] = self.n_exc[:, j]
-        for col, name in enumerate(("supa", "vpa")):
+        for col, name in ((SUM_SUPA, "supa"), (SUM_VPA, "vpa")):
             if self.has_sum[name]:
                 cols[f"{name}_sum"] = self._sum(col)
         n = max(int(self.seen.sum()), 1)

@@ -25,15 +25,16 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from harness.estimators import cluster_values
+from harness.estimators import ROW_NUPA, ROW_SUPA, TILE_VALUES, cluster_values
 
 SUM_TILE = 32
 """Directions per tile of the sums over directions (:mod:`harness.stats`)."""
 CHUNK = 256
 """Clusters per parallel chunk of the fused kernel."""
-# Rows of the fused kernel's per-cluster value block: the estimators in
-# harness.estimators.TILE_VALUES order (SUPA first, NUPA second), then the VPA.
-_SUPA, _NUPA, _VPA = 0, 1, 6
+SUM_SUPA, SUM_VPA, SUM_PAIRS = 0, 1, 2
+"""Columns of the sums: SUPA, VPA, then the squared gap of pair ``r`` at ``SUM_PAIRS + r``."""
+ROW_VPA = len(TILE_VALUES)
+"""Row of the VPA in the fused kernel's values (after :data:`harness.estimators.TILE_VALUES`)."""
 
 
 @numba.njit(cache=True)
@@ -137,12 +138,12 @@ def accumulate_sum(values, tiles, col):
 @numba.njit(cache=True)
 def accumulate_pair(upper, lower, A, r, tiles, checks):
     """Bound check of (C, d) ``upper`` against ``lower`` into column ``r`` of the checks
-    (and ``2 + r`` of the sums: the squared scaled gaps)."""
+    (and ``SUM_PAIRS + r`` of the sums: the squared scaled gaps)."""
     C, d = upper.shape
     xs = np.empty(d)
     for c in range(C):
         _scaled_gap(upper[c], lower[c], _inverse(A[c]), xs)
-        _tile_sum(xs, tiles, c, 2 + r, True)
+        _tile_sum(xs, tiles, c, SUM_PAIRS + r, True)
         _gap_checks(xs, checks, c, r)
 
 
@@ -173,22 +174,22 @@ def fused_block(rows, nupa, vpa, dirs_t, A, pairs, tiles, checks, dx):
     has_vpa = vpa.shape[0] > 0
     first = tiles[0]
     for chunk in numba.prange((C + CHUNK - 1) // CHUNK):
-        vals = np.empty((7, d))
+        vals = np.empty((ROW_VPA + 1, d))
         xs = np.empty(d)
         for c in range(chunk * CHUNK, min(C, (chunk + 1) * CHUNK)):
             cluster_values(rows, c, dirs_t, vals)
-            vals[_NUPA, :] = nupa[c]
+            vals[ROW_NUPA, :] = nupa[c]
             if has_vpa:
-                vals[_VPA, :] = vpa[c]
-            _tile_sum(vals[_SUPA], tiles, c, 0, False)
+                vals[ROW_VPA, :] = vpa[c]
+            _tile_sum(vals[ROW_SUPA], tiles, c, SUM_SUPA, False)
             if has_vpa:
-                _tile_sum(vals[_VPA], tiles, c, 1, False)
+                _tile_sum(vals[ROW_VPA], tiles, c, SUM_VPA, False)
             inv = _inverse(A[c])
             for p in range(pairs.shape[0]):
                 _scaled_gap(vals[pairs[p, 0]], vals[pairs[p, 1]], inv, xs)
                 r = pairs[p, 2]
-                _tile_sum(xs, tiles, c, 2 + r, True)
+                _tile_sum(xs, tiles, c, SUM_PAIRS + r, True)
                 _gap_checks(xs, checks, c, r)
             if has_vpa:
-                _scaled_diff(vals[_SUPA], vals[_VPA], A[c], xs)
+                _scaled_diff(vals[ROW_SUPA], vals[ROW_VPA], A[c], xs)
                 _exceptions(xs, first, dx, c)

@@ -62,7 +62,7 @@ from harness.errors import HarnessError
 from harness.mesh import Mesh
 from harness.tree import ClusterTree
 
-ESTIMATORS = ("centroid", "stratified", "exact")
+VPA_ESTIMATORS = ("centroid", "stratified", "exact")
 """The VPA estimators :func:`vpa_blocks` dispatches on."""
 
 
@@ -105,10 +105,11 @@ def sample_points(mesh: Mesh, estimator: str = "centroid", samples: int = 1, see
 
 
 def check_estimator(estimator: str, samples: int) -> None:
-    """Raise :class:`HarnessError` unless ``estimator`` is one of :data:`ESTIMATORS` and
+    """Raise :class:`HarnessError` unless ``estimator`` is one of :data:`VPA_ESTIMATORS` and
     ``samples`` a positive integer it accepts (1 for ``centroid`` and ``exact``)."""
-    if estimator not in ESTIMATORS:
-        raise HarnessError(f"vpa: unknown estimator {estimator!r} (one of {', '.join(ESTIMATORS)})")
+    if estimator not in VPA_ESTIMATORS:
+        known = ", ".join(VPA_ESTIMATORS)
+        raise HarnessError(f"vpa: unknown estimator {estimator!r} (one of {known})")
     if isinstance(samples, bool) or not isinstance(samples, int | np.integer) or samples < 1:
         raise HarnessError(f"vpa: samples must be a positive integer, got {samples!r}")
     if estimator in ("centroid", "exact") and samples != 1:

@@ -21,7 +21,10 @@ import numpy as np
 
 from harness.embree import (
     CONTEXT_HEADER,
+    HIT_PRIM_ID,
     PACKET,
+    RAY_ID,
+    RAY_TFAR,
     aligned,
     filter_arguments,
     intersect16,
@@ -137,9 +140,9 @@ def _shared_filter(args):
         if valid[i] != -1:
             continue
         c[_T_SEEN] += 1
-        b = _LANES + _LANE * np.int64(ray_u[10 * n + i])
+        b = _LANES + _LANE * np.int64(ray_u[RAY_ID * n + i])
         fpos = c[b + _L_POS]
-        g = np.int64(hit_u[5 * n + i])  # the hit face's DFS position
+        g = np.int64(hit_u[HIT_PRIM_ID * n + i])  # the hit face's DFS position
         if g == fpos or not c[b + _L_FIRST] <= g < c[b + _L_STOP]:
             valid[i] = 0
             continue
@@ -147,11 +150,11 @@ def _shared_filter(args):
         c[b + _L_SPLIT] = split
         row = kid_box[2 * split + side]
         if row[7] - row[6] == 1.0:  # the child on f's side is f
-            ray_f[8 * n + i] = 0.0
+            ray_f[RAY_TFAR * n + i] = 0.0
             continue
         c[b + _L_FIRST], c[b + _L_STOP] = np.int64(row[6]), np.int64(row[7])
         exit_p = box_exit(cf[b + _L_P : b + _L_P + 3], cf[b + _L_W : b + _L_W + 3], row)
-        ray_f[8 * n + i] = exit_p - cf[_T_LAUNCH] + cf[_T_PAD]
+        ray_f[RAY_TFAR * n + i] = exit_p - cf[_T_LAUNCH] + cf[_T_PAD]
 
 
 @numba.njit(cache=True, nogil=True)

@@ -14,7 +14,14 @@ import itertools
 import numba
 import numpy as np
 
-from harness.embree import aligned, filter_arguments, occluded1, occlusion_buffer, ptr_i64
+from harness.embree import (
+    HIT_PRIM_ID,
+    aligned,
+    filter_arguments,
+    occluded1,
+    occlusion_buffer,
+    ptr_i64,
+)
 from harness.mesh import Mesh
 from harness.rays import RayScene
 from harness.tree import ClusterTree
@@ -83,7 +90,7 @@ def _naive_filter(args):
     valid, context, _, _, hit_u, n = filter_arguments(args)
     c = numba.carray(ptr_i64(context), 16)
     for i in range(n):
-        g = np.int64(hit_u[5 * n + i])
+        g = np.int64(hit_u[HIT_PRIM_ID * n + i])
         if valid[i] == -1 and (g == c[_N_POS] or not c[_N_FIRST] <= g < c[_N_STOP]):
             valid[i] = 0
 
