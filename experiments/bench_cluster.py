@@ -16,14 +16,10 @@ across the build, max depth and mean leaf depth.
 from __future__ import annotations
 
 import argparse
-import multiprocessing
-import os
 import resource
 import sys
 import time
 from pathlib import Path
-
-import pandas as pd
 
 REAL = ("happy_buddha_100k", "dragon_100k", "isis_94k", "igea_100k", "stanford_bunny_69k")
 GRIDS = {"procedural:grid_224x224_bumpy": 224, "procedural:grid_500x500_bumpy": 500}
@@ -66,36 +62,27 @@ def measure(spec: str, models: str | None) -> dict:
     }
 
 
+def _describe(row: dict) -> str:
+    return (
+        f"{row['model']}: {row['faces']} faces, {row['seconds']:.2f} s "
+        f"({row['cpu_seconds']:.2f} s CPU), "
+        f"{row['peak_rss_delta_mb']:.0f} MB, max depth {row['max_depth']}, "
+        f"mean leaf depth {row['mean_leaf_depth']:.1f}"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.bench_cluster")
     parser.add_argument("--models", help="model search path (default: $HARNESS_MODEL_PATH)")
     parser.add_argument("--out", default="results/bench_cluster", help="output folder")
     args = parser.parse_args(argv)
 
-    from harness.io import atomic_write_csv
-    from harness.models import find_model
+    from experiments import common
 
-    specs = [m for m in REAL if find_model(m, args.models) is not None]
-    missing = [m for m in REAL if m not in specs]
-    if missing:
-        print(f"not found on the model search path (skipped): {', '.join(missing)}")
-    specs += list(GRIDS)
-    ctx = multiprocessing.get_context("spawn")
-    rows = []
-    for spec in specs:
-        with ctx.Pool(1) as pool:  # a fresh process per model: peak RSS is per build
-            row = pool.apply(measure, (spec, args.models))
-        rows.append(row)
-        print(
-            f"{row['model']}: {row['faces']} faces, {row['seconds']:.2f} s "
-            f"({row['cpu_seconds']:.2f} s CPU), "
-            f"{row['peak_rss_delta_mb']:.0f} MB, max depth {row['max_depth']}, "
-            f"mean leaf depth {row['mean_leaf_depth']:.1f}",
-            flush=True,
-        )
-    out = Path(args.out) / "bench_cluster.csv"
-    atomic_write_csv(out, pd.DataFrame(rows))
-    print(f"wrote {out} ({os.cpu_count()} CPUs)")
+    specs = [*common.found_models(REAL, args.models), *GRIDS]
+    common.measure_each(
+        specs, measure, (args.models,), _describe, Path(args.out) / "bench_cluster.csv"
+    )
     return 0
 
 

@@ -28,7 +28,6 @@ the machine's CPU time the hypervisor took for other guests during the model's r
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 import os
 import resource
 import sys
@@ -36,7 +35,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 REAL = ("happy_buddha_100k", "dragon_100k", "isis_94k", "igea_100k")
 
@@ -149,6 +147,18 @@ def measure(spec: str, models: str | None, directions: int, block: int, with_vpa
     }
 
 
+def _describe(row: dict) -> str:
+    return (
+        f"{row['model']}: load {row['load_s']:.2f} s, hierarchy {row['hierarchy_s']:.2f} s, "
+        f"attributes {row['attributes_s']:.2f} s, estimators+stats "
+        f"{row['estimators_stats_s']:.2f} s (public arrays "
+        f"{row['estimators_stats_public_s']:.2f} s, identical: {row['fused_equals_public']}), "
+        f"vpa {row['vpa_s']:.2f} s, total {row['total_s']:.2f} s "
+        f"({row['total_cpu_s']:.1f} CPU-s, {row['cores_used']:.2f} cores, "
+        f"{row['steal_pct']:.0f}% of CPU time stolen), peak RSS {row['peak_rss_mb']:.0f} MB"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.bench_pipeline")
     parser.add_argument("--models", help="model search path (default: $HARNESS_MODEL_PATH)")
@@ -158,34 +168,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-vpa", action="store_true", help="skip the ray-traced VPA stage")
     args = parser.parse_args(argv)
 
-    from harness.io import atomic_write_csv
-    from harness.models import find_model
+    from experiments import common
 
-    specs = [m for m in REAL if find_model(m, args.models) is not None]
-    missing = [m for m in REAL if m not in specs]
-    if missing:
-        print(f"not found on the model search path (skipped): {', '.join(missing)}")
-    ctx = multiprocessing.get_context("spawn")
-    rows = []
-    for spec in specs:
-        with ctx.Pool(1) as pool:  # a fresh process per model: peak RSS is per model
-            row = pool.apply(
-                measure, (spec, args.models, args.directions, args.block, not args.no_vpa)
-            )
-        rows.append(row)
-        print(
-            f"{row['model']}: load {row['load_s']:.2f} s, hierarchy {row['hierarchy_s']:.2f} s, "
-            f"attributes {row['attributes_s']:.2f} s, estimators+stats "
-            f"{row['estimators_stats_s']:.2f} s (public arrays "
-            f"{row['estimators_stats_public_s']:.2f} s, identical: {row['fused_equals_public']}), "
-            f"vpa {row['vpa_s']:.2f} s, total {row['total_s']:.2f} s "
-            f"({row['total_cpu_s']:.1f} CPU-s, {row['cores_used']:.2f} cores, "
-            f"{row['steal_pct']:.0f}% of CPU time stolen), peak RSS {row['peak_rss_mb']:.0f} MB",
-            flush=True,
-        )
-    out = Path(args.out) / "bench_pipeline.csv"
-    atomic_write_csv(out, pd.DataFrame(rows))
-    print(f"wrote {out} ({os.cpu_count()} CPUs)")
+    common.measure_each(
+        common.found_models(REAL, args.models), measure,
+        (args.models, args.directions, args.block, not args.no_vpa), _describe,
+        Path(args.out) / "bench_pipeline.csv",
+    )  # fmt: skip
     return 0
 
 

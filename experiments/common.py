@@ -7,13 +7,18 @@ content hash) and reports which models were skipped.
 from __future__ import annotations
 
 import logging
+import multiprocessing
+import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from tqdm.auto import tqdm
 
+from harness import select
 from harness.api import load
 from harness.attributes import ClusterAttrs
 from harness.config import Config
@@ -88,3 +93,85 @@ def tree_note(items: list[Prepared]) -> str:
         f"prepared in {p.seconds:.2f} s"
         for p in items
     )
+
+
+@dataclass(frozen=True)
+class PairParams:
+    """The cluster pair of :func:`harness.select.choose_pair`: the minimal "small flat"
+    cluster with ≥ ``min_faces`` faces and its nearest ancestor with ≥ ``ancestor_factor``
+    × the faces (parameters shared by the pair figures)."""
+
+    min_faces: int = 32
+    ancestor_factor: float = 4.0
+
+
+def chosen_pairs(
+    config: Config, skipped: list[str], desc: str
+) -> Iterator[tuple[Prepared, int, int, dict[str, np.ndarray]]]:
+    """Per loadable model (:func:`models`): the model, its small flat cluster, that cluster's
+    ancestor, and the RMS errors the choice used (``config.params`` a :class:`PairParams`)."""
+    p = config.params
+    for m in models(config, skipped, desc):
+        flat, anc, rms = select.choose_pair(
+            m.tree, m.attrs, directions(config), p.min_faces, p.ancestor_factor
+        )
+        yield m, flat, anc, rms
+
+
+def cluster_columns(m: Prepared, c: int, label: str) -> dict[str, object]:
+    """The leading columns of a chosen cluster's rows: model, cluster, label, depth, faces."""
+    return {
+        "model": m.spec,
+        "cluster": c,
+        "label": label,
+        "depth": int(m.tree.depth[c]),
+        "n_faces": int(m.tree.sizes[c]),
+    }
+
+
+def write_frames(
+    report: Report, skipped: list[str], frames: list[pd.DataFrame], stem: str, **columns: object
+) -> pd.DataFrame | None:
+    """The per-model frames as one, with constant ``columns`` added, written to
+    ``<stem>.csv``; None (after :func:`skipped_note` says so) when no model loaded."""
+    if not skipped_note(report, skipped, bool(frames)):
+        return None
+    df = pd.concat(frames, ignore_index=True)
+    for name, value in columns.items():
+        df[name] = value
+    report.csv(df, stem)
+    return df
+
+
+def found_models(names: Sequence[str], models: str | None) -> list[str]:
+    """The ``names`` on the model search path ``models``; says which were skipped."""
+    from harness.models import find_model
+
+    found = [m for m in names if find_model(m, models) is not None]
+    missing = [m for m in names if m not in found]
+    if missing:
+        print(f"not found on the model search path (skipped): {', '.join(missing)}")
+    return found
+
+
+def measure_each(
+    specs: Sequence[str],
+    measure: Callable[..., dict],
+    args: tuple,
+    describe: Callable[[dict], str],
+    out: Path,
+) -> Path:
+    """A benchmark's rows: ``measure(spec, *args)`` for each spec in a fresh spawned process
+    (its timings and peak RSS are its own), one printed line per row (``describe``), the
+    rows written to the CSV ``out``."""
+    from harness.io import atomic_write_csv
+
+    ctx = multiprocessing.get_context("spawn")
+    rows = []
+    for spec in specs:
+        with ctx.Pool(1) as pool:
+            rows.append(pool.apply(measure, (spec, *args)))
+        print(describe(rows[-1]), flush=True)
+    atomic_write_csv(out, pd.DataFrame(rows))
+    print(f"wrote {out} ({os.cpu_count()} CPUs)")
+    return out

@@ -22,14 +22,13 @@ from harness.report import qualitative
 
 
 @dataclass(frozen=True)
-class Fig60Params:
-    """Selection (``min_faces``, ``ancestor_factor``), profile directions, estimator names.
+class Fig60Params(common.PairParams):
+    """Selection (:class:`~experiments.common.PairParams`), profile directions, estimator
+    names.
 
     ``cup_models`` go in Fig. 60, the others (pipe stand-ins) in Figs. 61, 62.
     """
 
-    min_faces: int = 32
-    ancestor_factor: float = 4.0
     profile_dirs: int = 2000
     upper: str = "upper_obb"
     lower: str = "supa"
@@ -54,11 +53,7 @@ def profiles(m: common.Prepared, pair: dict[str, int], dirs: np.ndarray, p) -> p
             frames.append(
                 pd.DataFrame(
                     {
-                        "model": m.spec,
-                        "cluster": c,
-                        "label": label,
-                        "depth": int(m.tree.depth[c]),
-                        "n_faces": int(m.tree.sizes[c]),
+                        **common.cluster_columns(m, c, label),
                         "direction": np.arange(len(dirs)),
                         "cos_theta": cos[row],
                         "bound": bound,
@@ -81,10 +76,7 @@ def run(config: Config) -> Path:
     dirs = sphere_directions(p.profile_dirs, "fibonacci")
     skipped: list[str] = []
     frames, chosen, done = [], [], []
-    for m in common.models(config, skipped, "fig60_62"):
-        flat, anc, r = select.choose_pair(
-            m.tree, m.attrs, common.directions(config), p.min_faces, p.ancestor_factor
-        )
+    for m, flat, anc, r in common.chosen_pairs(config, skipped, "fig60_62"):
         pair = {"small flat": flat, "less planar ancestor": anc}
         frames.append(profiles(m, pair, dirs, p))
         for label, c in pair.items():
@@ -100,12 +92,16 @@ def run(config: Config) -> Path:
                 }
             )
         done.append(m)
-    if not common.skipped_note(rep, skipped, bool(frames)):
+    df = common.write_frames(
+        rep,
+        skipped,
+        frames,
+        "profiles",
+        estimator=f"lower {p.lower}, upper {p.upper}, actual {p.actual}",
+        ndirs=len(dirs),
+    )
+    if df is None:
         return rep.write()
-    df = pd.concat(frames, ignore_index=True)
-    df["estimator"] = f"lower {p.lower}, upper {p.upper}, actual {p.actual}"
-    df["ndirs"] = len(dirs)
-    rep.csv(df, "profiles")
     rep.text(
         f"Clusters chosen by `harness.select` (rules in its docstring): small flat = minimal "
         f"cluster with ≥ {p.min_faces} faces with the least RMS lower-bound error over "

@@ -21,11 +21,10 @@ from harness.report import qualitative
 
 
 @dataclass(frozen=True)
-class Fig65Params:
-    """Selection as in fig60_62; ``strategies``: upper-bound estimator names."""
+class Fig65Params(common.PairParams):
+    """Selection (:class:`~experiments.common.PairParams`, as in fig60_62), profile
+    directions; ``strategies``: upper-bound estimator names."""
 
-    min_faces: int = 32
-    ancestor_factor: float = 4.0
     profile_dirs: int = 2000
     actual: str = "nupa"
     strategies: tuple[str, ...] = ("upper_obb", "upper_aabb", "projected_box")
@@ -38,10 +37,7 @@ def run(config: Config) -> Path:
     dirs = sphere_directions(p.profile_dirs, "fibonacci")
     skipped: list[str] = []
     frames, done, align = [], [], []
-    for m in common.models(config, skipped, "fig65"):
-        flat, anc, _ = select.choose_pair(
-            m.tree, m.attrs, common.directions(config), p.min_faces, p.ancestor_factor
-        )
+    for m, flat, anc, _ in common.chosen_pairs(config, skipped, "fig65"):
         ids = np.array([flat, anc])
         v = select.chosen_cluster_areas(m.attrs, dirs, ids, (p.actual, *p.strategies))
         cos = select.cos_to_up(m.attrs, ids, dirs)
@@ -50,11 +46,7 @@ def run(config: Config) -> Path:
                 frames.append(
                     pd.DataFrame(
                         {
-                            "model": m.spec,
-                            "cluster": c,
-                            "label": label,
-                            "depth": int(m.tree.depth[c]),
-                            "n_faces": int(m.tree.sizes[c]),
+                            **common.cluster_columns(m, c, label),
                             "cos_theta": cos[row],
                             "strategy": s,
                             "error": (v[s][row] - v[p.actual][row]) / m.attrs.A[c],
@@ -72,12 +64,11 @@ def run(config: Config) -> Path:
                 }
             )
         done.append(m)
-    if not common.skipped_note(rep, skipped, bool(frames)):
+    df = common.write_frames(
+        rep, skipped, frames, "strategies", estimator=f"actual {p.actual}", ndirs=len(dirs)
+    )
+    if df is None:
         return rep.write()
-    df = pd.concat(frames, ignore_index=True)
-    df["estimator"] = f"actual {p.actual}"
-    df["ndirs"] = len(dirs)
-    rep.csv(df, "strategies")
     rep.text(
         f"Clusters: Fig. 61's pair (`harness.select`: small flat with ≥ {p.min_faces} faces, "
         f"ancestor with ≥ {p.ancestor_factor:g}× the faces). {len(dirs)} Fibonacci directions; "

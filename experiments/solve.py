@@ -8,7 +8,7 @@ errors of :func:`harness.radiosity.compare.compare`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -67,18 +67,8 @@ def run(config: Config) -> Path:
         mine = faces_frame(scene, np.zeros((scene.n_faces, 3)))
         check_same_faces(mine, ref, f"{config.source}: scene {p.scene}", p.reference)
     write_run_info(config, out)
-    r = solve(
-        scene,
-        norm=p.norm,
-        epsilon=p.epsilon,
-        subdivide=p.subdivide,
-        leaf=p.leaf,
-        visibility_rays=p.visibility_rays,
-        seed=p.seed,
-        max_iter=p.max_iter,
-        tol=p.tol,
-        threads=p.threads,
-    )
+    # every parameter but the files is a keyword of the solver
+    r = solve(scene, **{k: v for k, v in asdict(p).items() if k not in ("scene", "reference")})
     if not np.isfinite(r.B).all():
         raise HarnessError(f"{p.scene}: key 'emission': the radiosity overflows float64")
     path = write_faces_csv(out / "faces.csv", scene, r.B)
