@@ -33,6 +33,7 @@ directions.
 from __future__ import annotations
 
 import logging
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -154,12 +155,8 @@ def form_factors(
     mesh: Mesh,
     tree: ClusterTree,
     dirs: np.ndarray,
-    estimator: str = "centroid",
-    samples: int = 1,
-    seed: int = 0,
-    threads: int = 2,
-    block: int = 32,
     tol: float | None = None,
+    **vpa_options: Any,
 ) -> pd.DataFrame:
     """Internal form factors of every cluster of a mesh, VPA from the ray engine.
 
@@ -169,10 +166,11 @@ def form_factors(
     tree : ClusterTree
     dirs : (D, 3) float
         An equal-area direction set (e.g. ``sphere_directions``).
-    estimator, samples, seed, threads, block
-        Passed to :func:`harness.vpa.vpa_blocks`.
     tol : float, optional
         See :func:`internal_form_factors`.
+    **vpa_options
+        Keywords of :func:`harness.vpa.vpa_blocks` (``estimator``, ``samples``, ``seed``,
+        ``threads``, ``block``).
 
     Returns
     -------
@@ -188,7 +186,7 @@ def form_factors(
     vsum = np.zeros(tree.n_nodes)
     ssum = np.zeros(tree.n_nodes)
     d = np.asarray(dirs, dtype=np.float64)
-    for sl, v, _, _ in vpa_blocks(mesh, tree, d, estimator, samples, seed, threads, block):
+    for sl, v, _, _ in vpa_blocks(mesh, tree, d, **vpa_options):
         vsum += v.sum(axis=1)
         ssum += supa(attrs, d[sl]).sum(axis=1)
     df = internal_form_factors(
