@@ -235,7 +235,7 @@ def packet_buffer(filter_fn, context):
 
 
 @numba.njit(cache=True, nogil=True)
-def set_lane(f, u, valid, lane, ox, oy, oz, dx, dy, dz, tfar):
+def set_lane(f, u, valid, lane, ox, oy, oz, dx, dy, dz, tfar):  # noqa: PLR0913 (a ray in scalars)
     """Put one float32 ray (``tnear = 0``, ``id = lane``) into lane ``lane`` of a
     :func:`packet_buffer`."""
     n = PACKET
@@ -277,7 +277,7 @@ def _set_ray(f, u, ox, oy, oz, dx, dy, dz, tfar):
 
 
 @numba.njit(cache=True, nogil=True)
-def intersect1(fn, scene, f, u, addr, ox, oy, oz, dx, dy, dz, tfar):
+def intersect1(fn, scene, f, u, addr, ox, oy, oz, dx, dy, dz, tfar):  # noqa: PLR0913 (a ray in scalars)
     """Closest hit of one float32 ray (``tnear = 0``) within ``tfar``.
 
     ``fn``, ``scene``: :attr:`RtcScene.intersect`, :attr:`RtcScene.handle`; ``f``, ``u``,
@@ -303,7 +303,7 @@ def occlusion_buffer(filter_fn, context):
 
 
 @numba.njit(cache=True, nogil=True)
-def occluded1(fn, scene, f, u, addr, ox, oy, oz, dx, dy, dz, tfar):
+def occluded1(fn, scene, f, u, addr, ox, oy, oz, dx, dy, dz, tfar):  # noqa: PLR0913 (a ray in scalars)
     """Whether one float32 ray (``tnear = 0``) within ``tfar`` hits anything the buffer's
     filter accepts. ``fn``: :attr:`RtcScene.occluded`; ``f``, ``u``, ``addr``: an
     :func:`occlusion_buffer`."""

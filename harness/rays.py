@@ -292,7 +292,7 @@ def ray_origins(points, dirs, t_base, out):
 
 
 @numba.njit(cache=True)
-def _advance_all(
+def _advance_all(  # noqa: PLR0913 (kernel on flat arrays)
     active, face, t, own, last, t_base, hits, dist, n_hits, casts, capped, step, max_casts
 ):
     """One round of the all-hits walk; returns the rays still walking."""

@@ -158,7 +158,7 @@ def _shared_filter(args):
 
 
 @numba.njit(cache=True, nogil=True)
-def _shared_walk(
+def _shared_walk(  # noqa: PLR0913 (kernel on flat arrays)
     fn16, scene, filter_fn, tables, pj, pp, k, split, pts, rdirs, launch, pad, r0, r1,
 ):  # fmt: skip
     """Trace rays r0..r1-1 of the (pair, sample) list; ``split[r]`` gets the split of the
@@ -202,7 +202,7 @@ def _shared_walk(
 
 
 @numba.njit(cache=True, nogil=True)
-def _accumulate(pj, pp, k, split, leaf_slot, split_slot, af, dirs, val_t, cnt_t, j0, j1):
+def _accumulate(pj, pp, k, split, leaf_slot, split_slot, af, dirs, val_t, cnt_t, j0, j1):  # noqa: PLR0913 (kernel on flat arrays)
     """Add each ray's ``+w`` at its leaf and ``−w`` at its deepest hiding cluster (the
     node of its ``split``), directions j0..j1-1 (``pp``, ``af`` in DFS order).
 
@@ -273,7 +273,7 @@ def ray_ranges(scene, n: int) -> list[tuple[int, int]]:
     return _split(n, max(1, min(16 * scene.threads, n // 4096)))
 
 
-def shared_blocks(
+def shared_blocks(  # noqa: PLR0913 (vpa_blocks's arguments)
     mesh: Mesh,
     tree: ClusterTree,
     dirs: np.ndarray,

@@ -96,7 +96,7 @@ def _naive_filter(args):
 
 
 @numba.njit(cache=True, nogil=True)
-def _naive_walk(
+def _naive_walk(  # noqa: PLR0913 (kernel on flat arrays)
     fn, scene, filter_fn, rclus, rdir, rsamp, hidden, pts, k, rdirs, box, start, end, launch, pad,
     r0, r1,
 ):  # fmt: skip
