@@ -77,6 +77,7 @@ from harness.embree import (
 from harness.errors import HarnessError
 from harness.mesh import Mesh
 from harness.rays import RayScene, launch_distance
+from harness.sampling import triangle_points
 from harness.tree import ClusterTree
 
 log = logging.getLogger(__name__)
@@ -121,14 +122,7 @@ def sample_points(mesh: Mesh, estimator: str = "centroid", samples: int = 1, see
     cell = np.arange(k)
     u = (cell % a + jitter[..., 0]) / a
     v = (cell // a + jitter[..., 1]) / b
-    su = np.sqrt(u)
-    t = mesh.triangles
-    w0, w1, w2 = 1.0 - su, su * (1.0 - v), su * v
-    return (
-        w0[..., None] * t[:, None, 0]
-        + w1[..., None] * t[:, None, 1]
-        + w2[..., None] * t[:, None, 2]
-    )
+    return triangle_points(mesh.triangles, np.stack([u, v], -1))
 
 
 def _check_estimator(estimator: str, samples: int) -> None:

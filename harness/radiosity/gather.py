@@ -14,7 +14,7 @@ and the leaf itself for its internal light):
   below :data:`NEAR` times its box diagonal or ``f``'s radius), nodes wholly behind
   ``f``'s plane skipped; a single face is taken exactly, a far node by ``m`` area-uniform
   points ``y_k`` whose face ``g`` gives ``(A_s / A_g) F(x_k ← g)``, ``F`` the exact
-  unoccluded point-to-triangle form factor (Lambert, :func:`~.links._lambert`);
+  unoccluded point-to-triangle form factor (Lambert, :func:`~.kernels.lambert_vector`);
 * visibility of ``x_k → y_k`` by a ray that ignores only ``f`` and ``g`` (the source's and
   receiver's own clusters shadow like any other surface), coincident covers as in
   :mod:`.links`.
@@ -29,8 +29,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from harness.radiosity.links import _R2_1, _R2_2, _lambert, _point, _u01, triangle_point
+from harness.radiosity.kernels import lambert_vector
+from harness.radiosity.links import _R2_1, _R2_2, _point, _u01
 from harness.radiosity.volume import SceneNodes, on_faces
+from harness.sampling import triangle_point
 
 _SALT = 0x5EED5EED
 """Hash key of a receiving face's own points (shared by all its sources)."""
@@ -117,7 +119,7 @@ def _walk(src, rcv, lo, hi, m, near, seed, left, right, is_face, box_lo, box_hi,
                 for k in range(m):
                     u1 = (h1 + k * _R2_1) % 1.0
                     u2 = (h2 + k * _R2_2) % 1.0
-                    triangle_point(tri, f, u1, u2, out_x[n])
+                    triangle_point(tri[f], u1, u2, out_x[n])
                     v1 = (h3 + k * _R2_1) % 1.0
                     v2 = (h4 + k * _R2_2) % 1.0
                     g = _point(s, v1, v2, gstart, gend, gorder, cum, tri, out_y[n])
@@ -138,7 +140,7 @@ def _coefficients(x, f, g, w, vis, tri, normals):
         if w[n] <= 0.0 or not vis[n]:
             continue
         ff_, gg = f[n], g[n]
-        _lambert(tri, gg, normals[gg], normals[ff_], x[n], vec)
+        lambert_vector(tri[gg], normals[gg], x[n], normals[ff_], vec)
         F = vec[0] * normals[ff_, 0] + vec[1] * normals[ff_, 1] + vec[2] * normals[ff_, 2]
         out[n] = w[n] * F if F > 0.0 else 0.0
     return out

@@ -85,8 +85,11 @@ import logging
 import numba
 import numpy as np
 
+from harness.radiosity.kernels import lambert_vector
 from harness.radiosity.volume import SceneNodes, on_faces
-from harness.rays import RayScene, ray_origins
+from harness.radiosity.walk import walk
+from harness.rays import RayScene
+from harness.sampling import triangle_point
 
 log = logging.getLogger(__name__)
 
@@ -165,18 +168,8 @@ def _point(c, u1, u2, gstart, gend, gorder, cum, tri, out):
         v = x - (p - s0)
     v = min(max(v, 0.0), 1.0)
     f = gorder[p]
-    triangle_point(tri, f, v, u2, out)
+    triangle_point(tri[f], v, u2, out)
     return f
-
-
-@numba.njit(cache=True)
-def triangle_point(tri, f, v, u, out):
-    """Area-uniform point of triangle f from (v, u) in [0, 1]² (√-map), into ``out``."""
-    sq = np.sqrt(v)
-    b1, b2 = sq * (1.0 - u), sq * u
-    b0 = 1.0 - b1 - b2
-    for k in range(3):
-        out[k] = b0 * tri[f, 0, k] + b1 * tri[f, 1, k] + b2 * tri[f, 2, k]
 
 
 @numba.njit(cache=True)
@@ -255,70 +248,6 @@ def sample_links(a, b, M, seed, S, A, frame, caps, gstart, gend, gorder, cum, tr
             else:
                 need[i, k] = ua > 0.0 and ub > 0.0
     return y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, fy, fx
-
-
-@numba.njit(cache=True)
-def _lambert(tri, f, n_src, n_rcv, x, out):
-    """Irradiance vector at x per unit radiosity of triangle f (Lambert's formula).
-
-    The triangle is clipped to the half-space in front of the receiver plane through x
-    (normal ``n_rcv``); zero when x is behind the triangle (faces emit from the front).
-    ``out`` points from x towards the triangle, so ``out · n_rcv`` is the point-to-triangle
-    form factor.
-    """
-    out[0] = out[1] = out[2] = 0.0
-    side = 0.0
-    for k in range(3):
-        side += (x[k] - tri[f, 0, k]) * n_src[k]
-    if side <= 0.0:
-        return
-    poly = np.empty((4, 3))
-    m = 0
-    for i in range(3):
-        j = (i + 1) % 3
-        di = 0.0
-        dj = 0.0
-        for k in range(3):
-            di += (tri[f, i, k] - x[k]) * n_rcv[k]
-            dj += (tri[f, j, k] - x[k]) * n_rcv[k]
-        if di >= 0.0:
-            for k in range(3):
-                poly[m, k] = tri[f, i, k]
-            m += 1
-        if (di >= 0.0) != (dj >= 0.0):
-            s = di / (di - dj)
-            for k in range(3):
-                poly[m, k] = tri[f, i, k] + s * (tri[f, j, k] - tri[f, i, k])
-            m += 1
-    if m < 3:
-        return
-    R = np.empty((4, 3))
-    for i in range(m):
-        ln = 0.0
-        for k in range(3):
-            R[i, k] = poly[i, k] - x[k]
-            ln += R[i, k] * R[i, k]
-        ln = np.sqrt(ln)
-        if ln <= 0.0:
-            return
-        for k in range(3):
-            R[i, k] /= ln
-    vx = vy = vz = 0.0
-    for i in range(m):
-        j = (i + 1) % m
-        cx = R[i, 1] * R[j, 2] - R[i, 2] * R[j, 1]
-        cy = R[i, 2] * R[j, 0] - R[i, 0] * R[j, 2]
-        cz = R[i, 0] * R[j, 1] - R[i, 1] * R[j, 0]
-        sn = np.sqrt(cx * cx + cy * cy + cz * cz)
-        if sn <= 0.0:
-            continue
-        beta = np.arctan2(sn, R[i, 0] * R[j, 0] + R[i, 1] * R[j, 1] + R[i, 2] * R[j, 2])
-        vx += beta * cx / sn
-        vy += beta * cy / sn
-        vz += beta * cz / sn
-    sgn = 1.0 if vx * n_src[0] + vy * n_src[1] + vz * n_src[2] <= 0.0 else -1.0
-    c = sgn / (2.0 * np.pi)
-    out[0], out[1], out[2] = c * vx, c * vy, c * vz
 
 
 @numba.njit(cache=True)
@@ -426,11 +355,11 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
                 Tba[i, j] = 0.0
             for k in range(M):
                 if need[i, k] and vis_ab[i, k]:
-                    _lambert(tri, fa, na, nb, x[i, k], vec)
+                    lambert_vector(tri[fa], na, x[i, k], nb, vec)
                     for j in range(3):
                         Tab[i, j] += vec[j]
                 if need[i, k] and vis_ba[i, k]:
-                    _lambert(tri, fb, nb, na, y[i, k], vec)
+                    lambert_vector(tri[fb], nb, y[i, k], na, vec)
                     for j in range(3):
                         Tba[i, j] += vec[j]
         if is_face[ca] and is_face[cb] and A[ca] > 0 and A[cb] > 0:
@@ -570,22 +499,18 @@ def visibility(
     t_base = np.full(n, float(step))
     casts = np.zeros(n, np.int64)
     last = np.full(n, -1, np.int64)
-    active = np.nonzero(end > t_base)[0]
-    cast = 0
     capped = 0
-    while len(active):
-        o = np.empty((len(active), 3), np.float32)
-        ray_origins(p[active], d[active], t_base[active], o)
-        dd = np.ascontiguousarray(d[active], dtype=np.float32)
-        tf = np.ascontiguousarray(end[active] - t_base[active], dtype=np.float32)
-        face, t = rays.cast32(o, dd, tf)
-        cast += len(active)
-        active, c = _advance(
-            active, face.astype(np.int64), t.astype(np.float64), ra, rb, nodes.gpos,
-            nodes.gstart, nodes.gend, t_base, end, float(step), vis, self_a, self_b, p, d, p, q,
-            ny, nx, casts, last, MAX_CASTS,
+
+    def advance(active: np.ndarray, face: np.ndarray, t: np.ndarray) -> np.ndarray:
+        nonlocal capped
+        keep, c = _advance(
+            active, face, t, ra, rb, nodes.gpos, nodes.gstart, nodes.gend, t_base, end,
+            float(step), vis, self_a, self_b, p, d, p, q, ny, nx, casts, last, MAX_CASTS,
         )  # fmt: skip
         capped += c
+        return keep
+
+    cast = walk(rays, p, d, t_base, end, advance, np.nonzero(end > t_base)[0])
     return vis, self_a, self_b, cast, capped
 
 

@@ -91,9 +91,12 @@ import numba
 import numpy as np
 
 from harness.mesh import Mesh
+from harness.radiosity.kernels import point_form_factor
 from harness.radiosity.scene import Scene
 from harness.radiosity.volume import coincident_faces, coincident_tol, on_faces
+from harness.radiosity.walk import segment_hits, walk
 from harness.rays import RayScene, step_distance
+from harness.sampling import paired_strata, triangle_points
 
 log = logging.getLogger(__name__)
 
@@ -113,6 +116,8 @@ LAMBERT_WARN = 1e10
 """Log a warning above this many point-to-triangle form factor evaluations."""
 AREA_BOOST = 16
 """Default cap on the per-face ray multiplier ``k_i`` (module docstring)."""
+FAR = float(np.finfo(np.float32).max)
+"""Far end of a gather ray (unbounded)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -171,45 +176,6 @@ def launch_offset(mesh: Mesh) -> float:
     return LAUNCH_ULPS * float(np.finfo(np.float32).eps) * float(np.abs(mesh.vertices).max())
 
 
-def _stratified_unit_square(rng: np.random.Generator, n_faces: int, n: int) -> np.ndarray:
-    """(n_faces, n, 2) points in [0, 1)²: n jittered cells of an nx × ny grid per face, in pairs.
-
-    ``nx = ⌊√n⌋``, ``ny = ⌈n / nx⌉``; each face uses n of the nx·ny cells (a random subset
-    when ``nx·ny > n``), so every sample is still uniform on the square. Cell ``c`` is
-    column ``c // ny``, row ``c % ny``. The cells in increasing order are cut into
-    consecutive pairs (neighbouring cells); samples ``2p, 2p + 1`` are one pair, the pairs
-    in random order and each pair's two cells in random order (an odd last cell comes
-    last). Two streams drawn this way pair their samples at random, pair by pair, so
-    samples ``2p`` and ``2p + 1`` are neighbours in both: the collapsed-strata noise
-    estimate (module docstring) relies on it.
-    """
-    nx = max(1, int(np.sqrt(n)))
-    ny = -(-n // nx)
-    if nx * ny == n:
-        cells = np.broadcast_to(np.arange(n), (n_faces, n))
-    else:
-        cells = np.sort(rng.permuted(np.tile(np.arange(nx * ny), (n_faces, 1)), axis=1)[:, :n])
-    pairs = n // 2
-    first = 2 * rng.permuted(np.tile(np.arange(pairs), (n_faces, 1)), axis=1)
-    flip = rng.integers(0, 2, (n_faces, pairs))
-    order = np.full((n_faces, n), n - 1)
-    order[:, 0 : 2 * pairs : 2] = first + flip
-    order[:, 1 : 2 * pairs : 2] = first + 1 - flip
-    cells = np.take_along_axis(cells, order, axis=1)
-    jitter = rng.random((n_faces, n, 2))
-    return np.stack([(cells // ny + jitter[..., 0]) / nx, (cells % ny + jitter[..., 1]) / ny], -1)
-
-
-def _on_triangles(triangles: np.ndarray, st: np.ndarray) -> np.ndarray:
-    """(B, n, 3) area-uniform points on (B, 3, 3) triangles from (B, n, 2) unit-square points."""
-    r = np.sqrt(st[..., 0])
-    a, b, c = 1.0 - r, r * (1.0 - st[..., 1]), r * st[..., 1]
-    t = triangles
-    return (
-        a[..., None] * t[:, None, 0] + b[..., None] * t[:, None, 1] + c[..., None] * t[:, None, 2]
-    )
-
-
 def sample_rays(
     triangles: np.ndarray, normals: np.ndarray, n: int, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -231,8 +197,8 @@ def sample_rays(
         Unit vectors with ``d · n > 0``, density ``cos θ / π``. Rays ``2p, 2p + 1`` start
         in neighbouring point strata and leave in neighbouring direction strata.
     """
-    points = _on_triangles(triangles, _stratified_unit_square(rng, len(triangles), n))
-    uv = _stratified_unit_square(rng, len(triangles), n)
+    points = triangle_points(triangles, paired_strata(rng, len(triangles), n))
+    uv = paired_strata(rng, len(triangles), n)
     rad, phi = np.sqrt(uv[..., 0]), 2.0 * np.pi * uv[..., 1]
     up = np.sqrt(np.maximum(0.0, 1.0 - uv[..., 0]))
     t = triangles
@@ -290,19 +256,18 @@ def trace_first_hits(
     t_base = np.zeros(n)
     t_hit = np.zeros(n)
     hit = np.full(n, ESCAPED, np.int64)
-    todo = np.arange(n)
-    cast = 0
-    for _ in range(1 + MAX_RECASTS):
-        face, t = rays.intersect(points[todo] + t_base[todo, None] * dirs[todo], dirs[todo])
-        cast += len(todo)
-        hit[todo] = face
-        t_hit[todo] = t_base[todo] + t
-        again = face == own[todo]
-        t_base[todo[again]] += t[again] + step
-        hit[todo[again]] = ESCAPED
-        todo = todo[again]
-        if not len(todo):
-            break
+    casts = np.zeros(n, np.int64)
+
+    def advance(active: np.ndarray, face: np.ndarray, t: np.ndarray) -> np.ndarray:
+        casts[active] += 1
+        mine = face == own[active]
+        hit[active] = np.where(mine, ESCAPED, face)
+        t_hit[active] = t_base[active] + t
+        again = mine & (casts[active] <= MAX_RECASTS)
+        t_base[active[again]] += t[again] + step
+        return active[again]
+
+    cast = walk(rays, points, dirs, t_base, np.full(n, FAR), advance)
     front = hit >= 0
     cosines = np.einsum("ij,ij->i", dirs[front], normals[hit[front]])
     back = np.flatnonzero(front)[cosines >= 0]
@@ -424,47 +389,6 @@ def trace_scene(
 
 
 @numba.njit(cache=True)
-def _triangle_form_factor(x, n, tri, buf):
-    """Unoccluded form factor from the point ``x`` (unit normal ``n``) to a triangle.
-
-    Lambert's formula on the triangle clipped to ``n · (p − x) >= 0``; ``buf`` is (4, 3)
-    scratch. Orientation-free (absolute value): the caller checks the emitter's side.
-    """
-    m = 0
-    for k in range(3):
-        hp = 0.0
-        hq = 0.0
-        for c in range(3):
-            hp += n[c] * (tri[k, c] - x[c])
-            hq += n[c] * (tri[(k + 1) % 3, c] - x[c])
-        if hp >= 0.0:
-            for c in range(3):
-                buf[m, c] = tri[k, c] - x[c]
-            m += 1
-        if (hp > 0.0 and hq < 0.0) or (hp < 0.0 and hq > 0.0):
-            t = hp / (hp - hq)
-            for c in range(3):
-                p = tri[k, c] - x[c]
-                buf[m, c] = p + t * (tri[(k + 1) % 3, c] - x[c] - p)
-            m += 1
-    if m < 3:
-        return 0.0
-    s = 0.0
-    for k in range(m):
-        a0, a1, a2 = buf[k, 0], buf[k, 1], buf[k, 2]
-        k1 = (k + 1) % m
-        b0, b1, b2 = buf[k1, 0], buf[k1, 1], buf[k1, 2]
-        c0 = a1 * b2 - a2 * b1
-        c1 = a2 * b0 - a0 * b2
-        c2 = a0 * b1 - a1 * b0
-        cn = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-        if cn > 0.0:
-            gamma = np.arctan2(cn, a0 * b0 + a1 * b1 + a2 * b2)
-            s += gamma * (n[0] * c0 + n[1] * c1 + n[2] * c2) / cn
-    return abs(s) / (2.0 * np.pi)
-
-
-@numba.njit(cache=True)
 def point_form_factors(points, normals, own, etri, enorm, eface, emission, out):
     """Unoccluded direct irradiance ``Σ_j E_j F(x, j)`` at points, exact per emitter triangle.
 
@@ -480,19 +404,13 @@ def point_form_factors(points, normals, own, etri, enorm, eface, emission, out):
     out : (n, 3) float64
         Written with the irradiance; a point counts only in front of an emitter's plane.
     """
-    buf = np.empty((4, 3))
+    phi = np.empty(3)
     for i in range(len(points)):
-        x = points[i]
         s0 = s1 = s2 = 0.0
         for j in range(len(etri)):
             if eface[j] == own[i]:
                 continue
-            side = 0.0
-            for c in range(3):
-                side += enorm[j, c] * (x[c] - etri[j, 0, c])
-            if side <= 0.0:
-                continue
-            f = _triangle_form_factor(x, normals[i], etri[j], buf)
+            f = point_form_factor(etri[j], enorm[j], points[i], normals[i], phi)
             s0 += emission[j, 0] * f
             s1 += emission[j, 1] * f
             s2 += emission[j, 2] * f
@@ -594,14 +512,14 @@ def direct_light(
     shadow = 0
     for faces, n in _count_groups(counts, RAYS_PER_BLOCK):
         b = len(faces)
-        xp = _on_triangles(tri[faces], _stratified_unit_square(rng, b, n))
+        xp = triangle_points(tri[faces], paired_strata(rng, b, n))
         xp = xp.reshape(-1, 3)
-        st = _stratified_unit_square(rng, b, n).reshape(-1, 2)
+        st = paired_strata(rng, b, n).reshape(-1, 2)
         t = st[:, 0] * a_tot
         j = np.minimum(np.searchsorted(cdf, t, side="right"), len(em) - 1)
         lo = cdf[j] - areas[em[j]]
         u = np.clip((t - lo) / areas[em[j]], 0.0, np.nextafter(1.0, 0.0))
-        yp = _on_triangles(etri[j], np.stack([u, st[:, 1]], -1)[:, None])[:, 0]
+        yp = triangle_points(etri[j], np.stack([u, st[:, 1]], -1)[:, None])[:, 0]
         own = np.repeat(faces, n)
         xn = normals[own]
         unocc = np.empty((b * n, 3))
@@ -610,7 +528,7 @@ def direct_light(
         origins, dirs = np.empty((b * n, 3)), np.empty((b * n, 3))
         _pair_kernels(xp, xn, own, yp, enorm[j], em[j], eE[j], a_tot, eps, ke, origins, dirs)
         test = np.flatnonzero(ke.max(axis=1) > 0)
-        hit, _ = rays.intersect(origins[test], dirs[test], 1.0 - SHADOW_EPSILON)
+        hit = segment_hits(rays, origins[test], dirs[test], 1.0 - SHADOW_EPSILON)
         shadow += len(test)
         blocked = (hit >= 0) & (hit != own[test]) & (hit != em[j[test]])
         unocc[test[blocked]] -= ke[test[blocked]]
