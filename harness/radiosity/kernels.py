@@ -8,7 +8,7 @@ Rushmeier and Winget 1989, Eq. 3)
 
 over the edges ``e = (p_i, p_{i+1})`` with ``a = p_i − x``, ``b = p_{i+1} − x``,
 ``β_e = ∠(a, b)`` and ``ĉ_e`` the unit vector along ``a × b``; ``Φ`` is the
-*irradiance vector* (vector radiosity, docs/math.md §8), so ``n · Φ`` is the form factor
+*irradiance vector* (vector radiosity, thesis Eqs. 39 and 42), so ``n · Φ`` is the form factor
 for any receiver normal ``n`` that sees all of ``P``.
 
 Clipping rule (the same for every caller):
