@@ -17,8 +17,8 @@ pipeline runs), and whether both give identical statistics. ``peak_rss_mb`` is
 the process's peak resident set size (``resource.getrusage`` ``ru_maxrss``,
 KiB on Linux) at the end: Python, numpy, numba, the model, the ray scene and
 the public path's six transient (C, block) arrays (~300 MB at 200k clusters)
-included, so it is an upper bound on the pipeline's own peak. ``vpa_cpu_s`` and
-``total_cpu_s`` are the process's CPU seconds in the VPA and in all counted stages,
+included, so it is an upper bound on the pipeline's own peak. ``*_cpu_s`` are the
+process's CPU seconds per stage (``total_cpu_s``: all counted stages),
 ``cores_used`` is ``total_cpu_s / total_s`` (at most 2 here), and ``steal_pct`` the share of
 the machine's CPU time the hypervisor took for other guests during the model's run
 (``/proc/stat``): on a shared virtual machine the wall times vary with it. Writes
@@ -86,7 +86,7 @@ def measure(spec: str, models: str | None, directions: int, block: int, with_vpa
         t2 = _clock()
         fused = ExceptionStats(attrs.A, attrs.n_faces, len(dirs))
         public = ExceptionStats(attrs.A, attrs.n_faces, len(dirs))
-        t_vpa, t_fused, t_public = np.zeros(2), np.zeros(2), 0.0
+        t_vpa, t_fused, t_public = np.zeros(2), np.zeros(2), np.zeros(2)
         t = _clock()
         packed = pack(attrs)
         t_fused += _clock() - t
@@ -95,13 +95,13 @@ def measure(spec: str, models: str | None, directions: int, block: int, with_vpa
             t = _clock()
             fused.add_estimators(sl.start, packed, dirs[sl], vpa)
             t_fused += _clock() - t
-            t = time.perf_counter()
+            t = _clock()
             arrays = {name: f(attrs, dirs[sl]) for name, f in ESTIMATORS.items()}
             if vpa is not None:
                 arrays["vpa"] = vpa
             public.add(sl.start, arrays)
             del arrays
-            t_public += time.perf_counter() - t
+            t_public += _clock() - t
         same = (
             fused.summary() == public.summary()
             and fused.clusters().equals(public.clusters())
@@ -140,7 +140,11 @@ def measure(spec: str, models: str | None, directions: int, block: int, with_vpa
         "total_cpu_s": total[1],
         "cores_used": total[1] / total[0],
         "steal_pct": 100.0 * steal / (busy + steal) if busy + steal > 0 else float("nan"),
-        "estimators_stats_public_s": est_public,
+        "estimators_stats_public_s": est_public[0],
+        "hierarchy_cpu_s": hier[1],
+        "attributes_cpu_s": attr[1],
+        "estimators_stats_cpu_s": est[1],
+        "estimators_stats_public_cpu_s": est_public[1],
         "fused_equals_public": same,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "threads": int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1)),
