@@ -235,10 +235,10 @@ def face_visible_fraction(mesh: Mesh, face_ids: np.ndarray, direction: np.ndarra
     """Exact visible fraction of each face among ``face_ids`` along ``direction`` (n,): the
     share of its projection where it is the nearest of these faces (0 if it does not face
     ω); ``Σ a_f·ω · fraction`` over the front faces is their exact VPA."""
-    from harness.vpa import _check_dirs
+    from harness.vpa import check_dirs
 
     ids = np.ascontiguousarray(face_ids, np.int64)
-    fr = frames(_check_dirs(np.asarray(direction, np.float64).reshape(1, 3)))[0]
+    fr = frames(check_dirs(np.asarray(direction, np.float64).reshape(1, 3)))[0]
     return _visible_fractions(mesh.vertices, mesh.faces, mesh.area_normals, mesh.areas, ids, fr)
 
 
@@ -364,9 +364,9 @@ def exact_layers(
     DataFrame
         ``pairs`` with the LAYER_FLOATS columns added (normalised mesh units).
     """
-    from harness.vpa import _check_dirs
+    from harness.vpa import check_dirs
 
-    d = _check_dirs(dirs)
+    d = check_dirs(dirs)
     cl, di = check_pairs(tree, pairs, len(d), direction_column, "exact layers")
     fr = np.ascontiguousarray(frames(d)[di]) if len(di) else np.zeros((0, 3, 3))
     out = np.full((len(cl), len(LAYER_FLOATS)), np.nan)

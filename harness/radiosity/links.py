@@ -22,8 +22,8 @@ and carries both directions. It is evaluated from ``M`` sample pairs:
   (``1e-7`` of the scene diagonal, :func:`harness.rays.step_distance`) of either
   end; a sample whose upper projected areas vanish at either end needs no ray.
   The ray records whether it crossed a face of ``a`` (``b``) more than
-  :data:`HIDE` steps off the plane of ``y_k``'s (``x_k``'s) face: that end is
-  hidden by its own cluster along the ray. What lies at an
+  ``HIDE_STEPS`` (:mod:`harness.rays`) steps off the plane of ``y_k``'s (``x_k``'s)
+  face: that end is hidden by its own cluster along the ray. What lies at an
   end point, within that distance, is decided in float64 by the coincidence rule
   of :mod:`harness.radiosity.volume`: a sample point that a later object's
   coincident face covers (:func:`~harness.radiosity.volume.on_faces`) receives
@@ -85,20 +85,17 @@ import logging
 import numba
 import numpy as np
 
+from harness.radiosity.kernels import lambert_vector
 from harness.radiosity.volume import SceneNodes, on_faces
-from harness.rays import RayScene, ray_origins
+from harness.radiosity.walk import walk
+from harness.rays import HIDE_STEPS, RayScene
+from harness.sampling import triangle_point
 
 log = logging.getLogger(__name__)
 
 MAX_CASTS = 64
 """Casts per visibility ray (re-casts past the linked clusters' own faces) before it counts as
 visible."""
-
-HIDE = 64
-"""A receiver's own face hides a sample point only when hit this many re-cast steps (of
-``1e-7`` of the scene diagonal) off the point's plane: float32 hit distances are good to a
-few ``6e-8`` ulps, so the point's own face, or a coplanar neighbour, is often found just
-short of it."""
 
 _R2_1 = 0.7548776662466927
 _R2_2 = 0.5698402909980532
@@ -165,18 +162,8 @@ def _point(c, u1, u2, gstart, gend, gorder, cum, tri, out):
         v = x - (p - s0)
     v = min(max(v, 0.0), 1.0)
     f = gorder[p]
-    triangle_point(tri, f, v, u2, out)
+    triangle_point(tri[f], v, u2, out)
     return f
-
-
-@numba.njit(cache=True)
-def triangle_point(tri, f, v, u, out):
-    """Area-uniform point of triangle f from (v, u) in [0, 1]² (√-map), into ``out``."""
-    sq = np.sqrt(v)
-    b1, b2 = sq * (1.0 - u), sq * u
-    b0 = 1.0 - b1 - b2
-    for k in range(3):
-        out[k] = b0 * tri[f, 0, k] + b1 * tri[f, 1, k] + b2 * tri[f, 2, k]
 
 
 @numba.njit(cache=True)
@@ -255,70 +242,6 @@ def sample_links(a, b, M, seed, S, A, frame, caps, gstart, gend, gorder, cum, tr
             else:
                 need[i, k] = ua > 0.0 and ub > 0.0
     return y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, fy, fx
-
-
-@numba.njit(cache=True)
-def _lambert(tri, f, n_src, n_rcv, x, out):
-    """Irradiance vector at x per unit radiosity of triangle f (Lambert's formula).
-
-    The triangle is clipped to the half-space in front of the receiver plane through x
-    (normal ``n_rcv``); zero when x is behind the triangle (faces emit from the front).
-    ``out`` points from x towards the triangle, so ``out · n_rcv`` is the point-to-triangle
-    form factor.
-    """
-    out[0] = out[1] = out[2] = 0.0
-    side = 0.0
-    for k in range(3):
-        side += (x[k] - tri[f, 0, k]) * n_src[k]
-    if side <= 0.0:
-        return
-    poly = np.empty((4, 3))
-    m = 0
-    for i in range(3):
-        j = (i + 1) % 3
-        di = 0.0
-        dj = 0.0
-        for k in range(3):
-            di += (tri[f, i, k] - x[k]) * n_rcv[k]
-            dj += (tri[f, j, k] - x[k]) * n_rcv[k]
-        if di >= 0.0:
-            for k in range(3):
-                poly[m, k] = tri[f, i, k]
-            m += 1
-        if (di >= 0.0) != (dj >= 0.0):
-            s = di / (di - dj)
-            for k in range(3):
-                poly[m, k] = tri[f, i, k] + s * (tri[f, j, k] - tri[f, i, k])
-            m += 1
-    if m < 3:
-        return
-    R = np.empty((4, 3))
-    for i in range(m):
-        ln = 0.0
-        for k in range(3):
-            R[i, k] = poly[i, k] - x[k]
-            ln += R[i, k] * R[i, k]
-        ln = np.sqrt(ln)
-        if ln <= 0.0:
-            return
-        for k in range(3):
-            R[i, k] /= ln
-    vx = vy = vz = 0.0
-    for i in range(m):
-        j = (i + 1) % m
-        cx = R[i, 1] * R[j, 2] - R[i, 2] * R[j, 1]
-        cy = R[i, 2] * R[j, 0] - R[i, 0] * R[j, 2]
-        cz = R[i, 0] * R[j, 1] - R[i, 1] * R[j, 0]
-        sn = np.sqrt(cx * cx + cy * cy + cz * cz)
-        if sn <= 0.0:
-            continue
-        beta = np.arctan2(sn, R[i, 0] * R[j, 0] + R[i, 1] * R[j, 1] + R[i, 2] * R[j, 2])
-        vx += beta * cx / sn
-        vy += beta * cy / sn
-        vz += beta * cz / sn
-    sgn = 1.0 if vx * n_src[0] + vy * n_src[1] + vz * n_src[2] <= 0.0 else -1.0
-    c = sgn / (2.0 * np.pi)
-    out[0], out[1], out[2] = c * vx, c * vy, c * vz
 
 
 @numba.njit(cache=True)
@@ -426,11 +349,11 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
                 Tba[i, j] = 0.0
             for k in range(M):
                 if need[i, k] and vis_ab[i, k]:
-                    _lambert(tri, fa, na, nb, x[i, k], vec)
+                    lambert_vector(tri[fa], na, x[i, k], nb, vec)
                     for j in range(3):
                         Tab[i, j] += vec[j]
                 if need[i, k] and vis_ba[i, k]:
-                    _lambert(tri, fb, nb, na, y[i, k], vec)
+                    lambert_vector(tri[fb], nb, y[i, k], na, vec)
                     for j in range(3):
                         Tba[i, j] += vec[j]
         if is_face[ca] and is_face[cb] and A[ca] > 0 and A[cb] > 0:
@@ -458,7 +381,7 @@ def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vi
              self_b, p, d, py, px, ny, nx, casts, last, cap):  # fmt: skip
     """One visibility round: hits on the linked clusters' faces re-cast, others block.
 
-    A hit on ``ra``'s (``rb``'s) faces more than :data:`HIDE` steps off the plane of the
+    A hit on ``ra``'s (``rb``'s) faces more than ``HIDE_STEPS`` steps off the plane of the
     ray's start (end) face is recorded in ``self_a`` (``self_b``): that end is hidden by
     its own cluster (a hit nearer the end's plane is a coplanar neighbour, or the end's own
     face found early by float32 rounding of the hit distance).
@@ -490,9 +413,9 @@ def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vi
             h = p[i, k] + th * d[i, k]
             off_a += (h - py[i, k]) * ny[i, k]
             off_b += (h - px[i, k]) * nx[i, k]
-        if in_a and abs(off_a) > HIDE * step:
+        if in_a and abs(off_a) > HIDE_STEPS * step:
             self_a[i] = True
-        if in_b and abs(off_b) > HIDE * step:
+        if in_b and abs(off_b) > HIDE_STEPS * step:
             self_b[i] = True
         if f == last[i]:
             t_base[i] = t_base[i] + t[j] + step * 2.0 ** min(casts[i], 40)
@@ -570,22 +493,18 @@ def visibility(
     t_base = np.full(n, float(step))
     casts = np.zeros(n, np.int64)
     last = np.full(n, -1, np.int64)
-    active = np.nonzero(end > t_base)[0]
-    cast = 0
     capped = 0
-    while len(active):
-        o = np.empty((len(active), 3), np.float32)
-        ray_origins(p[active], d[active], t_base[active], o)
-        dd = np.ascontiguousarray(d[active], dtype=np.float32)
-        tf = np.ascontiguousarray(end[active] - t_base[active], dtype=np.float32)
-        face, t = rays.cast32(o, dd, tf)
-        cast += len(active)
-        active, c = _advance(
-            active, face.astype(np.int64), t.astype(np.float64), ra, rb, nodes.gpos,
-            nodes.gstart, nodes.gend, t_base, end, float(step), vis, self_a, self_b, p, d, p, q,
-            ny, nx, casts, last, MAX_CASTS,
+
+    def advance(active: np.ndarray, face: np.ndarray, t: np.ndarray) -> np.ndarray:
+        nonlocal capped
+        keep, c = _advance(
+            active, face, t, ra, rb, nodes.gpos, nodes.gstart, nodes.gend, t_base, end,
+            float(step), vis, self_a, self_b, p, d, p, q, ny, nx, casts, last, MAX_CASTS,
         )  # fmt: skip
         capped += c
+        return keep
+
+    cast = walk(rays, p, d, t_base, end, advance, np.nonzero(end > t_base)[0])
     return vis, self_a, self_b, cast, capped
 
 
