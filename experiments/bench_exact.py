@@ -2,13 +2,15 @@
 true error against it.
 
 Run ``.venv/bin/python -m experiments.bench_exact [--model happy_buddha_100k] [--dirs 484]
-[--error-dirs 16] [--ks 1,4,16,64]``. Writes under ``results/bench_exact/``:
+[--error-dirs 16] [--ks 1,4,16,64] [--pipeline-only]``. Writes under ``results/bench_exact/``:
 
 * ``pipeline.csv``: the Table 4 pipeline (:func:`harness.pipeline.run_exceptions`) on one
   ~100k-face statue, every direction, once with ``centroid`` and once with ``exact``, each
-  in a fresh process (numba compilation excluded by a warm-up): wall and CPU seconds, peak
-  resident memory, the (face, occluder) pairs clipped and pairs/s/core (pairs over the
-  exact run's CPU seconds), the exact/centroid time ratio, and the Table 4 rates.
+  in a fresh process (numba compilation excluded by a warm-up): wall and CPU seconds, the
+  same per stage (``hierarchy_*``, ``attributes_*``, ``rays_stats_*``: the VPA pass with
+  the statistics, ``frame_*``), peak resident memory, the (face, occluder) pairs clipped
+  and pairs/s/core (pairs over the exact run's CPU seconds), the exact/centroid time
+  ratio, and the Table 4 rates (``--pipeline-only``: only this).
 * ``error.csv`` and ``error.png``: on ``--error-dirs`` of the directions (every k-th),
   centroid and stratified K against exact: seconds, mean and 99th percentile of
   |VPA − exact| / A over all (cluster, direction) pairs and over the occluded ones (exact
