@@ -1,0 +1,209 @@
+"""The reference's direct term: exact unoccluded light minus a shadow-ray control variate.
+
+For receiver face ``i``, ``M`` stratified area-uniform points ``x_s`` on the face are
+paired at random with ``M`` stratified points ``y_s`` on the union of emitter faces
+(emitters chosen in proportion to area, pdf ``1 / A_L`` over the total emitter area
+``A_L``). Per pair, a control-variate estimate of the point irradiance::
+
+    D̂_s = Σ_j E_j F(x_s, j)  −  [y_s occluded] · E(y_s) k(x_s, y_s) A_L,
+    k(x, y) = cos⁺θ_x cos⁺θ_y / (π r²),
+
+where ``F(x, j)`` is the exact, unoccluded point-to-triangle form factor
+(:func:`harness.radiosity.kernels.point_form_factor`: Lambert's formula on the emitter
+triangle clipped to the receiver's upper half-space, zero unless ``x`` is in front of the
+emitter). The second term is an unbiased estimate of the occluded part of the first, so
+``D̂_s`` is unbiased for the point irradiance; it is exact (no noise at all) wherever the
+emitters are wholly visible or wholly hidden behind their own back sides, so noise is
+confined to partial shadow, and the near-singular kernel next to an emitter costs nothing
+unless it is also occluded. ``D_i`` is the mean of ``D̂_s``, clipped at 0: the control
+variate can overshoot on a face in partial shadow, and the true ``D_i`` is never negative,
+so the clipped mean is never farther from it. Visibility is one shadow ray per pair with
+positive kernel, from ``x + ε n_x`` towards ``y + ε n_y`` stopping at ``1 −``
+:data:`SHADOW_EPSILON` of the segment (pbrt style); any hit except on the two end faces
+occludes (a back side blocks light too). The analytic sum costs ``M`` Lambert evaluations
+per receiver face and emitter face, fine for lights of up to a few thousand faces. In a
+closed convex furnace every face sees all others, so ``D_i = E`` to rounding.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numba
+import numpy as np
+
+from harness.radiosity.kernels import point_form_factor
+from harness.radiosity.reference_rays import (
+    RAYS_PER_BLOCK,
+    Coincident,
+    count_groups,
+    launch_offset,
+)
+from harness.radiosity.scene import Scene
+from harness.radiosity.volume import on_faces
+from harness.radiosity.walk import segment_hits
+from harness.rays import RayScene
+from harness.sampling import paired_strata, triangle_points
+
+log = logging.getLogger(__name__)
+
+SHADOW_EPSILON = 1e-4
+"""Shadow rays stop at ``1 − SHADOW_EPSILON`` of the way to the offset emitter point."""
+COS_EPSILON = 1e-9
+"""Cosines at most this count as zero in the kernel (coplanar faces up to rounding)."""
+LAMBERT_WARN = 1e10
+"""Log a warning above this many point-to-triangle form factor evaluations."""
+
+
+@numba.njit(cache=True)
+def point_form_factors(points, normals, own, etri, enorm, eface, emission, out):
+    """Unoccluded direct irradiance ``Σ_j E_j F(x, j)`` at points, exact per emitter triangle.
+
+    Parameters
+    ----------
+    points, normals : (n, 3) float64
+        Receiver points and their unit normals.
+    own : (n,) int64
+        Face each point lies on (an emitter face equal to it is skipped), or -1.
+    etri : (m, 3, 3) float64
+        Emitter triangles; ``enorm`` (m, 3) their unit front normals, ``eface`` (m,) int64
+        their face ids, ``emission`` (m, 3) their RGB exitance.
+    out : (n, 3) float64
+        Written with the irradiance; a point counts only in front of an emitter's plane.
+    """
+    phi = np.empty(3)
+    for i in range(len(points)):
+        s0 = s1 = s2 = 0.0
+        for j in range(len(etri)):
+            if eface[j] == own[i]:
+                continue
+            f = point_form_factor(etri[j], enorm[j], points[i], normals[i], phi)
+            s0 += emission[j, 0] * f
+            s1 += emission[j, 1] * f
+            s2 += emission[j, 2] * f
+        out[i, 0] = s0
+        out[i, 1] = s1
+        out[i, 2] = s2
+
+
+@numba.njit(cache=True)
+def _pair_kernels(xp, xn, own, yp, yn, yface, ye, area, ke):
+    """Per pair: ``ke = E(y) k(x, y) A_L`` (0 if a cosine <= COS_EPSILON or y is on x's face)."""
+    for i in range(len(xp)):
+        d0 = yp[i, 0] - xp[i, 0]
+        d1 = yp[i, 1] - xp[i, 1]
+        d2 = yp[i, 2] - xp[i, 2]
+        r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        cx = (xn[i, 0] * d0 + xn[i, 1] * d1 + xn[i, 2] * d2) / r
+        cy = -(yn[i, 0] * d0 + yn[i, 1] * d1 + yn[i, 2] * d2) / r
+        k = 0.0
+        if yface[i] != own[i] and cx > COS_EPSILON and cy > COS_EPSILON:
+            k = cx * cy / (np.pi * r * r) * area
+        for c in range(3):
+            ke[i, c] = k * ye[i, c]
+
+
+@numba.njit(cache=True)
+def pair_stderr(x, out):
+    """Collapsed-strata standard error of the mean over axis 1 of ``x`` (F, n, 3).
+
+    Consecutive samples (0, 1), (2, 3), … are in neighbouring strata:
+    ``var = (1/n²) Σ_pairs (x_a − x_b)²``, scaled by ``n / (2 · pairs)`` for odd ``n``.
+    """
+    F, n, _ = x.shape
+    pairs = n // 2
+    scale = n / (2.0 * pairs) / (n * n)
+    for i in range(F):
+        for c in range(3):
+            s = 0.0
+            for p in range(pairs):
+                d = x[i, 2 * p, c] - x[i, 2 * p + 1, c]
+                s += d * d
+            out[i, c] = np.sqrt(s * scale)
+
+
+def _emitters(scene: Scene) -> np.ndarray:
+    """Faces of positive area and emission."""
+    return np.flatnonzero((scene.emission.max(axis=1) > 0) & (scene.areas > 0))
+
+
+def direct_light(
+    rays: RayScene,
+    scene: Scene,
+    counts: np.ndarray,
+    rng: np.random.Generator,
+    coincident: Coincident | None = None,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Direct irradiance ``D`` from the emitters and its standard error (module docstring).
+
+    With ``coincident``, a receiver point that a later object's coincident face covers
+    gets none (the cover takes the light; :mod:`harness.radiosity.volume`).
+
+    Parameters
+    ----------
+    rays : RayScene
+        Over ``scene.mesh``.
+    scene : Scene
+    counts : (F,) int64
+        Sample pairs per receiver face (0: none, ``D = 0``; else >= 2).
+    rng : Generator
+    coincident : Coincident, optional
+
+    Returns
+    -------
+    D, stderr : (F, 3) float64
+    shadow_rays : int
+    """
+    mesh = scene.mesh
+    F = mesh.n_faces
+    D = np.zeros((F, 3))
+    err = np.zeros((F, 3))
+    em = _emitters(scene)
+    if not len(em) or not counts.any():
+        return D, err, 0
+    tri, normals, areas = mesh.triangles, mesh.normals, mesh.areas
+    etri = np.ascontiguousarray(tri[em])
+    enorm, eE = np.ascontiguousarray(normals[em]), np.ascontiguousarray(scene.emission[em])
+    cdf = np.cumsum(areas[em])
+    a_tot = float(cdf[-1])
+    if counts.sum() * len(em) > LAMBERT_WARN:
+        log.warning(
+            "reference: %d emitter faces × %d receiver points: the analytic direct term is slow",
+            len(em),
+            counts.sum(),
+        )
+    eps = launch_offset(mesh)
+    shadow = 0
+    for faces, n in count_groups(counts, RAYS_PER_BLOCK):
+        b = len(faces)
+        xp = triangle_points(tri[faces], paired_strata(rng, b, n))
+        xp = xp.reshape(-1, 3)
+        st = paired_strata(rng, b, n).reshape(-1, 2)
+        t = st[:, 0] * a_tot
+        j = np.minimum(np.searchsorted(cdf, t, side="right"), len(em) - 1)
+        lo = cdf[j] - areas[em[j]]
+        u = np.clip((t - lo) / areas[em[j]], 0.0, np.nextafter(1.0, 0.0))
+        yp = triangle_points(etri[j], np.stack([u, st[:, 1]], -1)[:, None])[:, 0]
+        own = np.repeat(faces, n)
+        xn = normals[own]
+        unocc = np.empty((b * n, 3))
+        point_form_factors(xp, xn, own, etri, enorm, em, eE, unocc)
+        ke = np.empty((b * n, 3))
+        _pair_kernels(xp, xn, own, yp, enorm[j], em[j], eE[j], a_tot, ke)
+        test = np.flatnonzero(ke.max(axis=1) > 0)
+        origins = xp[test] + eps * xn[test]  # shadow segment x + eps n_x → y + eps n_y
+        dirs = yp[test] + eps * enorm[j[test]] - origins
+        hit = segment_hits(rays, origins, dirs, 1.0 - SHADOW_EPSILON)
+        shadow += len(test)
+        blocked = (hit >= 0) & (hit != own[test]) & (hit != em[j[test]])
+        unocc[test[blocked]] -= ke[test[blocked]]
+        if coincident is not None:
+            c = coincident
+            under = on_faces(xp, own, c.cover_ptr, c.cover_idx, c.tri, c.tol) >= 0
+            unocc[under] = 0.0
+        samples = unocc.reshape(b, n, 3)
+        D[faces] = np.maximum(samples.mean(axis=1), 0.0)  # D >= 0: never farther from it
+        e = np.empty((b, 3))
+        pair_stderr(samples, e)
+        err[faces] = e
+    return D, err, shadow
