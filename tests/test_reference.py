@@ -480,3 +480,16 @@ def test_coincident_faces_one_rule():
     on = hits[lo:hi]
     assert not (on == BACK).any()
     assert np.isin(on[on >= 0], np.arange(*sheet.object_ranges[2])).mean() > 0.3
+
+
+def test_no_face_below_minus_three_noise():
+    """Issue 16: reference radiosity is never negative beyond its stated noise. Under the
+    half-occluding sheet the direct term's control variate overshoots below 0 (without the
+    clip at 0, 4 light samples per face leave 24–39 of the 804 faces below −3σ at seeds
+    0–2); with it ``D >= 0`` and ``B >= E`` on every face."""
+    scene = light_over_plane(True)
+    for seed in range(3):
+        r = reference_solve(scene, rays_per_face=4, light_samples=4, seed=seed)
+        assert (r.direct >= 0).all()
+        assert (r.B >= -3 * r.noise).all()
+        assert (r.B >= scene.emission).all()
