@@ -37,12 +37,11 @@ from harness.radiosity.reference_rays import (
     RAYS_PER_BLOCK,
     Coincident,
     count_groups,
-    launch_offset,
 )
 from harness.radiosity.scene import Scene
 from harness.radiosity.volume import on_faces
 from harness.radiosity.walk import segment_hits
-from harness.rays import RayScene
+from harness.rays import RayScene, normal_offset, offset_origins
 from harness.sampling import paired_strata, triangle_points
 
 log = logging.getLogger(__name__)
@@ -172,7 +171,7 @@ def direct_light(
             len(em),
             counts.sum(),
         )
-    eps = launch_offset(mesh)
+    eps = normal_offset(mesh)
     shadow = 0
     for faces, n in count_groups(counts, RAYS_PER_BLOCK):
         b = len(faces)
@@ -191,8 +190,10 @@ def direct_light(
         ke = np.empty((b * n, 3))
         _pair_kernels(xp, xn, own, yp, enorm[j], em[j], eE[j], a_tot, ke)
         test = np.flatnonzero(ke.max(axis=1) > 0)
-        origins = xp[test] + eps * xn[test]  # shadow segment x + eps n_x → y + eps n_y
-        dirs = yp[test] + eps * enorm[j[test]] - origins
+        # shadow segment x + eps n_x → y + eps n_y, both ends off their faces (harness.rays)
+        seg = yp[test] - xp[test]
+        origins = offset_origins(xp[test], xn[test], seg, eps)
+        dirs = offset_origins(yp[test], enorm[j[test]], -seg, eps) - origins
         hit = segment_hits(rays, origins, dirs, 1.0 - SHADOW_EPSILON)
         shadow += len(test)
         blocked = (hit >= 0) & (hit != own[test]) & (hit != em[j[test]])

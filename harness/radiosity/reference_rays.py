@@ -20,12 +20,11 @@ total of rays is smallest for ``N_i ∝ A_i^(2/3)``; the floor of ``N`` keeps sm
 detailed model in a room) as well sampled as without the boost. In a room with a 100k-face
 model the room's 768 large faces take 16 times the rays for ~15% more rays in all.
 
-Rays start :func:`launch_offset` (4 float32 ulps at the largest coordinate, ~2.4e-7) off
-their face *along the face normal*, and a gather ray hitting its own face is re-cast from
-just past it (:func:`harness.radiosity.walk.walk`). An offset along the ray
-(:func:`harness.rays.launch_distance`) would start a grazing ray almost in its face's
-plane, and one much larger than rounding carries the downward rays of an object resting
-just above a floor (a teacup 1 mm above the floor of a 4 m room) out under the floor.
+Rays start :func:`harness.rays.normal_offset` (4 float32 ulps at the largest coordinate,
+~2.4e-7) off their face *along the face normal* (:func:`harness.rays.offset_origins`, the
+policy of :mod:`harness.rays`), and a gather ray hitting its own face is re-cast from
+just past it (:func:`harness.radiosity.walk.walk`). Not :func:`harness.rays.launch_distance`,
+which is along the ray: a grazing ray would start (almost) in its face's plane.
 """
 
 from __future__ import annotations
@@ -38,7 +37,7 @@ from harness.mesh import Mesh
 from harness.radiosity.scene import Scene
 from harness.radiosity.volume import coincident_faces, coincident_tol, on_faces
 from harness.radiosity.walk import walk
-from harness.rays import RayScene, step_distance
+from harness.rays import RayScene, normal_offset, offset_origins, step_distance
 from harness.sampling import paired_strata, triangle_points
 
 ESCAPED = -1
@@ -47,19 +46,12 @@ BACK = -2
 """Hit code of a ray that reaches the back of a face (absorbed there)."""
 RAYS_PER_BLOCK = 1 << 20
 """Rays traced per batch (whole faces per batch; results do not depend on it)."""
-LAUNCH_ULPS = 4.0
-"""Launch offset along the normal, in float32 ulps at the mesh's largest coordinate."""
 MAX_RECASTS = 4
 """Re-casts of a ray that hit its own face (float32 rounding) before it counts as escaped."""
 AREA_BOOST = 16
 """Default cap on the per-face ray multiplier ``k_i`` (module docstring)."""
 FAR = float(np.finfo(np.float32).max)
 """Far end of a gather ray (unbounded)."""
-
-
-def launch_offset(mesh: Mesh) -> float:
-    """Normal offset of ray origins: ``LAUNCH_ULPS · eps32 · max|p|`` (normalised units)."""
-    return LAUNCH_ULPS * float(np.finfo(np.float32).eps) * float(np.abs(mesh.vertices).max())
 
 
 def sample_rays(
@@ -236,15 +228,14 @@ def gather_hits(
     tri, normals = mesh.triangles, mesh.normals
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     hits = np.empty(offsets[-1], np.int32)
-    launch, step = launch_offset(mesh), step_distance(mesh)
+    launch, step = normal_offset(mesh), step_distance(mesh)
     total = 0
     for faces, n in count_groups(counts, RAYS_PER_BLOCK):
         points, dirs = sample_rays(tri[faces], normals[faces], n, rng)
-        points += launch * normals[faces, None]
         own = np.repeat(faces, n)
-        h, cast = trace_first_hits(
-            rays, normals, points.reshape(-1, 3), dirs.reshape(-1, 3), own, step, coincident
-        )
+        dirs = dirs.reshape(-1, 3)
+        origins = offset_origins(points.reshape(-1, 3), normals[own], dirs, launch)
+        h, cast = trace_first_hits(rays, normals, origins, dirs, own, step, coincident)
         hits[offsets[faces, None] + np.arange(n)] = h.reshape(-1, n)
         total += cast
     return hits, offsets, total
