@@ -9,9 +9,8 @@ from conftest import real_model_path
 from harness import procedural
 from harness.cache import cache_path, content_key
 from harness.config import HierarchyConfig
-from harness.hierarchy import (
-    build_hierarchy,
-    cached_hierarchy,
+from harness.hierarchy import build_hierarchy, cached_hierarchy
+from harness.merge_costs import (
     cluster_moments,
     dual_graph,
     face_moments,
