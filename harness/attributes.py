@@ -125,9 +125,10 @@ def compute_attributes(mesh: Mesh, tree: ClusterTree) -> ClusterAttrs:
 
     Notes
     -----
-    Cost: O(C) for the sums and frames, plus O(Σ_c n_faces[c]) = O(Σ leaf
-    depths) for the box extents and box-axis NUPA samples (one pass over each
-    cluster's faces, compiled, parallel over clusters).
+    Cost: O(C) for the sums and frames, plus O(Σ_c n_faces[c]) = O(F · mean leaf
+    depth) for the box extents and box-axis NUPA samples (one pass over each
+    cluster's faces, compiled, parallel over clusters). That term grows faster than
+    F: the greedy hierarchy is far from balanced, and its depth grows with F.
     """
     if tree.n_faces != mesh.n_faces:
         raise ValueError(f"tree has {tree.n_faces} faces, mesh {mesh.n_faces}")
@@ -163,6 +164,14 @@ def compute_attributes(mesh: Mesh, tree: ClusterTree) -> ClusterAttrs:
         start=tree.start,
         end=tree.end,
     )
+
+
+def cluster_areas(mesh: Mesh, tree: ClusterTree) -> tuple[np.ndarray, np.ndarray]:
+    """Only ``A`` (C,) float64 and ``n_faces`` (C,) int64 of :func:`compute_attributes`
+    (the same values), without the boxes and samples."""
+    an = np.ascontiguousarray(mesh.area_normals, dtype=np.float64)
+    A, _, _, n_faces = _bottom_up_sums(mesh.areas.astype(np.float64), an, tree.left, tree.right)
+    return A, n_faces
 
 
 @numba.njit(cache=True)

@@ -7,8 +7,10 @@ range is one task, :func:`run_range`, that loads the model and its cached hierar
 traces the VPA of its directions with the engine the config names (through
 :func:`harness.vpa.vpa_blocks`, so any estimator it dispatches to runs the same way) and
 returns its mergeable statistics (:meth:`~harness.stats.ExceptionStats.state`) and one sum
-per tile. The driver merges the states as tasks finish and adds the tile sums in tile
-order, so ``table4.csv`` and the clusters table equal a local run's bit for bit. A worker
+per tile. One range per worker; the tile sums never reach the driver: a chain of
+:func:`fold_tiles` tasks adds them in tile order on the workers that hold them, passing
+on only the running total. The driver merges the states as tasks finish and takes the
+chain's total, so ``table4.csv`` and the clusters table equal a local run's bit for bit. A worker
 keeps the last model it prepared (mesh, tree, packed attributes), so its later ranges of
 the same model skip the loading.
 
@@ -111,6 +113,26 @@ def run_range(task: RangeTask) -> dict[str, Any]:
     }
 
 
+def range_summary(res: dict[str, Any]) -> dict[str, Any]:
+    """What the driver needs of a :func:`run_range` result: all but its tile sums."""
+    return {k: v for k, v in res.items() if k != "tiles"}
+
+
+def fold_tiles(acc: np.ndarray | None, res: dict[str, Any]) -> np.ndarray:
+    """Add the tile sums of ``res`` to ``acc`` (None: zeros), in tile order.
+
+    Chained over the ranges in direction order, this is the driver's own sum of every tile
+    in tile order (:meth:`~harness.stats.ExceptionStats.add_tile_sums` from zero), bit for
+    bit; it runs where ``res`` is, so only the running total moves between workers.
+    """
+    tiles = res["tiles"]
+    first = next(iter(tiles.values()))
+    acc = np.zeros_like(first) if acc is None else acc.copy()
+    for t in sorted(tiles):
+        acc += tiles[t]
+    return acc
+
+
 def run_exceptions_dask(
     spec: str,
     mesh: Mesh,
@@ -134,7 +156,7 @@ def run_exceptions_dask(
     """
     from distributed import as_completed
 
-    from harness.attributes import compute_attributes
+    from harness.attributes import cluster_areas
     from harness.directions import sphere_directions
     from harness.hierarchy import cached_hierarchy
     from harness.pipeline import check_config, summarize
@@ -146,10 +168,9 @@ def run_exceptions_dask(
     with stages.stage("hierarchy", **info):  # built here once; the workers read the cache
         tree, cached = cached_hierarchy(mesh, config.hierarchy)
     dirs = sphere_directions(config.directions.count, config.directions.method)
-    with stages.stage("attributes", **info):
-        attrs = compute_attributes(mesh, tree)
-        stats = ExceptionStats(attrs.A, attrs.n_faces, len(dirs), config.stats)
-        del attrs
+    with stages.stage("attributes", **info):  # the driver needs only areas and face counts
+        A, n_faces = cluster_areas(mesh, tree)
+        stats = ExceptionStats(A, n_faces, len(dirs), config.stats)
     task_config = config
     if threads is not None:
         task_config = replace(config, vpa=replace(config.vpa, threads=threads))
@@ -157,33 +178,35 @@ def run_exceptions_dask(
     env = job_environment()
     tasks = [
         RangeTask(spec, task_config, j0, j1, env)
-        for j0, j1 in direction_ranges(len(dirs), 2 * n_workers)
+        for j0, j1 in direction_ranges(len(dirs), n_workers)
     ]
     rays = 0
-    tiles: dict[int, np.ndarray] = {}
-    next_tile = 0
     with (
         stages.stage("rays_stats", spinner=False, **info, tasks=len(tasks), workers=n_workers),
         stages.bar(
             len(dirs), f"{mesh.name}: rays + statistics ({n_workers} workers)", "dir"
         ) as bar,
     ):
-        futures = [client.submit(run_range, t, pure=False) for t in tasks]
+        # the tile sums stay on the workers: a chain of fold_tiles in range order adds them
+        # where they are; the driver gathers the states and the chain's total
+        ranges = [client.submit(run_range, t, pure=False) for t in tasks]
+        futures = [client.submit(range_summary, r, pure=False) for r in ranges]
+        total = None
+        for r in ranges:
+            total = client.submit(fold_tiles, total, r, pure=False)
         try:
             for fut in as_completed(futures):
                 res = fut.result()
                 stats.merge(res["state"])
-                tiles.update(res["tiles"])
-                while next_tile in tiles:  # tile sums in tile order
-                    stats.add_tile_sums(tiles.pop(next_tile))
-                    next_tile += 1
                 rays += res["rays"]
                 bar.update(res["j1"] - res["j0"])
                 del res
+            stats.add_tile_sums(total.result())
         except BaseException:
-            client.cancel(futures)
+            client.cancel([*ranges, *futures, total])
             raise
-    if not stats.complete or tiles:
+        del ranges, futures, total
+    if not stats.complete:
         raise HarnessError(f"{mesh.name}: the tasks did not cover every direction")
     seconds = time.perf_counter() - t0
     with stages.stage("frame", **info):
@@ -283,5 +306,4 @@ def run_collection(
             atomic_write_json(done, {"model": spec, "settings": key})
             rows.append(pd.read_csv(folder / "table4.csv"))
             atomic_write_csv(out / "table4.csv", pd.concat(rows, ignore_index=True))
-        atomic_write_csv(out / "table4.csv", pd.concat(rows, ignore_index=True))
         atomic_write_csv(out / "table4.csv", pd.concat(rows, ignore_index=True))

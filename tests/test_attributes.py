@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from cluster_trees import chain_tree, median_split_tree
 
-from harness.attributes import compute_attributes
+from harness.attributes import cluster_areas, compute_attributes
 from harness.directions import direction_weights, snap_directions, sphere_directions
 from harness.errors import HarnessError
 from harness.mesh import from_arrays
@@ -40,6 +40,14 @@ def test_sums_equal_direct_sums(case):
     for c, fs, an in _brute(mesh, tree, at):
         np.testing.assert_allclose(at.A[c], mesh.areas[fs].sum(), rtol=1e-12)
         np.testing.assert_allclose(at.S[c], an.sum(axis=0), rtol=1e-12, atol=1e-14)
+
+
+def test_cluster_areas_are_the_attributes_areas(case):
+    """What the Dask driver computes alone equals the full attributes' areas and counts."""
+    mesh, tree, at = case
+    A, n_faces = cluster_areas(mesh, tree)
+    np.testing.assert_array_equal(A, at.A)
+    np.testing.assert_array_equal(n_faces, tree.sizes)
 
 
 def test_frames_orthonormal_right_handed(case):

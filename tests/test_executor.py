@@ -40,8 +40,9 @@ def test_direction_ranges_are_whole_tiles():
 
 
 def test_dask_run_is_bit_identical_to_local(tmp_path, scheduler):
-    """Two workers, the directions in four tasks (tiles of 32; the last partial), a local run
-    with another block size: table4.csv (timings aside) and clusters.csv byte for byte."""
+    """Two workers, the directions in two tasks of two tiles each (tiles of 32; the last
+    partial; the tile sums chained on the workers), a local run with another block size:
+    table4.csv (timings aside) and clusters.csv byte for byte."""
     local, dask = tmp_path / "local", tmp_path / "dask"
     model = ["procedural:teacup", "--estimator", "stratified", "--samples", "2"]
     assert main(["exceptions", *model, *ARGS, "--block", "13", "--out", str(local)]) == 0
