@@ -12,12 +12,14 @@ Beside each run's ``table4.csv`` it records:
   and ``startup`` (the rest of the process's wall time: imports, numba's cache, exit);
   wall and CPU seconds, cores (CPU-s / wall), peak RSS during the stage, and bytes per
   face: (stage peak − base) / faces, with base the whole-process peak of the same command
-  on the 1,012-face teacup (Python, numpy, numba, embree: the fixed part).
+  on the 1,012-face teacup (Python, numpy, numba, embree: the fixed part); and each
+  stage's exponent of CPU-s against faces (``cpu_exponent``, same value in its rows).
 * ``bench_scale.csv``: one row per model: faces, wall, CPU-s (the process and the children
   it waited for, from ``wait4``), cores, peak RSS (the largest stage peak: the driver's
   alone with Dask), bytes per face above the base, steal share of the machine's
-  CPU time during the run, and the exponents of wall and CPU-s against faces fitted by
-  least squares in log-log over all models (same value in every row).
+  CPU time during the run, the exponents of wall and CPU-s against faces fitted by
+  least squares in log-log over all models (same value in every row), and the cached
+  hierarchy's mean and max leaf depth (the attributes' box pass costs F · mean depth).
 
 ``state_bytes.csv``: bytes per face of each structure alive during the rays + statistics
 stage, from the ``nbytes`` of the real arrays of the 100k Buddha (the per-node structures
@@ -135,6 +137,17 @@ def _pairs(af: np.ndarray, block: int):
     return _front_pairs(af, sphere_directions(484)[:block].copy(), 0, block)
 
 
+def tree_shape(cache_dir: Path) -> dict[str, float]:
+    """Mean and max leaf depth of the hierarchy a run cached; every cluster's faces are
+    visited once by the attributes' box pass, Σ_c n_faces[c] = F · (mean leaf depth + 1)."""
+    from harness.tree import load_tree
+
+    (path,) = cache_dir.glob("hierarchy/*.npz")
+    tree = load_tree(path)
+    depth = tree.depth[: tree.n_faces]
+    return {"mean_leaf_depth": float(depth.mean()), "max_depth": int(depth.max())}
+
+
 def same_results(a: Path, b: Path) -> bool:
     """``table4.csv`` (timing columns aside) and ``clusters.csv`` of two runs equal exactly."""
     ta, tb = (pd.read_csv(p / "table4.csv").drop(columns=list(TIMING_COLUMNS)) for p in (a, b))
@@ -211,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
                 row = {"model": Path(mesh).stem, "executor": executor, "faces": faces, **r,
                        "bytes_per_face": (r["peak_rss_mb"] - base_mb) * 2**20 / faces,
                        "base_mb": base_mb}  # fmt: skip
+                row.update(tree_shape(Path(tmp) / f"cache_{out.name}"))
                 rs = st.set_index("stage")
                 row["rays_stats_cores"] = rs.loc["rays_stats", "cores"]
                 if executor == "dask":
@@ -230,8 +244,11 @@ def main(argv: list[str] | None = None) -> int:
         idx = group.index
         frame.loc[idx, "wall_exponent"] = fit_exponent(group["faces"], group["wall_s"])
         frame.loc[idx, "cpu_exponent"] = fit_exponent(group["faces"], group["cpu_s"])
+    stages = pd.concat(stage_rows, ignore_index=True)
+    for _, group in stages.groupby(["executor", "stage"]):
+        stages.loc[group.index, "cpu_exponent"] = fit_exponent(group["faces"], group["cpu_s"])
     atomic_write_csv(out_root / "bench_scale.csv", frame)
-    atomic_write_csv(out_root / "stages.csv", pd.concat(stage_rows, ignore_index=True))
+    atomic_write_csv(out_root / "stages.csv", stages)
     print(frame.to_string(index=False))
     print(f"wrote {out_root / 'bench_scale.csv'} and {out_root / 'stages.csv'}")
     return 0
