@@ -97,9 +97,7 @@ def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape):
     mark = np.full(n_faces, -1, np.int64)
     mark_edge = np.empty(n_faces, np.int64)
     tmp = np.empty(K)
-    hk = np.empty(n_edges)
-    for e in range(n_edges):
-        hk[e] = pair_cost(mom, tmp, eu[e], ev[e], elen[e], w_fit, w_orient, w_shape)
+    hk = _initial_costs(mom, eu, ev, elen, w_fit, w_orient, w_shape)
     hi = np.arange(n_edges)
     pos = np.empty(n_edges, np.int64)
     size = n_edges
@@ -188,6 +186,19 @@ def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape):
         n_items += 1
         k += 1
     return left, right, joined
+
+
+@numba.njit(cache=True, parallel=True)
+def _initial_costs(mom, eu, ev, elen, w_fit, w_orient, w_shape):
+    """(E,) cost of every dual edge before any merge (each on its own, so in parallel)."""
+    n_edges = len(eu)
+    hk = np.empty(n_edges)
+    chunks = min(n_edges, 64)
+    for i in numba.prange(chunks):
+        tmp = np.empty(K)
+        for e in range(i * n_edges // chunks, (i + 1) * n_edges // chunks):
+            hk[e] = pair_cost(mom, tmp, eu[e], ev[e], elen[e], w_fit, w_orient, w_shape)
+    return hk
 
 
 def tree_summary(tree: ClusterTree) -> dict[str, float]:
