@@ -25,6 +25,10 @@ Beside each run's ``table4.csv`` it records:
 stage, from the ``nbytes`` of the real arrays of the 100k Buddha (the per-node structures
 have two rows per face).
 
+``--functions`` instead profiles the functions of the hierarchy and attributes stages
+in one process (``functions.csv``: CPU-s, wall, the tree's mean leaf depth and face
+visits of the box pass per face, each function's CPU exponent).
+
 With ``--executor dask`` the models of ``--dask-sizes`` (default 400k) also run with
 ``--executor dask`` (a 2-worker ``LocalCluster``, started by the command) and the rows
 say so, with ``identical`` telling whether its ``table4.csv`` (timing columns aside) and
@@ -137,6 +141,61 @@ def _pairs(af: np.ndarray, block: int):
     return _front_pairs(af, sphere_directions(484)[:block].copy(), 0, block)
 
 
+def function_profile(spec: str) -> list[dict]:
+    """CPU and wall seconds of each function of the hierarchy and attributes stages on one
+    model (in this process; numba compiled beforehand on the teacup), with the tree's
+    mean leaf depth and Σ_c n_faces[c] / F (the box pass's face visits per face)."""
+    import harness.attributes as at
+    import harness.hierarchy as hi
+    from harness.merge_costs import dual_graph, face_moments
+    from harness.pipeline import load_for_run
+    from harness.tree import from_merges
+
+    rows: list[dict] = []
+
+    def timed(name: str, f, *a):
+        c0, w0 = time.process_time(), time.perf_counter()
+        r = f(*a)
+        rows.append({"function": name, "cpu_s": time.process_time() - c0,
+                     "wall_s": time.perf_counter() - w0})  # fmt: skip
+        return r
+
+    mesh = timed("load", load_for_run, spec)
+    pairs, length = timed("dual_graph", dual_graph, mesh)
+    mom = timed("face_moments", face_moments, mesh)
+    eu, ev = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
+    left, right, joined = timed("contraction", hi._contract, mom, eu, ev, length, 1.0, 1.0, 1.0)
+    tree = timed("from_merges", from_merges, mesh.n_faces, left, right, joined)
+    an, tris = mesh.area_normals, mesh.triangles
+    mean, m2 = timed("corner_moments", at._bottom_up_moments, tris, tree.left, tree.right)
+    frame = timed("frames", at._frames, m2, tree.range_sums(an))
+    to, ao = tris[tree.order], an[tree.order]
+    timed("box_pass", at._extents_and_samples, to, ao, tree.start, tree.end, frame, mean)
+    timed("compute_attributes", at.compute_attributes, mesh, tree)
+    depth = tree.depth[: tree.n_faces]
+    shape = {
+        "model": mesh.name,
+        "faces": mesh.n_faces,
+        "mean_leaf_depth": float(depth.mean()),
+        "max_depth": int(depth.max()),
+        "visits_per_face": tree.sizes.sum() / mesh.n_faces,
+    }
+    return [{**shape, **r} for r in rows]
+
+
+def write_function_profile(specs: list[str], out_root: Path) -> int:
+    """:func:`function_profile` of each model into ``out_root/functions.csv``."""
+    from harness.io import atomic_write_csv
+
+    function_profile("procedural:teacup")  # compiles
+    frame = pd.DataFrame([r for spec in specs for r in function_profile(spec)])
+    for _, group in frame.groupby("function"):
+        frame.loc[group.index, "cpu_exponent"] = fit_exponent(group["faces"], group["cpu_s"])
+    atomic_write_csv(out_root / "functions.csv", frame)
+    print(frame.to_string(index=False))
+    return 0
+
+
 def tree_shape(cache_dir: Path) -> dict[str, float]:
     """Mean and max leaf depth of the hierarchy a run cached; every cluster's faces are
     visited once by the attributes' box pass, Σ_c n_faces[c] = F · (mean leaf depth + 1)."""
@@ -174,6 +233,8 @@ def main(argv: list[str] | None = None) -> int:
         help="dask: also run the --dask-sizes on a 2-worker LocalCluster",
     )
     ap.add_argument("--dask-sizes", nargs="+", default=["400k"])  # fmt: skip
+    ap.add_argument("--functions", action="store_true",
+                    help="only profile the hierarchy and attributes: functions.csv")  # fmt: skip
     args = ap.parse_args(argv)
 
     from harness.io import atomic_write_csv
@@ -194,6 +255,8 @@ def main(argv: list[str] | None = None) -> int:
             subprocess.run(cmd, check=True)
         paths[size] = p
     out_root = Path(args.out)
+    if args.functions:
+        return write_function_profile([str(paths[size]) for size in args.sizes], out_root)
     env = dict(os.environ)
     stage_rows, rows = [], []
     with tempfile.TemporaryDirectory(prefix="bench_scale_") as tmp:
