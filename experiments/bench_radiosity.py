@@ -24,8 +24,10 @@ reused, computed there if missing; ``--eps-L1/--eps-L2/--eps-Linf`` lists; ``--n
   side by side in one process.
 * ``ablation.csv`` (``--ablation``): at the default epsilon, one setting swapped at a time
   for its finer (or, for transfer resampling, coarser) counterpart, with the statue's L1
-  and its change against the default: no transfer resampling, 64 visibility samples per
-  link instead of 16, the larger-projected-area split rule, each
+  and its change against the default: the direct light through links instead of at the
+  faces, 4 light samples per face instead of 16, no transfer resampling, 64 visibility
+  samples per link instead of 16 (visibility and kernel nearer converged), the
+  larger-projected-area split rule, each
   leaf rule (``balance``, ``none``), and with ``--ablation-gather m`` the final gather.
 * ``scaling.csv``: the same scene with the model decimated (fast-simplification) to ~10k
   faces, as is (~100k), and midpoint-subdivided twice (~1.6M), each in a fresh process:
@@ -307,6 +309,8 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int) 
     solve(scene, epsilon=0.1, nodes=nodes, max_iter=2)  # warm-up
     variants = [
         ("default", {}),
+        ("direct light through links (thesis)", {"direct_samples": 0}),
+        ("4 light samples per face", {"direct_samples": 4}),
         ("no transfer resampling", {"max_samples": 16}),
         ("64 visibility samples per link", {"visibility_rays": 64}),
         ("split by larger projected area", {"subdivide": "area"}),

@@ -117,10 +117,11 @@ def perpendicular_squares(n=2):
     ("make", "exact"), [(parallel_squares, 0.19982), (perpendicular_squares, 0.20004)]
 )
 def test_form_factor_closed_form(make, exact):
-    """Transfer between unit squares matches the closed form to 1.5% at a tight epsilon."""
+    """Transfer between unit squares matches the closed form to 1.5% at a tight epsilon
+    (through links: the direct light at the faces is off)."""
     scene = make(2)
     np.testing.assert_allclose(scene.areas[: len(scene.areas) // 2].sum(), 1.0)
-    r = solve(scene, epsilon=1e-6, visibility_rays=128)
+    r = solve(scene, epsilon=1e-6, visibility_rays=128, direct_samples=0)
     F = received(scene, r, 1) / 1.0
     np.testing.assert_allclose(F, exact, rtol=0.015)
 
@@ -129,19 +130,23 @@ def test_perpendicular_orientation():
     """The emitter's back side emits nothing (faces are one-sided)."""
     b = square(2, rotate=np.array([90.0, 0.0, 0.0]))  # faces -y: away from the emitter's square
     scene = make_scene([obj("a", square(2), emit=1.0), obj("b", b)])
-    r = solve(scene, epsilon=1e-5, visibility_rays=32)
+    r = solve(scene, epsilon=1e-5, visibility_rays=32, direct_samples=0)
     assert received(scene, r, 1) == 0.0
+    # At the faces: Lambert's formula on the emitter clipped to the receiver's half-space,
+    # here the shared edge (rounding: 1e-18).
+    r = solve(scene, epsilon=1e-5, visibility_rays=32)
+    assert received(scene, r, 1) < 1e-15
 
 
 def test_reciprocity():
-    """A_a F_ab = A_b F_ba for a small offset, tilted pair of squares."""
+    """A_a F_ab = A_b F_ba for a small offset, tilted pair of squares (through links)."""
     a = square(2)
     b = square(2, z=0.7, flip=True, rotate=np.array([20.0, 0.0, 30.0]), translate=[0.4, 0.2, 0])
     b = transform_mesh(b, 0.6)
     f = []
     for emit in ((1.0, 0.0), (0.0, 1.0)):
         scene = make_scene([obj("a", a, emit=emit[0]), obj("b", b, emit=emit[1])])
-        r = solve(scene, epsilon=1e-5, visibility_rays=64)
+        r = solve(scene, epsilon=1e-5, visibility_rays=64, direct_samples=0)
         f.append(received(scene, r, 1 - int(emit[1] > 0)))
     assert f[0] > 0
     np.testing.assert_allclose(f[0], f[1], rtol=0.02)
@@ -190,12 +195,12 @@ def test_error_and_nodes_fall_with_epsilon(room_scene, room_reference):
     """Tighter epsilon: smaller error against the reference, more nodes touched; loose epsilon
     touches far fewer nodes than exist; energy balance to 1% at 3e-3 and 1e-4.
 
-    Measured (absorbed + escaped over emitted): 91.8% at 3e-2 (411 links), 100.4% at 3e-3,
-    99.8% at 1e-4. With visible projected areas from SUPA, the lower bound, the curved
-    sphere's clusters lost what reached their faces from behind their mean planes: 85.8%,
-    98.4%, 99.7%. What is left at 3e-2 shrinks with samples per link (98.4% with 128):
-    the point kernel ``1/(π r²)`` of clusters that meet at an edge is heavy-tailed, and
-    a few samples mostly miss its tail."""
+    Measured before the direct light at the faces (absorbed + escaped over emitted): 91.8%
+    at 3e-2 (411 links), 100.4% at 3e-3, 99.8% at 1e-4. With visible projected areas from
+    SUPA, the lower bound, the curved sphere's clusters lost what reached their faces from
+    behind their mean planes: 85.8%, 98.4%, 99.7%. What is left at 3e-2 shrinks with
+    samples per link (98.4% with 128): the point kernel ``1/(π r²)`` of clusters that meet
+    at an edge is heavy-tailed, and a few samples mostly miss its tail."""
     out = []
     for eps, kept in ((3e-2, 0.1), (3e-3, 0.01), (1e-4, 0.01)):
         r = solve(room_scene, epsilon=eps, visibility_rays=32, leaf="balance")
@@ -320,7 +325,7 @@ def test_curved_receiver_takes_its_light(eps, rtol):
     lo, hi = scene.object_ranges[1]
     exact = float((ref.gathered[lo:hi, 0] * scene.areas[lo:hi]).sum())
     np.testing.assert_allclose(exact, 0.04 * 0.3**2 * 0.99, rtol=0.01)
-    r = solve(scene, epsilon=eps, visibility_rays=16)
+    r = solve(scene, epsilon=eps, visibility_rays=16, direct_samples=0)  # through links
     np.testing.assert_allclose(received(scene, r, 1), exact, rtol=rtol)
 
 
@@ -341,12 +346,13 @@ def test_flux_share_conserves():
 
 def test_coincident_one_takes_the_light():
     """Of two identical squares 1e-9 above the floor, the later object takes all the light,
-    the earlier one none, and the pair gets what one square alone would (sample noise)."""
+    the earlier one none, and the pair gets what one square alone would (sample noise);
+    through links."""
     scene = stress_scene("coincident")
-    r = solve(scene, epsilon=1e-4, visibility_rays=32, leaf="balance")
+    r = solve(scene, epsilon=1e-4, visibility_rays=32, leaf="balance", direct_samples=0)
     assert received(scene, r, 2) == 0.0
     alone = make_scene([*stress_scene("coincident").objects[:2], scene.objects[3]])
-    ra = solve(alone, epsilon=1e-4, visibility_rays=32, leaf="balance")
+    ra = solve(alone, epsilon=1e-4, visibility_rays=32, leaf="balance", direct_samples=0)
     assert received(scene, r, 3) > 0
     np.testing.assert_allclose(received(scene, r, 3), received(alone, ra, 2), rtol=0.03)
 

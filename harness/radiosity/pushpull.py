@@ -37,10 +37,11 @@ def _leaf_b(phi, E, rho, A, fint, mode):
 
 @numba.njit(cache=True)
 def push_pull(sol, parent, left, right, expanded, is_volume, obj, S, A, fint, E, rho, Iown, Itot,
-               Pown, Ptot, B, mode):  # fmt: skip
+               Pown, Ptot, Pd, B, mode):  # fmt: skip
     """Top-down push (clipped per channel), leaf radiosity, bottom-up pull over ``sol``.
 
-    ``sol`` lists the solution nodes in descending id order (parents first).
+    ``sol`` lists the solution nodes in descending id order (parents first). ``Pd`` (N, 3):
+    flux a leaf receives besides its links' (the direct light evaluated at its faces).
     """
     for c in sol:
         p = parent[c]
@@ -76,7 +77,8 @@ def push_pull(sol, parent, left, right, expanded, is_volume, obj, S, A, fint, E,
         else:
             o = obj[c]
             for ch in range(3):
-                B[c, ch] = _leaf_b(Ptot[c, ch], E[o, ch], rho[o, ch], A[c], fint[c], mode)
+                phi = Ptot[c, ch] + Pd[c, ch]
+                B[c, ch] = _leaf_b(phi, E[o, ch], rho[o, ch], A[c], fint[c], mode)
 
 
 @numba.njit(cache=True)
@@ -101,8 +103,11 @@ def flux_share(phi, w, w_sum, area, a_sum):
 
 @numba.njit(cache=True)
 def face_output(leaves, gstart, gend, gorder, S, A, fint, obj, E, rho, an, areas, Itot, Ptot,
-                 mode, Bf, Hf, leaf_of):  # fmt: skip
-    """Per-face radiosity ``Bf`` and irradiance ``Hf`` of the solution leaves (solver doc)."""
+                 Df, mode, Bf, Hf, leaf_of):  # fmt: skip
+    """Per-face radiosity ``Bf`` and irradiance ``Hf`` of the solution leaves (solver doc).
+
+    ``Df`` (F, 3): irradiance of each face besides its leaf's links' (its direct light).
+    """
     for c in leaves:
         o = obj[c]
         for ch in range(3):
@@ -129,6 +134,7 @@ def face_output(leaves, gstart, gend, gorder, S, A, fint, obj, E, rho, an, areas
                 h = 0.0
                 if areas[f] > 0:
                     h = flux_share(phi, max(d, 0.0), sw, areas[f], A[c]) / areas[f]
+                h += Df[f, ch]
                 if mode == 0:
                     H = h * A[c] / aext if aext > 0 else 0.0
                     b = e + r * H

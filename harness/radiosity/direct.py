@@ -1,0 +1,76 @@
+"""Direct light at the faces for the solver: the emitters' light is not sent through links.
+
+The solver splits the radiosity equation as the reference does,
+``B_f = E_f + ρ_f (D_f + H^R_f)``: the *direct* irradiance ``D_f`` of every face from the
+emitters is estimated once, face by face, by :func:`harness.radiosity.reference.direct_light`
+(the exact unoccluded point-to-triangle form factor minus a shadow-ray control variate, so it
+is exact wherever the emitters are wholly visible or wholly hidden and noisy only in partial
+shadow), and the links carry only the reflected radiosity ``B − E``. A cluster then no longer
+spreads the light it receives from a lamp over its faces by its irradiance vector alone:
+its faces' own shadows (the statue's crevices, the floor under it) come from their own rays.
+What the hierarchy adds is the reflected light, which is smooth where the direct light is
+not.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from harness.radiosity.reference import coincident_of, direct_light, ray_counts
+from harness.radiosity.scene import Scene
+from harness.radiosity.volume import SceneNodes
+from harness.rays import RayScene
+
+SALT = 0xD1EC7
+"""Mixed into the solve's seed for the direct-light samples (independent of the reference's)."""
+RESAMPLE = 4
+"""Factor by which a noisy face's light samples grow each round."""
+
+
+def face_direct(
+    rays: RayScene,
+    scene: Scene,
+    samples: int,
+    seed: int,
+    flux_tol: float,
+    max_samples: int = 1024,
+) -> tuple[np.ndarray, int]:
+    """Direct irradiance per face, re-estimated with more samples where it is noisy.
+
+    Each face starts with ``samples`` light samples (area-boosted as in the reference,
+    :func:`~harness.radiosity.reference.ray_counts`); a face whose flux standard error
+    ``A_f σ_f`` (channel mean) exceeds ``flux_tol`` is estimated afresh, independently,
+    with :data:`RESAMPLE` times the samples, up to ``max_samples``. On a room of a few
+    large faces 4 samples per face left the direct flux ±4% off in all; on a statue's
+    small faces they are plenty.
+
+    Returns
+    -------
+    D : (F, 3) float64
+    shadow_rays : int
+    """
+    counts = ray_counts(scene.areas, int(samples))
+    D = np.zeros((scene.n_faces, 3))
+    coincident = coincident_of(scene)
+    todo = counts > 0
+    shadow = 0
+    step = 0
+    while todo.any():
+        rng = np.random.default_rng([int(seed), SALT, step])
+        d, err, cast = direct_light(rays, scene, np.where(todo, counts, 0), rng, coincident)
+        D[todo] = d[todo]
+        shadow += int(cast)
+        noisy = todo & (scene.areas * err.mean(axis=1) > flux_tol)
+        todo = noisy & (counts * RESAMPLE <= max_samples)
+        counts[todo] *= RESAMPLE
+        step += 1
+    return D, shadow
+
+
+def node_flux(nodes: SceneNodes, areas: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """(N, 3) direct flux ``Σ_f A_f D_f`` over each face cluster's faces (0 at volume nodes)."""
+    flux = (areas[:, None] * D)[nodes.gorder]
+    cum = np.concatenate([np.zeros((1, 3)), np.cumsum(flux, axis=0)])
+    out = cum[nodes.gend] - cum[nodes.gstart]
+    out[nodes.is_volume] = 0.0
+    return out
