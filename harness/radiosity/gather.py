@@ -173,7 +173,7 @@ def final_gather(nodes: SceneNodes, rays, to_unit, step: float, src: np.ndarray,
         ``H_f = Σ coef B_g`` over the pairs of ``f`` (:func:`gather_passes`).
     rays : int
     """
-    from harness.radiosity.links import visibility
+    from harness.radiosity.linkvis import visibility
 
     F = len(areas)
     face_node = np.full(F, -1, np.int64)
