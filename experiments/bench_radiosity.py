@@ -25,8 +25,8 @@ reused, computed there if missing; ``--eps-L1/--eps-L2/--eps-Linf`` lists; ``--n
 * ``ablation.csv`` (``--ablation``): at the default epsilon, one setting swapped at a time
   for its finer (or, for transfer resampling, coarser) counterpart, with the statue's L1
   and its change against the default: the direct light through links instead of at the
-  faces, 4 light samples per face instead of 16, no transfer resampling, 64 visibility
-  samples per link instead of 16 (visibility and kernel nearer converged), the
+  faces, 4 light samples per face instead of 16, no transfer resampling, 32 and 64
+  visibility samples per link instead of 16 (visibility and kernel nearer converged), the
   larger-projected-area split rule, each
   leaf rule (``balance``, ``none``), and with ``--ablation-gather m`` the final gather.
 * ``scaling.csv``: the same scene with the model decimated (fast-simplification) to ~10k
@@ -312,6 +312,7 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int) 
         ("direct light through links (thesis)", {"direct_samples": 0}),
         ("4 light samples per face", {"direct_samples": 4}),
         ("no transfer resampling", {"max_samples": 16}),
+        ("32 visibility samples per link", {"visibility_rays": 32}),
         ("64 visibility samples per link", {"visibility_rays": 64}),
         ("split by larger projected area", {"subdivide": "area"}),
         ("leaf rule balance", {"leaf": "balance"}),
