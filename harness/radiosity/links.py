@@ -22,7 +22,7 @@ and carries both directions. It is evaluated from ``M`` sample pairs:
   (``1e-7`` of the scene diagonal, :func:`harness.rays.step_distance`) of either
   end; a sample whose upper projected areas vanish at either end needs no ray.
   The ray records whether it crossed a face of ``a`` (``b``) more than
-  :data:`~harness.radiosity.linkvis.HIDE` steps off the plane of ``y_k``'s (``x_k``'s)
+  ``HIDE_STEPS`` (:mod:`harness.rays`) steps off the plane of ``y_k``'s (``x_k``'s)
   face: that end is hidden by its own cluster along the ray. What lies at an
   end point, within that distance, is decided in float64 by the coincidence rule
   of :mod:`harness.radiosity.volume`: a sample point that a later object's
