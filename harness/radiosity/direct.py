@@ -2,7 +2,7 @@
 
 The solver splits the radiosity equation as the reference does,
 ``B_f = E_f + ρ_f (D_f + H^R_f)``: the *direct* irradiance ``D_f`` of every face from the
-emitters is estimated once, face by face, by :func:`harness.radiosity.reference.direct_light`
+emitters is estimated once, face by face, by :func:`harness.radiosity.reference_direct.direct_light`
 (the exact unoccluded point-to-triangle form factor minus a shadow-ray control variate, so it
 is exact wherever the emitters are wholly visible or wholly hidden and noisy only in partial
 shadow), and the links carry only the reflected radiosity ``B − E``. A cluster then no longer
@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.radiosity.reference import coincident_of, direct_light, ray_counts
+from harness.radiosity.reference_direct import direct_light
+from harness.radiosity.reference_rays import coincident_of, ray_counts
 from harness.radiosity.scene import Scene
 from harness.radiosity.volume import SceneNodes
 from harness.rays import RayScene
