@@ -259,8 +259,20 @@ def _cli(config: Path, *extra: str, **kw) -> subprocess.Popen:
     }
     cmd = [sys.executable, "-m", "harness.cli", "sweep", "run", str(config), "--plugin", PLUGIN[0]]
     return subprocess.Popen(
-        [*cmd, *extra], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw
+        [*cmd, *extra],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_default_sigint,
+        **kw,
     )
+
+
+def _default_sigint() -> None:
+    """Give the child Ctrl-C's default action even if the test runner was started with SIGINT
+    ignored (a background job of a non-interactive shell), as a terminal's sweep has it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _sleepy_sweep(tmp_path: Path) -> tuple[Path, list, Path]:
