@@ -15,7 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from experiments import common
@@ -31,14 +30,6 @@ class Fig66Params:
     count: int = 2
     min_faces: int = 16
     clusters_csv: str = "results/table4/clusters.csv"
-
-
-def side_view(omega: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """A unit view direction perpendicular to ω, as close to ``up`` as possible."""
-    v = up - (up @ omega) * omega
-    if np.linalg.norm(v) < 1e-6:
-        v = np.cross(omega, np.eye(3)[int(np.argmin(np.abs(omega)))])
-    return v / np.linalg.norm(v)
 
 
 @register_experiment("fig66", Fig66Params)
@@ -80,7 +71,7 @@ def run(config: Config) -> Path:
         df["model"], df["cluster"], df["dx"] = m.spec, c, float(r.dx_max)
         stem = f"fig66_{rank}"
         rep.csv(df, stem)
-        views = (w, side_view(w, m.attrs.frame[c, 2]))
+        views = (w, select.side_view(w, m.attrs.frame[c, 2]))
         rep.figure(
             plots.plot_exception_views(df, views),
             stem,

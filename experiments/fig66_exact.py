@@ -36,14 +36,6 @@ class Fig66ExactParams:
     every: int = 8
 
 
-def side_view(omega: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """A unit view direction perpendicular to ω, as close to ``up`` as possible."""
-    v = up - (up @ omega) * omega
-    if np.linalg.norm(v) < 1e-6:
-        v = np.cross(omega, np.eye(3)[int(np.argmin(np.abs(omega)))])
-    return v / np.linalg.norm(v)
-
-
 @register_experiment("fig66_exact", Fig66ExactParams)
 def run(config: Config) -> Path:
     p: Fig66ExactParams = config.params
@@ -81,7 +73,7 @@ def run(config: Config) -> Path:
         df["model"], df["cluster"], df["dx"] = m.spec, c, float(r.error)
         stem = f"fig66_exact_{rank}"
         rep.csv(df, stem)
-        views = (w, side_view(w, m.attrs.frame[c, 2]))
+        views = (w, select.side_view(w, m.attrs.frame[c, 2]))
         rep.figure(
             plots.plot_exception_views(
                 df, views,

@@ -269,6 +269,15 @@ def largest_disagreements(
     return df.sort_values(["size", "cluster"], ascending=[False, True]).head(k).drop(columns="size")
 
 
+def side_view(omega: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """A unit view direction perpendicular to ω, as close to ``up`` as possible (the
+    side-on view of the Fig. 66 figures)."""
+    v = up - (up @ omega) * omega
+    if np.linalg.norm(v) < 1e-6:
+        v = np.cross(omega, np.eye(3)[int(np.argmin(np.abs(omega)))])
+    return v / np.linalg.norm(v)
+
+
 def grown_ancestor(tree: ClusterTree, c: int, factor: float) -> int:
     """The nearest ancestor of ``c`` with at least ``factor`` × its faces (else the root)."""
     need = factor * tree.sizes[c]

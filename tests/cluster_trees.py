@@ -1,10 +1,11 @@
-"""Test helper: legitimate cluster trees built without the clustering code."""
+"""Test helpers: legitimate cluster trees built without the clustering code, and a small crop
+of a real scan."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from harness.mesh import Mesh
+from harness.mesh import Mesh, from_arrays, load_mesh
 from harness.tree import ClusterTree, from_merges
 
 
@@ -40,3 +41,12 @@ def chain_tree(n_faces: int, rng: np.random.Generator | int = 0) -> ClusterTree:
         left.append(n_faces + k - 2)
         right.append(int(perm[k]))
     return from_merges(n_faces, np.array(left, np.int64), np.array(right, np.int64))
+
+
+def scan_crop(path: str, radius: float = 0.12) -> Mesh:
+    """The faces of a scan whose centroids lie within ``radius`` of its topmost vertex (on the
+    Stanford bunny, ~2,500 faces of the ear region)."""
+    full = load_mesh(path)
+    top = full.vertices[np.argmax(full.vertices[:, 1])]
+    keep = np.linalg.norm(full.centroids - top, axis=1) < radius
+    return from_arrays(full.vertices, full.faces[keep], name="bunny_crop")

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from cluster_trees import median_split_tree
+from cluster_trees import median_split_tree, scan_crop
 from conftest import real_model_path
 from exact_oracle import oracle_vpa
 from test_vpa import SAW, _sawtooth_exact, _xz
@@ -15,7 +15,7 @@ from harness.directions import sphere_directions
 from harness.errors import HarnessError
 from harness.exact import exact_vpa
 from harness.hierarchy import build_hierarchy
-from harness.mesh import from_arrays, load_mesh
+from harness.mesh import from_arrays
 from harness.procedural import (
     crinkled_sheet,
     extrude_profile,
@@ -101,10 +101,7 @@ def test_exact_equals_geos_oracle_on_a_median_split_tree():
 
 @pytest.mark.real
 def test_exact_equals_geos_oracle_on_a_crop_of_a_scan():
-    full = load_mesh(real_model_path("stanford_bunny_69k"))
-    top = full.vertices[np.argmax(full.vertices[:, 1])]
-    keep = np.linalg.norm(full.centroids - top, axis=1) < 0.12
-    mesh = from_arrays(full.vertices, full.faces[keep], name="bunny_crop")
+    mesh = scan_crop(real_model_path("stanford_bunny_69k"))
     assert 1500 < mesh.n_faces < 5000
     tree = build_hierarchy(mesh)
     _, occluded = _assert_equals_oracle(mesh, tree, _fib(3))

@@ -7,7 +7,7 @@ import itertools
 
 import numpy as np
 import pytest
-from cluster_trees import median_split_tree
+from cluster_trees import median_split_tree, scan_crop
 from conftest import real_model_path
 
 from harness.attributes import compute_attributes
@@ -91,11 +91,7 @@ def test_shared_rays_equal_naive_on_real_teacup():
 
 @pytest.mark.real
 def test_shared_rays_equal_naive_on_a_crop_of_a_scan():
-    full = load_mesh(real_model_path("stanford_bunny_69k"))
-    # ~2,500 faces of the ear region: a ball around the topmost vertex
-    top = full.vertices[np.argmax(full.vertices[:, 1])]
-    keep = np.linalg.norm(full.centroids - top, axis=1) < 0.12
-    mesh = from_arrays(full.vertices, full.faces[keep], name="bunny_crop")
+    mesh = scan_crop(real_model_path("stanford_bunny_69k"))
     assert 1500 < mesh.n_faces < 5000
     tree = build_hierarchy(mesh)
     _, n, _ = assert_matches_naive(
