@@ -42,6 +42,7 @@ THRESHOLDS = (0.0, 0.001, 0.01)
 def _warm_up() -> None:
     from harness.exact import exact_vpa
     from harness.hierarchy import build_hierarchy
+    from harness.pipeline import run_exceptions
     from harness.procedural import teacup
     from harness.vpa import vpa
 
@@ -51,24 +52,31 @@ def _warm_up() -> None:
     exact_vpa(m, t, d)
     vpa(m, t, d)
     vpa(m, t, d, estimator="stratified", samples=4)
+    for estimator in ("centroid", "exact"):  # the pipeline's fused statistics kernels too
+        run_exceptions(m, _config(estimator, 4, 1), progress=False)
 
 
-def _pipeline(model: str, estimator: str, n_dirs: int, threads: int) -> dict:
-    """One end-to-end Table 4 pass (in this process): times, memory and the summary row."""
+def _config(estimator: str, n_dirs: int, threads: int):
     from harness.config import Config, DirectionsConfig, StatsConfig, VpaConfig
-    from harness.models import resolve_model
-    from harness.pipeline import run_exceptions
-    from harness.stages import Stages
 
-    _warm_up()
-    mesh = resolve_model(model)
-    cfg = Config(
+    return Config(
         experiment="exceptions",
         name="bench",
         directions=DirectionsConfig(count=n_dirs, method="stratified"),
         vpa=VpaConfig(estimator=estimator, threads=threads),
         stats=StatsConfig(thresholds=THRESHOLDS),
     )
+
+
+def _pipeline(model: str, estimator: str, n_dirs: int, threads: int) -> dict:
+    """One end-to-end Table 4 pass (in this process): times, memory and the summary row."""
+    from harness.models import resolve_model
+    from harness.pipeline import run_exceptions
+    from harness.stages import Stages
+
+    _warm_up()
+    mesh = resolve_model(model)
+    cfg = _config(estimator, n_dirs, threads)
     stages = Stages(progress=False)
     w0, c0 = time.perf_counter(), time.process_time()
     summary, _ = run_exceptions(mesh, cfg, progress=False, stages=stages)[:2]

@@ -242,8 +242,7 @@ def sample_links(a, b, M, seed, S, A, frame, caps, gstart, gend, gorder, cum, tr
 
 
 @numba.njit(cache=True)
-def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis_ab, vis_ba,
-                 hid_a, hid_b, fy, fx, an, is_face, gstart, gorder, tri):  # fmt: skip
+def finish_links(a, b, samples, bounds, seen, faces):
     """Transfers, bound widths and attribution of links from their samples and rays.
 
     A link between two single faces takes its transfers from Lambert's formula at
@@ -253,11 +252,14 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
     ``(T_ba · S_a)⁺``. This removes the 1/r² spike of adjacent faces (the variance that
     dominates a corner), and needs no other change: such a link is never split.
 
-    ``vis_ab`` is the visibility of the light from ``a`` to ``b``, ``vis_ba`` the reverse
-    (they differ only at coincident faces, module docstring); the bounds take a sample as
-    partly visible when the two differ. ``hid_a`` / ``hid_b`` (n, M): the ray crossed the
-    end's own cluster; ``fy`` / ``fx``: the sample points' faces; ``an`` (F, 3): the faces'
-    area normals.
+    ``samples`` is ``(y, x, inv_pr2, w, fy, fx)`` and ``bounds`` ``(lo_a, up_a, lo_b, up_b,
+    need)``, as :func:`sample_links` returns them (``fy`` / ``fx``: the sample points'
+    faces). ``seen`` is ``(vis_ab, vis_ba, hid_a, hid_b)``, each (n, M) bool: ``vis_ab`` the
+    visibility of the light from ``a`` to ``b``, ``vis_ba`` the reverse (they differ only at
+    coincident faces, module docstring; the bounds take a sample as partly visible when the
+    two differ), ``hid_a`` / ``hid_b`` that the ray crossed the end's own cluster. ``faces``
+    is ``(S, A, an, is_face, gstart, gorder, tri)`` of the scene's nodes (``an`` (F, 3): the
+    faces' area normals).
 
     Returns
     -------
@@ -274,6 +276,10 @@ def finish_links(S, A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis
         Standard errors of ``K_ab`` and ``K_ba`` from their samples' spread (0 between two
         single faces).
     """
+    y, x, inv_pr2, w, fy, fx = samples
+    lo_a, up_a, lo_b, up_b, need = bounds
+    vis_ab, vis_ba, hid_a, hid_b = seen
+    S, A, an, is_face, gstart, gorder, tri = faces
     n, M = inv_pr2.shape
     Tab = np.zeros((n, 3))
     Tba = np.zeros((n, 3))
@@ -418,10 +424,11 @@ def make_links(
         cov_x = on_faces(x.reshape(-1, 3), fx.ravel(), *cov).reshape(vis.shape) >= 0
         cov_y = on_faces(y.reshape(-1, 3), fy.ravel(), *cov).reshape(vis.shape) >= 0
         vis_ab, vis_ba = vis & ~cov_x, vis & ~cov_y
+    faces = (nodes.S, nodes.A, nodes.area_normals, nodes.is_face, nodes.gstart, nodes.gorder,
+             nodes.tri)  # fmt: skip
     Tab, Tba, Kab, Kba, gdiff, e_a, e_b, p_a, p_b, s_ab, s_ba = finish_links(
-        nodes.S, nodes.A, a, b, y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, vis_ab, vis_ba,
-        hid_a, hid_b, fy, fx, nodes.area_normals, nodes.is_face, nodes.gstart, nodes.gorder,
-        nodes.tri,
+        a, b, (y, x, inv_pr2, w, fy, fx), (lo_a, up_a, lo_b, up_b, need),
+        (vis_ab, vis_ba, hid_a, hid_b), faces,
     )  # fmt: skip
     out = {"a": a, "b": b, "Tab": Tab, "Tba": Tba, "Kab": Kab, "Kba": Kba, "gdiff": gdiff}
     out.update(e_a=e_a, e_b=e_b, p_a=p_a, p_b=p_b, s_ab=s_ab, s_ba=s_ba)
