@@ -173,7 +173,7 @@ def final_gather(nodes: SceneNodes, rays, to_unit, step: float, src: np.ndarray,
         ``H_f = Σ coef B_g`` over the pairs of ``f`` (:func:`gather_passes`).
     rays : int
     """
-    from harness.radiosity.linkvis import visibility
+    from harness.radiosity.linkvis import Segments, visibility
 
     F = len(areas)
     face_node = np.full(F, -1, np.int64)
@@ -198,10 +198,9 @@ def final_gather(nodes: SceneNodes, rays, to_unit, step: float, src: np.ndarray,
         vis = np.zeros(n, bool)
         ii = np.flatnonzero(w > 0)
         if len(ii):
-            v, _, _, c, _ = visibility(
-                rays, nodes, to_unit, x[ii], y[ii], face_node[ff[ii]], face_node[gg[ii]], step,
-                nodes.normals[ff[ii]], nodes.normals[gg[ii]],
-            )  # fmt: skip
+            seg = Segments(x[ii], y[ii], face_node[ff[ii]], face_node[gg[ii]],
+                           nodes.normals[ff[ii]], nodes.normals[gg[ii]])  # fmt: skip
+            v, _, _, c, _ = visibility(rays, nodes, to_unit, seg, step)
             vis[ii] = v
             cast += c
         if len(nodes.cover_idx) and n:

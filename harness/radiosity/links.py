@@ -87,7 +87,7 @@ import numpy as np
 
 from harness.radiosity import linkvis
 from harness.radiosity.kernels import lambert_vector
-from harness.radiosity.linkvis import visibility
+from harness.radiosity.linkvis import Segments, visibility
 from harness.radiosity.volume import SceneNodes, on_faces
 from harness.rays import RayScene
 from harness.sampling import triangle_point
@@ -409,10 +409,9 @@ def make_links(
     ii, kk = np.nonzero(need)
     cast = 0
     if len(ii):
-        v, sa, sb, cast, capped = visibility(
-            rays, nodes, to_unit, y[ii, kk], x[ii, kk], a[ii], b[ii], step,
-            nodes.normals[fy[ii, kk]], nodes.normals[fx[ii, kk]],
-        )  # fmt: skip
+        seg = Segments(y[ii, kk], x[ii, kk], a[ii], b[ii], nodes.normals[fy[ii, kk]],
+                       nodes.normals[fx[ii, kk]])  # fmt: skip
+        v, sa, sb, cast, capped = visibility(rays, nodes, to_unit, seg, step)
         vis[ii, kk] = v
         hid_a[ii, kk] = sa
         hid_b[ii, kk] = sb

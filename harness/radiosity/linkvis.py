@@ -6,6 +6,8 @@ docstring) and by the final gather.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 
@@ -19,9 +21,14 @@ visible."""
 
 
 @numba.njit(cache=True)
-def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vis, self_a,
-             self_b, p, d, py, px, ny, nx, casts, last, cap):  # fmt: skip
+def _advance(active, face, t, ends, groups, seg, state, cap):
     """One visibility round: hits on the linked clusters' faces re-cast, others block.
+
+    ``ends = (ra, rb)`` the linked clusters; ``groups = (gpos, gstart, gend)`` the scene
+    nodes' face ranges (:class:`SceneNodes`); ``seg = (p, d, q, ny, nx, dist, step)`` the
+    segments (start, unit direction, end, the end faces' normals, cast range, step);
+    ``state = (t_base, vis, self_a, self_b, casts, last)`` per-ray arrays updated in place;
+    ``cap`` casts before a ray counts as visible.
 
     A hit on ``ra``'s (``rb``'s) faces more than ``HIDE_STEPS`` steps off the plane of the
     ray's start (end) face is recorded in ``self_a`` (``self_b``): that end is hidden by
@@ -31,6 +38,10 @@ def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vi
     A repeated hit on the same face (a ray grazing it: float32 rounding keeps finding
     it) doubles the step each time.
     """
+    ra, rb = ends
+    gpos, gstart, gend = groups
+    p, d, q, ny, nx, dist, step = seg
+    t_base, vis, self_a, self_b, casts, last = state
     keep = np.empty(len(active), np.int64)
     n_keep = 0
     n_capped = 0
@@ -41,10 +52,10 @@ def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vi
         if f < 0:
             vis[i] = True
             continue
-        q = gpos[f]
+        pos = gpos[f]
         a, b = ra[i], rb[i]
-        in_a = gstart[a] <= q < gend[a]
-        in_b = gstart[b] <= q < gend[b]
+        in_a = gstart[a] <= pos < gend[a]
+        in_b = gstart[b] <= pos < gend[b]
         if not (in_a or in_b):
             vis[i] = False
             continue
@@ -53,8 +64,8 @@ def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vi
         off_b = 0.0
         for k in range(3):
             h = p[i, k] + th * d[i, k]
-            off_a += (h - py[i, k]) * ny[i, k]
-            off_b += (h - px[i, k]) * nx[i, k]
+            off_a += (h - p[i, k]) * ny[i, k]
+            off_b += (h - q[i, k]) * nx[i, k]
         if in_a and abs(off_a) > HIDE_STEPS * step:
             self_a[i] = True
         if in_b and abs(off_b) > HIDE_STEPS * step:
@@ -76,19 +87,35 @@ def _advance(active, face, t, ra, rb, gpos, gstart, gend, t_base, dist, step, vi
     return keep[:n_keep], n_capped
 
 
+class Segments(NamedTuple):
+    """Sample segments ``y → x`` between linked clusters (the input of :func:`visibility`).
+
+    Attributes
+    ----------
+    y, x : (n, 3) float64
+        Segment ends, scene units.
+    a, b : (n,) int64
+        The linked clusters of ``y`` and ``x`` (their own faces never block).
+    ny, nx : (n, 3) float64
+        Unit normals of the faces ``y`` and ``x`` lie on.
+    """
+
+    y: np.ndarray
+    x: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    ny: np.ndarray
+    nx: np.ndarray
+
+
 def visibility(
     rays: RayScene,
     nodes: SceneNodes,
     to_unit: tuple[np.ndarray, float],
-    y: np.ndarray,
-    x: np.ndarray,
-    ra: np.ndarray,
-    rb: np.ndarray,
+    segments: Segments,
     step: float,
-    ny: np.ndarray,
-    nx: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
-    """External visibility of segments y → x between clusters ra and rb.
+    """External visibility of segments y → x between clusters a and b.
 
     Hits within ``step`` of either end do not count (module docstring): a ray runs from
     ``step`` past ``y`` to ``step`` short of ``x``; a segment of at most ``2 step`` is
@@ -100,20 +127,16 @@ def visibility(
         Over the scene's normalised mesh (primitive ids = combined face ids).
     to_unit : (offset (3,), scale)
         Scene units → normalised: ``(p − offset) / scale``.
-    y, x : (n, 3) float64
-        Segment ends, scene units.
-    ra, rb : (n,) int64
-        The linked clusters (their own faces never block).
+    segments : Segments
+        ``n`` segments, scene units.
     step : float
         Re-cast step past an ignored hit and end tolerance, normalised units.
-    ny, nx : (n, 3) float64
-        Unit normals of the faces ``y`` and ``x`` lie on.
 
     Returns
     -------
     vis : (n,) bool
     self_a, self_b : (n,) bool
-        The ray crossed a face of ``ra`` (``rb``) on its way: the end on that cluster is
+        The ray crossed a face of ``a`` (``b``) on its way: the end on that cluster is
         hidden by its own cluster's faces from the other end.
     cast : int
         Rays traced (re-casts included).
@@ -121,8 +144,8 @@ def visibility(
         Rays cut off after :data:`MAX_CASTS` casts (counted visible).
     """
     off, sc = to_unit
-    p = (y - off) / sc
-    q = (x - off) / sc
+    p = (segments.y - off) / sc
+    q = (segments.x - off) / sc
     d = q - p
     dist = np.linalg.norm(d, axis=1)
     n = len(p)
@@ -136,13 +159,14 @@ def visibility(
     casts = np.zeros(n, np.int64)
     last = np.full(n, -1, np.int64)
     capped = 0
+    ends = (segments.a, segments.b)
+    groups = (nodes.gpos, nodes.gstart, nodes.gend)
+    seg = (p, d, q, segments.ny, segments.nx, end, float(step))
+    state = (t_base, vis, self_a, self_b, casts, last)
 
     def advance(active: np.ndarray, face: np.ndarray, t: np.ndarray) -> np.ndarray:
         nonlocal capped
-        keep, c = _advance(
-            active, face, t, ra, rb, nodes.gpos, nodes.gstart, nodes.gend, t_base, end,
-            float(step), vis, self_a, self_b, p, d, p, q, ny, nx, casts, last, MAX_CASTS,
-        )  # fmt: skip
+        keep, c = _advance(active, face, t, ends, groups, seg, state, MAX_CASTS)
         capped += c
         return keep
 

@@ -36,13 +36,26 @@ def _leaf_b(phi, E, rho, A, fint, mode):
 
 
 @numba.njit(cache=True)
-def push_pull(sol, parent, left, right, expanded, is_volume, obj, S, A, fint, E, rho, Iown, Itot,
-               Pown, Ptot, Pd, B, mode):  # fmt: skip
+def push_pull(sol, tree, geom, material, flux, B, mode):
     """Top-down push (clipped per channel), leaf radiosity, bottom-up pull over ``sol``.
 
-    ``sol`` lists the solution nodes in descending id order (parents first). ``Pd`` (N, 3):
-    flux a leaf receives besides its links' (the direct light evaluated at its faces).
+    ``sol`` lists the solution nodes in descending id order (parents first).
+
+    ``tree = (parent, left, right, expanded, is_volume, obj)``, ``geom = (S, A, fint)``
+    per node, ``material = (E, rho)`` per object, ``flux = (Iown, Itot, Pown, Ptot, Pd)``
+    per node (``Itot``, ``Ptot`` written), ``B`` (N, 3) written; ``Pd`` (N, 3): flux a
+    leaf receives besides its links' (the direct light evaluated at its faces).
     """
+    _push(sol, tree, geom, flux)
+    _pull(sol, tree, geom, material, flux, B, mode)
+
+
+@numba.njit(cache=True)
+def _push(sol, tree, geom, flux):
+    """Top-down: each node's total flux and irradiance vector, its own plus its parent's share."""
+    parent, left, right, _, is_volume, _ = tree
+    S, A, _ = geom
+    Iown, Itot, Pown, Ptot, _ = flux
     for c in sol:
         p = parent[c]
         for ch in range(3):
@@ -65,6 +78,15 @@ def push_pull(sol, parent, left, right, expanded, is_volume, obj, S, A, fint, E,
                 if wc > 0:
                     for j in range(3):
                         Itot[c, ch, j] += Itot[p, ch, j]
+
+
+@numba.njit(cache=True)
+def _pull(sol, tree, geom, material, flux, B, mode):
+    """Bottom-up: leaf radiosity from its flux, a parent's the area mean of its children's."""
+    _, left, right, expanded, _, obj = tree
+    _, A, fint = geom
+    E, rho = material
+    Ptot, Pd = flux[3], flux[4]
     for idx in range(len(sol) - 1, -1, -1):
         c = sol[idx]
         if expanded[c]:
@@ -102,12 +124,19 @@ def flux_share(phi, w, w_sum, area, a_sum):
 
 
 @numba.njit(cache=True)
-def face_output(leaves, gstart, gend, gorder, S, A, fint, obj, E, rho, an, areas, Itot, Ptot,
-                 Df, mode, Bf, Hf, leaf_of):  # fmt: skip
+def face_output(leaves, nodes, faces, material, flux, mode, out):
     """Per-face radiosity ``Bf`` and irradiance ``Hf`` of the solution leaves (solver doc).
 
-    ``Df`` (F, 3): irradiance of each face besides its leaf's links' (its direct light).
+    ``nodes = (gstart, gend, gorder, A, fint, obj)`` per node, ``faces = (an, areas, Df)``
+    per face (area-weighted normal, area, ``Df`` (F, 3): irradiance besides its leaf's
+    links', its direct light), ``material = (E, rho)`` per object, ``flux = (Itot, Ptot)``
+    per node; ``out = (Bf, Hf, leaf_of)`` per face, written.
     """
+    gstart, gend, gorder, A, fint, obj = nodes
+    an, areas, Df = faces
+    E, rho = material
+    Itot, Ptot = flux
+    Bf, Hf, leaf_of = out
     for c in leaves:
         o = obj[c]
         for ch in range(3):

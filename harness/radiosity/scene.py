@@ -283,11 +283,8 @@ def _resolve_mesh(spec: Any, params: dict[str, Any], base: Path, where: str) -> 
         raise HarnessError(f"{where}: key 'mesh': {exc}") from None
 
 
-def make_object(raw: dict[str, Any], base: Path = Path("."), where: str = "object") -> SceneObject:
-    """Validate one ``[[object]]`` table into a :class:`SceneObject` (mesh loaded and transformed).
-
-    ``base`` is the folder that relative mesh paths start from; ``where`` prefixes messages.
-    """
+def _check_keys(raw: Any, where: str) -> None:
+    """An ``[[object]]`` table with known keys and the required ones."""
     if not isinstance(raw, dict):
         raise HarnessError(f"{where}: expected a table")
     unknown = sorted(set(raw) - set(OBJECT_KEYS))
@@ -296,14 +293,13 @@ def make_object(raw: dict[str, Any], base: Path = Path("."), where: str = "objec
             f"{where}: unknown key(s) {', '.join(map(repr, unknown))} "
             f"(valid keys: {', '.join(OBJECT_KEYS)})"
         )
-    if "mesh" not in raw:
-        raise HarnessError(f"{where}: missing key 'mesh'")
-    for key in ("reflectance", "emission"):
+    for key in ("mesh", "reflectance", "emission"):
         if key not in raw:
             raise HarnessError(f"{where}: missing key {key!r}")
-    params = raw.get("params", {})
-    if not isinstance(params, dict):
-        raise HarnessError(f"{where}: key 'params': expected a table")
+
+
+def _material(raw: dict[str, Any], where: str) -> tuple[np.ndarray, np.ndarray]:
+    """Reflectance in [0, 1) and finite emission >= 0, (3,) float64 each."""
     rho = _rgb(raw["reflectance"], where, "reflectance")
     if not ((rho >= 0) & (rho < 1)).all():
         raise HarnessError(
@@ -314,6 +310,11 @@ def make_object(raw: dict[str, Any], base: Path = Path("."), where: str = "objec
         raise HarnessError(
             f"{where}: key 'emission': values must be finite and >= 0, got {emit.tolist()}"
         )
+    return rho, emit
+
+
+def _placement(raw: dict[str, Any], where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Scale (3,) > 0, rotation (3,) in degrees, translation (3,) and the flip flag."""
     scale = raw.get("scale", 1.0)
     scale = (
         np.full(3, float(scale))
@@ -327,6 +328,20 @@ def make_object(raw: dict[str, Any], base: Path = Path("."), where: str = "objec
     flip = raw.get("flip", False)
     if not isinstance(flip, bool):
         raise HarnessError(f"{where}: key 'flip': expected true or false, got {flip!r}")
+    return scale, rot, shift, flip
+
+
+def make_object(raw: dict[str, Any], base: Path = Path("."), where: str = "object") -> SceneObject:
+    """Validate one ``[[object]]`` table into a :class:`SceneObject` (mesh loaded and transformed).
+
+    ``base`` is the folder that relative mesh paths start from; ``where`` prefixes messages.
+    """
+    _check_keys(raw, where)
+    params = raw.get("params", {})
+    if not isinstance(params, dict):
+        raise HarnessError(f"{where}: key 'params': expected a table")
+    rho, emit = _material(raw, where)
+    scale, rot, shift, flip = _placement(raw, where)
     name = raw.get("name")
     if name is not None and (not isinstance(name, str) or not name):
         raise HarnessError(f"{where}: key 'name': expected a non-empty string, got {name!r}")

@@ -370,9 +370,9 @@ class SolverState:
         send = self.B - self.send_off
         gather_flux(L.a, L.b, L.Tab, L.Tba, L.Kab, L.Kba, send, self.Iown, self.Pown)
         push_pull(
-            sol, n.parent, n.left, n.right, self.expanded, n.is_volume, n.obj, n.S, n.A,
-            n.fint_lo, self.E_obj, self.rho_obj, self.Iown, self.Itot, self.Pown, self.Ptot,
-            self.Pd, self.B, mode,
+            sol, (n.parent, n.left, n.right, self.expanded, n.is_volume, n.obj),
+            (n.S, n.A, n.fint_lo), (self.E_obj, self.rho_obj),
+            (self.Iown, self.Itot, self.Pown, self.Ptot, self.Pd), self.B, mode,
         )  # fmt: skip
         self.bm[sol] = (self.B[sol] - self.send_off[sol]).mean(axis=1)
         new = self.B[sol]
@@ -386,8 +386,8 @@ class SolverState:
         Hf = np.zeros((F, 3))
         leaf_of = np.full(F, -1, np.int64)
         face_output(
-            leaves, n.gstart, n.gend, n.gorder, n.S, n.A, n.fint_lo, n.obj, self.E_obj,
-            self.rho_obj, n.area_normals, self.scene.areas, self.Itot, self.Ptot, self.Dface, mode,
-            Bf, Hf, leaf_of,
+            leaves, (n.gstart, n.gend, n.gorder, n.A, n.fint_lo, n.obj),
+            (n.area_normals, self.scene.areas, self.Dface), (self.E_obj, self.rho_obj),
+            (self.Itot, self.Ptot), mode, (Bf, Hf, leaf_of),
         )  # fmt: skip
         return Bf, Hf, leaf_of
