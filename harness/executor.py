@@ -40,6 +40,9 @@ from harness.stats import SUM_TILE, ExceptionStats
 
 log = logging.getLogger(__name__)
 
+EXECUTORS = ("local", "dask")
+"""Where a Table 4 run or a sweep runs: this process, or a Dask cluster."""
+
 
 @dataclass(frozen=True)
 class RangeTask:

@@ -26,6 +26,7 @@ from harness.config import Config
 from harness.directions import sphere_directions
 from harness.errors import HarnessError
 from harness.estimators import ESTIMATORS, Packed, pack
+from harness.executor import EXECUTORS
 from harness.io import unique_names
 from harness.mesh import Mesh
 from harness.stages import Stages
@@ -37,7 +38,6 @@ log = logging.getLogger(__name__)
 
 VPA_CHOICES = (*VPA_ESTIMATORS, "none")
 """``[vpa] estimator`` values: the VPA estimators, or ``none`` (no VPA)."""
-EXECUTORS = ("local", "dask")
 CLUSTER_FORMATS = ("csv", "parquet", "none")
 #: Above this many faces, keeping every (C, D) area array needs ``force_areas``.
 MAX_AREA_FACES = 5000

@@ -20,9 +20,6 @@ from harness.sweep.jobs import failure_done, remove_unfinished, run_job
 log = logging.getLogger(__name__)
 
 
-EXECUTORS = ("local", "dask")
-
-
 def _ignore_sigint() -> None:
     """Worker initializer: Ctrl-C is the driver's to handle (it stops the workers)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
