@@ -6,7 +6,7 @@ docstring) and by the final gather.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -87,7 +87,8 @@ def _advance(active, face, t, ends, groups, seg, state, cap):
     return keep[:n_keep], n_capped
 
 
-class Segments(NamedTuple):
+@dataclass(frozen=True)
+class Segments:
     """Sample segments ``y → x`` between linked clusters (the input of :func:`visibility`).
 
     Attributes
