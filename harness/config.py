@@ -221,23 +221,22 @@ def _check_type(where: str, key: str, value: Any, tp: Any) -> Any:
             raise HarnessError(f"{where}: {key} must be a list, got {value!r}")
         (inner, *_) = typing.get_args(tp)
         return tuple(_check_type(where, key, v, inner) for v in value)
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise HarnessError(f"{where}: {key} must be a number, got {value!r}")
-        return float(value)
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise HarnessError(f"{where}: {key} must be an integer, got {value!r}")
-        return value
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise HarnessError(f"{where}: {key} must be true or false, got {value!r}")
-        return value
-    if tp is str:
-        if not isinstance(value, str):
-            raise HarnessError(f"{where}: {key} must be a string, got {value!r}")
-        return value
+    scalar = _SCALARS.get(tp)
+    if scalar is not None:
+        ok, what = scalar
+        if not ok(value):
+            raise HarnessError(f"{where}: {key} must be {what}, got {value!r}")
+        return float(value) if tp is float else value
     return value
+
+
+_SCALARS: dict[type, tuple[Callable[[Any], bool], str]] = {
+    float: (lambda v: isinstance(v, int | float) and not isinstance(v, bool), "a number"),
+    int: (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
+    bool: (lambda v: isinstance(v, bool), "true or false"),
+    str: (lambda v: isinstance(v, str), "a string"),
+}
+"""Scalar field types: the test a TOML value passes, and what the message asks for."""
 
 
 def build_section(cls: type, values: dict[str, Any], where: str) -> Any:

@@ -153,9 +153,8 @@ def _read_obj(path: Path, text: str) -> RawMesh:
 # ---- OFF --------------------------------------------------------------------------------
 
 
-def _read_off(path: Path, text: str) -> RawMesh:
-    lines = [(n, ln.split("#", 1)[0].split()) for n, ln in enumerate(text.splitlines(), 1)]
-    lines = [(n, t) for n, t in lines if t]
+def _off_header(path: Path, lines: list[tuple[int, list[str]]]) -> tuple[int, int, list]:
+    """The vertex and face counts of an OFF file, and its data lines after them."""
     if not lines:
         raise HarnessError(f"{path}: empty file (no OFF header)")
     first = lines[0][1]
@@ -185,6 +184,12 @@ def _read_off(path: Path, text: str) -> RawMesh:
             f"{path}: truncated: header promises {n_v} vertices and {n_f} faces, "
             f"file has {len(rest)} data lines"
         )
+    return n_v, n_f, rest
+
+
+def _read_off(path: Path, text: str) -> RawMesh:
+    lines = [(n, ln.split("#", 1)[0].split()) for n, ln in enumerate(text.splitlines(), 1)]
+    n_v, n_f, rest = _off_header(path, [(n, t) for n, t in lines if t])
     verts = np.empty((n_v, 3))
     for k, (n, t) in enumerate(rest[:n_v]):
         if len(t) < 3:

@@ -108,12 +108,17 @@ class _PlyAscii:
 
     def element(self, el: _Element) -> dict:
         """Read ``el.count`` records: scalar columns, and (counts, flat values) per list."""
-        vals, n = self.values, el.count
+        n = el.count
         if all(p[2] is None for p in el.props):
             k = len(el.props)
             block = self._take(n * k, el).reshape(n, k)
             return {p[0]: block[:, j] for j, p in enumerate(el.props)}
-        # fast path: every list as long as in the first record
+        out = self._uniform(el)
+        return out if out is not None else self._records(el)
+
+    def _uniform(self, el: _Element) -> dict | None:
+        """The element read as one block if every list is as long as in the first record."""
+        vals, n = self.values, el.count
         widths, p = [], self.pos
         for prop in el.props:
             if prop[2] is None:
@@ -145,11 +150,15 @@ class _PlyAscii:
                         flat = _as_index(self.path, block[:, o + 1 : o + w].ravel())
                         out[prop[0]] = (np.full(n, w - 1, np.int64), flat)
                 return out
+        return None
+
+    def _records(self, el: _Element) -> dict:
+        """The element read record by record (lists of varying length)."""
         out_lists: dict[str, tuple[list, list]] = {
             q[0]: ([], []) for q in el.props if q[2] is not None
         }
         scalars: dict[str, list] = {q[0]: [] for q in el.props if q[2] is None}
-        for _ in range(n):
+        for _ in range(el.count):
             for prop in el.props:
                 if prop[2] is None:
                     scalars[prop[0]].append(self._take(1, el)[0])
