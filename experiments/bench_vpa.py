@@ -257,10 +257,17 @@ def plot_error(frame: pd.DataFrame, path: Path) -> None:
     plt.close(fig)
 
 
-def _first_found(names, models):
-    from harness.models import find_model
+def _prepared(names, models):
+    """``(mesh, tree)`` of the first of ``names`` on the search path, kernels compiled; or None."""
+    from harness.hierarchy import build_hierarchy
+    from harness.models import find_model, resolve_model
 
-    return next((n for n in names if find_model(n, models) is not None), None)
+    name = next((n for n in names if find_model(n, models) is not None), None)
+    if name is None:
+        return None
+    _warm_up()
+    mesh = resolve_model(name, models)
+    return mesh, build_hierarchy(mesh)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -278,9 +285,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     logging.basicConfig(level=logging.WARNING)
     from harness.directions import sphere_directions
-    from harness.hierarchy import build_hierarchy
     from harness.io import atomic_write_csv
-    from harness.models import find_model, resolve_model
+    from harness.models import find_model
 
     if args.only in (None, "models"):
         rows = []
@@ -298,21 +304,17 @@ def main(argv: list[str] | None = None) -> int:
         if rows:
             atomic_write_csv(OUT / "models.csv", pd.DataFrame(rows))
     if args.only in (None, "naive"):
-        name = _first_found(NAIVE_MODEL, args.models)
-        if name:
-            _warm_up()
-            mesh = resolve_model(name, args.models)
-            tree = build_hierarchy(mesh)
+        prepared = _prepared(NAIVE_MODEL, args.models)
+        if prepared:
+            mesh, tree = prepared
             dirs = sphere_directions(args.naive_dirs, "fibonacci")
             frame = pd.DataFrame([naive_vs_shared(mesh, tree, dirs, args.threads)])
             print(frame.to_string(index=False))
             atomic_write_csv(OUT / "naive_vs_shared.csv", frame)
     if args.only in (None, "error"):
-        name = _first_found(ERROR_MODEL, args.models)
-        if name:
-            _warm_up()
-            mesh = resolve_model(name, args.models)
-            tree = build_hierarchy(mesh)
+        prepared = _prepared(ERROR_MODEL, args.models)
+        if prepared:
+            mesh, tree = prepared
             frame = error_vs_time(
                 mesh, tree, sphere_directions(args.error_dirs, "fibonacci"), args.threads
             )
