@@ -304,7 +304,7 @@ def edge_table(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     f = np.asarray(faces, dtype=np.int64)
     half = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)
     half = np.sort(half, axis=1)
-    # One int64 key per vertex pair: a 1-D unique is ~15x faster than unique(axis=0), same order.
+    # One int64 key per vertex pair: a 1-D unique, in the order unique(axis=0) would give.
     n = np.int64(half.max()) + 1 if len(half) else np.int64(1)
     keys, inv, valence = np.unique(
         half[:, 0] * n + half[:, 1], return_inverse=True, return_counts=True

@@ -31,14 +31,13 @@ cast to float32 at the call:
   units) *along the ray* (the VPA engine, whose shared ray is also the pruning
   interval): enough to leave the surface, small against the faces of a 1M-face model.
   Hits closer than the offset are lost, so a larger one biases VPA upwards at concave
-  creases (at 1.8e-4 the rays near the crease of a groove 1/300 of the model's size
-  escaped and overstated its VPA by 2.7–6.9%, ``tests/test_vpa.py``);
+  creases (``tests/test_vpa.py`` checks a groove 1/300 of the model's size);
 * a walk past a hit it ignores re-casts :func:`step_distance` (``1e-7`` of the
   bounding-box diagonal, the fraction of the radiosity coincidence rule,
-  :data:`harness.radiosity.volume.COINCIDENT`: a 2e-6 step skipped surfaces 6e-7 apart
-  on the Buddha) past it and ignores a repeated hit on the face just hit; a hit on a
-  linked cluster's own face counts as hiding only :data:`HIDE_STEPS` steps off its
-  end's plane (:mod:`harness.radiosity.links`);
+  :data:`harness.radiosity.volume.COINCIDENT`: a step longer than 6e-7 skips
+  surfaces that close on the Buddha) past it and ignores a repeated hit on
+  the face just hit; a hit on a linked cluster's own face counts as hiding only
+  :data:`HIDE_STEPS` steps off its end's plane (:mod:`harness.radiosity.links`);
 * casts per ray are capped (:data:`MAX_CASTS`) so a ray sliding along a plane
   terminates, and capped rays are counted.
 

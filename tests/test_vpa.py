@@ -374,8 +374,7 @@ def test_stratified_vpa_of_a_small_groove_is_not_biased_by_the_launch_offset(the
     model's size: the rising face hides the falling one for s < s* = (sin θ − cos θ) /
     (sin θ + cos θ) of its extent from the crease. A sample at s meets the rising face after
     2s/(sin θ − cos θ), so a launch offset comparable to the groove lets the rays near the
-    crease escape: with the former offset (1.8e-4 · (1 + max|p|)) the groove's VPA came out
-    2.7% and 6.9% too high here."""
+    crease escape and overstate the groove's VPA."""
     v = np.array([[-1, 0, 1], [-1, 1, 1], [0, 0, 0], [0, 1, 0], [1, 0, 1], [1, 1, 1],
                   [300, 0, 0], [301, 0, 0], [300, 1, 0]], float)  # fmt: skip
     f = np.array([[0, 2, 3], [0, 3, 1], [2, 4, 5], [2, 5, 3], [6, 7, 8]])
