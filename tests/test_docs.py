@@ -39,3 +39,19 @@ def test_docs_named_in_the_readme_exist():
     readme = (ROOT / "README.md").read_text()
     for name in re.findall(r"`(docs/[\w./-]+\.(?:md|py))`", readme):
         assert (ROOT / name).is_file(), name
+
+
+def test_readme_layout_names_every_module():
+    """The README's Layout lists the tree as it is: every module of ``harness/`` by its file
+    name, every subpackage by its folder."""
+    readme = (ROOT / "README.md").read_text()
+    layout = readme[readme.index("## Layout") : readme.index("## Quick start")]
+    missing = []
+    for p in sorted((ROOT / "harness").rglob("*.py")):
+        rel = p.relative_to(ROOT / "harness")
+        if rel.parent != Path(".") and f"{rel.parent.as_posix()}/" not in layout:
+            missing.append(f"{rel.parent.as_posix()}/")
+        if rel.name != "__init__.py" or rel.parent == Path("."):
+            if not re.search(rf"(?<![\w.]){re.escape(rel.name)}\b", layout):
+                missing.append(rel.as_posix())
+    assert not missing, f"README Layout does not name {sorted(set(missing))}"

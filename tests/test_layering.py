@@ -50,8 +50,16 @@ def test_experiments_do_not_import_each_other():
 
 
 def test_root_distribution_packages_only_harness():
+    """``pip install .`` ships ``harness`` and its subpackages only: the packages setuptools
+    discovers from the root's ``[tool.setuptools.packages.find]`` (namespace discovery, as
+    for a pyproject build) all sit under ``harness`` (the README names the fresh-venv check)."""
+    from setuptools import find_namespace_packages
+
     cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    assert cfg["tool"]["setuptools"]["packages"]["find"]["include"] == ["harness*"]
+    include = cfg["tool"]["setuptools"]["packages"]["find"]["include"]
+    found = find_namespace_packages(str(ROOT), include=include)
+    assert "harness" in found and "harness.radiosity" in found
+    assert all(p == "harness" or p.startswith("harness.") for p in found), found
 
 
 def test_every_registered_runner_is_an_entry_point():
