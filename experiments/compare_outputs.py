@@ -38,7 +38,7 @@ def _column_rows(name: str, a: pd.Series, b: pd.Series, timing: re.Pattern) -> l
         x, y = num_a.to_numpy(np.float64), num_b.to_numpy(np.float64)
         both_nan = np.isnan(x) & np.isnan(y)
         d = np.where(both_nan, 0.0, np.abs(x - y))
-        rel = d / np.maximum(np.abs(x), 1e-300)
+        rel = d / np.maximum(np.maximum(np.abs(x), np.abs(y)), 1e-300)
         if not (d > 0).any() and not np.isnan(d).any():
             return []
         return [
@@ -88,7 +88,7 @@ def compare_trees(old: Path, new: Path, timing: str = TIMING) -> pd.DataFrame:
             continue
         rows += [{"file": str(rel), **r} for r in compare_csv(a, b, timing)]
     cols = ["file", "column", "status", "n_differ", "max_abs", "max_rel"]
-    return pd.DataFrame(rows, columns=cols)
+    return pd.DataFrame(rows, columns=cols).astype({"n_differ": "Int64"})
 
 
 def differs(frame: pd.DataFrame) -> bool:
@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     frame = compare_trees(args.old, args.new, args.timing)
     with pd.option_context("display.width", 200, "display.max_rows", None):
-        print(frame.astype(object).fillna("").to_string(index=False))
+        print(frame.to_string(index=False, na_rep="", float_format="{:.3g}".format))
     if args.out:
         from harness.io import atomic_write_csv
 

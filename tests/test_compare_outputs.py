@@ -35,7 +35,7 @@ def test_a_changed_result_or_a_missing_file_fails(tmp_path):
         "differs",
         1,
         0.25,
-        1.0,
+        0.5,
     )
     assert f.loc[f["file"] == "extra.csv", "status"].tolist() == ["only new"]
     assert differs(f)
