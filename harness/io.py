@@ -188,8 +188,9 @@ def atomic_savez(path: str | Path, **arrays: np.ndarray) -> None:
         np.savez_compressed(tmp, **arrays)
 
 
-CSV_CHUNK = 1 << 16
-"""Rows formatted at a time by :func:`atomic_write_csv`."""
+CSV_CHUNK = 1 << 14
+"""Rows formatted at a time by :func:`atomic_write_csv` (its memory: a few copies of one
+chunk's text)."""
 
 
 def atomic_write_csv(path: str | Path, frame) -> None:
@@ -209,18 +210,27 @@ def atomic_write_csv(path: str | Path, frame) -> None:
         if not all(_fast_kind(c.dtype) for c in columns):
             frame.to_csv(tmp, index=False)
             return
-        with open(tmp, "w", newline="") as out:
-            out.write(",".join(_quoted(str(c)) for c in frame.columns) + "\n")
+        with open(tmp, "wb") as out:
+            out.write((",".join(_quoted(str(c)) for c in frame.columns) + "\n").encode())
             for i in range(0, len(frame), CSV_CHUNK):
                 fields = [_csv_fields(c[i : i + CSV_CHUNK]) for c in columns]
                 if not fields:
-                    out.write("\n" * (min(len(frame), i + CSV_CHUNK) - i))
+                    out.write(b"\n" * (min(len(frame), i + CSV_CHUNK) - i))
                     continue
                 if len(fields) > 1:
                     rows = pc.binary_join_element_wise(*fields, ",")
                 else:  # a lone empty field is written quoted, or the row would be blank
                     rows = pc.if_else(pc.equal(fields[0], ""), '""', fields[0])
-                out.write("\n".join(rows.to_pylist()) + "\n")
+                out.write(_lines(rows))
+
+
+def _lines(rows) -> memoryview:
+    """The UTF-8 bytes of an Arrow string array's values, each followed by a line break,
+    straight from Arrow's buffer (no Python string per row)."""
+    text = pc.binary_join_element_wise(rows, pa.scalar(""), "\n")  # row + "\n" + ""
+    _, offsets, data = text.buffers()
+    first, last = np.frombuffer(offsets, np.int32)[[text.offset, text.offset + len(text)]]
+    return memoryview(data)[first:last]
 
 
 def _fast_kind(dtype: np.dtype) -> bool:

@@ -130,9 +130,10 @@ class ExceptionStats:
         self.n_directions = int(n_directions)
         C = len(self.A)
         self._thr = np.array(self.config.thresholds, dtype=np.float64) + self.config.eps
-        self.n_exc = np.zeros((C, len(self._thr)), np.int64)
+        # int32 counters and direction indices (at most D): half the bytes per cluster
+        self.n_exc = np.zeros((C, len(self._thr)), np.int32)
         self.dx_max = np.full(C, -np.inf)
-        self.dx_argmax = np.full(C, -1, np.int64)
+        self.dx_argmax = np.full(C, -1, np.int32)
         self.has_dx = False
         self.has_sum = {"supa": False, "vpa": False}
         # sums by column: SUPA, VPA, then the squared gap of each entry of PAIRS; totals of
@@ -140,7 +141,7 @@ class ExceptionStats:
         self._sums = np.zeros((C, SUM_COLUMNS))
         self._part = _NO_PART  # allocated once a block ends inside a tile
         # one column per entry of PAIRS (a cluster's accumulators share a cache line or two)
-        self._nviol = np.zeros((C, len(PAIRS)), np.int64)
+        self._nviol = np.zeros((C, len(PAIRS)), np.int32)
         self._worst = np.zeros((C, len(PAIRS)))
         #: the PAIRS in use, by their column
         self.pairs: dict[tuple[str, str], int] = {}

@@ -52,7 +52,7 @@ from harness.vpa.tree_queries import (
 log = logging.getLogger(__name__)
 
 MAX_RAYS = 2_000_000
-"""Rays traced at once (bounds memory: the pair lists and one int64 result per ray)."""
+"""Rays traced at once (bounds memory: the pair lists and one int32 result per ray)."""
 
 
 @numba.njit(cache=True)
@@ -293,6 +293,7 @@ def shared_blocks(  # noqa: PLR0913 (vpa_blocks's arguments)
     tr = tree
     st, lg, split_node = lca_table(tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
     kid_box = kid_boxes(setup.box, tr.left, tr.right, split_node, tr.n_faces)
+    setup.box = None  # the walk reads the children's rows of kid_box only
     node_at, right_at, leaf_slot, split_slot = preorder(
         tr.left, tr.right, tr.root, tr.n_faces, split_node
     )
@@ -325,7 +326,7 @@ def shared_blocks(  # noqa: PLR0913 (vpa_blocks's arguments)
             for p0 in range(0, len(pj), pairs_per_chunk):
                 cj, cf = pj[p0 : p0 + pairs_per_chunk], pf[p0 : p0 + pairs_per_chunk]
                 n = len(cj) * setup.k
-                split = np.empty(n, np.int64)
+                split = np.empty(n, np.int32)  # (splits < F - 1 < 2**31)
                 walked = pmap(
                     scene, _shared_walk, ray_ranges(scene, n), scene.fn16, scene.handle,
                     _shared_filter.address, tables, cj, cf, setup.k, split, setup.pts, rblk,
