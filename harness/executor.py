@@ -89,7 +89,7 @@ def run_range(task: RangeTask) -> dict[str, Any]:
         (C, SUM_COLUMNS) sums), ``rays``, ``seconds``.
     """
     from harness.directions import sphere_directions
-    from harness.pipeline import accumulate
+    from harness.pipeline import Inputs, accumulate
 
     os.environ.update(task.env)
     t0 = time.perf_counter()
@@ -102,7 +102,8 @@ def run_range(task: RangeTask) -> dict[str, Any]:
     def on_tile(t: int) -> None:
         tiles[t] = stats.take_tile_sums()
 
-    rays = accumulate(mesh, tree, None, packed, dirs, cfg, stats, task.j0, task.j1, on_tile=on_tile)
+    inputs = Inputs(mesh, tree, None, packed, dirs)
+    rays = accumulate(inputs, cfg, stats, task.j0, task.j1, on_tile=on_tile)
     return {
         "j0": task.j0,
         "j1": task.j1,

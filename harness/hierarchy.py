@@ -153,7 +153,16 @@ def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape):
             heap_set(hk, hi, pos, d, c, size)
             s = nxt[s]
 
-    # Join the remaining roots, smallest total area first (ties: smaller node id).
+    _join_roots(mom, node, live, k, left, right, joined)
+    return left, right, joined
+
+
+@numba.njit(cache=True)
+def _join_roots(mom, node, live, k, left, right, joined):
+    """Join the roots left by the contraction (slots ``live``) as merges ``k, k + 1, …``
+    (into ``left``, ``right``, ``joined``): smallest total area first, ties by smaller
+    node id."""
+    n_faces = mom.shape[0]
     roots = np.flatnonzero(live)
     n_roots = len(roots)
     area = np.empty(n_roots)
@@ -185,7 +194,6 @@ def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape):
         rsize = heap_push(rk, ri, rpos, n_items, ki + kj, rsize)
         n_items += 1
         k += 1
-    return left, right, joined
 
 
 @numba.njit(cache=True, parallel=True)

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -179,7 +179,7 @@ def run_exceptions(
         ) as bar,
     ):
         rays = accumulate(
-            mesh, tree, attrs, packed, dirs, config, stats, areas=areas,
+            Inputs(mesh, tree, attrs, packed, dirs), config, stats, areas=areas,
             on_block=lambda sl, r: _advance(bar, sl, r, "pairs" if est == "exact" else "rays"),
         )  # fmt: skip
     seconds = time.perf_counter() - t0
@@ -198,12 +198,20 @@ def _advance(bar, sl: slice, rays: int, unit: str = "rays") -> None:
     bar.set_postfix_str(f"{rays / max(bar.format_dict['elapsed'], 1e-9) / 1e6:.2f} M {unit}/s")
 
 
+class Inputs(NamedTuple):
+    """What :func:`accumulate` traces and evaluates: the model, its hierarchy, the
+    estimators' attributes (``attrs`` for the public estimators, or ``packed`` for the
+    fused kernel; the other None) and the (D, 3) directions."""
+
+    mesh: Mesh
+    tree: ClusterTree
+    attrs: ClusterAttrs | None
+    packed: Packed | None
+    dirs: np.ndarray
+
+
 def accumulate(
-    mesh: Mesh,
-    tree: ClusterTree,
-    attrs: ClusterAttrs | None,
-    packed: Packed | None,
-    dirs: np.ndarray,
+    inputs: Inputs,
     config: Config,
     stats: ExceptionStats,
     j0: int = 0,
@@ -218,41 +226,14 @@ def accumulate(
     The VPA (``config.vpa.estimator``, through :func:`harness.vpa.vpa_blocks`) of direction
     blocks of ``config.stats.block``; the statistics of block j run on their own thread
     while the rays of block j + 1 are traced, blocks reaching ``stats`` one at a time in
-    direction order. With ``packed`` the fused kernel computes the estimators; otherwise
-    ``attrs`` gives the public estimators, written into ``areas`` (name -> (C, D)).
-    ``on_block(slice, rays so far)`` follows each block (main thread); ``on_tile(t)`` follows
-    the statistics of every sum tile ``t`` that ends in the range, and of its last
-    direction (statistics thread; blocks are cut at tile ends for it).
+    direction order. With ``inputs.packed`` the fused kernel computes the estimators;
+    otherwise ``inputs.attrs`` gives the public estimators, written into ``areas``
+    (name -> (C, D)). ``on_block(slice, rays so far)`` follows each block (main thread);
+    ``on_tile(t)`` follows the statistics of every sum tile ``t`` that ends in the range,
+    and of its last direction (statistics thread; blocks are cut at tile ends for it).
     """
-    j1 = len(dirs) if j1 is None else j1
-    tile = SUM_TILE
-
-    def add(sl: slice, block_vpa: np.ndarray | None) -> None:
-        if packed is not None:
-            stats.add_estimators(sl.start, packed, dirs[sl], block_vpa)
-            return
-        blocks = {name: f(attrs, dirs[sl]) for name, f in ESTIMATORS.items()}
-        if block_vpa is not None:
-            blocks["vpa"] = block_vpa
-        stats.add(sl.start, blocks)
-        if areas is not None:
-            est = config.vpa.estimator
-            for name, arr in blocks.items():
-                areas[f"vpa_{est}" if name == "vpa" else name][:, sl] = arr
-
-    def add_block(sl: slice, block_vpa: np.ndarray | None) -> None:
-        if on_tile is None:
-            add(sl, block_vpa)
-            return
-        cuts = [sl.start, *range((sl.start // tile + 1) * tile, sl.stop, tile), sl.stop]
-        for a, b in itertools.pairwise(cuts):
-            part = block_vpa
-            if block_vpa is not None and len(cuts) > 2:
-                part = block_vpa[:, a - sl.start : b - sl.start]
-            add(slice(a, b), part)
-            if b % tile == 0 or b == j1:
-                on_tile((b - 1) // tile)
-
+    j1 = len(inputs.dirs) if j1 is None else j1
+    sink = _Sink(inputs, config.vpa.estimator, stats, areas, on_tile, j1)
     rays = 0
     pending: list[Future] = []
 
@@ -262,17 +243,57 @@ def accumulate(
 
     with ThreadPoolExecutor(1, thread_name_prefix="stats") as pool:
         # the engine writes each block into the arrays of the previous one, after ``wait``
-        for sl, vpa in _vpa_blocks(mesh, tree, dirs, config, j0, j1, wait):
+        for sl, vpa in _vpa_blocks(inputs.mesh, inputs.tree, inputs.dirs, config, j0, j1, wait):
             block_vpa = None
             if vpa is not None:
                 block_vpa, n_rays = vpa
                 rays += n_rays
             wait()
-            pending.append(pool.submit(add_block, sl, block_vpa))
+            pending.append(pool.submit(sink.add_block, sl, block_vpa))
             if on_block is not None:
                 on_block(sl, rays)
         wait()
     return rays
+
+
+@dataclass
+class _Sink:
+    """Feeds the blocks of :func:`accumulate` to the statistics (and ``areas``), cut at the
+    sum tiles' ends when ``on_tile`` is given."""
+
+    inputs: Inputs
+    estimator: str
+    stats: ExceptionStats
+    areas: dict[str, np.ndarray] | None
+    on_tile: Callable[[int], None] | None
+    j1: int
+
+    def add(self, sl: slice, block_vpa: np.ndarray | None) -> None:
+        dirs = self.inputs.dirs[sl]
+        if self.inputs.packed is not None:
+            self.stats.add_estimators(sl.start, self.inputs.packed, dirs, block_vpa)
+            return
+        blocks = {name: f(self.inputs.attrs, dirs) for name, f in ESTIMATORS.items()}
+        if block_vpa is not None:
+            blocks["vpa"] = block_vpa
+        self.stats.add(sl.start, blocks)
+        if self.areas is not None:
+            for name, arr in blocks.items():
+                self.areas[f"vpa_{self.estimator}" if name == "vpa" else name][:, sl] = arr
+
+    def add_block(self, sl: slice, block_vpa: np.ndarray | None) -> None:
+        if self.on_tile is None:
+            self.add(sl, block_vpa)
+            return
+        tile = SUM_TILE
+        cuts = [sl.start, *range((sl.start // tile + 1) * tile, sl.stop, tile), sl.stop]
+        for a, b in itertools.pairwise(cuts):
+            part = block_vpa
+            if block_vpa is not None and len(cuts) > 2:
+                part = block_vpa[:, a - sl.start : b - sl.start]
+            self.add(slice(a, b), part)
+            if b % tile == 0 or b == self.j1:
+                self.on_tile((b - 1) // tile)
 
 
 def summarize(
