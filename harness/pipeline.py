@@ -16,7 +16,7 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -198,7 +198,8 @@ def _advance(bar, sl: slice, rays: int, unit: str = "rays") -> None:
     bar.set_postfix_str(f"{rays / max(bar.format_dict['elapsed'], 1e-9) / 1e6:.2f} M {unit}/s")
 
 
-class Inputs(NamedTuple):
+@dataclass(frozen=True)
+class Inputs:
     """What :func:`accumulate` traces and evaluates: the model, its hierarchy, the
     estimators' attributes (``attrs`` for the public estimators, or ``packed`` for the
     fused kernel; the other None) and the (D, 3) directions."""
