@@ -25,9 +25,11 @@ Beside each run's ``table4.csv`` it records:
 stage, from the ``nbytes`` of the real arrays of the 100k Buddha (the per-node structures
 have two rows per face).
 
-``--functions`` instead profiles the functions of the hierarchy and attributes stages
-in one process (``functions.csv``: CPU-s, wall, the tree's mean leaf depth and face
-visits of the box pass per face, each function's CPU exponent).
+``--kernels D`` instead profiles the kernels of the rays + statistics stage on the first D
+directions (``kernels.csv``: CPU-s, wall, CPU-ns per face and direction, CPU exponent;
+:func:`kernel_profile`). ``--functions`` instead profiles the functions of the hierarchy
+and attributes stages in one process (``functions.csv``: CPU-s, wall, the tree's mean
+leaf depth and face visits of the box pass per face, each function's CPU exponent).
 
 With ``--executor dask`` the models of ``--dask-sizes`` (default 400k) also run with
 ``--executor dask`` (a 2-worker ``LocalCluster``, started by the command) and the rows
@@ -125,10 +127,12 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
         "packed attributes": packed.rows.nbytes,
         "statistics": size(stats.A, stats.n_faces, stats.n_exc, stats.dx_max, stats.dx_argmax,
                            stats._sums, stats._part, stats._nviol, stats._worst),
-        "vpa tables": size(setup.pts, setup.af, setup.box, st, lg, node, kid, *pre),
+        # (the engine frees setup.box once kid_boxes has copied its rows)
+        "vpa tables": size(setup.pts, setup.af, st, lg, node, kid, *pre),
         "vpa block (val_t, cnt_t, val)": block * C * (8 + 4 + 8),
         "nupa block": block * C * 8,
-        "front pairs": int(size(*_pairs(setup.af, block))),
+        # the pairs' two int32 arrays and one int32 split per ray (centroid: a ray per pair)
+        "front pairs and splits": 1.5 * size(*_pairs(setup.af, block)),
     }  # fmt: skip
     return pd.DataFrame(
         {"structure": list(groups), "bytes_per_face": [v / F for v in groups.values()]}
@@ -197,6 +201,102 @@ def write_function_profile(specs: list[str], out_root: Path) -> int:
     return 0
 
 
+def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
+    """CPU and wall seconds of each kernel of the rays + statistics stage on the first
+    ``n_dirs`` of the 484 directions (centroid VPA, the hierarchy from the cache or built).
+
+    A profiling replica of :func:`harness.vpa.engine.shared_blocks`'s loop: the same
+    kernels on the same arrays, but the statistics run after each block instead of beside
+    the next block's rays, so each kernel's CPU time is its own (``statistics`` includes its
+    NUPA pass, also timed alone as ``nupa``). ``per_face_dir_ns`` is
+    CPU-ns per face and direction (per face for the once-per-model steps)."""
+    import harness.vpa.engine as eng
+    from harness.attributes import compute_attributes
+    from harness.config import StatsConfig
+    from harness.directions import sphere_directions
+    from harness.estimators import pack, packed_nupa
+    from harness.hierarchy import cached_hierarchy
+    from harness.pipeline import load_for_run
+    from harness.rays import RayScene
+    from harness.stats import ExceptionStats
+    from harness.vpa.tree_queries import BOX_PAD, kid_boxes, lca_table, preorder
+
+    rows: dict[str, list[float]] = {}
+
+    def timed(name: str, f, *a):
+        c0, w0 = time.process_time(), time.perf_counter()
+        r = f(*a)
+        acc = rows.setdefault(name, [0.0, 0.0])
+        acc[0] += time.process_time() - c0
+        acc[1] += time.perf_counter() - w0
+        return r
+
+    mesh = load_for_run(spec)
+    tr, _ = cached_hierarchy(mesh)
+    attrs = timed("attributes", compute_attributes, mesh, tr)
+    packed = timed("pack", pack, attrs)
+    dirs = sphere_directions(484)[:n_dirs].copy()
+    stats = ExceptionStats(attrs.A, attrs.n_faces, n_dirs, StatsConfig())
+    del attrs
+    setup = timed("vpa_setup", eng.Setup, mesh, tr, dirs, "centroid", 1, 0)
+    st, lg, node = timed("lca_table", lca_table, tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
+    kid = timed("kid_boxes", kid_boxes, setup.box, tr.left, tr.right, node, tr.n_faces)
+    node_at, right_at, leaf_slot, split_slot = timed(
+        "preorder", preorder, tr.left, tr.right, tr.root, tr.n_faces, node
+    )
+    tables = np.array([st.ctypes.data, st.shape[1], st.shape[0], lg.ctypes.data,
+                       kid.ctypes.data, tr.n_faces], np.int64)  # fmt: skip
+    val_t = np.zeros((block, tr.n_nodes))
+    cnt_t = np.zeros(val_t.shape, np.int32)
+    with RayScene(mesh, 2, order=tr.order) as scene:
+        for j0 in range(0, n_dirs, block):
+            dblk = np.ascontiguousarray(setup.dirs[j0 : j0 + block])
+            rblk = np.ascontiguousarray(setup.rdirs[j0 : j0 + block])
+            val = np.empty((tr.n_nodes, len(dblk)))
+            parts = eng._split(len(dblk), scene.threads, align=8)
+            found = timed("front_pairs", eng.pmap, scene, eng.front_pairs, parts, setup.af, dblk)
+            pj = np.concatenate([x[0] for x in found])
+            pf = np.concatenate([x[1] for x in found])
+            for p0 in range(0, len(pj), eng.MAX_RAYS):
+                cj, cf = pj[p0 : p0 + eng.MAX_RAYS], pf[p0 : p0 + eng.MAX_RAYS]
+                split = np.empty(len(cj), np.int32)
+                timed(
+                    "walk", eng.pmap, scene, eng._shared_walk, eng.ray_ranges(scene, len(cj)),
+                    scene.fn16, scene.handle, eng._shared_filter.address, tables, cj, cf, 1,
+                    split, setup.pts, rblk, setup.launch, BOX_PAD,
+                )  # fmt: skip
+                timed("accumulate", eng.pmap, scene, eng._accumulate, parts, cj, cf, 1, split,
+                      leaf_slot, split_slot, setup.af, dblk, val_t, cnt_t)  # fmt: skip
+            timed("subtree_sums", eng.pmap, scene, eng._subtree_sums, parts, val_t, cnt_t,
+                  right_at)  # fmt: skip
+            timed("write_out", eng.pmap, scene, eng.write_out, eng._split(tr.n_nodes, 2),
+                  val_t[: len(dblk)], cnt_t[: len(dblk)], node_at, val,
+                  np.empty((0, 0), np.int32), False)  # fmt: skip
+            timed("nupa", packed_nupa, packed, dblk)
+            timed("statistics", stats.add_estimators, j0, packed, dblk, val)
+    depth = tr.depth[: tr.n_faces]
+    once = {"attributes", "pack", "vpa_setup", "lca_table", "kid_boxes", "preorder"}
+    return [
+        {"model": mesh.name, "faces": mesh.n_faces, "directions": n_dirs,
+         "mean_leaf_depth": float(depth.mean()), "kernel": k, "cpu_s": c, "wall_s": w,
+         "per_face_dir_ns": 1e9 * c / mesh.n_faces / (1 if k in once else n_dirs)}
+        for k, (c, w) in rows.items()
+    ]  # fmt: skip
+
+
+def write_kernel_profile(specs: list[str], out_root: Path, n_dirs: int) -> int:
+    """:func:`kernel_profile` of each model into ``out_root/kernels.csv``."""
+    from harness.io import atomic_write_csv
+
+    kernel_profile("procedural:teacup", 32)  # compiles
+    frame = pd.DataFrame([r for spec in specs for r in kernel_profile(spec, n_dirs)])
+    for _, group in frame.groupby("kernel"):
+        frame.loc[group.index, "cpu_exponent"] = fit_exponent(group["faces"], group["cpu_s"])
+    atomic_write_csv(out_root / "kernels.csv", frame)
+    print(frame.to_string(index=False))
+    return 0
+
+
 def tree_shape(cache_dir: Path) -> dict[str, float]:
     """Mean and max leaf depth of the hierarchy a run cached; every cluster's faces are
     visited once by the attributes' box pass, Σ_c n_faces[c] = F · (mean leaf depth + 1)."""
@@ -221,43 +321,10 @@ def fit_exponent(faces: np.ndarray, values: np.ndarray) -> float:
     return float(np.polyfit(np.log(faces), np.log(values), 1)[0])
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m experiments.bench_scale")
-    ap.add_argument("--models", help="model search path (default: $HARNESS_MODEL_PATH)")
-    ap.add_argument("--refined", default="results/models", help="folder of the refined statues")
-    ap.add_argument("--sizes", nargs="+", default=["100k", "400k", "1600k"])
-    ap.add_argument("--out", default="results/bench_scale", help="output folder")
-    ap.add_argument(
-        "--executor",
-        choices=["local", "dask"],
-        default="local",
-        help="dask: also run the --dask-sizes on a 2-worker LocalCluster",
-    )
-    ap.add_argument("--dask-sizes", nargs="+", default=["400k"])  # fmt: skip
-    ap.add_argument("--functions", action="store_true",
-                    help="only profile the hierarchy and attributes: functions.csv")  # fmt: skip
-    args = ap.parse_args(argv)
-
-    from harness.io import atomic_write_csv
-    from harness.models import find_model
-
-    if args.models:
-        os.environ["HARNESS_MODEL_PATH"] = args.models
-    base = find_model(BASE)
-    if base is None:
-        raise SystemExit(f"{BASE} not found on the model search path")
-    refined = Path(args.refined)
-    paths = {"100k": base}
-    for size, level in (("400k", 1), ("1600k", 2)):
-        p = refined / f"happy_buddha_{size}.ply"
-        if size in args.sizes and not p.is_file():  # the documented command
-            cmd = [sys.executable, "-m", "experiments.refine_model", str(base), "--levels",
-                   str(level), "--out", str(refined)]  # fmt: skip
-            subprocess.run(cmd, check=True)
-        paths[size] = p
-    out_root = Path(args.out)
-    if args.functions:
-        return write_function_profile([str(paths[size]) for size in args.sizes], out_root)
+def run_models(args: argparse.Namespace, paths: dict[str, str]) -> tuple[list, list]:
+    """The teacup base, then every size of ``args.sizes`` (and the Dask runs of
+    ``args.dask_sizes``) with :func:`run_cli`: the rows of ``bench_scale.csv`` and the stage
+    frames of ``stages.csv``."""
     env = dict(os.environ)
     stage_rows, rows = [], []
     with tempfile.TemporaryDirectory(prefix="bench_scale_") as tmp:
@@ -300,6 +367,52 @@ def main(argv: list[str] | None = None) -> int:
                       f"({row['bytes_per_face']:.0f} B/face above base), "
                       f"steal {r['steal_pct']:.0f}%, other processes {r['others_cores']:.2f} cores",
                       flush=True)  # fmt: skip
+    return rows, stage_rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.bench_scale")
+    ap.add_argument("--models", help="model search path (default: $HARNESS_MODEL_PATH)")
+    ap.add_argument("--refined", default="results/models", help="folder of the refined statues")
+    ap.add_argument("--sizes", nargs="+", default=["100k", "400k", "1600k"])
+    ap.add_argument("--out", default="results/bench_scale", help="output folder")
+    ap.add_argument(
+        "--executor",
+        choices=["local", "dask"],
+        default="local",
+        help="dask: also run the --dask-sizes on a 2-worker LocalCluster",
+    )
+    ap.add_argument("--dask-sizes", nargs="+", default=["400k"])  # fmt: skip
+    ap.add_argument("--functions", action="store_true",
+                    help="only profile the hierarchy and attributes: functions.csv")  # fmt: skip
+    ap.add_argument("--kernels", type=int, metavar="D", default=0,
+                    help="only profile the kernels of the rays + statistics on D directions: "
+                    "kernels.csv")  # fmt: skip
+    args = ap.parse_args(argv)
+
+    from harness.io import atomic_write_csv
+    from harness.models import find_model
+
+    if args.models:
+        os.environ["HARNESS_MODEL_PATH"] = args.models
+    base = find_model(BASE)
+    if base is None:
+        raise SystemExit(f"{BASE} not found on the model search path")
+    refined = Path(args.refined)
+    paths = {"100k": base}
+    for size, level in (("400k", 1), ("1600k", 2)):
+        p = refined / f"happy_buddha_{size}.ply"
+        if size in args.sizes and not p.is_file():  # the documented command
+            cmd = [sys.executable, "-m", "experiments.refine_model", str(base), "--levels",
+                   str(level), "--out", str(refined)]  # fmt: skip
+            subprocess.run(cmd, check=True)
+        paths[size] = p
+    out_root = Path(args.out)
+    if args.functions:
+        return write_function_profile([str(paths[size]) for size in args.sizes], out_root)
+    if args.kernels:
+        return write_kernel_profile([str(paths[s]) for s in args.sizes], out_root, args.kernels)
+    rows, stage_rows = run_models(args, paths)
     sb = state_bytes(str(base))
     atomic_write_csv(out_root / "state_bytes.csv", sb)
     print(sb.to_string(index=False))
