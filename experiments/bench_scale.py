@@ -284,12 +284,13 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
     ]  # fmt: skip
 
 
-def write_kernel_profile(specs: list[str], out_root: Path, n_dirs: int) -> int:
+def write_kernel_profile(specs: list[str], out_root: Path, n_dirs: int, block: int) -> int:
     """:func:`kernel_profile` of each model into ``out_root/kernels.csv``."""
     from harness.io import atomic_write_csv
 
-    kernel_profile("procedural:teacup", 32)  # compiles
-    frame = pd.DataFrame([r for spec in specs for r in kernel_profile(spec, n_dirs)])
+    kernel_profile("procedural:teacup", 32, block)  # compiles
+    frame = pd.DataFrame([r for spec in specs for r in kernel_profile(spec, n_dirs, block)])
+    frame.insert(3, "block", block)
     for _, group in frame.groupby("kernel"):
         frame.loc[group.index, "cpu_exponent"] = fit_exponent(group["faces"], group["cpu_s"])
     atomic_write_csv(out_root / "kernels.csv", frame)
@@ -388,6 +389,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kernels", type=int, metavar="D", default=0,
                     help="only profile the kernels of the rays + statistics on D directions: "
                     "kernels.csv")  # fmt: skip
+    ap.add_argument("--block", type=int, default=32, help="directions per block (--kernels)")
     args = ap.parse_args(argv)
 
     from harness.io import atomic_write_csv
@@ -411,7 +413,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.functions:
         return write_function_profile([str(paths[size]) for size in args.sizes], out_root)
     if args.kernels:
-        return write_kernel_profile([str(paths[s]) for s in args.sizes], out_root, args.kernels)
+        specs = [str(paths[s]) for s in args.sizes]
+        return write_kernel_profile(specs, out_root, args.kernels, args.block)
     rows, stage_rows = run_models(args, paths)
     sb = state_bytes(str(base))
     atomic_write_csv(out_root / "state_bytes.csv", sb)
