@@ -257,8 +257,9 @@ def _timed(fn):
 
 
 def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples: list[str],
-           out: Path) -> pd.DataFrame:  # fmt: skip
-    """Solver and low-sample Monte-Carlo gather, error against the saved reference."""
+           out: Path, final: list[int]) -> pd.DataFrame:  # fmt: skip
+    """Solver, solver with a final ray gather (``final`` rays per face at the default
+    epsilon) and low-sample Monte-Carlo gather, error against the saved reference."""
     from harness.io import atomic_write_csv
     from harness.radiosity.compare import compare
     from harness.radiosity.reference import reference_solve
@@ -284,6 +285,11 @@ def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples:
         r, wall, cpu = _timed(lambda e=e: solve(scene, epsilon=e, nodes=nodes))
         row("solver", f"epsilon={e:g}", r.B, wall, cpu, {"rays": r.stats["rays"],
             "seconds_nodes": t_nodes, "cpu_seconds_nodes": c_nodes})  # fmt: skip
+    for n in final:
+        r, wall, cpu = _timed(lambda n=n: solve(scene, nodes=nodes, final_rays=n))
+        row("solver + final rays", f"rays={n}", r.B, wall, cpu, {"rays": r.stats["rays"],
+            "seconds_nodes": t_nodes, "cpu_seconds_nodes": c_nodes,
+            "final_share": r.stats["seconds_final_rays"] / r.stats["seconds"]})  # fmt: skip
     for pair in samples:
         n, m = (int(x) for x in pair.split("/"))
         r, wall, cpu = _timed(
@@ -295,8 +301,10 @@ def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples:
     return df
 
 
-def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int) -> pd.DataFrame:
-    """One setting at a time swapped for a finer one at the default epsilon (module doc)."""
+def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
+             final: list[int], select: list[str] | None = None) -> pd.DataFrame:  # fmt: skip
+    """One setting at a time swapped for a finer one at the default epsilon (module doc);
+    ``select``: only the variants whose name contains one of these words (and the default)."""
     from harness.io import atomic_write_csv
     from harness.radiosity.compare import compare
     from harness.radiosity.scene import load_scene
@@ -320,6 +328,9 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int) 
     ]
     if gather > 0:
         variants.append((f"final gather, {gather} pairs", {"gather_samples": gather}))
+    variants += [(f"final ray gather, {n} rays per face", {"final_rays": n}) for n in final]
+    if select:
+        variants = [v for v in variants if v[0] == "default" or any(w in v[0] for w in select)]
     rows = []
     for name, kw in variants:
         r, wall, cpu = _timed(lambda kw=kw: solve(scene, nodes=nodes, **kw))
@@ -409,6 +420,11 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     ap.add_argument("--ablation", action="store_true", help="one approximation at a time")
     ap.add_argument("--ablation-gather", type=int, default=0, help="final gather pairs (0: skip)")
+    ap.add_argument("--ablation-final", type=int, nargs="*", default=[16, 64],
+                    help="final ray gather rays per face, one row each")  # fmt: skip
+    ap.add_argument("--ablation-select", nargs="+", help="only variants naming one of these")
+    ap.add_argument("--versus-final", type=int, nargs="*", default=[16, 64],
+                    help="final ray gather rays per face, default epsilon, a row each")  # fmt: skip
     ap.add_argument("--one", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
@@ -419,9 +435,11 @@ def main(argv: list[str] | None = None) -> int:
     OUT.mkdir(parents=True, exist_ok=True)
     ref_dir.mkdir(parents=True, exist_ok=True)
     if args.versus:
-        versus(args.scene, ref_dir, args.rays, args.versus_eps, args.versus_samples, OUT)
+        versus(args.scene, ref_dir, args.rays, args.versus_eps, args.versus_samples, OUT,
+               args.versus_final)  # fmt: skip
     if args.ablation:
-        ablation(args.scene, ref_dir, args.rays, OUT, args.ablation_gather)
+        ablation(args.scene, ref_dir, args.rays, OUT, args.ablation_gather, args.ablation_final,
+                 args.ablation_select)  # fmt: skip
     if args.versus or args.ablation:
         return 0
     if not args.no_sweep:

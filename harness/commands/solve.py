@@ -27,6 +27,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--epsilon", type=positive_float, help="refinement threshold (default: the solver's)"
     )
+    p.add_argument(
+        "--final-rays",
+        type=nonneg_int,
+        default=0,
+        help="cosine rays per face of a final gather pass from the solution (default 0: none)",
+    )
     p.add_argument("--out", help="output folder (default: results/solve/<scene name>)")
     _common(p)
     p.set_defaults(func=cmd_solve)
@@ -87,7 +93,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
     out = check_output_dir(args.out or Path("results/solve") / Path(args.scene).stem)
     scene = _load(args)
-    kwargs = {"norm": args.norm}
+    kwargs = {"norm": args.norm, "final_rays": args.final_rays}
     if args.epsilon is not None:
         kwargs["epsilon"] = args.epsilon
     result = solver.solve(scene, threads=args.threads, **kwargs)
@@ -125,7 +131,7 @@ def _write_solve(out: Path, args: argparse.Namespace, scene, result) -> None:
     # whole-solve totals (solve.csv has the per-iteration counts)
     keys = ("norm", "epsilon", "subdivide", "leaf", "visibility_rays", "faces", "nodes",
             "nodes_touched", "links", "links_made", "rays", "iterations", "converged",
-            "seconds_nodes", "seconds", "emitted", "absorbed")  # fmt: skip
+            "final_rays", "seconds_nodes", "seconds", "emitted", "absorbed")  # fmt: skip
     summary = {"scene": str(args.scene), **{k: st[k] for k in keys}}
     atomic_write_json(out / "summary.json", summary)
 

@@ -112,8 +112,17 @@ class ReferenceResult:
 
 
 @numba.njit(cache=True)
-def _gather(hits, offsets, R, out):
-    """out[i] = mean of R[hits[k]] over face i's rays (0 for negative hits or no rays)."""
+def gather_mean(hits, offsets, R, out):
+    """``out[i]``: mean of ``R[hits[k]]`` over face ``i``'s rays (0 for negative hits or no rays).
+
+    Parameters
+    ----------
+    hits : (R,) int32
+    offsets : (F + 1,) int64
+    R : (F, 3) float64
+    out : (F, 3) float64
+        Written in place.
+    """
     for i in range(len(offsets) - 1):
         a, b = offsets[i], offsets[i + 1]
         s0 = s1 = s2 = 0.0
@@ -186,7 +195,7 @@ def jacobi(
     G = np.zeros_like(B)
     change, it = np.inf, 0
     while it < max_iter:
-        _gather(hits, offsets, B - base, G)
+        gather_mean(hits, offsets, B - base, G)
         new = E + reflectance * (D + G)
         it += 1
         scale = float(np.abs(new).max())
@@ -194,7 +203,7 @@ def jacobi(
         B = new
         if change <= tol:
             break
-    _gather(hits, offsets, B - base, G)
+    gather_mean(hits, offsets, B - base, G)
     return B, D + G, it, change <= tol, change
 
 

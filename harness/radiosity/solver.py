@@ -109,6 +109,7 @@ import pandas as pd
 from harness.errors import HarnessError
 from harness.radiosity import gather
 from harness.radiosity.gather import final_gather, gather_passes
+from harness.radiosity.ray_gather import ray_gather
 from harness.radiosity.scene import Scene
 from harness.radiosity.state import SolveOptions, SolverState
 from harness.radiosity.volume import SceneNodes, build_nodes
@@ -200,6 +201,7 @@ def solve(
     max_samples: int = DEFAULT_MAX_SAMPLES,
     rel_noise: float = DEFAULT_REL_NOISE,
     direct_samples: int = DEFAULT_DIRECT_SAMPLES,
+    final_rays: int = 0,
 ) -> SolveResult:
     """Solve radiosity on a scene with face cluster hierarchical radiosity (module docstring).
 
@@ -243,6 +245,10 @@ def solve(
     direct_samples : int
         Light samples per face (area-boosted) of the direct light taken at the faces
         (:mod:`harness.radiosity.direct`); 0: the links carry the emitters' light as well.
+    final_rays : int
+        Cosine gather rays per face (area-boosted) of one final gather pass reading the
+        converged solution at the faces they hit (:mod:`harness.radiosity.ray_gather`,
+        after the pair gather if both are on); 0 (default): none.
 
     Returns
     -------
@@ -309,6 +315,13 @@ def solve(
                 pf, pg, coef, Bf, scene.emission, scene.reflectance, gather_iter, tol
             )
         t_gather = time.perf_counter() - t_gather
+        t_final = time.perf_counter()
+        rays_final = 0
+        if final_rays > 0:
+            D = st.Dface if st.direct else None
+            Bf, Hf, rays_final = ray_gather(rays, scene, Bf, Hf, D, int(final_rays), seed)
+            st.rays_cast += rays_final
+        t_final = time.perf_counter() - t_final
     if not converged:
         log.warning("solve: no convergence after %d iterations (change %.3g)", max_iter, change)
     A = scene.areas[:, None]
@@ -337,7 +350,10 @@ def solve(
         "threshold": st.thr,
         "seconds_nodes": t_nodes,
         "seconds_gather": t_gather,
-        "rays_gather": st.rays_cast - rays_solve,
+        "rays_gather": st.rays_cast - rays_solve - rays_final,
+        "final_rays": int(final_rays),
+        "seconds_final_rays": t_final,
+        "rays_final": rays_final,
         "gather_passes": passes,
         "seconds_hierarchy": nodes.seconds_hierarchy,
         "seconds_attributes": nodes.seconds_attributes,
