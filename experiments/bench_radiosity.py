@@ -257,8 +257,8 @@ def _timed(fn):
 
 
 def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples: list[str],
-           out: Path, final: list[int]) -> pd.DataFrame:  # fmt: skip
-    """Solver, solver with a final ray gather (``final`` rays per face at the default
+           out: Path, final: list[str]) -> pd.DataFrame:  # fmt: skip
+    """Solver, solver with a final ray gather (``final``: ``rays/passes`` at the default
     epsilon) and low-sample Monte-Carlo gather, error against the saved reference."""
     from harness.io import atomic_write_csv
     from harness.radiosity.compare import compare
@@ -285,9 +285,11 @@ def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples:
         r, wall, cpu = _timed(lambda e=e: solve(scene, epsilon=e, nodes=nodes))
         row("solver", f"epsilon={e:g}", r.B, wall, cpu, {"rays": r.stats["rays"],
             "seconds_nodes": t_nodes, "cpu_seconds_nodes": c_nodes})  # fmt: skip
-    for n in final:
-        r, wall, cpu = _timed(lambda n=n: solve(scene, nodes=nodes, final_rays=n))
-        row("solver + final rays", f"rays={n}", r.B, wall, cpu, {"rays": r.stats["rays"],
+    for spec in final:
+        n, p = (int(x) for x in [*spec.split("/"), "1"][:2])
+        r, wall, cpu = _timed(lambda n=n, p=p: solve(scene, nodes=nodes, final_rays=n,
+                                                     final_passes=p))  # fmt: skip
+        row("solver + final rays", f"rays={n} passes={p}", r.B, wall, cpu, {"rays": r.stats["rays"],
             "seconds_nodes": t_nodes, "cpu_seconds_nodes": c_nodes,
             "final_share": r.stats["seconds_final_rays"] / r.stats["seconds"]})  # fmt: skip
     for pair in samples:
@@ -329,6 +331,8 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
     if gather > 0:
         variants.append((f"final gather, {gather} pairs", {"gather_samples": gather}))
     variants += [(f"final ray gather, {n} rays per face", {"final_rays": n}) for n in final]
+    variants += [(f"final ray gather, {n} rays per face, 2 passes",
+                  {"final_rays": n, "final_passes": 2}) for n in final]  # fmt: skip
     if select:
         variants = [v for v in variants if v[0] == "default" or any(w in v[0] for w in select)]
     rows = []
@@ -423,8 +427,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ablation-final", type=int, nargs="*", default=[16, 64],
                     help="final ray gather rays per face, one row each")  # fmt: skip
     ap.add_argument("--ablation-select", nargs="+", help="only variants naming one of these")
-    ap.add_argument("--versus-final", type=int, nargs="*", default=[16, 64],
-                    help="final ray gather rays per face, default epsilon, a row each")  # fmt: skip
+    ap.add_argument("--versus-final", nargs="*", default=["16/1", "16/2", "64/2"],
+                    help="final ray gather rays/passes, default epsilon, a row each")  # fmt: skip
     ap.add_argument("--one", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")

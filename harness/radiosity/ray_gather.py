@@ -12,11 +12,13 @@ once, the reflected irradiance of every face from what it sees:
   ``R = B − E`` at the hit faces (``R = B`` without the direct light at the faces), and
   ``B_i = E_i + ρ_i H_i``.
 
-It is *one* Jacobi pass of :func:`harness.radiosity.reference.jacobi` started from the
-solver's solution instead of ``E``; the reference iterates that pass to convergence on its
-own hits. So a face's own shadowing comes from its own rays, while the light it gathers
-is the hierarchy's (errors of the solution at the hits enter once, times ``ρ``, averaged
-over the hits). Its cost is ``Σ N_i`` rays, linear in the faces, on top of the solve.
+It is ``passes`` Jacobi passes (default one) of :func:`harness.radiosity.reference.jacobi`
+on fixed hits, started from the solver's solution instead of ``E``; the reference iterates
+them to convergence. So a face's own shadowing comes from its own rays, while the light it
+gathers is the hierarchy's (after ``p`` passes the solution's errors at the hits enter
+times ``ρ^p``, averaged over the hits; further passes cost no rays but converge to the
+reference at ``N`` rays, the solver's direct light aside). Its cost is ``Σ N_i`` rays,
+linear in the faces, on top of the solve.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ def ray_gather(
     direct: np.ndarray | None,
     rays_per_face: int,
     seed: int,
+    passes: int = 1,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """One gather pass of cosine rays per face from a converged solution (module docstring).
 
@@ -56,6 +59,8 @@ def ray_gather(
     rays_per_face : int
         Gather rays ``N`` >= 1 of a face of at most the mean area.
     seed : int
+    passes : int
+        Jacobi passes >= 1 on the fixed hits.
 
     Returns
     -------
@@ -68,13 +73,12 @@ def ray_gather(
     rng = np.random.default_rng([int(seed), SALT])
     hits, offsets, cast = gather_hits(rays, scene.mesh, counts, rng, coincident_of(scene))
     E = scene.emission
-    R = B - E if direct is not None else B
-    G = np.zeros_like(B)
-    gather_mean(hits, offsets, np.ascontiguousarray(R, dtype=np.float64), G)
-    Hn = G + (direct if direct is not None else 0.0)
     live = (counts > 0)[:, None]
-    return (
-        np.where(live, E + scene.reflectance * Hn, B),
-        np.where(live, Hn, H),
-        int(cast),
-    )
+    G = np.zeros_like(B)
+    for _ in range(max(1, int(passes))):
+        R = B - E if direct is not None else B
+        gather_mean(hits, offsets, np.ascontiguousarray(R, dtype=np.float64), G)
+        Hn = G + (direct if direct is not None else 0.0)
+        B = np.where(live, E + scene.reflectance * Hn, B)
+        H = np.where(live, Hn, H)
+    return B, H, int(cast)

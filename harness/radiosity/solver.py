@@ -202,6 +202,7 @@ def solve(
     rel_noise: float = DEFAULT_REL_NOISE,
     direct_samples: int = DEFAULT_DIRECT_SAMPLES,
     final_rays: int = 0,
+    final_passes: int = 1,
 ) -> SolveResult:
     """Solve radiosity on a scene with face cluster hierarchical radiosity (module docstring).
 
@@ -249,6 +250,9 @@ def solve(
         Cosine gather rays per face (area-boosted) of one final gather pass reading the
         converged solution at the faces they hit (:mod:`harness.radiosity.ray_gather`,
         after the pair gather if both are on); 0 (default): none.
+    final_passes : int
+        Jacobi passes of that gather on its fixed rays (each a bounce more from the rays,
+        one less from the hierarchy).
 
     Returns
     -------
@@ -319,7 +323,9 @@ def solve(
         rays_final = 0
         if final_rays > 0:
             D = st.Dface if st.direct else None
-            Bf, Hf, rays_final = ray_gather(rays, scene, Bf, Hf, D, int(final_rays), seed)
+            Bf, Hf, rays_final = ray_gather(
+                rays, scene, Bf, Hf, D, int(final_rays), seed, final_passes
+            )
             st.rays_cast += rays_final
         t_final = time.perf_counter() - t_final
     if not converged:
@@ -352,6 +358,7 @@ def solve(
         "seconds_gather": t_gather,
         "rays_gather": st.rays_cast - rays_solve - rays_final,
         "final_rays": int(final_rays),
+        "final_passes": int(final_passes),
         "seconds_final_rays": t_final,
         "rays_final": rays_final,
         "gather_passes": passes,
