@@ -19,8 +19,9 @@ reused, computed there if missing; ``--eps-L1/--eps-L2/--eps-Linf`` lists; ``--n
 * ``versus.csv`` and ``versus.png`` (``--versus``): the solver's error-vs-time curve (an
   epsilon list) beside that of the Monte-Carlo gather it is judged against,
   ``reference_solve`` at low sample counts (``--versus-samples`` gather-ray / light-sample
-  pairs, seed 7, so it is not the reference's own samples), both against the saved
-  reference: overall L1 and the statue's object-relative L1, wall and CPU seconds
+  pairs, seed 7, so it is not the reference's own samples), and the solver at the default
+  epsilon with the final ray gather (``--versus-final`` rays/passes per face), all against
+  the saved reference: overall L1 and the statue's object-relative L1, wall and CPU seconds
   side by side in one process.
 * ``ablation.csv`` (``--ablation``): at the default epsilon, one setting swapped at a time
   for its finer (or, for transfer resampling, coarser) counterpart, with the statue's L1
@@ -28,7 +29,9 @@ reused, computed there if missing; ``--eps-L1/--eps-L2/--eps-Linf`` lists; ``--n
   faces, 4 light samples per face instead of 16, no transfer resampling, 32 and 64
   visibility samples per link instead of 16 (visibility and kernel nearer converged), the
   larger-projected-area split rule, each
-  leaf rule (``balance``, ``none``), and with ``--ablation-gather m`` the final gather.
+  leaf rule (``balance``, ``none``), with ``--ablation-gather m`` the final pair gather,
+  and the final ray gather at each of ``--ablation-final`` rays per face, one and two
+  passes (``--ablation-select WORD..``: only the rows naming a word, and the default).
 * ``scaling.csv``: the same scene with the model decimated (fast-simplification) to ~10k
   faces, as is (~100k), and midpoint-subdivided twice (~1.6M), each in a fresh process:
   hierarchy/attribute seconds, solve seconds at a fixed epsilon (the solver's default),
