@@ -164,7 +164,7 @@ def run_exceptions_dask(
     from harness.directions import sphere_directions
     from harness.hierarchy import cached_hierarchy
     from harness.pipeline import check_config, summarize
-    from harness.sweep import job_environment
+    from harness.sweep import job_environment, silence_dask
 
     check_config(config)
     info = {"model": mesh.name, "faces": mesh.n_faces}
@@ -207,6 +207,7 @@ def run_exceptions_dask(
                 del res
             stats.add_tile_sums(total.result())
         except BaseException:
+            silence_dask()  # the one-line message is the user's; no scheduler noise
             client.cancel([*ranges, *futures, total])
             raise
         del ranges, futures, total

@@ -85,7 +85,13 @@ from typing import Any
 from harness.errors import HarnessError
 from harness.executor import EXECUTORS
 from harness.io import atomic_write_csv, atomic_write_json
-from harness.sweep.executors import check_reachable, dask_client, run_dask, run_local
+from harness.sweep.executors import (
+    check_reachable,
+    dask_client,
+    run_dask,
+    run_local,
+    silence_dask,
+)
 from harness.sweep.jobs import job_environment, payload, read_done, read_job_summary
 from harness.sweep.report import summary_frame, write_report
 from harness.sweep.spec import (
@@ -114,6 +120,7 @@ __all__ = [
     "read_job_summary",
     "registering_modules",
     "run_sweep",
+    "silence_dask",
     "sweep_from_dict",
     "sweep_root",
     "write_report",

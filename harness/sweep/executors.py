@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
 import signal
 import socket
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures import as_completed as futures_completed
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from typing import Any
 
 from harness.errors import HarnessError
@@ -89,6 +90,31 @@ def run_local(
         pool.shutdown(wait=True, cancel_futures=True)
 
 
+def silence_dask() -> None:
+    """Stop this process's ``distributed`` and ``tornado`` loggers below CRITICAL, for the
+    rest of the run.
+
+    Called once a Dask run is interrupted, before its futures are cancelled: the driver's
+    own LocalCluster scheduler then logs the cancelled keys it cannot gather ("Couldn't
+    gather keys"), its event loop the interrupted ``sync`` call's cancel callback, and the
+    user already gets the one-line message.
+    """
+    roots = ("distributed", "tornado")
+    names = [n for n in logging.root.manager.loggerDict if n.split(".", 1)[0] in roots]
+    for name in [*roots, *names]:
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+
+
+def _kill_workers(cluster: Any) -> None:
+    """SIGKILL a LocalCluster's worker processes: a closing worker waits for its running
+    task, and a job must be stopped, not finished, once the run is interrupted."""
+    for nanny in list(cluster.workers.values()):
+        pid = getattr(nanny, "pid", None)
+        if pid:
+            with suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
 @contextmanager
 def dask_client(
     workers: int = 2, scheduler: str | None = None, quiet: int = logging.ERROR
@@ -97,7 +123,8 @@ def dask_client(
     single-threaded worker processes (started and closed here).
 
     The local cluster's logs stop below level ``quiet`` (INFO with ``-v``), and its workers
-    are started with SIGINT ignored, so Ctrl-C reaches the driver alone.
+    are started with SIGINT ignored, so Ctrl-C reaches the driver alone; when the body
+    raises (Ctrl-C), they are killed before the cluster closes.
     """
     from distributed import Client, LocalCluster
 
@@ -121,6 +148,10 @@ def dask_client(
         client = Client(cluster)
     try:
         yield client
+    except BaseException:
+        if cluster is not None:
+            _kill_workers(cluster)
+        raise
     finally:
         client.close()
         if cluster is not None:
@@ -134,18 +165,22 @@ def run_dask(
 
     # workers log errors only (a cancelled task's warnings after Ctrl-C are noise;
     # failures reach done.json), unless -v
-    with dask_client(workers, scheduler, logging.ERROR) as client:
-        futures = []
-        try:
-            futures = [client.submit(run_job, p, pure=False) for p in payloads]
-            by_key = {f.key: p for f, p in zip(futures, payloads, strict=True)}
-            for fut in dask_completed(futures):
-                _settle(by_key[fut.key], fut, on_done)
-        except BaseException:
-            if futures:
-                client.cancel(futures)
-            remove_unfinished(payloads)
-            raise
+    try:
+        with dask_client(workers, scheduler, logging.ERROR) as client:
+            futures = []
+            try:
+                futures = [client.submit(run_job, p, pure=False) for p in payloads]
+                by_key = {f.key: p for f, p in zip(futures, payloads, strict=True)}
+                for fut in dask_completed(futures):
+                    _settle(by_key[fut.key], fut, on_done)
+            except BaseException:
+                silence_dask()
+                if futures:
+                    client.cancel(futures)
+                raise
+    except BaseException:
+        remove_unfinished(payloads)  # once the local workers are stopped
+        raise
 
 
 def check_reachable(scheduler: str, timeout: float = 5.0) -> None:
