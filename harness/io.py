@@ -201,8 +201,8 @@ def atomic_write_csv(path: str | Path, frame) -> None:
     (integral ones with ``.0``), empty fields for NaN and missing values, ``True`` /
     ``False`` for booleans, fields quoted only when they hold a comma, quote or line
     break (``\r`` included, which pandas leaves bare). Numbers are formatted by Arrow's
-    C++ kernels, several times faster than pandas' per-value formatting, which took
-    most of a 100k-face model's ``harness exceptions`` run outside the statistics.
+    C++ kernels, not pandas' per-value formatting, for speed on million-row tables
+    (``python -m experiments.bench_csv`` compares the two).
     Frames with other column types (dates, say) go through ``to_csv``.
     """
     columns = [frame.iloc[:, i].to_numpy() for i in range(frame.shape[1])]

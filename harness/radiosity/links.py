@@ -50,8 +50,7 @@ interpolation of the six box-capped samples above (``up``, at least ``lo``).
   and of the face-level form factor: light that reaches a face is taken by its
   cluster, light that leaves a face leaves its cluster. SUPA in its place (the
   lower bound) loses what a curved cluster's faces receive and send from behind
-  their mean plane: at ``epsilon = 1e-4`` 2.3% of the power in the Buddha room
-  (measured, tests/test_solver.py and README). Between two single faces the flux
+  their mean plane (README, Known limits). Between two single faces the flux
   comes from Lambert's formula (:func:`finish_links`).
 * Direction (vector radiosity, Eq. 39/42): the irradiance vector at ``b`` per
   unit radiosity of ``a``, ``T_ab = (1/M) Σ_k lo_a V_k g_k (−ω_k)`` (``T_ba``
@@ -61,10 +60,9 @@ interpolation of the six box-capped samples above (``up``, at least ``lo``).
   sample, ``g_k ≤ M / A_a`` in ``T_ab`` and ``K_ab`` (``M / A_b`` in the reverse),
   so one sample's share of the point form factor is bounded: a sample pair
   a hair apart on two adjacent clusters otherwise gives a tiny receiver many
-  times the source's radiosity (on ``room_buddha`` at ``epsilon = 3e-4``: L∞
-  error 23 → 3.4 times the mean, L1 unchanged, 0.3% of the power; it costs ~10% of
-  the transfer between two unit squares meeting at an edge when linked whole
-  with 16 samples).
+  times the source's radiosity (a large L∞ error). The cap costs ~10% of the
+  transfer between two unit squares meeting at an edge when linked whole with 16
+  samples.
 * Bounds (Eq. 62, min/max over the Monte-Carlo samples, as §8 says for the
   range of directions): ``Ḡ = max_k up_a up_b V̄_k g_k``, ``G̲ = min_k lo_a lo_b V̲_k g_k``;
   ``V̲ = V̄ = V_k`` when all the link's rays agree, else ``[0, 1]`` for every
@@ -393,8 +391,9 @@ def make_links(
 
     Returns
     -------
-    links : dict of arrays
-        ``a, b, Tab (n, 3), Tba (n, 3), Kab, Kba, gdiff, e_a, e_b, p_a, p_b, s_ab, s_ba``.
+    links : dict[str, numpy.ndarray]
+        ``a, b`` (n,) int64; ``Tab, Tba`` (n, 3); ``Kab, Kba, gdiff, e_a, e_b, p_a, p_b,
+        s_ab, s_ba`` (n,) float64 (module docstring).
     rays_cast : int
     """
     a = np.ascontiguousarray(a, dtype=np.int64)

@@ -39,9 +39,8 @@ for how a link is evaluated and :mod:`harness.radiosity.volume` for the node spa
   of the emitted power is refined too. Their thresholds allow a receiver of area ``A_r``
   a flux error of ``epsilon P_E (A_r / A_tot)`` (L∞) or ``epsilon P_E √(A_r / A_tot)``
   (L2): at a loose epsilon (≥ 1) that is more than the whole interreflection of a room,
-  and the room's unexpanded self-interaction, whose ``F̲_int`` is 0, kept none of it
-  (room_buddha at L∞ ε = 3: 3 links, 43–45% of the power; the empty test room: 1 link,
-  42%). With L1 the threshold is a flux error already, chosen by epsilon.
+  and the room's unexpanded self-interaction, whose ``F̲_int`` is 0, kept none of it.
+  With L1 the threshold is a flux error already, chosen by epsilon.
 * **Direct light at the faces** (``direct_samples > 0``, the default; :mod:`.direct`).
   Each face's direct irradiance ``D_f`` from the emitters is estimated once at the face
   (exact unoccluded point-to-triangle form factors minus a shadow-ray control variate),
@@ -56,10 +55,7 @@ for how a link is evaluated and :mod:`harness.radiosity.volume` for the node spa
   made only for kept links, its transfers. With one set, a link is kept
   exactly when its samples happen to lie far apart (small ``Ḡ``, small
   transfer) and split when they lie close: the kept links' transfers are
-  biased low. In the empty 4 × 4 × 3 room of ``room_buddha.toml`` at the
-  defaults this lost 11% of the power (absorbed / emitted 0.887 → 0.986), and
-  on ``room_buddha`` the L1 error against the reference fell from 9.4% to 5.7%
-  at ``epsilon = 1e-3`` (measured). It costs the kept links' rays once more.
+  biased low, and the scene loses power. It costs the kept links' rays once more.
 * **Gather.** Per link and RGB channel, ``Φ_own[b] += B_a K_ab`` (flux) and
   ``I_own[b] += B_a T_ab`` (irradiance vector), and the same for ``a``.
 * **Push** (energy-consistent). Top-down, a child's flux is its own plus its
@@ -69,9 +65,9 @@ for how a link is evaluated and :mod:`harness.radiosity.volume` for the node spa
   part the vector sum cancelled, by area), so what a node gathers is exactly
   what its leaves get. A child's irradiance vector is its own plus its
   parent's if that faces it (``w_c > 0``; §5 clipping on push). The vector
-  only decides the split: with the flux pushed as ``(I · S_c)⁺`` alone, as
-  before, light reaching a curved cluster from behind its mean plane, and
-  light whose vectors cancel, was lost (the thesis's approximation).
+  only decides the split: with the flux pushed as ``(I · S_c)⁺`` alone (the
+  thesis's approximation), light reaching a curved cluster from behind its mean
+  plane, and light whose vectors cancel, would be lost.
 * **Leaf radiosity** (§11), with the leaf's flux ``Φ`` and the internal form
   factor ``F_int = F̲_int = max(0, 1 − Σ P_k / A)`` (Eq. 72, the six-sample
   bound), zero for flat and convex leaves as the thesis's checks of Eq. 68
@@ -122,19 +118,17 @@ SUBDIVIDE = ("error", "area")
 LEAF = ("thesis", "balance", "none")
 _LEAF_CODE = {"thesis": 0, "balance": 1, "none": 2}
 DEFAULT_EPSILON = 1e-4
-"""Default threshold: on ``room_buddha.toml`` (100,776 faces) L1 error 2.7% against a
-reference with 0.15% noise, 3.8 s of iterations on 2 cores (1e-3: 5.2%, 1.0 s; 3e-4: 3.6%,
-2.4 s; ``harness solve --epsilon E`` then ``harness compare``, measured)."""
+"""Default threshold: a trade-off of the error against the reference and the iterations'
+time on ``room_buddha.toml`` (``harness solve --epsilon E`` then ``harness compare``; the
+measurements are in CHANGELOG.md)."""
 DEFAULT_RAYS = 16
-"""Default samples (visibility rays) per link (32 at 1e-4: 2.5%, 19 s, measured before the
-visible-projected-area flux)."""
+"""Default samples (visibility rays) per link: twice as many gained little accuracy for
+their cost (CHANGELOG.md)."""
 DEFAULT_MAX_SAMPLES = 256
 """Most samples of a kept link's transfer estimate
-(:meth:`~harness.radiosity.state.SolverState.samples_needed`). Measured at the default
-epsilon, against ``max_samples = visibility_rays`` (none added):
-Cornell (absorbed + escaped) / emitted at seeds 0–5 99.2–100.5% (97.5–99.5%); room_buddha
-Buddha L1 23.8% (28.1%), overall 2.84% (2.97%), 21k of 46k links re-made, 3× the CPU time
-(64 samples for every link instead: 15.1%, 2.34%, 6×)."""
+(:meth:`~harness.radiosity.state.SolverState.samples_needed`): only the noisy links get
+more samples, which costs less than raising the samples of every link for the same energy
+balance and error (the measurements are in CHANGELOG.md)."""
 DEFAULT_REL_NOISE = 0.1
 """A kept link's transfer gets more samples while its predicted relative standard error
 exceeds this (:meth:`~harness.radiosity.state.SolverState.samples_needed`)."""

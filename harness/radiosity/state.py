@@ -299,8 +299,7 @@ class SolverState:
         :data:`RESAMPLE` to the smallest power that brings it below, at most
         ``max_samples``. Deciding from the oracle's samples, not the transfer's own, keeps
         the choice independent of the estimate (choosing by the transfer's own spread
-        re-made exactly the links whose samples hit the kernel's tail: on room_buddha the
-        Buddha's bias went from -4.7% to -18.9%, measured)."""
+        re-made exactly the links whose samples hit the kernel's tail, and biased them)."""
         m = m0.copy()
         err = self.noise_error(a, b, s_ab, s_ba)
         rel = np.maximum(_ratio(s_ab, K_ab), _ratio(s_ba, K_ba))
