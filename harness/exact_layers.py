@@ -58,9 +58,11 @@ LAYER_FLOATS = (
 
 
 @numba.njit(cache=True, nogil=True)
-def _visible(px, py, pz, nrm, f, grid, box, slope, stamp, tiny):
+def _visible(proj, f, grid, box, stamp, tiny):
     """Visible region of face ``f`` (counter-clockwise) among the faces of the grid, as a flat
-    polygon list ``(poly, start, n)`` in coordinates relative to ``f``'s first corner."""
+    polygon list ``(poly, start, n)`` in coordinates relative to ``f``'s first corner;
+    ``proj = (px, py, pz, nrm, slope)`` are the projected faces (:mod:`harness.exact`)."""
+    px, py, pz, nrm, slope = proj
     buf = np.empty((5, 8))
     lines = np.empty((4, 3))
     hp = np.empty((4, 3))
@@ -98,9 +100,15 @@ def _visible(px, py, pz, nrm, f, grid, box, slope, stamp, tiny):
 
 
 @numba.njit(cache=True, nogil=True)
-def _cut(poly, start, n_poly, ox, oy, s0, s1, grid, stamp, tag, tiny):
-    """The polygons (offset by ``ox, oy``) cut along the lines of the segments ``s0 → s1``
-    found in the segment grid near each; returns them as a flat list and their count."""
+def _cut(vis, origin, segs, grid, stamps, tiny):
+    """The polygons of ``vis = (poly, start, n_poly)`` (offset by ``origin = (ox, oy)``) cut
+    along the lines of the segments ``segs = (s0, s1)`` found in the segment grid near
+    each (``stamps = (stamp, tag)`` marks the segments seen); returns them as a flat list
+    and their count."""
+    poly, start, n_poly = vis
+    ox, oy = origin
+    s0, s1 = segs
+    stamp, tag = stamps
     x0, y0, hx, hy, g, sstart, sfaces = grid
     out = np.empty((2, 64))
     ostart = np.zeros(16, np.int64)
@@ -223,7 +231,7 @@ def _visible_fractions(vertices, faces, area_normals, areas, ids, frame):
         a_full = area(tx, ty, 3)
         if not live[f] or not a_full > 0.0:
             continue
-        vis, vs, n_vis = _visible(px, py, pz, nrm, f, grid, box, slope, stamp, TINY * a_full)
+        vis, vs, n_vis = _visible((px, py, pz, nrm, slope), f, grid, box, stamp, TINY * a_full)
         left = 0.0
         for p in range(n_vis):
             left += area(vis[0, vs[p] : vs[p + 1]], vis[1, vs[p] : vs[p + 1]], vs[p + 1] - vs[p])
@@ -291,7 +299,7 @@ def _pair(vertices, faces, area_normals, areas, ids, frame, out):
         if not a_full > 0.0:
             continue
         tiny = TINY * a_full
-        vis, vs, n_vis = _visible(px, py, pz, nrm, f, face_grid, box, slope, stamp, tiny)
+        vis, vs, n_vis = _visible((px, py, pz, nrm, slope), f, face_grid, box, stamp, tiny)
         if n_vis == 0:
             continue
         if sign[f] > 0:
@@ -301,8 +309,8 @@ def _pair(vertices, faces, area_normals, areas, ids, frame, out):
                     vis[0, vs[p] : vs[p + 1]], vis[1, vs[p] : vs[p + 1]], vs[p + 1] - vs[p]
                 )
             vpa += nrm[f, 2] * (left / a_full)
-        cut, cs, n_cut = _cut(vis, vs, n_vis, px[f, 0], py[f, 0], s0, s1, seg_grid, estamp,
-                              tag, tiny)  # fmt: skip
+        cut, cs, n_cut = _cut((vis, vs, n_vis), (px[f, 0], py[f, 0]), (s0, s1), seg_grid,
+                              (estamp, tag), tiny)  # fmt: skip
         for p in range(n_cut):
             m = cs[p + 1] - cs[p]
             a = area(cut[0, cs[p] : cs[p + 1]], cut[1, cs[p] : cs[p + 1]], m)
@@ -333,7 +341,11 @@ def _pair(vertices, faces, area_normals, areas, ids, frame, out):
 
 
 @numba.njit(cache=True, nogil=True)
-def _rows(vertices, faces, area_normals, areas, order, start, end, nodes, frames_, out, rows):
+def _rows(mesh_arrays, tree_arrays, nodes, frames_, out, rows):
+    """Pairs ``rows`` of :func:`exact_layers` into their rows of ``out``; ``mesh_arrays =
+    (vertices, faces, area_normals, areas)``, ``tree_arrays = (order, start, end)``."""
+    vertices, faces, area_normals, areas = mesh_arrays
+    order, start, end = tree_arrays
     for p in rows:
         c = nodes[p]
         _pair(vertices, faces, area_normals, areas, order[start[c] : end[c]], frames_[p], out[p])
@@ -370,9 +382,10 @@ def exact_layers(
     cl, di = check_pairs(tree, pairs, len(d), direction_column, "exact layers")
     fr = np.ascontiguousarray(frames(d)[di]) if len(di) else np.zeros((0, 3, 3))
     out = np.full((len(cl), len(LAYER_FLOATS)), np.nan)
-    args = (mesh.vertices, mesh.faces, mesh.area_normals, mesh.areas, tree.order, tree.start,
-            tree.end, cl, fr, out)  # fmt: skip
-    run_pairs(_rows, tree, cl, threads, args)
+    mesh_arrays = (mesh.vertices, mesh.faces, mesh.area_normals, mesh.areas)
+    run_pairs(
+        _rows, tree, cl, threads, (mesh_arrays, (tree.order, tree.start, tree.end), cl, fr, out)
+    )
     res = pairs.copy()
     for j, name in enumerate(LAYER_FLOATS):
         res[name] = out[:, j]

@@ -133,14 +133,16 @@ def _diagnose_one(vertices, faces, area_normals, areas, ids, frame, bary, out_f,
 
 
 @numba.njit(cache=True, nogil=True)
-def _diagnose_rows(
-    vertices, faces, area_normals, areas, order, start, end, nodes, frames, bary, out_f, out_i, rows
-):
-    """Pairs ``rows`` of :func:`diagnose_exceptions` into their rows of ``out_f``, ``out_i``.
+def _diagnose_rows(mesh_arrays, tree_arrays, nodes, frames, bary, out_f, out_i, rows):
+    """Pairs ``rows`` of :func:`diagnose_exceptions` into their rows of ``out_f``, ``out_i``;
+    ``mesh_arrays = (vertices, faces, area_normals, areas)``, ``tree_arrays = (order, start,
+    end)``.
 
     Releases the GIL, so threads can share the pairs; each pair is computed by the
     same sequential code whichever thread runs it. ``frames`` (P, 3, 3): rows u, v, ω.
     """
+    vertices, faces, area_normals, areas = mesh_arrays
+    order, start, end = tree_arrays
     for p in rows:
         c = nodes[p]
         ids = order[start[c] : end[c]]
@@ -201,9 +203,9 @@ def diagnose_exceptions(
     bary = _subtriangle_barycentrics(samples) if samples else np.zeros((0, 3))
     out_f = np.full((len(cl), len(BATCH_FLOATS)), np.nan)
     out_i = np.zeros((len(cl), len(BATCH_INTS)), np.int64)
-    args = (mesh.vertices, mesh.faces, mesh.area_normals, mesh.areas, tree.order, tree.start,
-            tree.end, cl, np.ascontiguousarray(frames[di]), np.ascontiguousarray(bary), out_f,
-            out_i)  # fmt: skip
+    args = ((mesh.vertices, mesh.faces, mesh.area_normals, mesh.areas),
+            (tree.order, tree.start, tree.end), cl, np.ascontiguousarray(frames[di]),
+            np.ascontiguousarray(bary), out_f, out_i)  # fmt: skip
     run_pairs(_diagnose_rows, tree, cl, numba.get_num_threads(), args)
     out = exceptions.copy()
     for j, name in enumerate(BATCH_INTS):
