@@ -156,8 +156,8 @@ def test_exact_census_on_sampled_exception_pairs_of_a_statue():
 
 
 def test_table4_experiment_with_exact_rows_and_exact_census(tmp_path):
-    """configs/table4_exact.toml's settings on a procedural model: an exact row beside the
-    centroid one in table4.csv, and an exact census with no `neither`."""
+    """configs/table4_exact.toml's settings on a procedural model: centroid, stratified and
+    exact rows in one table4.csv, and an exact census with no `neither`."""
     from experiments.table4 import Table4Params, run
 
     cfg = Config(
@@ -167,13 +167,15 @@ def test_table4_experiment_with_exact_rows_and_exact_census(tmp_path):
         out=str(tmp_path),
         directions=DirectionsConfig(count=16, method="stratified"),
         stats=StatsConfig(thresholds=THR, block=16),
-        params=Table4Params(exact_models=("procedural:teacup",), exact_census=True,
+        params=Table4Params(stratified_models=("procedural:teacup",), stratified_samples=4,
+                            exact_models=("procedural:teacup",), exact_census=True,
                             crosscheck=5, form_factors=False),
     )  # fmt: skip
     out = run(cfg).parent
     table = pd.read_csv(out / "table4.csv")
-    assert table["estimator"].tolist() == ["centroid", "exact"]
-    assert table.loc[1, "rays"] == 0 and table.loc[1, "pairs_clipped"] > 0
+    assert table["estimator"].tolist() == ["centroid", "stratified", "exact"]
+    assert table.loc[2, "rays"] == 0 and table.loc[2, "pairs_clipped"] > 0
+    assert table.loc[1, "rays"] == 4 * table.loc[0, "rays"] > 0  # K = 4 points per face
     diag = pd.read_csv(out / "diagnosis.csv", keep_default_na=False)
     assert len(diag) and not (diag.filter(like="class_gt_") == "neither").any().any()
     assert "vpa_exact" in diag.columns

@@ -6,12 +6,23 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from harness.census import CLASSES, classify, diagnose_pairs, diagnosis_fractions
+from harness.census import CLASSES, classify, diagnose_pairs, diagnosis_fractions, worst_pairs
 from harness.config import Config, DirectionsConfig, StatsConfig, VpaConfig
 from harness.directions import sphere_directions
 from harness.errors import HarnessError
 
 THR = (0.0, 0.001, 0.01)
+
+
+def _cfg() -> Config:
+    """The centroid exception pass of the tests: 64 stratified directions."""
+    return Config(
+        experiment="exceptions",
+        name="t",
+        directions=DirectionsConfig(count=64, method="stratified"),
+        vpa=VpaConfig(estimator="centroid"),
+        stats=StatsConfig(thresholds=THR, block=16),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -23,34 +34,13 @@ def cup():
 
     mesh = teacup()
     tree = median_split_tree(mesh)
-    cfg = Config(
-        experiment="exceptions",
-        name="t",
-        directions=DirectionsConfig(count=64, method="stratified"),
-        vpa=VpaConfig(estimator="centroid"),
-        stats=StatsConfig(thresholds=THR, block=16),
-    )
-    _, clusters, _ = run_exceptions(mesh, cfg, progress=False, tree=tree)
+    _, clusters, _ = run_exceptions(mesh, _cfg(), progress=False, tree=tree)
     return mesh, tree, clusters, sphere_directions(64, "stratified")
-
-
-def _pairs(cl, area):
-    sub = cl[cl["n_exc_gt_0"] > 0]
-    return pd.DataFrame(
-        {
-            "cluster": sub["cluster"].to_numpy(np.int64),
-            "direction": sub["dx_argmax"].to_numpy(np.int64),
-            "faces": sub["faces"].to_numpy(np.int64),
-            "dx": sub["dx_max"].to_numpy(),
-            "area": area[sub["cluster"].to_numpy(np.int64)],
-            **{f"exc_gt_{t:g}": sub[f"n_exc_gt_{t:g}"].to_numpy() > 0 for t in THR},
-        }
-    )
 
 
 def test_diagnose_pairs_samples_by_cluster_size_and_keeps_row_order(cup):
     mesh, tree, cl, dirs = cup
-    pairs = _pairs(cl, tree.range_sums(mesh.areas)).sample(frac=1.0, random_state=1)
+    pairs = worst_pairs(cl, tree.range_sums(mesh.areas), THR).sample(frac=1.0, random_state=1)
     diag = diagnose_pairs(mesh, tree, pairs, dirs, 4, 16, min_faces=8)
     np.testing.assert_array_equal(diag["cluster"], pairs["cluster"])
     big = diag["faces"] >= 8
@@ -153,7 +143,7 @@ def test_crosscheck_converged_vpa_against_the_ray_engine(cup):
 
     mesh, tree, cl, dirs = cup
     diag = classify(
-        diagnose_pairs(mesh, tree, _pairs(cl, tree.range_sums(mesh.areas)), dirs, 16, 64),
+        diagnose_pairs(mesh, tree, worst_pairs(cl, tree.range_sums(mesh.areas), THR), dirs, 16, 64),
         THR,
         0.002,
     )
@@ -176,14 +166,7 @@ def test_exception_pairs_are_exactly_the_pairs_table4_counts(cup):
     from harness.census import exception_pairs
 
     mesh, tree, cl, dirs = cup
-    cfg = Config(
-        experiment="exceptions",
-        name="t",
-        directions=DirectionsConfig(count=64, method="stratified"),
-        vpa=VpaConfig(estimator="centroid"),
-        stats=StatsConfig(thresholds=THR, block=16),
-    )
-    pairs = exception_pairs(mesh, tree, compute_attributes(mesh, tree), dirs, cfg)
+    pairs = exception_pairs(mesh, tree, compute_attributes(mesh, tree), dirs, _cfg())
     assert len(pairs) == cl["n_exc_gt_0"].sum() > 0
     for t in THR:
         got = pairs.groupby("cluster")[f"exc_gt_{t:g}"].sum()
