@@ -251,6 +251,69 @@ def face_visible_fraction(mesh: Mesh, face_ids: np.ndarray, direction: np.ndarra
 
 
 @numba.njit(cache=True, nogil=True)
+def _winding_terms(s0, s1):
+    """``Σ_{w≥2} (w − 1) α`` and ``∫_{w<0} −w`` of the projected boundary segments."""
+    n_e = len(s0)
+    over = neg = 0.0
+    if n_e:
+        reg = _slab_areas(s0, s1)
+        for k in range(reg.shape[0]):
+            wk = k - n_e
+            if wk >= 2:
+                over += (wk - 1) * reg[k]
+            elif wk < 0:
+                neg += -wk * reg[k]
+    return over, neg
+
+
+@numba.njit(cache=True, nogil=True)
+def _segment_grid(s0, s1):
+    """Grid (:func:`harness.exact._grid`) of the segments ``s0 → s1`` as degenerate triangles."""
+    n_e = len(s0)
+    sx, sy = np.empty((n_e, 3)), np.empty((n_e, 3))
+    for e in range(n_e):
+        sx[e, 0], sx[e, 1], sx[e, 2] = s0[e, 0], s1[e, 0], s1[e, 0]
+        sy[e, 0], sy[e, 1], sy[e, 2] = s0[e, 1], s1[e, 1], s1[e, 1]
+    return _grid(sx, sy, np.ones(n_e, np.bool_))
+
+
+@numba.njit(cache=True, nogil=True)
+def _polys_area(poly, start, n_poly):
+    """Total area of the flat polygon list's first ``n_poly`` polygons."""
+    total = 0.0
+    for p in range(n_poly):
+        s0, s1 = start[p], start[p + 1]
+        total += area(poly[0, s0:s1], poly[1, s0:s1], s1 - s0)
+    return total
+
+
+@numba.njit(cache=True, nogil=True)
+def _add_pieces(cut, sign_f, pieces, n_pts):
+    """Append the pieces of constant w ``cut = (poly, start, n)`` of a face of sign ``sign_f``
+    to ``pieces = (pts, wt, who)`` (interior point, area, sign; grown as needed) after
+    ``n_pts`` rows; returns them and the new count."""
+    poly, cs, n_cut = cut
+    pts, wt, who = pieces
+    for p in range(n_cut):
+        a = area(poly[0, cs[p] : cs[p + 1]], poly[1, cs[p] : cs[p + 1]], cs[p + 1] - cs[p])
+        if not a > 0.0:
+            continue
+        if n_pts == len(wt):
+            pts2, wt2, who2 = (
+                np.empty((2 * n_pts, 2)),
+                np.empty(2 * n_pts),
+                np.empty(2 * n_pts, np.int64),
+            )
+            pts2[:n_pts], wt2[:n_pts], who2[:n_pts] = pts, wt, who
+            pts, wt, who = pts2, wt2, who2
+        pts[n_pts, 0] = poly[0, cs[p] : cs[p + 1]].mean()
+        pts[n_pts, 1] = poly[1, cs[p] : cs[p + 1]].mean()
+        wt[n_pts], who[n_pts] = a, sign_f
+        n_pts += 1
+    return (pts, wt, who), n_pts
+
+
+@numba.njit(cache=True, nogil=True)
 def _pair(vertices, faces, area_normals, areas, ids, frame, out):
     """One (cluster, direction) pair into ``out`` (LAYER_FLOATS)."""
     n = len(ids)
@@ -265,29 +328,14 @@ def _pair(vertices, faces, area_normals, areas, ids, frame, out):
     box, slope = _boxes(px, py, pz, nrm, live)
     # the projected algebraic boundary: region areas and a grid of its segments
     src, dst = _boundary_segments(fv, vertices.shape[0])
-    n_e = len(src)
     s0, s1 = projected_segments(vertices, src, dst, frame)
-    over = neg = 0.0
-    if n_e:
-        reg = _slab_areas(s0, s1)
-        for k in range(reg.shape[0]):
-            wk = k - n_e
-            if wk >= 2:
-                over += (wk - 1) * reg[k]
-            elif wk < 0:
-                neg += -wk * reg[k]
-    sx, sy = np.empty((n_e, 3)), np.empty((n_e, 3))
-    for e in range(n_e):
-        sx[e, 0], sx[e, 1], sx[e, 2] = s0[e, 0], s1[e, 0], s1[e, 0]
-        sy[e, 0], sy[e, 1], sy[e, 2] = s0[e, 1], s1[e, 1], s1[e, 1]
-    seg_grid = _grid(sx, sy, np.ones(n_e, np.bool_))
+    over, neg = _winding_terms(s0, s1)
+    seg_grid = _segment_grid(s0, s1)
     stamp = np.full(n, -1, np.int64)
-    estamp = np.zeros(n_e, np.int64)
+    estamp = np.zeros(len(src), np.int64)
     tag = np.zeros(1, np.int64)
     # pieces of constant w: interior points and areas, per sign of their face
-    pts = np.empty((64, 2))
-    wt = np.empty(64)
-    who = np.empty(64, np.int64)
+    pieces = (np.empty((64, 2)), np.empty(64), np.empty(64, np.int64))
     n_pts = 0
     tx, ty = np.empty(3), np.empty(3)
     for f in range(n):
@@ -303,32 +351,12 @@ def _pair(vertices, faces, area_normals, areas, ids, frame, out):
         if n_vis == 0:
             continue
         if sign[f] > 0:
-            left = 0.0
-            for p in range(n_vis):
-                left += area(
-                    vis[0, vs[p] : vs[p + 1]], vis[1, vs[p] : vs[p + 1]], vs[p + 1] - vs[p]
-                )
-            vpa += nrm[f, 2] * (left / a_full)
-        cut, cs, n_cut = _cut((vis, vs, n_vis), (px[f, 0], py[f, 0]), (s0, s1), seg_grid,
-                              (estamp, tag), tiny)  # fmt: skip
-        for p in range(n_cut):
-            m = cs[p + 1] - cs[p]
-            a = area(cut[0, cs[p] : cs[p + 1]], cut[1, cs[p] : cs[p + 1]], m)
-            if not a > 0.0:
-                continue
-            if n_pts == len(wt):
-                pts2, wt2, who2 = (
-                    np.empty((2 * n_pts, 2)),
-                    np.empty(2 * n_pts),
-                    np.empty(2 * n_pts, np.int64),
-                )
-                pts2[:n_pts], wt2[:n_pts], who2[:n_pts] = pts, wt, who
-                pts, wt, who = pts2, wt2, who2
-            pts[n_pts, 0] = cut[0, cs[p] : cs[p + 1]].mean()
-            pts[n_pts, 1] = cut[1, cs[p] : cs[p + 1]].mean()
-            wt[n_pts], who[n_pts] = a, sign[f]
-            n_pts += 1
-    w = _crossings(s0, s1, pts[:n_pts]) if n_e else np.zeros(n_pts, np.int64)
+            vpa += nrm[f, 2] * (_polys_area(vis, vs, n_vis) / a_full)
+        cut = _cut((vis, vs, n_vis), (px[f, 0], py[f, 0]), (s0, s1), seg_grid, (estamp, tag),
+                   tiny)  # fmt: skip
+        pieces, n_pts = _add_pieces(cut, sign[f], pieces, n_pts)
+    pts, wt, who = pieces
+    w = _crossings(s0, s1, pts[:n_pts]) if len(src) else np.zeros(n_pts, np.int64)
     cov = fle0 = sil = 0.0
     for q in range(n_pts):
         sil += wt[q]
