@@ -67,12 +67,59 @@ def _in_front(f, c, tri, normals, box_lo, box_hi):
 
 
 @numba.njit(cache=True)
-def _walk(src, rcv, lo, hi, m, near, seed, left, right, is_face, box_lo, box_hi, gstart, gend,
-          gorder, cum, tri, normals, areas, out_x, out_y, out_f, out_g, out_w, fill):  # fmt: skip
+def _centre_radius(tri, f, cen):
+    """Face ``f``'s centroid (into ``cen``) and its distance to the farthest corner."""
+    for j in range(3):
+        cen[j] = (tri[f, 0, j] + tri[f, 1, j] + tri[f, 2, j]) / 3.0
+    rf = 0.0
+    for q in range(3):
+        d = 0.0
+        for j in range(3):
+            d += (tri[f, q, j] - cen[j]) ** 2
+        rf = max(rf, np.sqrt(d))
+    return rf
+
+
+@numba.njit(cache=True)
+def _pairs(f, s, n, m, seed, groups, faces, out):
+    """Write the ``m`` sample pairs of face ``f`` and source node ``s`` at row ``n`` on."""
+    gstart, gend, gorder, cum = groups
+    tri, _, areas = faces
+    out_x, out_y, out_f, out_g, out_w = out
+    h1 = _u01(seed, f, _SALT, 0)
+    h2 = _u01(seed, f, _SALT, 1)
+    h3 = _u01(seed, s, f, 2)
+    h4 = _u01(seed, s, f, 3)
+    tot = cum[gend[s]] - cum[gstart[s]]
+    for k in range(m):
+        u1 = (h1 + k * _R2_1) % 1.0
+        u2 = (h2 + k * _R2_2) % 1.0
+        triangle_point(tri[f], u1, u2, out_x[n])
+        v1 = (h3 + k * _R2_1) % 1.0
+        v2 = (h4 + k * _R2_2) % 1.0
+        g = _point(s, v1, v2, gstart, gend, gorder, cum, tri, out_y[n])
+        out_f[n] = f
+        out_g[n] = g
+        ag = areas[g]
+        out_w[n] = tot / ag / m if (ag > 0 and g != f) else 0.0
+        n += 1
+    return n
+
+
+@numba.njit(cache=True)
+def _walk(links, m, seed, tree, groups, faces, out, fill):
     """Sample pairs of directed links ``src[i] → rcv[i]`` for i in [lo, hi) (module doc).
 
-    With ``fill`` False only counts them.
+    ``links = (src, rcv, lo, hi)``; ``tree = (left, right, is_face, box_lo, box_hi)`` the
+    scene nodes' children and boxes; ``groups = (gstart, gend, gorder, cum)`` their face
+    ranges and cumulative face areas; ``faces = (tri, normals, areas)``; ``out = (x, y, f,
+    g, w)`` the pairs' rows, written only with ``fill`` (else only counted).
     """
+    src, rcv, lo, hi = links
+    left, right, is_face, box_lo, box_hi = tree
+    gstart, gend, gorder, _ = groups
+    tri, normals, areas = faces
+    near = NEAR
     n = 0
     stack = np.empty(256, np.int64)
     cen = np.empty(3)
@@ -82,14 +129,7 @@ def _walk(src, rcv, lo, hi, m, near, seed, left, right, is_face, box_lo, box_hi,
             f = gorder[p]
             if areas[f] <= 0:
                 continue
-            for j in range(3):
-                cen[j] = (tri[f, 0, j] + tri[f, 1, j] + tri[f, 2, j]) / 3.0
-            rf = 0.0
-            for q in range(3):
-                d = 0.0
-                for j in range(3):
-                    d += (tri[f, q, j] - cen[j]) ** 2
-                rf = max(rf, np.sqrt(d))
+            rf = _centre_radius(tri, f, cen)
             top = 0
             stack[0] = s0
             top = 1
@@ -111,23 +151,7 @@ def _walk(src, rcv, lo, hi, m, near, seed, left, right, is_face, box_lo, box_hi,
                 if not fill:
                     n += m
                     continue
-                h1 = _u01(seed, f, _SALT, 0)
-                h2 = _u01(seed, f, _SALT, 1)
-                h3 = _u01(seed, s, f, 2)
-                h4 = _u01(seed, s, f, 3)
-                tot = cum[gend[s]] - cum[gstart[s]]
-                for k in range(m):
-                    u1 = (h1 + k * _R2_1) % 1.0
-                    u2 = (h2 + k * _R2_2) % 1.0
-                    triangle_point(tri[f], u1, u2, out_x[n])
-                    v1 = (h3 + k * _R2_1) % 1.0
-                    v2 = (h4 + k * _R2_2) % 1.0
-                    g = _point(s, v1, v2, gstart, gend, gorder, cum, tri, out_y[n])
-                    out_f[n] = f
-                    out_g[n] = g
-                    ag = areas[g]
-                    out_w[n] = tot / ag / m if (ag > 0 and g != f) else 0.0
-                    n += 1
+                n = _pairs(f, s, n, m, seed, groups, faces, out)
     return n
 
 
@@ -155,8 +179,8 @@ def _apply(f, g, coef, B, H):
 
 
 def final_gather(nodes: SceneNodes, rays, to_unit, step: float, src: np.ndarray,
-                 rcv: np.ndarray, areas: np.ndarray, m: int, seed: int,
-                 near: float = NEAR) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:  # fmt: skip
+                 rcv: np.ndarray, areas: np.ndarray, m: int,
+                 seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:  # fmt: skip
     """Sample pairs of the final gather over directed links ``src → rcv`` (module docstring).
 
     Parameters
@@ -180,21 +204,24 @@ def final_gather(nodes: SceneNodes, rays, to_unit, step: float, src: np.ndarray,
     fn = np.flatnonzero(nodes.is_face)
     face_node[nodes.gorder[nodes.gstart[fn]]] = fn
     parts = []
-    args = (nodes.left, nodes.right, nodes.is_face, nodes.box_lo, nodes.box_hi, nodes.gstart,
-            nodes.gend, nodes.gorder, nodes.cum_area, nodes.tri, nodes.normals, areas)  # fmt: skip
+    tree = (nodes.left, nodes.right, nodes.is_face, nodes.box_lo, nodes.box_hi)
+    groups = (nodes.gstart, nodes.gend, nodes.gorder, nodes.cum_area)
+    faces = (nodes.tri, nodes.normals, areas)
     e3, e1 = np.empty((0, 3)), np.empty(0, np.int64)
     cast = 0
     lo = 0
     per = max(1, len(src) // 64)
     while lo < len(src):
         hi = min(lo + per, len(src))
-        n = _walk(src, rcv, lo, hi, m, near, seed, *args, e3, e3, e1, e1, np.empty(0), False)
+        links = (src, rcv, lo, hi)
+        empty = (e3, e3, e1, e1, np.empty(0))
+        n = _walk(links, m, seed, tree, groups, faces, empty, False)
         x = np.empty((n, 3))
         y = np.empty((n, 3))
         ff = np.empty(n, np.int64)
         gg = np.empty(n, np.int64)
         w = np.empty(n)
-        _walk(src, rcv, lo, hi, m, near, seed, *args, x, y, ff, gg, w, True)
+        _walk(links, m, seed, tree, groups, faces, (x, y, ff, gg, w), True)
         vis = np.zeros(n, bool)
         ii = np.flatnonzero(w > 0)
         if len(ii):

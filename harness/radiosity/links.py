@@ -162,8 +162,12 @@ def _point(c, u1, u2, gstart, gend, gorder, cum, tri, out):
 
 
 @numba.njit(cache=True)
-def sample_links(a, b, M, seed, S, A, frame, caps, gstart, gend, gorder, cum, tri, is_face):
+def sample_links(a, b, M, seed, ends, groups):
     """Sample points, directions and projected-area bounds of links (a[i], b[i]).
+
+    ``ends = (S, A, frame, caps, is_face)`` the scene nodes' vector areas, areas, frames,
+    box caps (:func:`upper_area`) and face flags; ``groups = (gstart, gend, gorder, cum,
+    tri)`` their face ranges, cumulative face areas and the triangles.
 
     Returns
     -------
@@ -180,6 +184,8 @@ def sample_links(a, b, M, seed, S, A, frame, caps, gstart, gend, gorder, cum, tr
     fy, fx : (n, M) int64
         Combined face id of each sample point.
     """
+    S, A, frame, caps, is_face = ends
+    gstart, gend, gorder, cum, tri = groups
     n = len(a)
     y = np.empty((n, M, 3))
     x = np.empty((n, M, 3))
@@ -240,6 +246,67 @@ def sample_links(a, b, M, seed, S, A, frame, caps, gstart, gend, gorder, cum, tr
 
 
 @numba.njit(cache=True)
+def _partial(need, vis_ab, vis_ba):
+    """A link's samples that need a ray disagree on visibility (``[0, 1]`` for all)."""
+    n_need = 0
+    n_any = 0
+    n_all = 0
+    for k in range(len(need)):
+        if need[k]:
+            n_need += 1
+            if vis_ab[k] or vis_ba[k]:
+                n_any += 1
+            if vis_ab[k] and vis_ba[k]:
+                n_all += 1
+    return n_any > 0 and n_all < n_need
+
+
+@numba.njit(cache=True)
+def _visible_areas(an, fyk, fxk, wk, areas, hidden):
+    """Visible projected areas ``(P_a, P_b)`` at one sample pair (module docstring).
+
+    ``wk`` (3,) the unit direction from ``a`` to ``b``; ``areas = (A_a, A_b)``;
+    ``hidden = (hid_a, hid_b)`` that the ray crossed the end's own cluster.
+    """
+    Aa, Ab = areas
+    hid_a, hid_b = hidden
+    cx = -(an[fxk, 0] * wk[0] + an[fxk, 1] * wk[1] + an[fxk, 2] * wk[2])
+    cy = an[fyk, 0] * wk[0] + an[fyk, 1] * wk[1] + an[fyk, 2] * wk[2]
+    nx = np.sqrt(an[fxk, 0] ** 2 + an[fxk, 1] ** 2 + an[fxk, 2] ** 2)
+    ny = np.sqrt(an[fyk, 0] ** 2 + an[fyk, 1] ** 2 + an[fyk, 2] ** 2)
+    pa = Aa * cy / ny if (cy > 0.0 and ny > 0.0 and not hid_a) else 0.0
+    pb = Ab * cx / nx if (cx > 0.0 and nx > 0.0 and not hid_b) else 0.0
+    return pa, pb
+
+
+@numba.njit(cache=True)
+def _lambert_sums(tris, normals, pts, seen, out):
+    """Sums over a single-face link's visible samples of Lambert's irradiance vectors.
+
+    ``tris = (tri_a, tri_b)`` (3, 3); ``normals = (n_a, n_b)`` unit; ``pts = (x, y)``
+    (M, 3) the samples on ``b`` and ``a``; ``seen = (need, vis_ab, vis_ba)`` (M,);
+    ``out = (T_ab, T_ba, vec)`` (3,) each, the sums overwritten (``vec`` scratch).
+    """
+    tri_a, tri_b = tris
+    na, nb = normals
+    x, y = pts
+    need, vis_ab, vis_ba = seen
+    tab, tba, vec = out
+    for j in range(3):
+        tab[j] = 0.0
+        tba[j] = 0.0
+    for k in range(len(need)):
+        if need[k] and vis_ab[k]:
+            lambert_vector(tri_a, na, x[k], nb, vec)
+            for j in range(3):
+                tab[j] += vec[j]
+        if need[k] and vis_ba[k]:
+            lambert_vector(tri_b, nb, y[k], na, vec)
+            for j in range(3):
+                tba[j] += vec[j]
+
+
+@numba.njit(cache=True)
 def finish_links(a, b, samples, bounds, seen, faces):
     """Transfers, bound widths and attribution of links from their samples and rays.
 
@@ -292,17 +359,7 @@ def finish_links(a, b, samples, bounds, seen, faces):
     p_b = np.zeros(n)
     vec = np.zeros(3)
     for i in range(n):
-        n_need = 0
-        n_any = 0
-        n_all = 0
-        for k in range(M):
-            if need[i, k]:
-                n_need += 1
-                if vis_ab[i, k] or vis_ba[i, k]:
-                    n_any += 1
-                if vis_ab[i, k] and vis_ba[i, k]:
-                    n_all += 1
-        partial = n_any > 0 and n_all < n_need
+        partial = _partial(need[i], vis_ab[i], vis_ba[i])
         cap_a = M / A[a[i]] if A[a[i]] > 0 else np.inf
         cap_b = M / A[b[i]] if A[b[i]] > 0 else np.inf
         qmax = 0.0
@@ -325,14 +382,9 @@ def finish_links(a, b, samples, bounds, seen, faces):
             for j in range(3):
                 Tab[i, j] -= la * ga * w[i, k, j]
                 Tba[i, j] += lb * gb * w[i, k, j]
-            # Visible projected areas at the sample points (module docstring).
-            fxk, fyk = fx[i, k], fy[i, k]
-            cx = -(an[fxk, 0] * w[i, k, 0] + an[fxk, 1] * w[i, k, 1] + an[fxk, 2] * w[i, k, 2])
-            cy = an[fyk, 0] * w[i, k, 0] + an[fyk, 1] * w[i, k, 1] + an[fyk, 2] * w[i, k, 2]
-            nx = np.sqrt(an[fxk, 0] ** 2 + an[fxk, 1] ** 2 + an[fxk, 2] ** 2)
-            ny = np.sqrt(an[fyk, 0] ** 2 + an[fyk, 1] ** 2 + an[fyk, 2] ** 2)
-            pa = A[a[i]] * cy / ny if (cy > 0.0 and ny > 0.0 and not hid_a[i, k]) else 0.0
-            pb = A[b[i]] * cx / nx if (cx > 0.0 and nx > 0.0 and not hid_b[i, k]) else 0.0
+            pa, pb = _visible_areas(
+                an, fy[i, k], fx[i, k], w[i, k], (A[a[i]], A[b[i]]), (hid_a[i, k], hid_b[i, k])
+            )
             kab = pa * ga * pb
             kba = pb * gb * pa
             Kab[i] += kab
@@ -343,21 +395,10 @@ def finish_links(a, b, samples, bounds, seen, faces):
         ca, cb = a[i], b[i]
         if is_face[ca] and is_face[cb] and A[ca] > 0 and A[cb] > 0:
             fa, fb = gorder[gstart[ca]], gorder[gstart[cb]]
-            na = S[ca] / A[ca]
-            nb = S[cb] / A[cb]
-            for j in range(3):
-                Tab[i, j] = 0.0
-                Tba[i, j] = 0.0
-            for k in range(M):
-                if need[i, k] and vis_ab[i, k]:
-                    lambert_vector(tri[fa], na, x[i, k], nb, vec)
-                    for j in range(3):
-                        Tab[i, j] += vec[j]
-                if need[i, k] and vis_ba[i, k]:
-                    lambert_vector(tri[fb], nb, y[i, k], na, vec)
-                    for j in range(3):
-                        Tba[i, j] += vec[j]
-        if is_face[ca] and is_face[cb] and A[ca] > 0 and A[cb] > 0:
+            _lambert_sums(
+                (tri[fa], tri[fb]), (S[ca] / A[ca], S[cb] / A[cb]), (x[i], y[i]),
+                (need[i], vis_ab[i], vis_ba[i]), (Tab[i], Tba[i], vec),
+            )  # fmt: skip
             Kab[i] = max(Tab[i, 0] * S[cb, 0] + Tab[i, 1] * S[cb, 1] + Tab[i, 2] * S[cb, 2], 0.0)
             Kba[i] = max(Tba[i, 0] * S[ca, 0] + Tba[i, 1] * S[ca, 1] + Tba[i, 2] * S[ca, 2], 0.0)
         Kab[i] /= M
@@ -398,10 +439,11 @@ def make_links(
     """
     a = np.ascontiguousarray(a, dtype=np.int64)
     b = np.ascontiguousarray(b, dtype=np.int64)
+    ends = (nodes.S, nodes.A, nodes.frame, nodes.caps, nodes.is_face)
+    groups = (nodes.gstart, nodes.gend, nodes.gorder, nodes.cum_area, nodes.tri)
     y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, fy, fx = sample_links(
-        a, b, int(M), int(seed), nodes.S, nodes.A, nodes.frame, nodes.caps, nodes.gstart,
-        nodes.gend, nodes.gorder, nodes.cum_area, nodes.tri, nodes.is_face,
-    )  # fmt: skip
+        a, b, int(M), int(seed), ends, groups
+    )
     vis = np.zeros(need.shape, bool)
     hid_a = np.zeros(need.shape, bool)
     hid_b = np.zeros(need.shape, bool)

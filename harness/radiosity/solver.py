@@ -103,7 +103,6 @@ import numpy as np
 import pandas as pd
 
 from harness.errors import HarnessError
-from harness.radiosity import gather
 from harness.radiosity.gather import final_gather, gather_passes
 from harness.radiosity.ray_gather import ray_gather
 from harness.radiosity.scene import Scene
@@ -178,7 +177,7 @@ def _check(norm: str, subdivide: str, leaf: str, epsilon: float, rays: int) -> N
         raise HarnessError(f"solve: visibility_rays must be >= 1, got {rays!r}")
 
 
-def solve(
+def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     scene: Scene,
     norm: str = "L1",
     epsilon: float = DEFAULT_EPSILON,
@@ -306,7 +305,7 @@ def solve(
             rcv = np.concatenate([L.b, L.a, lv])
             pf, pg, coef, cast = final_gather(
                 nodes, rays, st.to_unit, st.step, src, rcv, scene.areas,
-                int(gather_samples), seed, gather.NEAR,
+                int(gather_samples), seed,
             )  # fmt: skip
             st.rays_cast += cast
             Bf, Hf, passes = gather_passes(
