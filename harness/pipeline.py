@@ -1,10 +1,9 @@
 """The Table 4 pipeline: hierarchy → attributes → directions → (estimators + VPA) → stats.
 
-:func:`run_exceptions` measures one mesh; :func:`exceptions_experiment` runs a
-list of models and writes ``table4.csv``, ``clusters.csv``, ``config.json``
-and ``env.json`` (and optionally the full per-direction areas) into one folder.
-With ``[vpa] estimator = "none"`` no rays are traced: only the SUPA/NUPA and
-upper-bound statistics are computed.
+:func:`run_exceptions` measures one mesh; :func:`exceptions_experiment` runs a list of
+models and writes ``table4.csv``, ``clusters.csv``, ``config.json`` and ``env.json`` (and
+optionally the full per-direction areas) into one folder. With ``[vpa] estimator = "none"``
+no rays are traced: only the SUPA/NUPA and upper-bound statistics are computed.
 """
 
 from __future__ import annotations
@@ -126,17 +125,15 @@ def run_exceptions(
     Returns
     -------
     summary : dict
-        One flat row: model, faces, clusters, directions, estimator, samples,
-        the :meth:`ExceptionStats.summary` numbers, ``viol_pct_<upper>_<lower>``
-        and ``viol_max_<upper>_<lower>`` per bound check, rays (0 for ``exact``, which
-        adds ``pairs_clipped``), seconds.
+        One flat row: model, faces, clusters, directions, estimator, samples, the
+        :meth:`ExceptionStats.summary` numbers, ``viol_pct_<upper>_<lower>`` and
+        ``viol_max_<upper>_<lower>`` per bound check, rays (0 for ``exact``, which adds
+        ``pairs_clipped``), seconds.
     clusters : DataFrame
-        One row per cluster (:meth:`ExceptionStats.clusters` plus model,
-        depth and the argmax direction's xyz), including ``supa_sum`` and
-        (with a VPA estimator) ``vpa_sum``, the sums over all directions that
-        give the internal form factors
-        (:func:`harness.formfactor.internal_form_factors`) without a second
-        ray pass.
+        One row per cluster (:meth:`ExceptionStats.clusters` plus model, depth and the
+        argmax direction's xyz), with ``supa_sum`` and (with a VPA estimator) ``vpa_sum``,
+        the sums over all directions that give the internal form factors
+        (:func:`harness.formfactor.internal_form_factors`) without a second ray pass.
     areas : dict or None
         With ``keep_areas``: ``directions (D, 3)``, ``order``, ``start``,
         ``end`` and one (C, D) array per estimator (``vpa_<estimator>``).
@@ -192,8 +189,7 @@ def run_exceptions(
 
 
 def _advance(bar, sl: slice, rays: int, unit: str = "rays") -> None:
-    """Move a directions bar on by one block; its postfix shows the rays (``exact``: the
-    (face, occluder) pairs clipped) per second so far."""
+    """Move a directions bar on by one block; postfix: rays (``exact``: pairs clipped) / s."""
     bar.update(sl.stop - sl.start)
     bar.set_postfix_str(f"{rays / max(bar.format_dict['elapsed'], 1e-9) / 1e6:.2f} M {unit}/s")
 
