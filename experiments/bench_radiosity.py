@@ -56,6 +56,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from experiments.common import profiled
+
 OUT = Path("results/bench_radiosity")
 SCENE = "configs/scenes/room_buddha.toml"
 MODEL_OBJECT = "buddha"
@@ -75,14 +77,16 @@ def _scene_with(scene, name: str, vertices: np.ndarray, faces: np.ndarray):
     return make_scene(objs, source=scene.source)
 
 
-def variant(scene, size: str):
-    """The scene with its model at ~10k (decimated), ~100k (as is) or ~1.6M (subdivided)."""
+def variant(scene, size: str | int):
+    """The scene with its model at ~10k (decimated), ~100k (as is) or ~1.6M (subdivided),
+    or decimated to about ``size`` faces (an int)."""
     o = next(o for o in scene.objects if o.name == MODEL_OBJECT)
     v, f = o.mesh.vertices, o.mesh.faces
-    if size == "10k":
+    if size == "10k" or isinstance(size, int):
         import fast_simplification
 
-        v, f = fast_simplification.simplify(v, f, target_reduction=0.9)
+        keep = 0.1 if size == "10k" else min(1.0, size / len(f))
+        v, f = fast_simplification.simplify(v, f, target_reduction=1.0 - keep)
     elif size == "1.6M":
         from harness.procedural import midpoint_subdivide
 
@@ -217,7 +221,8 @@ def sweep(scene_path: str, ref_dir: Path, rays: int, eps: dict[str, list[float]]
     for norm in ("L1", "L2", "Linf"):
         for rule in ("error", "area"):
             for e in eps[norm]:
-                r = solve(scene, norm=norm, epsilon=e, subdivide=rule, nodes=nodes)
+                kw = {"norm": norm, "epsilon": e, "subdivide": rule}
+                r, _, cpu, stages = _timed(lambda kw=kw: solve(scene, nodes=nodes, **kw))
                 err = compare(r.B, B_ref, scene.areas)
                 per = per_object(scene, r.B, B_ref)
                 rows.append(
@@ -226,6 +231,8 @@ def sweep(scene_path: str, ref_dir: Path, rays: int, eps: dict[str, list[float]]
                         "subdivide": rule,
                         "epsilon": e,
                         "seconds": r.stats["seconds"],
+                        "cpu_seconds": cpu,
+                        **stages,
                         "links": r.stats["links"],
                         "rays": r.stats["rays"],
                         "nodes_touched": r.stats["nodes_touched"],
@@ -253,10 +260,35 @@ def sweep(scene_path: str, ref_dir: Path, rays: int, eps: dict[str, list[float]]
     plot(df, ref_seconds, noise["noise_L1"], out / "error_vs_time.png")
 
 
-def _timed(fn):
-    t0, c0 = time.perf_counter(), time.process_time()
-    out = fn()
-    return out, time.perf_counter() - t0, time.process_time() - c0
+FACE_PAIRS_EPSILON = 1e-12
+"""Threshold of the ablation's "face-face links only" row: every link whose bounds differ is
+refined until both ends are single faces (what stays coarser has equal bounds, e.g. every
+sample blocked or both ends facing away)."""
+SOLVER_STAGES = {
+    "cpu_direct": ("radiosity/direct.py", "face_direct"),
+    "cpu_links": ("radiosity/links.py", "make_links"),
+    "cpu_link_rays": ("radiosity/linkvis.py", "visibility"),
+    "cpu_transfers": ("radiosity/state.py", "transfers"),
+    "cpu_sweeps": ("radiosity/state.py", "sweep"),
+    "cpu_output": ("radiosity/state.py", "faces"),
+    "cpu_pair_gather": ("radiosity/gather.py", "final_gather"),
+    "cpu_final_rays": ("radiosity/ray_gather.py", "ray_gather"),
+}
+"""CPU seconds per solver stage (module docstring): direct light at the faces; link
+evaluation (oracle and transfer samples, of which ``cpu_link_rays`` their visibility rays,
+also the pair gather's, and ``cpu_transfers`` the kept links' transfer samples); the
+gather / push-pull sweeps; the per-face output; the final pair and ray gathers."""
+GATHER_STAGES = {
+    "cpu_gather_rays": ("radiosity/reference_rays.py", "gather_hits"),
+    "cpu_direct": ("radiosity/reference_direct.py", "direct_light"),
+    "cpu_jacobi": ("radiosity/reference.py", "jacobi"),
+}
+"""CPU seconds per stage of the Monte-Carlo gather: its rays, its direct light, its passes."""
+
+
+def _timed(fn, stages=SOLVER_STAGES):
+    """``(result, wall s, CPU s, {stage: CPU s})`` of ``fn()`` (:func:`profiled`)."""
+    return profiled(fn, stages)
 
 
 def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples: list[str],
@@ -272,44 +304,48 @@ def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples:
 
     scene = load_scene(scene_path)
     B_ref = _reference(scene, ref_dir, rays)[0]
-    (nodes, t_nodes, c_nodes) = _timed(lambda: build_nodes(scene))
+    nodes, t_nodes, c_nodes, _ = _timed(lambda: build_nodes(scene), {})
     solve(scene, epsilon=0.1, nodes=nodes, max_iter=2)  # warm-up
     reference_solve(scene, rays_per_face=2, light_samples=2, seed=1)  # warm-up
     rows = []
 
-    def row(method, setting, B, wall, cpu, extra):
+    def row(method, setting, B, timed, extra):
         per = per_object(scene, B, B_ref)
-        rows.append({"method": method, "setting": setting, "seconds": wall, "cpu_seconds": cpu,
-                     "L1": compare(B, B_ref, scene.areas)["L1"], **per, **extra})  # fmt: skip
+        rows.append({"method": method, "setting": setting, "seconds": timed[0],
+                     "cpu_seconds": timed[1], "L1": compare(B, B_ref, scene.areas)["L1"], **per,
+                     **timed[2], **extra})  # fmt: skip
         logging.info("%s", rows[-1])
         atomic_write_csv(out / "versus.csv", pd.DataFrame(rows))
 
+    nodes_t = {"seconds_nodes": t_nodes, "cpu_seconds_nodes": c_nodes}
     for e in eps:
-        r, wall, cpu = _timed(lambda e=e: solve(scene, epsilon=e, nodes=nodes))
-        row("solver", f"epsilon={e:g}", r.B, wall, cpu, {"rays": r.stats["rays"],
-            "seconds_nodes": t_nodes, "cpu_seconds_nodes": c_nodes})  # fmt: skip
+        r, *timed = _timed(lambda e=e: solve(scene, epsilon=e, nodes=nodes))
+        row("solver", f"epsilon={e:g}", r.B, timed, {"rays": r.stats["rays"], **nodes_t})
     for spec in final:
         n, p = (int(x) for x in [*spec.split("/"), "1"][:2])
-        r, wall, cpu = _timed(lambda n=n, p=p: solve(scene, nodes=nodes, final_rays=n,
-                                                     final_passes=p))  # fmt: skip
-        row("solver + final rays", f"rays={n} passes={p}", r.B, wall, cpu, {"rays": r.stats["rays"],
-            "seconds_nodes": t_nodes, "cpu_seconds_nodes": c_nodes,
-            "final_share": r.stats["seconds_final_rays"] / r.stats["seconds"]})  # fmt: skip
+        r, *timed = _timed(lambda n=n, p=p: solve(scene, nodes=nodes, final_rays=n,
+                                                  final_passes=p))  # fmt: skip
+        share = r.stats["seconds_final_rays"] / r.stats["seconds"]
+        row("solver + final rays", f"rays={n} passes={p}", r.B, timed,
+            {"rays": r.stats["rays"], **nodes_t, "final_share": share})  # fmt: skip
     for pair in samples:
         n, m = (int(x) for x in pair.split("/"))
-        r, wall, cpu = _timed(
-            lambda n=n, m=m: reference_solve(scene, rays_per_face=n, light_samples=m, seed=7)
+        r, *timed = _timed(
+            lambda n=n, m=m: reference_solve(scene, rays_per_face=n, light_samples=m, seed=7),
+            GATHER_STAGES,
         )
-        row("gather", f"rays={n} light={m}", r.B, wall, cpu, {"rays": r.rays})
+        row("gather", f"rays={n} light={m}", r.B, timed, {"rays": r.rays})
     df = pd.DataFrame(rows)
     plot_versus(df, out / "versus.png")
     return df
 
 
 def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
-             final: list[int], select: list[str] | None = None) -> pd.DataFrame:  # fmt: skip
+             final: list[int], select: list[str] | None = None,
+             decimate: int = 0) -> pd.DataFrame:  # fmt: skip
     """One setting at a time swapped for a finer one at the default epsilon (module doc);
-    ``select``: only the variants whose name contains one of these words (and the default)."""
+    ``select``: only the variants whose name contains one of these words (and the default);
+    ``decimate``: the statue decimated to about that many faces first (0: as is)."""
     from harness.io import atomic_write_csv
     from harness.radiosity.compare import compare
     from harness.radiosity.scene import load_scene
@@ -317,6 +353,8 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
     from harness.radiosity.volume import build_nodes
 
     scene = load_scene(scene_path)
+    if decimate:
+        scene = variant(scene, int(decimate))
     B_ref = _reference(scene, ref_dir, rays)[0]
     nodes = build_nodes(scene)
     solve(scene, epsilon=0.1, nodes=nodes, max_iter=2)  # warm-up
@@ -330,6 +368,7 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
         ("split by larger projected area", {"subdivide": "area"}),
         ("leaf rule balance", {"leaf": "balance"}),
         ("leaf rule none", {"leaf": "none"}),
+        ("face-face links only", {"epsilon": FACE_PAIRS_EPSILON}),
     ]
     if gather > 0:
         variants.append((f"final gather, {gather} pairs", {"gather_samples": gather}))
@@ -340,10 +379,11 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
         variants = [v for v in variants if v[0] == "default" or any(w in v[0] for w in select)]
     rows = []
     for name, kw in variants:
-        r, wall, cpu = _timed(lambda kw=kw: solve(scene, nodes=nodes, **kw))
+        r, wall, cpu, stages = _timed(lambda kw=kw: solve(scene, nodes=nodes, **kw))
         per = per_object(scene, r.B, B_ref)
         rows.append({"variant": name, "seconds": wall, "cpu_seconds": cpu,
-                     "L1": compare(r.B, B_ref, scene.areas)["L1"], **per})  # fmt: skip
+                     "links": r.stats["links"], "L1": compare(r.B, B_ref, scene.areas)["L1"],
+                     **per, **stages})  # fmt: skip
         logging.info("%s", rows[-1])
     df = pd.DataFrame(rows)
     key = f"L1_{MODEL_OBJECT}"
@@ -430,6 +470,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ablation-final", type=int, nargs="*", default=[16, 64],
                     help="final ray gather rays per face, one row each")  # fmt: skip
     ap.add_argument("--ablation-select", nargs="+", help="only variants naming one of these")
+    ap.add_argument("--decimate", type=int, default=0,
+                    help="ablation: the statue decimated to about N faces")  # fmt: skip
     ap.add_argument("--versus-final", nargs="*", default=["16/1", "16/2", "64/2"],
                     help="final ray gather rays/passes, default epsilon, a row each")  # fmt: skip
     ap.add_argument("--one", help=argparse.SUPPRESS)
@@ -446,7 +488,7 @@ def main(argv: list[str] | None = None) -> int:
                args.versus_final)  # fmt: skip
     if args.ablation:
         ablation(args.scene, ref_dir, args.rays, OUT, args.ablation_gather, args.ablation_final,
-                 args.ablation_select)  # fmt: skip
+                 args.ablation_select, args.decimate)  # fmt: skip
     if args.versus or args.ablation:
         return 0
     if not args.no_sweep:

@@ -175,3 +175,25 @@ def measure_each(
     atomic_write_csv(out, pd.DataFrame(rows))
     print(f"wrote {out} ({os.cpu_count()} CPUs)")
     return out
+
+
+def profiled(fn: Callable[[], object], stages: dict[str, tuple[str, str]]):
+    """Run ``fn()`` under cProfile timed by the process's CPU clock (every thread's CPU).
+
+    ``stages`` maps a column name to ``(file suffix, function name)``; each column gets
+    the CPU seconds spent inside that function (its cumulative time: nested stages
+    include their callees). Returns ``(result, wall s, CPU s, {column: CPU s})``.
+    """
+    import cProfile
+    import pstats
+
+    prof = cProfile.Profile(time.process_time)
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = prof.runcall(fn)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    st = pstats.Stats(prof).stats  # {(file, line, name): (cc, nc, tottime, cumtime, callers)}
+    cols = {}
+    for col, (suffix, name) in stages.items():
+        hits = [v[3] for (f, _, n), v in st.items() if n == name and f.endswith(suffix)]
+        cols[col] = float(sum(hits))
+    return out, wall, cpu, cols

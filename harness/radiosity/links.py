@@ -85,7 +85,7 @@ import numpy as np
 
 from harness.radiosity import linkvis
 from harness.radiosity.kernels import lambert_vector
-from harness.radiosity.linkvis import Segments, visibility
+from harness.radiosity.linkvis import Segments, need_segments, visibility
 from harness.radiosity.volume import SceneNodes, on_faces
 from harness.rays import RayScene
 from harness.sampling import triangle_point
@@ -418,6 +418,11 @@ def finish_links(a, b, samples, bounds, seen, faces):
     return Tab, Tba, Kab, Kba, gdiff, e_a, e_b, p_a, p_b, s_ab, s_ba
 
 
+CHUNK_SAMPLES = 1 << 21
+"""Most samples (links times ``M``) evaluated at once: bounds the memory of a wave of
+millions of links (each link's samples are its own, so chunking changes no result)."""
+
+
 def make_links(
     nodes: SceneNodes,
     rays: RayScene,
@@ -439,6 +444,18 @@ def make_links(
     """
     a = np.ascontiguousarray(a, dtype=np.int64)
     b = np.ascontiguousarray(b, dtype=np.int64)
+    step_links = max(1, CHUNK_SAMPLES // max(int(M), 1))
+    if len(a) <= step_links:
+        return _make_links(nodes, rays, to_unit, step, a, b, M, seed)
+    parts = [_make_links(nodes, rays, to_unit, step, a[i : i + step_links],
+                         b[i : i + step_links], M, seed)
+             for i in range(0, len(a), step_links)]  # fmt: skip
+    out = {k: np.concatenate([p[k] for p, _ in parts]) for k in parts[0][0]}
+    return out, sum(c for _, c in parts)
+
+
+def _make_links(nodes, rays, to_unit, step, a, b, M, seed):
+    """:func:`make_links` of one chunk."""
     ends = (nodes.S, nodes.A, nodes.frame, nodes.caps, nodes.is_face)
     groups = (nodes.gstart, nodes.gend, nodes.gorder, nodes.cum_area, nodes.tri)
     y, x, inv_pr2, w, lo_a, up_a, lo_b, up_b, need, fy, fx = sample_links(
@@ -447,12 +464,10 @@ def make_links(
     vis = np.zeros(need.shape, bool)
     hid_a = np.zeros(need.shape, bool)
     hid_b = np.zeros(need.shape, bool)
-    ii, kk = np.nonzero(need)
     cast = 0
-    if len(ii):
-        seg = Segments(y[ii, kk], x[ii, kk], a[ii], b[ii], nodes.normals[fy[ii, kk]],
-                       nodes.normals[fx[ii, kk]])  # fmt: skip
-        v, sa, sb, cast, capped = visibility(rays, nodes, to_unit, seg, step)
+    if need.any():
+        ii, kk, seg = need_segments(need, (y, x, fy, fx), a, b, nodes.normals)
+        v, sa, sb, cast, capped = visibility(rays, nodes, to_unit, Segments(*seg), step)
         vis[ii, kk] = v
         hid_a[ii, kk] = sa
         hid_b[ii, kk] = sb

@@ -87,6 +87,28 @@ def _advance(active, face, t, ends, groups, seg, state, cap):
     return keep[:n_keep], n_capped
 
 
+@numba.njit(cache=True)
+def _unit_segments(y, x, off, sc):
+    """Segments ``y → x`` in normalised units: starts, ends, unit directions, lengths."""
+    n = len(y)
+    p = np.empty((n, 3))
+    q = np.empty((n, 3))
+    d = np.empty((n, 3))
+    dist = np.empty(n)
+    for i in range(n):
+        r2 = 0.0
+        for k in range(3):
+            p[i, k] = (y[i, k] - off[k]) / sc
+            q[i, k] = (x[i, k] - off[k]) / sc
+            d[i, k] = q[i, k] - p[i, k]
+            r2 += d[i, k] * d[i, k]
+        dist[i] = np.sqrt(r2)
+        if dist[i] > 0:
+            for k in range(3):
+                d[i, k] /= dist[i]
+    return p, q, d, dist
+
+
 @dataclass(frozen=True)
 class Segments:
     """Sample segments ``y → x`` between linked clusters (the input of :func:`visibility`).
@@ -107,6 +129,40 @@ class Segments:
     b: np.ndarray
     ny: np.ndarray
     nx: np.ndarray
+
+
+@numba.njit(cache=True)
+def need_segments(need, pts, a, b, normals):
+    """The samples that need a ray, ``(ii, kk)`` (row-major), and their segments'
+    :class:`Segments` fields ``(y, x, a, b, ny, nx)``;
+    ``pts = (y, x, fy, fx)`` as :func:`harness.radiosity.links.sample_links` returns them."""
+    y, x, fy, fx = pts
+    n, M = need.shape
+    m = 0
+    for i in range(n):
+        for k in range(M):
+            m += need[i, k]
+    ii = np.empty(m, np.int64)
+    kk = np.empty(m, np.int64)
+    ys = np.empty((m, 3))
+    xs = np.empty((m, 3))
+    sa = np.empty(m, np.int64)
+    sb = np.empty(m, np.int64)
+    ny = np.empty((m, 3))
+    nx = np.empty((m, 3))
+    j = 0
+    for i in range(n):
+        for k in range(M):
+            if not need[i, k]:
+                continue
+            ii[j], kk[j], sa[j], sb[j] = i, k, a[i], b[i]
+            for c in range(3):
+                ys[j, c] = y[i, k, c]
+                xs[j, c] = x[i, k, c]
+                ny[j, c] = normals[fy[i, k], c]
+                nx[j, c] = normals[fx[i, k], c]
+            j += 1
+    return ii, kk, (ys, xs, sa, sb, ny, nx)
 
 
 def visibility(
@@ -145,16 +201,11 @@ def visibility(
         Rays cut off after :data:`MAX_CASTS` casts (counted visible).
     """
     off, sc = to_unit
-    p = (segments.y - off) / sc
-    q = (segments.x - off) / sc
-    d = q - p
-    dist = np.linalg.norm(d, axis=1)
+    p, q, d, dist = _unit_segments(segments.y, segments.x, np.asarray(off, np.float64), float(sc))
     n = len(p)
     vis = np.ones(n, bool)
     self_a = np.zeros(n, bool)
     self_b = np.zeros(n, bool)
-    ok = dist > 0
-    d[ok] /= dist[ok, None]
     end = dist - step
     t_base = np.full(n, float(step))
     casts = np.zeros(n, np.int64)

@@ -213,10 +213,11 @@ def coincident_faces(
         if not len(mine) or not len(other) or L <= 0:
             return np.zeros((0, 2), np.int64)
         tree = cKDTree(sign * key[other])
-        hits = cKDTree(key[mine]).query_ball_tree(tree, 2.0 * PARALLEL * L)
-        n_hit = np.array([len(h) for h in hits], np.int64)
-        f = np.repeat(live[mine], n_hit)
-        g = live[other[np.concatenate([np.asarray(h, np.int64) for h in hits])]]
+        hits = cKDTree(key[mine]).sparse_distance_matrix(
+            tree, 2.0 * PARALLEL * L, output_type="ndarray"
+        )
+        f = live[mine[hits["i"].astype(np.int64)]]
+        g = live[other[hits["j"].astype(np.int64)]]
         return np.stack([f, g], axis=1)
 
     everything = np.arange(len(live))

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numba
 import numpy as np
 
-from harness.rays import RayScene, ray_origins
+from harness.rays import RayScene
 
 Advance = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """``advance(active, face, t) -> still_active``: ``active`` (n,) int64 ray indices cast
@@ -54,16 +55,30 @@ def walk(
         Rays cast, re-casts included.
     """
     active = np.arange(len(p)) if active is None else active
+    p = np.ascontiguousarray(p, dtype=np.float64)
+    d = np.ascontiguousarray(d, dtype=np.float64)
     cast = 0
     while len(active):
         o = np.empty((len(active), 3), np.float32)
-        ray_origins(p[active], d[active], t_base[active], o)
-        dd = np.ascontiguousarray(d[active], dtype=np.float32)
-        tf = np.ascontiguousarray(t_end[active] - t_base[active], dtype=np.float32)
+        dd = np.empty((len(active), 3), np.float32)
+        tf = np.empty(len(active), np.float32)
+        _round(p, d, t_base, t_end, active, o, dd, tf)
         face, t = rays.cast32(o, dd, tf)
         cast += len(active)
         active = advance(active, face.astype(np.int64), t.astype(np.float64))
     return cast
+
+
+@numba.njit(cache=True)
+def _round(p, d, t_base, t_end, active, o, dd, tf):
+    """One round's float32 rays of the ``active`` walks: origins ``p + t_base d`` (float64,
+    then cast), directions and ``tfar = t_end − t_base`` (as :func:`harness.rays.ray_origins`)."""
+    for j in range(len(active)):
+        i = active[j]
+        for k in range(3):
+            o[j, k] = p[i, k] + t_base[i] * d[i, k]
+            dd[j, k] = d[i, k]
+        tf[j] = t_end[i] - t_base[i]
 
 
 def segment_hits(rays: RayScene, p: np.ndarray, d: np.ndarray, t_end: float) -> np.ndarray:
