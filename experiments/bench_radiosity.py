@@ -22,7 +22,10 @@ reused, computed there if missing; ``--eps-L1/--eps-L2/--eps-Linf`` lists; ``--n
   pairs, seed 7, so it is not the reference's own samples), and the solver at the default
   epsilon with the final ray gather (``--versus-final`` rays/passes per face), all against
   the saved reference: overall L1 and the statue's object-relative L1, wall and CPU seconds
-  side by side in one process.
+  side by side in one process; ``reference_noise.csv`` the reference's own noise overall and
+  per object.
+* Every solver and gather row has its CPU seconds per stage (:data:`SOLVER_STAGES`,
+  :data:`GATHER_STAGES`).
 * ``ablation.csv`` (``--ablation``): at the default epsilon, one setting swapped at a time
   for its finer (or, for transfer resampling, coarser) counterpart, with the statue's L1
   and its change against the default: the direct light through links instead of at the
@@ -31,7 +34,9 @@ reused, computed there if missing; ``--eps-L1/--eps-L2/--eps-Linf`` lists; ``--n
   larger-projected-area split rule, each
   leaf rule (``balance``, ``none``), with ``--ablation-gather m`` the final pair gather,
   and the final ray gather at each of ``--ablation-final`` rays per face, one and two
-  passes (``--ablation-select WORD..``: only the rows naming a word, and the default).
+  passes, and every link refined to single faces ("face-face links only", on a small scene:
+  ``--decimate N`` decimates the statue to about ``N`` faces first, its reference made for
+  it) (``--ablation-select WORD..``: only the rows naming a word, and the default).
 * ``scaling.csv``: the same scene with the model decimated (fast-simplification) to ~10k
   faces, as is (~100k), and midpoint-subdivided twice (~1.6M), each in a fresh process:
   hierarchy/attribute seconds, solve seconds at a fixed epsilon (the solver's default),
@@ -56,7 +61,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from experiments.common import profiled
+from experiments.common import staged
 
 OUT = Path("results/bench_radiosity")
 SCENE = "configs/scenes/room_buddha.toml"
@@ -120,6 +125,18 @@ def _reference(scene, ref_dir: Path, rays: int):
     row = {"seconds": r.seconds, "rays": r.rays, "rays_per_face": rays}
     atomic_write_csv(ref_dir / "reference.csv", pd.DataFrame([row]))
     return r.B, r.noise, r.seconds, r.rays, rays
+
+
+def reference_noise(scene, B_ref: np.ndarray, noise: np.ndarray, path: Path) -> None:
+    """The reference's own noise, overall and per object (object-relative ``noise_L1`` /
+    ``noise_L2`` of :func:`~harness.radiosity.compare.breakdown`), to ``path`` (CSV)."""
+    from harness.io import atomic_write_csv
+    from harness.radiosity.compare import breakdown
+
+    objects = np.array(scene.names, dtype=object)[scene.face_object]
+    g = breakdown(B_ref, B_ref, scene.areas, objects, noise)
+    g = g[g["scope"] != "quintile"][["scope", "object", "faces", "noise_L1", "noise_L2"]]
+    atomic_write_csv(path, g)
 
 
 def per_object(scene, B: np.ndarray, B_ref: np.ndarray) -> dict[str, float]:
@@ -265,30 +282,30 @@ FACE_PAIRS_EPSILON = 1e-12
 refined until both ends are single faces (what stays coarser has equal bounds, e.g. every
 sample blocked or both ends facing away)."""
 SOLVER_STAGES = {
-    "cpu_direct": ("radiosity/direct.py", "face_direct"),
-    "cpu_links": ("radiosity/links.py", "make_links"),
-    "cpu_link_rays": ("radiosity/linkvis.py", "visibility"),
-    "cpu_transfers": ("radiosity/state.py", "transfers"),
-    "cpu_sweeps": ("radiosity/state.py", "sweep"),
-    "cpu_output": ("radiosity/state.py", "faces"),
-    "cpu_pair_gather": ("radiosity/gather.py", "final_gather"),
-    "cpu_final_rays": ("radiosity/ray_gather.py", "ray_gather"),
+    "cpu_direct": ("harness.radiosity.state", "face_direct"),
+    "cpu_links": ("harness.radiosity.state", "make_links"),
+    "cpu_link_rays": ("harness.radiosity.links", "visibility"),
+    "cpu_transfers": ("harness.radiosity.state", "SolverState.transfers"),
+    "cpu_sweeps": ("harness.radiosity.state", "SolverState.sweep"),
+    "cpu_output": ("harness.radiosity.state", "SolverState.faces"),
+    "cpu_pair_gather": ("harness.radiosity.solver", "final_gather"),
+    "cpu_final_rays": ("harness.radiosity.solver", "ray_gather"),
 }
-"""CPU seconds per solver stage (module docstring): direct light at the faces; link
-evaluation (oracle and transfer samples, of which ``cpu_link_rays`` their visibility rays,
-also the pair gather's, and ``cpu_transfers`` the kept links' transfer samples); the
-gather / push-pull sweeps; the per-face output; the final pair and ray gathers."""
+"""CPU seconds per solver stage (:func:`~experiments.common.staged`): direct light at the
+faces; link evaluation (oracle and transfer samples, of which ``cpu_link_rays`` their
+visibility rays and ``cpu_transfers`` the kept links' transfer samples); the gather /
+push-pull sweeps; the per-face output; the final pair and ray gathers."""
 GATHER_STAGES = {
-    "cpu_gather_rays": ("radiosity/reference_rays.py", "gather_hits"),
-    "cpu_direct": ("radiosity/reference_direct.py", "direct_light"),
-    "cpu_jacobi": ("radiosity/reference.py", "jacobi"),
+    "cpu_gather_rays": ("harness.radiosity.reference", "gather_hits"),
+    "cpu_direct": ("harness.radiosity.reference", "direct_light"),
+    "cpu_jacobi": ("harness.radiosity.reference", "jacobi"),
 }
 """CPU seconds per stage of the Monte-Carlo gather: its rays, its direct light, its passes."""
 
 
 def _timed(fn, stages=SOLVER_STAGES):
-    """``(result, wall s, CPU s, {stage: CPU s})`` of ``fn()`` (:func:`profiled`)."""
-    return profiled(fn, stages)
+    """``(result, wall s, CPU s, {stage: CPU s})`` of ``fn()`` (:func:`staged`)."""
+    return staged(fn, stages)
 
 
 def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples: list[str],
@@ -303,7 +320,8 @@ def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples:
     from harness.radiosity.volume import build_nodes
 
     scene = load_scene(scene_path)
-    B_ref = _reference(scene, ref_dir, rays)[0]
+    B_ref, noise_ref = _reference(scene, ref_dir, rays)[:2]
+    reference_noise(scene, B_ref, noise_ref, out / "reference_noise.csv")
     nodes, t_nodes, c_nodes, _ = _timed(lambda: build_nodes(scene), {})
     solve(scene, epsilon=0.1, nodes=nodes, max_iter=2)  # warm-up
     reference_solve(scene, rays_per_face=2, light_samples=2, seed=1)  # warm-up
@@ -355,7 +373,8 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
     scene = load_scene(scene_path)
     if decimate:
         scene = variant(scene, int(decimate))
-    B_ref = _reference(scene, ref_dir, rays)[0]
+    B_ref, noise_ref = _reference(scene, ref_dir, rays)[:2]
+    reference_noise(scene, B_ref, noise_ref, out / "reference_noise.csv")
     nodes = build_nodes(scene)
     solve(scene, epsilon=0.1, nodes=nodes, max_iter=2)  # warm-up
     variants = [

@@ -177,23 +177,46 @@ def measure_each(
     return out
 
 
-def profiled(fn: Callable[[], object], stages: dict[str, tuple[str, str]]):
-    """Run ``fn()`` under cProfile timed by the process's CPU clock (every thread's CPU).
+def staged(fn: Callable[[], object], stages: dict[str, tuple[str, str]]):
+    """Run ``fn()`` with the CPU seconds (process clock: every thread) of some functions.
 
-    ``stages`` maps a column name to ``(file suffix, function name)``; each column gets
-    the CPU seconds spent inside that function (its cumulative time: nested stages
-    include their callees). Returns ``(result, wall s, CPU s, {column: CPU s})``.
+    ``stages`` maps a column name to ``(module, name)``: the function as that module looks
+    it up (``"harness.radiosity.state", "make_links"``, or a method
+    ``"harness.radiosity.state", "SolverState.sweep"``), wrapped with a timer for the call
+    (a handful of attributes, so no profiler overhead); nested stages include their callees,
+    a name the module lacks counts 0. Returns ``(result, wall s, CPU s, {column: CPU s})``.
     """
-    import cProfile
-    import pstats
+    import functools
+    import importlib
 
-    prof = cProfile.Profile(time.process_time)
+    cols = dict.fromkeys(stages, 0.0)
+    patched = []
+
+    def timer(col, f):
+        @functools.wraps(f)
+        def run(*a, **k):
+            c0 = time.process_time()
+            try:
+                return f(*a, **k)
+            finally:
+                cols[col] += time.process_time() - c0
+
+        return run
+
+    for col, (module, name) in stages.items():
+        owner = importlib.import_module(module)
+        *path, attr = name.split(".")
+        for part in path:
+            owner = getattr(owner, part, None)
+        if owner is None or not hasattr(owner, attr):
+            log.warning("staged: %s has no %s (column %s stays 0)", module, name, col)
+            continue
+        patched.append((owner, attr, getattr(owner, attr)))
+        setattr(owner, attr, timer(col, getattr(owner, attr)))
     t0, c0 = time.perf_counter(), time.process_time()
-    out = prof.runcall(fn)
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    st = pstats.Stats(prof).stats  # {(file, line, name): (cc, nc, tottime, cumtime, callers)}
-    cols = {}
-    for col, (suffix, name) in stages.items():
-        hits = [v[3] for (f, _, n), v in st.items() if n == name and f.endswith(suffix)]
-        cols[col] = float(sum(hits))
-    return out, wall, cpu, cols
+    try:
+        out = fn()
+    finally:
+        for owner, attr, f in reversed(patched):
+            setattr(owner, attr, f)
+    return out, time.perf_counter() - t0, time.process_time() - c0, cols
