@@ -322,6 +322,7 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
     solve(scene, epsilon=0.1, nodes=nodes, max_iter=2)  # warm-up
     variants = [
         ("default", {}),
+        ("no final ray gather (links alone)", {"final_rays": 0}),
         ("direct light through links (thesis)", {"direct_samples": 0}),
         ("4 light samples per face", {"direct_samples": 4}),
         ("no transfer resampling", {"max_samples": 16}),

@@ -30,23 +30,29 @@ def received(scene, result, k):
     return float((result.H[lo:hi, 0] * scene.areas[lo:hi]).sum())
 
 
-def escaped_power(scene, result, rays=4096, seed=1):
-    """Power leaving faces on rays that escape or end on a back side (independent rays)."""
+def escaped_fraction(scene, rays=4096, seed=1):
+    """(F,) fraction of each face's rays that escape or end on a back side (independent rays)."""
     hits, _ = trace_scene(scene, rays, seed)
     frac = hit_fractions(hits, np.zeros(scene.n_faces, np.int64), 1)
-    return float((scene.areas * result.B[:, 0] * (frac[:, 1] + frac[:, 2])).sum())
+    return frac[:, 1] + frac[:, 2]
 
 
 def assert_energy(scene, result, closed, rtol=0.01):
-    """Emitted = absorbed at front sides (+ escaped or absorbed at back sides, open scenes).
+    """Emitted = absorbed at front sides (+ escaped or absorbed at back sides, open scenes),
+    for the result and, with the final ray gather, for the links' solution before it.
 
     A room lit by a one-sided panel is open in this sense: light reaching the panel's
     back is absorbed there (0.7-2% of the power in the rooms below).
     """
     emitted = result.stats["emitted"][0]
-    absorbed = result.stats["absorbed"][0]
-    lost = 0.0 if closed else escaped_power(scene, result)
-    np.testing.assert_allclose(absorbed + lost, emitted, rtol=rtol)
+    lost = 0.0 if closed else escaped_fraction(scene)
+    pairs = [(result.B, result.H)]
+    if result.B_links is not None:
+        pairs.append((result.B_links, result.H_links))
+    for B, H in pairs:
+        absorbed = float((scene.areas * (1.0 - scene.reflectance[:, 0]) * H[:, 0]).sum())
+        escaped = float((scene.areas * B[:, 0] * lost).sum())
+        np.testing.assert_allclose(absorbed + escaped, emitted, rtol=rtol)
 
 
 E_RGB = np.array([1.0, 2.0, 3.0])
@@ -72,25 +78,39 @@ def furnace(kind):
     return make_scene(objs)
 
 
-@pytest.mark.parametrize(
-    ("kind", "eps", "rtol"),
-    [("box", DEFAULT_EPSILON, 0.01), ("box", 1e-5, 0.002), ("sphere", DEFAULT_EPSILON, 0.01),
-     ("sphere", 1e-5, 0.002), ("statue", DEFAULT_EPSILON, 0.1)],
-)  # fmt: skip
+@pytest.mark.parametrize("kind", ["box", "sphere", "statue"])
+@pytest.mark.parametrize(("eps", "rtol"), [(DEFAULT_EPSILON, 0.01), (1e-5, 0.002)])
 def test_furnace_every_face(kind, eps, rtol):
-    """Closed scene, uniform E and ρ, final gather of 4 pairs: B = E/(1 − ρ) at every face.
+    """Closed scene, uniform E and ρ, the defaults: B = E/(1 − ρ) at every face, within 1% at
+    the default epsilon and 0.2% at 1e-5, the closed room with a statue included.
 
-    Measured worst face (blue, the largest ρ) on the box without the gather: 13.2% at the
-    default epsilon, 5.2% at 1e-5; with it 0.6% and 0.2%. The room with a statue is NOT
-    within 1%: 9.3% at the worst face (the box under the statue), partly visible sources
-    sampled by 4 pairs per (face, link); the test pins that level and the mean.
-    """
+    Every face emits, so the direct light is not light-sampled (:func:`light_sampled`),
+    and the final ray gather, iterated to convergence on rays that all end on front faces,
+    has the exact solution as its fixed point: what is left is its tolerance. Measured worst
+    face (blue): 0.02% in the statue room at both epsilons, where the links alone are off
+    by 23% / 26% and one pass of the gather by 10% / 3% (test_statue_furnace_one_pass)."""
     scene = furnace(kind)
-    r = solve(scene, epsilon=eps, gather_samples=4)
+    r = solve(scene, epsilon=eps)
+    assert r.stats["direct_samples"] == 0 and r.stats["final_passes_made"] > 1
     mean = (scene.areas[:, None] * r.B).sum(axis=0) / scene.areas.sum()
     np.testing.assert_allclose(mean, E_RGB / (1 - RHO_RGB), rtol=0.01)
     np.testing.assert_allclose(r.B, np.broadcast_to(E_RGB / (1 - RHO_RGB), r.B.shape), rtol=rtol)
-    assert_energy(scene, r, closed=True, rtol=0.01 if kind == "statue" else 0.005)
+    assert r.stats["converged"]
+
+
+@pytest.mark.parametrize(("eps", "rtol"), [(DEFAULT_EPSILON, 0.01), (1e-5, 0.002)])
+def test_furnace_pair_gather(eps, rtol):
+    """The box furnace with the final gather of 4 pairs from the linked sources instead of
+    the ray gather: B = E/(1 − ρ) at every face.
+
+    Measured worst face (blue, the largest ρ) of the links alone: 15.2% at the default
+    epsilon, 6.5% at 1e-5 (light sampling is off in a furnace); the closed room with a
+    statue reaches only 9.3% with the pair gather (partly visible sources sampled by 4
+    pairs per face and link)."""
+    scene = furnace("box")
+    r = solve(scene, epsilon=eps, gather_samples=4, final_rays=0)
+    np.testing.assert_allclose(r.B, np.broadcast_to(E_RGB / (1 - RHO_RGB), r.B.shape), rtol=rtol)
+    assert_energy(scene, r, closed=True, rtol=0.005)
     assert r.stats["converged"]
 
 
@@ -121,7 +141,7 @@ def test_form_factor_closed_form(make, exact):
     (through links: the direct light at the faces is off)."""
     scene = make(2)
     np.testing.assert_allclose(scene.areas[: len(scene.areas) // 2].sum(), 1.0)
-    r = solve(scene, epsilon=1e-6, visibility_rays=128, direct_samples=0)
+    r = solve(scene, epsilon=1e-6, visibility_rays=128, direct_samples=0, final_rays=0)
     F = received(scene, r, 1) / 1.0
     np.testing.assert_allclose(F, exact, rtol=0.015)
 
@@ -146,7 +166,7 @@ def test_reciprocity():
     f = []
     for emit in ((1.0, 0.0), (0.0, 1.0)):
         scene = make_scene([obj("a", a, emit=emit[0]), obj("b", b, emit=emit[1])])
-        r = solve(scene, epsilon=1e-5, visibility_rays=64, direct_samples=0)
+        r = solve(scene, epsilon=1e-5, visibility_rays=64, direct_samples=0, final_rays=0)
         f.append(received(scene, r, 1 - int(emit[1] > 0)))
     assert f[0] > 0
     np.testing.assert_allclose(f[0], f[1], rtol=0.02)
@@ -192,8 +212,10 @@ def l1_error(scene, B, ref):
 
 
 def test_error_and_nodes_fall_with_epsilon(room_scene, room_reference):
-    """Tighter epsilon: smaller error against the reference, more nodes touched; loose epsilon
-    touches far fewer nodes than exist; energy balance to 1% at 3e-3 and 1e-4.
+    """Tighter epsilon: smaller error of the links' solution against the reference, more
+    nodes touched; loose epsilon touches far fewer nodes than exist; energy balance to 1%
+    at 3e-3 and 1e-4. The default final ray gather is closer to the reference than the
+    links alone at every epsilon (and, converged on its rays, nearly independent of it).
 
     Measured before the direct light at the faces (absorbed + escaped over emitted): 91.8%
     at 3e-2 (411 links), 100.4% at 3e-3, 99.8% at 1e-4. With visible projected areas from
@@ -204,7 +226,10 @@ def test_error_and_nodes_fall_with_epsilon(room_scene, room_reference):
     out = []
     for eps, kept in ((3e-2, 0.1), (3e-3, 0.01), (1e-4, 0.01)):
         r = solve(room_scene, epsilon=eps, visibility_rays=32, leaf="balance")
-        out.append((l1_error(room_scene, r.B, room_reference), r.stats["nodes_touched"]))
+        links = l1_error(room_scene, r.B_links, room_reference)
+        final = l1_error(room_scene, r.B, room_reference)
+        assert final < links, (eps, final, links)
+        out.append((links, r.stats["nodes_touched"]))
         assert_energy(room_scene, r, closed=False, rtol=kept)
     errors, touched = zip(*out, strict=True)
     assert errors[0] > errors[1] > errors[2]
@@ -325,7 +350,7 @@ def test_curved_receiver_takes_its_light(eps, rtol):
     lo, hi = scene.object_ranges[1]
     exact = float((ref.gathered[lo:hi, 0] * scene.areas[lo:hi]).sum())
     np.testing.assert_allclose(exact, 0.04 * 0.3**2 * 0.99, rtol=0.01)
-    r = solve(scene, epsilon=eps, visibility_rays=16, direct_samples=0)  # through links
+    r = solve(scene, epsilon=eps, visibility_rays=16, direct_samples=0, final_rays=0)  # links
     np.testing.assert_allclose(received(scene, r, 1), exact, rtol=rtol)
 
 
@@ -349,10 +374,14 @@ def test_coincident_one_takes_the_light():
     the earlier one none, and the pair gets what one square alone would (sample noise);
     through links."""
     scene = stress_scene("coincident")
-    r = solve(scene, epsilon=1e-4, visibility_rays=32, leaf="balance", direct_samples=0)
+    r = solve(
+        scene, epsilon=1e-4, visibility_rays=32, leaf="balance", direct_samples=0, final_rays=0
+    )
     assert received(scene, r, 2) == 0.0
     alone = make_scene([*stress_scene("coincident").objects[:2], scene.objects[3]])
-    ra = solve(alone, epsilon=1e-4, visibility_rays=32, leaf="balance", direct_samples=0)
+    ra = solve(
+        alone, epsilon=1e-4, visibility_rays=32, leaf="balance", direct_samples=0, final_rays=0
+    )
     assert received(scene, r, 3) > 0
     np.testing.assert_allclose(received(scene, r, 3), received(alone, ra, 2), rtol=0.03)
 

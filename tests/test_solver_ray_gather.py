@@ -23,7 +23,7 @@ def test_exact_solution_is_a_fixed_point(kind):
     H = B - scene.emission
     with RayScene(scene.mesh, threads=2) as rays:
         for direct in (None, scene.emission):
-            Bn, Hn, cast = ray_gather(rays, scene, B, H, direct, 4, seed=3)
+            Bn, Hn, cast, _ = ray_gather(rays, scene, B, H, direct, 4, seed=3)
             np.testing.assert_allclose(Bn, B, rtol=1e-12)
             np.testing.assert_allclose(scene.emission + scene.reflectance * Hn, Bn, rtol=1e-12)
             assert cast >= 4 * scene.n_faces
@@ -40,7 +40,7 @@ def test_unbiased_form_factor(make, exact):
     scene = make(1)
     B = scene.emission.copy()
     with RayScene(scene.mesh, threads=2) as rays:
-        Bn, Hn, _ = ray_gather(rays, scene, B, np.zeros_like(B), None, 4096, seed=1)
+        Bn, Hn, _, _ = ray_gather(rays, scene, B, np.zeros_like(B), None, 4096, seed=1)
     lo, hi = scene.object_ranges[1]
     a = scene.areas[lo:hi]
     sigma = np.sqrt(exact * (1 - exact) / (2 * 4096))
@@ -48,21 +48,25 @@ def test_unbiased_form_factor(make, exact):
     np.testing.assert_array_equal(Bn[lo:hi], 0.0)  # ρ = 0: B = E + ρ H
 
 
-def test_statue_furnace_faces_improve():
-    """The room with a statue (furnace, no direct term): the hierarchy's worst faces are
-    off by 16–23% (r/g/b), shared cluster light on the statue's and pedestal's faces; one
-    pass of 16 rays per face brings the worst to ≤ 12% and the area mean within 1%.
+def test_statue_furnace_one_pass():
+    """The room with a statue (furnace, no direct term): the links' worst faces are off by
+    16–23% (r/g/b), shared cluster light on the statue's and pedestal's faces; one pass of
+    16 rays per face brings the worst to ≤ 12% and the area mean within 1%, passes until
+    converged (the default) to the tolerance.
 
-    Measured at the default epsilon: worst 15.9 / 19.2 / 22.8% → 4.4 / 6.8 / 10.0%, mean
-    +0.45 / +0.73 / +1.21% → +0.23 / +0.44 / +0.85%. Not within the issue's 1% per face:
-    a single pass only scales each face's error of what it sees by ρ and averages it."""
+    Measured at the default epsilon: worst 15.9 / 19.2 / 22.8% → 4.4 / 6.8 / 10.0% after one
+    pass (a single pass only scales each face's error of what it sees by ρ and averages it)
+    → 0.02% converged (12 passes)."""
     scene = furnace("statue")
-    r = solve(scene, direct_samples=0)
+    r = solve(scene, direct_samples=0, final_rays=0)
     with RayScene(scene.mesh, threads=2) as rays:
-        Bn, _, _ = ray_gather(rays, scene, r.B, r.H, None, 16, seed=0)
+        Bn, _, _, made = ray_gather(rays, scene, r.B, r.H, None, 16, seed=0)
+        Bc, _, _, conv = ray_gather(rays, scene, r.B, r.H, None, 16, seed=0, passes=0)
+    assert made == 1 and conv > 1
     before = np.abs(r.B / B_FURNACE - 1).max(axis=0)
     after = np.abs(Bn / B_FURNACE - 1).max(axis=0)
     assert (after <= 0.6 * before).all(), (before, after)
     assert (after <= 0.12).all(), after
     mean = (scene.areas[:, None] * Bn).sum(axis=0) / scene.areas.sum()
     np.testing.assert_allclose(mean, B_FURNACE, rtol=0.01)
+    np.testing.assert_allclose(Bc, np.broadcast_to(B_FURNACE, Bc.shape), rtol=1e-3)

@@ -30,8 +30,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--final-rays",
         type=nonneg_int,
-        default=0,
-        help="cosine rays per face of a final gather pass from the solution (default 0: none)",
+        help="cosine rays per face of the final gather from the solution (0: none; "
+        "default: the solver's)",
+    )
+    p.add_argument(
+        "--direct-samples",
+        type=nonneg_int,
+        help="light samples per face of the direct light (0: through links; default 16)",
+    )
+    p.add_argument(
+        "--final-passes",
+        type=nonneg_int,
+        help="passes of the final gather on its rays (0: until converged, the default)",
     )
     p.add_argument("--out", help="output folder (default: results/solve/<scene name>)")
     _common(p)
@@ -93,9 +103,10 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
     out = check_output_dir(args.out or Path("results/solve") / Path(args.scene).stem)
     scene = _load(args)
-    kwargs = {"norm": args.norm, "final_rays": args.final_rays}
-    if args.epsilon is not None:
-        kwargs["epsilon"] = args.epsilon
+    kwargs = {"norm": args.norm}
+    for key in ("epsilon", "final_rays", "final_passes", "direct_samples"):
+        if getattr(args, key) is not None:
+            kwargs[key] = getattr(args, key)
     result = solver.solve(scene, threads=args.threads, **kwargs)
     _check_finite(result.B, args.scene)
     with output_folder(out) as stage:
@@ -131,7 +142,8 @@ def _write_solve(out: Path, args: argparse.Namespace, scene, result) -> None:
     # whole-solve totals (solve.csv has the per-iteration counts)
     keys = ("norm", "epsilon", "subdivide", "leaf", "visibility_rays", "faces", "nodes",
             "nodes_touched", "links", "links_made", "rays", "iterations", "converged",
-            "final_rays", "seconds_nodes", "seconds", "emitted", "absorbed")  # fmt: skip
+            "direct_samples", "final_rays", "final_passes", "final_passes_made",
+            "seconds_nodes", "seconds", "emitted", "absorbed")  # fmt: skip
     summary = {"scene": str(args.scene), **{k: st[k] for k in keys}}
     atomic_write_json(out / "summary.json", summary)
 

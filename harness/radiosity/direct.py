@@ -26,6 +26,24 @@ SALT = 0xD1EC7
 """Mixed into the solve's seed for the direct-light samples (independent of the reference's)."""
 RESAMPLE = 4
 """Factor by which a noisy face's light samples grow each round."""
+MAX_EMITTER_SHARE = 0.25
+"""Largest share of the scene's area that emits for the direct light to be taken at the
+faces (:func:`light_sampled`)."""
+
+
+def light_sampled(scene: Scene) -> bool:
+    """Whether the emitters are small enough for the direct light at the faces.
+
+    Light sampling pays where the emitters are small: a receiver's few samples then find
+    them, and its control variate removes the unoccluded part exactly. Where a large share
+    of the scene emits (a furnace: every face), near emitters fill a receiver's hemisphere
+    and the shadow-ray control variate, scaled by the whole emitting area, dominates the
+    estimate (per-face ``D/E`` from 0 to 1.59 with 16 samples in the closed room with a
+    statue); the links and the gather rays carry that light better. Both are unbiased.
+    """
+    lit = scene.emission.max(axis=1) > 0
+    total = float(scene.areas.sum())
+    return total > 0 and float(scene.areas[lit].sum()) <= MAX_EMITTER_SHARE * total
 
 
 def face_direct(

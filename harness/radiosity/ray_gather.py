@@ -1,24 +1,25 @@
-"""Final ray gather: one bounce of cosine rays per face, reading the converged solution.
+"""Final ray gather: cosine rays per face, started from the converged solution.
 
 The hierarchical solution shares a link's flux among a receiver node's faces by the
 node's irradiance vector, so a face inside a cluster receives its cluster's light as if
-nothing of the cluster shadowed it (a statue's crevices). The ray gather re-evaluates,
-once, the reflected irradiance of every face from what it sees:
+nothing of the cluster shadowed it (a statue's crevices). The ray gather re-evaluates
+the reflected irradiance of every face from what it sees:
 
 * ``N_i`` stratified cosine-weighted rays per face and their first hits, exactly the
   reference's ray sets (:func:`harness.radiosity.reference_rays.gather_hits`, area boost
   included, its own seed stream);
-* ``H_i = D_i + (1/N_i) Σ_k R[hit_ik]`` with the solver's converged per-face radiosity
+* ``H_i = D_i + (1/N_i) Σ_k R[hit_ik]`` with the current per-face radiosity
   ``R = B − E`` at the hit faces (``R = B`` without the direct light at the faces), and
   ``B_i = E_i + ρ_i H_i``.
 
-It is ``passes`` Jacobi passes (default one) of :func:`harness.radiosity.reference.jacobi`
-on fixed hits, started from the solver's solution instead of ``E``; the reference iterates
-them to convergence. So a face's own shadowing comes from its own rays, while the light it
-gathers is the hierarchy's (after ``p`` passes the solution's errors at the hits enter
-times ``ρ^p``, averaged over the hits; further passes cost no rays but converge to the
-reference at ``N`` rays, the solver's direct light aside). Its cost is ``Σ N_i`` rays,
-linear in the faces, on top of the solve.
+These are Jacobi passes of :func:`harness.radiosity.reference.jacobi` on fixed hits,
+started from the solver's solution instead of ``E``. After ``p`` passes the solution's
+errors at the hits enter times ``ρ^p``, averaged over the hits (one pass: Buddha bias
+−3.3%); by default the passes run until converged, and the result is then the reference's
+fixed point on these rays with the solver's direct light: in a closed furnace, where every
+ray ends on a front face and ``B = E/(1 − ρ)`` is a fixed point, exact at every face; the
+hierarchy gives the start, so fewer passes. Its noise is that of the rays (and of the
+direct light), ``∝ 1/√N``; its cost is ``Σ N_i`` rays, linear in the faces.
 """
 
 from __future__ import annotations
@@ -34,6 +35,13 @@ SALT = 0xF1A7
 """Mixed into the solve's seed for the gather rays (independent of the reference's)."""
 
 
+MIN_RAYS = 1 << 16
+"""Fewest gather rays in all: a scene of few faces gets more rays per face (they cost little
+there, and its energy balance is the mean of few faces' estimates)."""
+MAX_PASSES = 1000
+"""Most Jacobi passes of a convergence-controlled gather (``passes=0``)."""
+
+
 def ray_gather(
     rays: RayScene,
     scene: Scene,
@@ -43,8 +51,9 @@ def ray_gather(
     rays_per_face: int,
     seed: int,
     passes: int = 1,
-) -> tuple[np.ndarray, np.ndarray, int]:
-    """One gather pass of cosine rays per face from a converged solution (module docstring).
+    tol: float = 1e-4,
+) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Gather passes of cosine rays per face from a converged solution (module docstring).
 
     Parameters
     ----------
@@ -57,28 +66,42 @@ def ray_gather(
         Direct irradiance per face (the solver's ``direct_samples > 0``); the rays then
         gather ``B − E`` only. None: they gather all of ``B``.
     rays_per_face : int
-        Gather rays ``N`` >= 1 of a face of at most the mean area.
+        Gather rays ``N`` >= 1 of a face of at most the mean area (at least
+        ``MIN_RAYS / F``: :data:`MIN_RAYS`).
     seed : int
     passes : int
-        Jacobi passes >= 1 on the fixed hits.
+        Jacobi passes >= 1 on the fixed hits; 0: until the largest change of a face's
+        radiosity is at most ``tol`` times the largest radiosity (at most
+        :data:`MAX_PASSES`).
+    tol : float
 
     Returns
     -------
     B, H : (F, 3) float64
-        Radiosity and total irradiance after the pass (``B = E + ρ H``); faces of zero
+        Radiosity and total irradiance after the passes (``B = E + ρ H``); faces of zero
         area cast no rays and keep theirs.
     rays_cast : int
+    passes_made : int
     """
-    counts = ray_counts(scene.areas, int(rays_per_face))
+    n = max(int(rays_per_face), -(-MIN_RAYS // max(1, scene.n_faces)))
+    counts = ray_counts(scene.areas, n)
     rng = np.random.default_rng([int(seed), SALT])
     hits, offsets, cast = gather_hits(rays, scene.mesh, counts, rng, coincident_of(scene))
     E = scene.emission
     live = (counts > 0)[:, None]
     G = np.zeros_like(B)
-    for _ in range(max(1, int(passes))):
+    limit = int(passes) if int(passes) > 0 else MAX_PASSES
+    made = 0
+    while made < limit:
         R = B - E if direct is not None else B
         gather_mean(hits, offsets, np.ascontiguousarray(R, dtype=np.float64), G)
         Hn = G + (direct if direct is not None else 0.0)
-        B = np.where(live, E + scene.reflectance * Hn, B)
+        Bn = np.where(live, E + scene.reflectance * Hn, B)
         H = np.where(live, Hn, H)
-    return B, H, int(cast)
+        made += 1
+        scale = float(np.abs(Bn).max())
+        change = float(np.abs(Bn - B).max()) / scale if scale > 0 else 0.0
+        B = Bn
+        if int(passes) <= 0 and change <= tol:
+            break
+    return B, H, int(cast), made

@@ -89,6 +89,17 @@ for how a link is evaluated and :mod:`harness.radiosity.volume` for the node spa
   the total irradiance (internal interreflection included), so the absorbed
   power is ``Σ_f (1 − ρ_f) H_f A_f``. Area-averaging ``B_f`` over the leaf
   gives the leaf's ``B``.
+* **Final ray gather** (``final_rays > 0``, the default; :mod:`.ray_gather`). The faces'
+  shares of a leaf's flux ignore what the leaf's own faces hide from each other (a
+  statue's crevices), so each face finally gathers ``B − E`` (``B`` without the direct
+  light at the faces) from stratified cosine rays, starting from the converged
+  hierarchical solution and iterated on the fixed rays until converged. The converged
+  gather is the reference's update on those rays with the solver's direct light: the
+  hierarchy gives it its start (fewer passes), not its limit.
+* **Direct light only from small emitters.** Where more than
+  :data:`~harness.radiosity.direct.MAX_EMITTER_SHARE` of the scene's area emits (a
+  furnace), light sampling is off (:func:`~harness.radiosity.direct.light_sampled`): the
+  links and the gather rays carry the emitted light.
 * **Fine levels are touched only on demand.** Attributes exist for all nodes
   (cheap sums), but links, rays and push-pull only where refinement went;
   ``nodes_touched`` counts the distinct nodes that were ever a link endpoint,
@@ -103,6 +114,7 @@ import numpy as np
 import pandas as pd
 
 from harness.errors import HarnessError
+from harness.radiosity.direct import light_sampled
 from harness.radiosity.gather import final_gather, gather_passes
 from harness.radiosity.ray_gather import ray_gather
 from harness.radiosity.scene import Scene
@@ -137,6 +149,14 @@ links carry the emitters' light too, as in the thesis). On room_buddha at the de
 the Buddha's L1 is 17.0% with 16, 19.8% with 4, 23.8% with none, for about the same CPU time;
 on the shadow scene of tests/test_solver_direct.py 4 samples leave 3.5% noise, 16 1.6%."""
 
+DEFAULT_FINAL_RAYS = 32
+"""Cosine rays per face of the final ray gather (:mod:`.ray_gather`). On room_buddha at the
+default epsilon, iterated to convergence, the Buddha's L1 is 5.7 / 4.7 / 4.1% with 16 / 32 /
+64 rays (17.0% without the gather) for +3 / +5 / +11 CPU s on the solve's ~18 (CHANGELOG.md)."""
+DEFAULT_FINAL_PASSES = 0
+"""Passes of the final ray gather: 0, until converged (a fixed count leaves the hierarchy's
+errors at the hit faces times ``ρ^p``: Buddha bias −3.3% after one pass, −1.7% after two)."""
+
 
 @dataclass(frozen=True, eq=False)
 class SolveResult:
@@ -154,6 +174,9 @@ class SolveResult:
         Totals and settings (links, nodes, rays, seconds, energy terms, ...).
     leaf_of_face : (F,) int64
         Global node id of the solution leaf containing each face.
+    B_links, H_links : (F, 3) float64 or None
+        The hierarchical solution at the faces before the final ray gather (None without
+        it): what the links alone give.
     """
 
     B: np.ndarray
@@ -161,6 +184,8 @@ class SolveResult:
     history: pd.DataFrame
     stats: dict = field(default_factory=dict)
     leaf_of_face: np.ndarray | None = None
+    B_links: np.ndarray | None = None
+    H_links: np.ndarray | None = None
 
 
 def _check(norm: str, subdivide: str, leaf: str, epsilon: float, rays: int) -> None:
@@ -194,8 +219,8 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     max_samples: int = DEFAULT_MAX_SAMPLES,
     rel_noise: float = DEFAULT_REL_NOISE,
     direct_samples: int = DEFAULT_DIRECT_SAMPLES,
-    final_rays: int = 0,
-    final_passes: int = 1,
+    final_rays: int = DEFAULT_FINAL_RAYS,
+    final_passes: int = DEFAULT_FINAL_PASSES,
 ) -> SolveResult:
     """Solve radiosity on a scene with face cluster hierarchical radiosity (module docstring).
 
@@ -240,12 +265,13 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         Light samples per face (area-boosted) of the direct light taken at the faces
         (:mod:`harness.radiosity.direct`); 0: the links carry the emitters' light as well.
     final_rays : int
-        Cosine gather rays per face (area-boosted) of one final gather pass reading the
-        converged solution at the faces they hit (:mod:`harness.radiosity.ray_gather`,
-        after the pair gather if both are on); 0 (default): none.
+        Cosine gather rays per face (area-boosted) of the final ray gather started from the
+        converged solution (:mod:`harness.radiosity.ray_gather`, after the pair gather if
+        both are on); 0: none, the faces keep their share of the hierarchy's flux.
     final_passes : int
         Jacobi passes of that gather on its fixed rays (each a bounce more from the rays,
-        one less from the hierarchy).
+        one less from the hierarchy); 0 (default): until the largest change is below
+        ``tol``, as the reference iterates.
 
     Returns
     -------
@@ -257,9 +283,10 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         nodes = build_nodes(scene)
     t_nodes = time.perf_counter() - t_start
     mode = _LEAF_CODE[leaf]
+    direct_samples = int(direct_samples) if light_sampled(scene) else 0
     opts = SolveOptions(
         norm, float(epsilon), subdivide, int(visibility_rays), int(seed), int(max_samples),
-        float(rel_noise), int(direct_samples),
+        float(rel_noise), direct_samples,
     )  # fmt: skip
     rows = []
     with RayScene(scene.mesh, threads=threads) as rays:
@@ -313,11 +340,13 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
             )
         t_gather = time.perf_counter() - t_gather
         t_final = time.perf_counter()
-        rays_final = 0
+        rays_final = final_made = 0
+        B_links = H_links = None
         if final_rays > 0:
+            B_links, H_links = Bf, Hf
             D = st.Dface if st.direct else None
-            Bf, Hf, rays_final = ray_gather(
-                rays, scene, Bf, Hf, D, int(final_rays), seed, final_passes
+            Bf, Hf, rays_final, final_made = ray_gather(
+                rays, scene, Bf, Hf, D, int(final_rays), seed, int(final_passes), tol
             )
             st.rays_cast += rays_final
         t_final = time.perf_counter() - t_final
@@ -352,6 +381,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         "rays_gather": st.rays_cast - rays_solve - rays_final,
         "final_rays": int(final_rays),
         "final_passes": int(final_passes),
+        "final_passes_made": final_made,
         "seconds_final_rays": t_final,
         "rays_final": rays_final,
         "gather_passes": passes,
@@ -361,4 +391,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         "emitted": emitted.tolist(),
         "absorbed": absorbed.tolist(),
     }
-    return SolveResult(B=Bf, H=Hf, history=pd.DataFrame(rows), stats=stats, leaf_of_face=leaf_of)
+    return SolveResult(
+        B=Bf, H=Hf, history=pd.DataFrame(rows), stats=stats, leaf_of_face=leaf_of,
+        B_links=B_links, H_links=H_links,
+    )  # fmt: skip
