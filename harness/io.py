@@ -16,7 +16,9 @@ import math
 import os
 import shutil
 import tempfile
+from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -190,7 +192,9 @@ def atomic_savez(path: str | Path, **arrays: np.ndarray) -> None:
 
 CSV_CHUNK = 1 << 14
 """Rows formatted at a time by :func:`atomic_write_csv` (its memory: a few copies of one
-chunk's text)."""
+chunk's text per thread)."""
+CSV_THREADS = 2
+"""Threads formatting chunks of :func:`atomic_write_csv` (Arrow's kernels release the GIL)."""
 
 
 def atomic_write_csv(path: str | Path, frame) -> None:
@@ -202,7 +206,8 @@ def atomic_write_csv(path: str | Path, frame) -> None:
     ``False`` for booleans, fields quoted only when they hold a comma, quote or line
     break (``\r`` included, which pandas leaves bare). Numbers are formatted by Arrow's
     C++ kernels, not pandas' per-value formatting, for speed on million-row tables
-    (``python -m experiments.bench_csv`` compares the two).
+    (``python -m experiments.bench_csv`` compares the two), chunks of rows on
+    :data:`CSV_THREADS` threads, written in order.
     Frames with other column types (dates, say) go through ``to_csv``.
     """
     columns = [frame.iloc[:, i].to_numpy() for i in range(frame.shape[1])]
@@ -210,18 +215,27 @@ def atomic_write_csv(path: str | Path, frame) -> None:
         if not all(_fast_kind(c.dtype) for c in columns):
             frame.to_csv(tmp, index=False)
             return
-        with open(tmp, "wb") as out:
+        with open(tmp, "wb") as out, ThreadPoolExecutor(CSV_THREADS) as pool:
             out.write((",".join(_quoted(str(c)) for c in frame.columns) + "\n").encode())
+            pending: deque[Future] = deque()
             for i in range(0, len(frame), CSV_CHUNK):
-                fields = [_csv_fields(c[i : i + CSV_CHUNK]) for c in columns]
-                if not fields:
-                    out.write(b"\n" * (min(len(frame), i + CSV_CHUNK) - i))
-                    continue
-                if len(fields) > 1:
-                    rows = pc.binary_join_element_wise(*fields, ",")
-                else:  # a lone empty field is written quoted, or the row would be blank
-                    rows = pc.if_else(pc.equal(fields[0], ""), '""', fields[0])
-                out.write(_lines(rows))
+                pending.append(pool.submit(_csv_chunk, columns, i, len(frame)))
+                if len(pending) > CSV_THREADS:  # a bounded look-ahead: memory of a few chunks
+                    out.write(pending.popleft().result())
+            while pending:
+                out.write(pending.popleft().result())
+
+
+def _csv_chunk(columns: list[np.ndarray], i: int, n_rows: int) -> bytes | memoryview:
+    """The CSV lines of rows ``i .. i + CSV_CHUNK - 1`` of the columns."""
+    fields = [_csv_fields(c[i : i + CSV_CHUNK]) for c in columns]
+    if not fields:
+        return b"\n" * (min(n_rows, i + CSV_CHUNK) - i)
+    if len(fields) > 1:
+        rows = pc.binary_join_element_wise(*fields, ",")
+    else:  # a lone empty field is written quoted, or the row would be blank
+        rows = pc.if_else(pc.equal(fields[0], ""), '""', fields[0])
+    return _lines(rows)
 
 
 def _lines(rows) -> memoryview:
@@ -249,11 +263,19 @@ def _csv_fields(values: np.ndarray):
     """One column's CSV fields as an Arrow string array (see :func:`atomic_write_csv`)."""
     kind = values.dtype.kind
     if kind == "f":
-        arr = pa.array(values)
-        text = pc.cast(arr, pa.string())
-        integral = pc.invert(pc.match_substring_regex(text, "[.eni]"))  # "5", "-0"
-        text = pc.if_else(integral, pc.binary_join_element_wise(text, ".0", ""), text)
-        return pc.if_else(pc.is_nan(arr), "", text)
+        text = pc.cast(pa.array(values), pa.string())
+        # only finite integral values can print without ".", "e" ("5", "-0", not "1e+16"):
+        # Arrow's work on those rows alone
+        whole = np.isfinite(values) & (values == np.trunc(values))
+        if whole.any():
+            sub = pc.filter(text, whole)
+            bare = pc.invert(pc.or_(pc.match_substring(sub, "."), pc.match_substring(sub, "e")))
+            sub = pc.if_else(bare, pc.binary_join_element_wise(sub, ".0", ""), sub)
+            text = pc.replace_with_mask(text, pa.array(whole), sub)
+        nan = np.isnan(values)
+        if nan.any():
+            text = pc.replace_with_mask(text, pa.array(nan), pa.array([""] * int(nan.sum())))
+        return text
     if kind in "iu":
         return pc.cast(pa.array(values), pa.string())
     if kind == "b":

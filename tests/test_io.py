@@ -55,6 +55,10 @@ def test_single_columns_and_chunk_edges(tmp_path):
         pd.DataFrame({"x": [np.nan, 1.0, np.nan]}),
         pd.DataFrame({"x": ["", "a", None]}),
         pd.DataFrame({"x": np.arange(CSV_CHUNK + 3, dtype=float) / 7}),
+        # more chunks than the writer's threads look ahead: they must come out in order
+        pd.DataFrame(
+            {"x": np.arange(4 * CSV_CHUNK + 1) % 5 / 2, "i": np.arange(4 * CSV_CHUNK + 1)}
+        ),
         pd.DataFrame({"x": np.zeros(0)}),
     ):
         pd.testing.assert_frame_equal(_ours_round_trip(frame, tmp_path), _pandas_round_trip(frame))
