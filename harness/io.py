@@ -184,10 +184,10 @@ def unique_names(names: list[str]) -> list[str]:
     return out
 
 
-def atomic_savez(path: str | Path, **arrays: np.ndarray) -> None:
-    """``np.savez_compressed`` to ``path`` atomically."""
+def atomic_savez(path: str | Path, compress: bool = True, /, **arrays: np.ndarray) -> None:
+    """``np.savez_compressed`` (``np.savez`` without ``compress``) to ``path`` atomically."""
     with atomic_path(path, suffix=".npz") as tmp:
-        np.savez_compressed(tmp, **arrays)
+        (np.savez_compressed if compress else np.savez)(tmp, **arrays)
 
 
 CSV_CHUNK = 1 << 14

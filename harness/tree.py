@@ -95,10 +95,11 @@ class ClusterTree:
         return csum[self.end] - csum[self.start]
 
     def save(self, path: str | Path, **extra: np.ndarray) -> None:
-        """Write the tree (and extra arrays) to ``path`` as .npz, atomically."""
+        """Write the tree (and extra arrays) to ``path`` as an uncompressed .npz (no zlib
+        pass on saving or loading), atomically."""
         from harness.io import atomic_savez
 
-        atomic_savez(path, **self.arrays(), **extra)
+        atomic_savez(path, False, **self.arrays(), **extra)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The tree's arrays by name."""
