@@ -10,9 +10,10 @@ returns its mergeable statistics (:meth:`~harness.stats.ExceptionStats.state`) a
 per tile. One range per worker; the tile sums never reach the driver: a chain of
 :func:`fold_tiles` tasks adds them in tile order on the workers that hold them, passing
 on only the running total. The driver merges the states as tasks finish and takes the
-chain's total, so ``table4.csv`` and the clusters table equal a local run's bit for bit. A worker
-keeps the last model it prepared (mesh, tree, packed attributes), so its later ranges of
-the same model skip the loading.
+chain's total, so ``table4.csv`` and the clusters table equal a local run's bit for bit. Each
+worker loads the mesh while the driver builds the hierarchy (:func:`load_mesh`) and keeps the
+last model it prepared (mesh, tree, packed attributes), so its later ranges of the same
+model skip the loading.
 
 Workers need the same file system at the same paths and ``harness`` installed, as for
 sweeps (:mod:`harness.sweep`); the driver's ``HARNESS_*`` variables are passed to each task
@@ -25,6 +26,7 @@ import logging
 import math
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -63,6 +65,19 @@ def direction_ranges(n_directions: int, parts: int) -> list[tuple[int, int]]:
 
 
 _PREPARED: dict[tuple, tuple] = {}
+_MESHES: dict[str, Mesh] = {}
+
+
+def load_mesh(spec: str, env: dict[str, str]) -> None:
+    """Load the model ``spec`` into this worker (the last one kept): the driver sends this
+    task to every worker before it builds the hierarchy, so the workers read the mesh
+    meanwhile and their ranges start from the tree."""
+    from harness.pipeline import load_for_run
+
+    os.environ.update(env)
+    if spec not in _MESHES:
+        _MESHES.clear()
+        _MESHES[spec] = load_for_run(spec)
 
 
 def _prepare(spec: str, config: Config):
@@ -70,12 +85,12 @@ def _prepare(spec: str, config: Config):
     from harness.attributes import compute_attributes
     from harness.estimators import pack
     from harness.hierarchy import cached_hierarchy
-    from harness.models import resolve_model
 
     key = (spec, config.hierarchy, os.environ.get("HARNESS_CACHE_DIR"))
     if key not in _PREPARED:
         _PREPARED.clear()
-        mesh = resolve_model(spec)
+        load_mesh(spec, {})
+        mesh = _MESHES[spec]
         tree, _ = cached_hierarchy(mesh, config.hierarchy)
         attrs = compute_attributes(mesh, tree)
         _PREPARED[key] = (mesh, tree, pack(attrs), attrs.A, attrs.n_faces)
@@ -169,6 +184,11 @@ def run_exceptions_dask(
     check_config(config)
     info = {"model": mesh.name, "faces": mesh.n_faces}
     t0 = time.perf_counter()
+    env = job_environment()
+    # the workers load the mesh while the hierarchy is built here (the futures are held to
+    # the end: a released future's task is cancelled)
+    workers = list(client.scheduler_info().get("workers", {}))
+    preload = [client.submit(load_mesh, spec, env, workers=[w], pure=False) for w in workers]
     with stages.stage("hierarchy", **info):  # built here once; the workers read the cache
         tree, cached = cached_hierarchy(mesh, config.hierarchy)
     dirs = sphere_directions(config.directions.count, config.directions.method)
@@ -178,8 +198,7 @@ def run_exceptions_dask(
     task_config = config
     if threads is not None:
         task_config = replace(config, vpa=replace(config.vpa, threads=threads))
-    n_workers = max(1, len(client.scheduler_info().get("workers", {})))
-    env = job_environment()
+    n_workers = max(1, len(workers))
     tasks = [
         RangeTask(spec, task_config, j0, j1, env)
         for j0, j1 in direction_ranges(len(dirs), n_workers)
@@ -208,9 +227,9 @@ def run_exceptions_dask(
             stats.add_tile_sums(total.result())
         except BaseException:
             silence_dask()  # the one-line message is the user's; no scheduler noise
-            client.cancel([*ranges, *futures, total])
+            client.cancel([*preload, *ranges, *futures, total])
             raise
-        del ranges, futures, total
+        del preload, ranges, futures, total
     if not stats.complete:
         raise HarnessError(f"{mesh.name}: the tasks did not cover every direction")
     seconds = time.perf_counter() - t0
@@ -280,13 +299,17 @@ def run_collection(
     threads = _task_threads(scheduler, workers, config)
     from harness.sweep import dask_client
 
+    # one model: the driver reads it while the cluster starts (``load`` is the wait after)
+    pool = ThreadPoolExecutor(1, thread_name_prefix="load")
+    first = pool.submit(load_for_run, specs[0][1]) if len(specs) == 1 else None
+    pool.shutdown(wait=False)
     # the local cluster's warnings are kept (no Ctrl-C noise to hide here)
     with dask_client(workers, scheduler, logging.WARNING) as client:
 
         def run_one(spec: str, wspec: str, folder: Path) -> None:
             """Load, run on the workers and write one model's tables into ``folder``."""
             with stages.stage("load", model=spec) as row:
-                mesh = load_for_run(wspec)
+                mesh = first.result() if first is not None else load_for_run(wspec)
                 row["faces"] = mesh.n_faces
             summary, frame = run_exceptions_dask(
                 wspec, mesh, config, client, stages, threads=threads

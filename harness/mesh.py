@@ -165,7 +165,9 @@ def _normalise(v: np.ndarray, f: np.ndarray, name: str) -> tuple[np.ndarray, flo
     """
     import math
 
-    used = v[np.unique(f)]
+    used_mask = np.zeros(len(v), bool)  # the used vertices in index order, as np.unique gives
+    used_mask[f.ravel()] = True
+    used = v[used_mask]
     big = float(np.abs(used).max())
     if big == 0.0:
         raise HarnessError(f"{name}: all vertices are at the origin (zero-size model)")
