@@ -34,7 +34,8 @@ reused, computed there if missing; ``--eps-L1/--eps-L2/--eps-Linf`` lists; ``--n
   larger-projected-area split rule, each
   leaf rule (``balance``, ``none``), with ``--ablation-gather m`` the final pair gather,
   and the final ray gather at each of ``--ablation-final`` rays per face, one and two
-  passes, and every link refined to single faces ("face-face links only", on a small scene:
+  passes, and every link refined to single faces without the final ray gather (to compare
+  with the links alone: "face-face links only", on a small scene:
   ``--decimate N`` decimates the statue to about ``N`` faces first, its reference made for
   it) (``--ablation-select WORD..``: only the rows naming a word, and the default).
 * ``scaling.csv``: the same scene with the model decimated (fast-simplification) to ~10k
@@ -388,7 +389,7 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
         ("split by larger projected area", {"subdivide": "area"}),
         ("leaf rule balance", {"leaf": "balance"}),
         ("leaf rule none", {"leaf": "none"}),
-        ("face-face links only", {"epsilon": FACE_PAIRS_EPSILON}),
+        ("face-face links only (links alone)", {"epsilon": FACE_PAIRS_EPSILON, "final_rays": 0}),
     ]
     if gather > 0:
         variants.append((f"final gather, {gather} pairs", {"gather_samples": gather}))
