@@ -36,20 +36,20 @@ class Table4Params:
     true VPA, :mod:`harness.exact`: their rows are the bound's true exception rates).
     The winding diagnosis runs on every
     cluster with an exception at the smallest threshold, at its worst
-    direction, with the VPA of the cluster alone re-estimated from
-    ``converge_samples`` points per face (``converge_samples_small`` on
-    clusters of fewer than ``min_faces`` faces, which are cheap and noisier;
-    both square numbers); ``converge_tol`` (a fraction of the cluster's area)
-    is that estimate's resolution, see :func:`harness.census.classify`. On ``crosscheck``
-    random pairs per model (seeded by ``crosscheck_seed``) the converged VPA is
-    compared with the ray engine's stratified one (``crosscheck_samples`` per
-    face), see :func:`harness.census.crosscheck_vpa`. ``form_factors`` adds the internal form
-    factor bounds from the main pass's sums. ``pair_census_models`` are also
-    diagnosed at every exception pair (cluster, direction), not only at each
-    cluster's worst direction (:func:`harness.census.exception_pairs`), or at a uniform random
-    sample of ``pair_sample`` of them (seeded by ``crosscheck_seed``; 0 = all). With
-    ``exact_census`` the diagnosis samples nothing: exact layer terms and exact VPA
-    (:func:`harness.census.diagnose_and_classify`), classes without tolerance.
+    direction. With ``exact_census`` (the default) it samples nothing: exact layer terms
+    and the exact VPA of the cluster alone (:func:`harness.census.diagnose_and_classify`),
+    classes without tolerance beyond float rounding. With ``exact_census = false`` the VPA
+    of the cluster alone is re-estimated from ``converge_samples`` points per face
+    (``converge_samples_small`` on clusters of fewer than ``min_faces`` faces, which are
+    cheap and noisier; both square numbers) and ``converge_tol`` (a fraction of the
+    cluster's area) is that estimate's resolution, see :func:`harness.census.classify`. On
+    ``crosscheck`` random pairs per model (seeded by ``crosscheck_seed``) the census's VPA
+    is compared with the ray engine's stratified one (``crosscheck_samples`` per face), see
+    :func:`harness.census.crosscheck_vpa`. ``form_factors`` adds the internal form factor
+    bounds from the main pass's sums. ``pair_census_models`` are also diagnosed at every
+    exception pair (cluster, direction), not only at each cluster's worst direction
+    (:func:`harness.census.exception_pairs`), or at a uniform random sample of
+    ``pair_sample`` of them (seeded by ``crosscheck_seed``; 0 = all).
     """
 
     stratified_models: tuple[str, ...] = ()
@@ -65,7 +65,7 @@ class Table4Params:
     crosscheck_samples: int = 64
     crosscheck_seed: int = 0
     form_factors: bool = True
-    exact_census: bool = False
+    exact_census: bool = True
     rel_tol: float = 0.25
 
     @property
@@ -249,7 +249,8 @@ def _report_table4(rep, config: Config, table: pd.DataFrame, n_dirs: int, done) 
         "* **Counting.** The thesis does not say whether leaves are counted or how avg. max is "
         "averaged; both readings are given above (all nodes halves the internal rate).\n"
         "* **Estimator.** The centroid estimator counts a partly hidden face as wholly hidden; "
-        "the diagnosis below re-measures the exceptions with a converging estimator."
+        "the diagnosis below re-measures the exceptions with "
+        + ("the exact VPA." if p.exact_census else "a converging estimator.")
     )
 
 

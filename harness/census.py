@@ -1,12 +1,12 @@
 """Census of Table 4's bound exceptions: which mechanism accounts for each one.
 
 An exception is a (cluster, direction) pair with Δx = (SUPA − VPA)/A > t.
-Each pair is diagnosed by :func:`harness.winding_batch.diagnose_exceptions` (exact
-areas of the projected boundary's regions of winding ≥ 2, the front-facing
-area covered by a back-facing sheet, and the converged VPA of the cluster
-alone), then :func:`classify` names the mechanism that accounts for the excess
-at each threshold. :func:`crosscheck_vpa` compares the converged VPA with the
-ray engine's on a random subset; :func:`cluster_form_factors` gives the
+Each pair is diagnosed (:func:`diagnose_and_classify`) by the exact areas of the
+projected boundary's regions of winding ≥ 2 (:func:`harness.winding_batch.diagnose_exceptions`),
+the front-facing area covered by a back-facing sheet and the VPA of the cluster alone,
+both exact (:func:`harness.exact_layers.exact_layers`; sampled on request), then
+:func:`classify` names the mechanism that accounts for the excess at each threshold.
+:func:`crosscheck_vpa` compares the census's VPA with the ray engine's on a random subset; :func:`cluster_form_factors` gives the
 internal form factor bounds from the per-cluster sums of the main pass.
 """
 
@@ -238,19 +238,20 @@ def diagnose_and_classify(
     dirs: np.ndarray,
     thresholds: tuple[float, ...],
     conv: Convergence,
-    exact: bool = False,
+    exact: bool = True,
     threads: int = 2,
 ) -> pd.DataFrame:
-    """Diagnose and :func:`classify` ``pairs`` of one mesh, refining the unexplained ones once.
+    """Diagnose and :func:`classify` ``pairs`` of one mesh, exactly or by sampling.
 
-    Pairs left ``neither`` at any threshold are diagnosed again with
-    :meth:`Convergence.refined` sampling (a sampled VPA a little low is the only
-    way the bound's inequality can fail) and classified again; ``refined`` marks them.
+    With ``exact`` (the default), no sampling: the exact region areas plus the exact layer
+    terms of :func:`harness.exact_layers.exact_layers` (``vpa_exact``, ``covered_exact``,
+    …), and :func:`classify` on them with only :data:`EXACT_ROUNDING` of slack. By the
+    winding identity no exception is then left ``neither``.
 
-    With ``exact``, no sampling: the exact region areas plus the exact layer terms of
-    :func:`harness.exact_layers.exact_layers` (``vpa_exact``, ``covered_exact``, …), and
-    :func:`classify` on them with only :data:`EXACT_ROUNDING` of slack. By the winding
-    identity no exception is then left ``neither``.
+    Otherwise ``conv`` samples the cluster's layers; pairs left ``neither`` at any
+    threshold are diagnosed again with :meth:`Convergence.refined` sampling (a sampled VPA
+    a little low is the only way the bound's inequality can fail) and classified again;
+    ``refined`` marks them.
     """
     if exact:
         from harness.exact_layers import exact_layers

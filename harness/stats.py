@@ -37,6 +37,10 @@ Definitions (docs/math.md §2, §13):
   RMS over directions of ``(upper − lower)/A`` (the depth plots, Figs. 56/57).
   These gaps are computed as ``(upper − lower) · (1/A)`` (within an ulp of the
   quotient; the divisions dominated the fused kernel), Δx as the quotient.
+* Numerical stress (``summary``): ``vpa_nan``, ``vpa_negative`` and ``vpa_above_front``
+  count the (cluster, direction) pairs whose VPA is NaN, negative, or above the
+  cluster's projected front area Σ_i (a_i·ω)⁺ (the NUPA) by more than eps·A (the
+  violations of the pair (nupa, vpa)); each is 0 for a sound estimator.
 * ``supa_sum``, ``vpa_sum``: per cluster ``Σ_k SUPA(ω_k)`` and ``Σ_k VPA(ω_k)``
   over the directions, summed in direction order (the quadratures of the
   internal form factors, :func:`harness.formfactor.internal_form_factors`).
@@ -146,6 +150,8 @@ class ExceptionStats:
         #: the PAIRS in use, by their column
         self.pairs: dict[tuple[str, str], int] = {}
         self.seen = np.zeros(self.n_directions, bool)
+        #: VPA values seen that are NaN, and that are negative (a sound estimator has none)
+        self.vpa_bad = np.zeros(2, np.int64)
 
     def _sum(self, col: int) -> np.ndarray:
         if self._part is _NO_PART:
@@ -195,6 +201,9 @@ class ExceptionStats:
         for pair, i in self.pairs.items():
             yield pair, self._sum(SUM_PAIRS + i), self._nviol[:, i], self._worst[:, i]
 
+    def _count_bad(self, vpa: np.ndarray) -> None:
+        self.vpa_bad += (np.count_nonzero(np.isnan(vpa)), np.count_nonzero(vpa < 0))
+
     def add(self, first: int, blocks: Mapping[str, np.ndarray]) -> None:
         """Accumulate one block of directions ``first .. first + d - 1``.
 
@@ -216,6 +225,8 @@ class ExceptionStats:
             raise ValueError(f"blocks have {shape[0]} clusters, expected {len(self.A)}")
         self._mark(first, shape[1])
         tiles = self._tiles(first, shape[1])
+        if "vpa" in arrays:
+            self._count_bad(arrays["vpa"])
         for col, name in ((SUM_SUPA, "supa"), (SUM_VPA, "vpa")):
             if name in arrays:
                 self.has_sum[name] = True
@@ -261,6 +272,7 @@ class ExceptionStats:
             if vpa.shape != (C, d):
                 raise ValueError(f"vpa has shape {vpa.shape}, expected {(C, d)}")
             names.append("vpa")
+            self._count_bad(vpa)
             self.has_dx = True
             self.has_sum["vpa"] = True
         self.has_sum["supa"] = True
@@ -284,6 +296,7 @@ class ExceptionStats:
             "seen": self.seen, "n_exc": self.n_exc, "dx_max": self.dx_max,
             "dx_argmax": self.dx_argmax, "nviol": self._nviol, "worst": self._worst,
             "has_dx": self.has_dx, "has_sum": dict(self.has_sum), "pairs": dict(self.pairs),
+            "vpa_bad": self.vpa_bad,
         }  # fmt: skip
 
     def take_tile_sums(self) -> np.ndarray:
@@ -312,6 +325,7 @@ class ExceptionStats:
         self.seen |= state["seen"]
         self.n_exc += state["n_exc"]
         self._nviol += state["nviol"]
+        self.vpa_bad += state["vpa_bad"]
         np.maximum(self._worst, state["worst"], out=self._worst)
         m, a = state["dx_max"], state["dx_argmax"]
         take = (m > self.dx_max) | ((m == self.dx_max) & (a >= 0) & (a < self.dx_argmax))
@@ -377,6 +391,11 @@ class ExceptionStats:
         out["avg_max_exc"] = float(self.dx_max[exc].mean()) if exc.any() else 0.0
         out["clusters_with_exception"] = int(exc.sum())
         out[f"max_ge{self.config.min_faces}"] = float(pos[big].max()) if big.any() else 0.0
+        # numerical stress: VPA values no sound estimator gives (NaN, < 0, > Σ(a_i·ω)⁺)
+        above = self.pairs.get(("nupa", "vpa"))
+        out["vpa_nan"], out["vpa_negative"] = (int(n) for n in self.vpa_bad)
+        if above is not None:
+            out["vpa_above_front"] = int(self._nviol[:, above].sum())
         return out
 
     def bounds(self) -> pd.DataFrame:

@@ -157,7 +157,8 @@ def test_exact_census_on_sampled_exception_pairs_of_a_statue():
 
 def test_table4_experiment_with_exact_rows_and_exact_census(tmp_path):
     """configs/table4_exact.toml's settings on a procedural model: centroid, stratified and
-    exact rows in one table4.csv, and an exact census with no `neither`."""
+    exact rows in one table4.csv, the numerical stress counters zero on each, and the
+    census exact by default with no `neither`."""
     from experiments.table4 import Table4Params, run
 
     cfg = Config(
@@ -168,15 +169,93 @@ def test_table4_experiment_with_exact_rows_and_exact_census(tmp_path):
         directions=DirectionsConfig(count=16, method="stratified"),
         stats=StatsConfig(thresholds=THR, block=16),
         params=Table4Params(stratified_models=("procedural:teacup",), stratified_samples=4,
-                            exact_models=("procedural:teacup",), exact_census=True,
-                            crosscheck=5, form_factors=False),
+                            exact_models=("procedural:teacup",), crosscheck=5,
+                            form_factors=False),
     )  # fmt: skip
     out = run(cfg).parent
     table = pd.read_csv(out / "table4.csv")
     assert table["estimator"].tolist() == ["centroid", "stratified", "exact"]
     assert table.loc[2, "rays"] == 0 and table.loc[2, "pairs_clipped"] > 0
     assert table.loc[1, "rays"] == 4 * table.loc[0, "rays"] > 0  # K = 4 points per face
+    assert (table[["vpa_nan", "vpa_negative", "vpa_above_front"]] == 0).all().all()
     diag = pd.read_csv(out / "diagnosis.csv", keep_default_na=False)
     assert len(diag) and not (diag.filter(like="class_gt_") == "neither").any().any()
     assert "vpa_exact" in diag.columns
     assert "no tolerance beyond float rounding" in (out / "report.md").read_text()
+
+
+def test_table4_sampled_census_on_request(tmp_path):
+    """``exact_census = false``: the sampled census (2D layers, a stated tolerance)."""
+    from experiments.table4 import Table4Params, run
+
+    cfg = Config(
+        experiment="table4",
+        name="t",
+        models=("procedural:teacup",),
+        out=str(tmp_path),
+        directions=DirectionsConfig(count=16, method="stratified"),
+        stats=StatsConfig(thresholds=THR, block=16),
+        params=Table4Params(exact_census=False, crosscheck=0, form_factors=False),
+    )
+    out = run(cfg).parent
+    diag = pd.read_csv(out / "diagnosis.csv", keep_default_na=False)
+    assert len(diag) and "vpa_layers" in diag.columns and "vpa_exact" not in diag.columns
+    assert (diag["vpa_layers"] > 0).all() and "refined" in diag.columns
+    assert "within the converged estimate's resolution 0.002·A" in (out / "report.md").read_text()
+
+
+def test_exact_pass_has_no_nan_negative_or_excess_vpa_on_the_stress_mesh():
+    """The pipeline's exact pass counts NaN, negative and above-front VPA values (0 here:
+    edge-on faces, slivers, zero-area, coincident and interpenetrating faces), over
+    directions that include ones lying in face planes."""
+    from harness.pipeline import run_exceptions
+
+    mesh = _stress_mesh()
+    tree = build_hierarchy(mesh)
+    cfg = Config(
+        experiment="exceptions",
+        name="t",
+        directions=DirectionsConfig(count=64, method="stratified"),
+        vpa=VpaConfig(estimator="exact"),
+        stats=StatsConfig(thresholds=THR, block=16),
+    )
+    s, _, _ = run_exceptions(mesh, cfg, progress=False, tree=tree)
+    assert (s["vpa_nan"], s["vpa_negative"], s["vpa_above_front"]) == (0, 0, 0)
+    assert s["directions"] == 64 and s["pairs_clipped"] > 0
+
+
+def test_stress_counters_catch_bad_vpa_blocks():
+    """A VPA block with one NaN, two negative values and one value above the projected front
+    area is counted as such, on the fused and the array path alike, and across a merge."""
+    from harness.estimators import ESTIMATORS, nupa, pack
+    from harness.stats import ExceptionStats
+
+    mesh = teacup()
+    tree = build_hierarchy(mesh)
+    attrs = compute_attributes(mesh, tree)
+    dirs = sphere_directions(9)
+    good = nupa(attrs, dirs)
+    bad = good.copy()
+    c = int(np.argmax(attrs.A))
+    bad[c, 0], bad[c, 1], bad[c + 1 if c + 1 < len(bad) else 0, 2] = np.nan, -1e-9, -0.5
+    bad[c, 3] = good[c, 3] + 1e-6 * attrs.A[c]
+    cfg = StatsConfig(thresholds=THR)
+    counts = []
+    for path in ("fused", "arrays", "merged"):
+        st = ExceptionStats(attrs.A, attrs.n_faces, len(dirs), cfg)
+        if path == "fused":
+            st.add_estimators(0, pack(attrs), dirs, bad)
+        elif path == "arrays":
+            st.add(0, {n: f(attrs, dirs) for n, f in ESTIMATORS.items()} | {"vpa": bad})
+        else:
+            for lo, hi in ((0, 3), (3, 9)):
+                part = ExceptionStats(attrs.A, attrs.n_faces, len(dirs), cfg)
+                part.add_estimators(lo, pack(attrs), dirs[lo:hi], bad[:, lo:hi])
+                st.merge(part.state())
+        s = st.summary()
+        counts.append((s["vpa_nan"], s["vpa_negative"], s["vpa_above_front"]))
+    assert counts == [(1, 2, 1)] * 3
+    st = ExceptionStats(attrs.A, attrs.n_faces, len(dirs), cfg)
+    st.add_estimators(0, pack(attrs), dirs, good)
+    assert (st.summary()["vpa_nan"], st.summary()["vpa_negative"]) == (0, 0)
+    assert st.summary()["vpa_above_front"] == 0
