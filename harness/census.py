@@ -6,8 +6,9 @@ projected boundary's regions of winding ≥ 2 (:func:`harness.winding_batch.diag
 the front-facing area covered by a back-facing sheet and the VPA of the cluster alone,
 both exact (:func:`harness.exact_layers.exact_layers`; sampled on request), then
 :func:`classify` names the mechanism that accounts for the excess at each threshold.
-:func:`crosscheck_vpa` compares the census's VPA with the ray engine's on a random subset; :func:`cluster_form_factors` gives the
-internal form factor bounds from the per-cluster sums of the main pass.
+:func:`crosscheck_vpa` compares the census's VPA with the ray engine's on a random
+subset; :func:`cluster_form_factors` gives the internal form factor bounds from the
+per-cluster sums of the main pass.
 """
 
 from __future__ import annotations
