@@ -133,70 +133,84 @@ def cluster_boundary_loops(mesh: Mesh, face_ids: np.ndarray) -> list[np.ndarray]
     src, dst, face_row = _boundary_edges(faces)
     if len(src) == 0:
         return []
-    n_v = int(faces.max()) + 1
-    # Directed half-edges of the cluster, for walking around a vertex's fan.
-    he_key = (faces.ravel() * n_v + faces[:, [1, 2, 0]].ravel()).astype(np.int64)
-    he_order = np.argsort(he_key, kind="stable")
-    he_sorted = he_key[he_order]
+    walk = _LoopWalk(faces, src, dst, face_row)
+    loops = []
+    start_edge = 0
+    while True:
+        while start_edge < len(src) and walk.used[start_edge]:
+            start_edge += 1
+        if start_edge == len(src):
+            break
+        loops.append(walk.loop(start_edge))
+    return loops
 
-    # Outgoing boundary edges per vertex (edges are sorted by src, then dst).
-    first = np.searchsorted(src, np.arange(n_v))
-    last = np.searchsorted(src, np.arange(n_v), side="right")
-    used = np.zeros(len(src), dtype=bool)
-    next_free = first.copy()  # lowest possibly-unused edge index per vertex
 
-    def unused_out(v: int) -> list[int]:
-        return [k for k in range(next_free[v], last[v]) if not used[k]]
+class _LoopWalk:
+    """The boundary edges (sorted by src, then dst) of :func:`cluster_boundary_loops` and
+    which are used, walked into loops one start edge at a time."""
 
-    def faces_with(x: int, y: int) -> np.ndarray:
-        k = x * n_v + y
-        lo = np.searchsorted(he_sorted, k)
-        hi = np.searchsorted(he_sorted, k, side="right")
-        return he_order[lo:hi] // 3
+    def __init__(self, faces, src, dst, face_row) -> None:
+        self.faces, self.src, self.dst, self.face_row = faces, src, dst, face_row
+        self.n_v = n_v = int(faces.max()) + 1
+        # Directed half-edges of the cluster, for walking around a vertex's fan.
+        he_key = (faces.ravel() * n_v + faces[:, [1, 2, 0]].ravel()).astype(np.int64)
+        self.he_order = np.argsort(he_key, kind="stable")
+        self.he_sorted = he_key[self.he_order]
+        # Outgoing boundary edges per vertex.
+        self.last = np.searchsorted(src, np.arange(n_v), side="right")
+        self.used = np.zeros(len(src), dtype=bool)
+        self.next_free = np.searchsorted(src, np.arange(n_v))  # lowest possibly-unused edge
 
-    def fan_choice(edge: int, cands: list[int]) -> int:
-        b = int(dst[edge])
-        row = int(face_row[edge])
-        by_dst = {int(dst[k]): k for k in reversed(cands)}
+    def unused_out(self, v: int) -> list[int]:
+        """Unused boundary edges leaving vertex ``v``."""
+        while self.next_free[v] < self.last[v] and self.used[self.next_free[v]]:
+            self.next_free[v] += 1
+        return [k for k in range(self.next_free[v], self.last[v]) if not self.used[k]]
+
+    def faces_with(self, x: int, y: int) -> np.ndarray:
+        """Rows of the faces with the directed half-edge x → y."""
+        k = x * self.n_v + y
+        lo = np.searchsorted(self.he_sorted, k)
+        hi = np.searchsorted(self.he_sorted, k, side="right")
+        return self.he_order[lo:hi] // 3
+
+    def fan_choice(self, edge: int, cands: list[int]) -> int:
+        """The candidate reached by turning through the faces around ``dst[edge]`` from the
+        face of ``edge``; the first candidate if that walk fails."""
+        b = int(self.dst[edge])
+        row = int(self.face_row[edge])
+        by_dst = {int(self.dst[k]): k for k in reversed(cands)}
         seen: set[int] = set()
         while row not in seen:
             seen.add(row)
-            tri = faces[row]
+            tri = self.faces[row]
             c = int(tri[(int(np.flatnonzero(tri == b)[0]) + 1) % 3])
             if c in by_dst:
                 return by_dst[c]
-            across = faces_with(c, b)
+            across = self.faces_with(c, b)
             if len(across) != 1:
                 break
             row = int(across[0])
         return cands[0]
 
-    loops = []
-    start_edge = 0
-    while True:
-        while start_edge < len(src) and used[start_edge]:
-            start_edge += 1
-        if start_edge == len(src):
-            break
+    def loop(self, start_edge: int) -> np.ndarray:
+        """The loop from the unused edge ``start_edge`` back to it, marking its edges used."""
         e = start_edge
-        v0 = int(src[e])
+        v0 = int(self.src[e])
         loop = [v0]
         while True:
-            used[e] = True
-            b = int(dst[e])
-            while next_free[b] < last[b] and used[next_free[b]]:
-                next_free[b] += 1
-            cands = unused_out(b)
+            self.used[e] = True
+            b = int(self.dst[e])
+            cands = self.unused_out(b)
             if b == v0:
                 cands = sorted([*cands, start_edge])
             if not cands:
                 break  # in-degree = out-degree on a boundary chain: cannot happen
-            e = cands[0] if len(cands) == 1 else fan_choice(e, cands)
+            e = cands[0] if len(cands) == 1 else self.fan_choice(e, cands)
             if e == start_edge:
                 break
             loop.append(b)
-        loops.append(np.asarray(loop, dtype=np.int64))
-    return loops
+        return np.asarray(loop, dtype=np.int64)
 
 
 # ---------------------------------------------------------------------------
@@ -268,24 +282,17 @@ def winding_numbers(loops_2d: list[np.ndarray], points: np.ndarray) -> np.ndarra
 # ---------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
-def _slab_areas(p0, p1):
-    """Area of the plane at each winding number, by vertical slabs (index w + E)."""
-    n_e = p0.shape[0]
-    x0, y0, x1, y1 = p0[:, 0], p0[:, 1], p1[:, 0], p1[:, 1]
-    xmin = np.minimum(x0, x1)
-    xmax = np.maximum(x0, x1)
-    ymin = np.minimum(y0, y1)
-    ymax = np.maximum(y0, y1)
-    # Abscissae of proper crossings between edges.
+@numba.njit(cache=True, inline="always")
+def _crossing_abscissae(x0, y0, x1, y1, box):
+    """Abscissae of the proper crossings between edges (x0, y0)→(x1, y1); ``box`` (4, E):
+    xmin, xmax, ymin, ymax of each edge."""
+    xmin, xmax, ymin, ymax = box[0], box[1], box[2], box[3]
     xs = [0.0]
     xs.pop()
-    for i in range(n_e):
+    for i in range(x0.shape[0]):
         dxi, dyi = x1[i] - x0[i], y1[i] - y0[i]
-        for j in range(i + 1, n_e):
-            if xmax[j] <= xmin[i] or xmin[j] >= xmax[i]:
-                continue
-            if ymax[j] <= ymin[i] or ymin[j] >= ymax[i]:
+        for j in range(i + 1, x0.shape[0]):
+            if xmax[j] <= xmin[i] or xmin[j] >= xmax[i] or ymax[j] <= ymin[i] or ymin[j] >= ymax[i]:
                 continue
             dxj, dyj = x1[j] - x0[j], y1[j] - y0[j]
             den = dxi * dyj - dyi * dxj
@@ -296,30 +303,45 @@ def _slab_areas(p0, p1):
             s = (qx * dyi - qy * dxi) / den
             if 0.0 < t < 1.0 and 0.0 < s < 1.0:
                 xs.append(x0[i] + t * dxi)
-    events = np.unique(np.concatenate((x0, x1, np.array(xs))))
+    return np.array(xs)
+
+
+@numba.njit(cache=True, inline="always")
+def _add_slab(x0, y0, x1, y1, xl, xr, areas, ys, sg):
+    """Add the slab xl < x < xr, cut by the edges that span it, to ``areas`` (index w + E);
+    ``ys``, ``sg`` (E,) are scratch."""
+    n_e = x0.shape[0]
+    xm = 0.5 * (xl + xr)
+    m = 0
+    for e in range(n_e):
+        if min(x0[e], x1[e]) < xm < max(x0[e], x1[e]):
+            t = (xm - x0[e]) / (x1[e] - x0[e])
+            ys[m] = y0[e] + t * (y1[e] - y0[e])
+            sg[m] = 1 if x1[e] > x0[e] else -1
+            m += 1
+    order = np.argsort(ys[:m])
+    w = 0
+    for q in range(m - 1):
+        w += sg[order[q]]
+        areas[w + n_e] += (xr - xl) * (ys[order[q + 1]] - ys[order[q]])
+
+
+@numba.njit(cache=True)
+def _slab_areas(p0, p1):
+    """Area of the plane at each winding number, by vertical slabs (index w + E)."""
+    n_e = p0.shape[0]
+    x0, y0, x1, y1 = p0[:, 0], p0[:, 1], p1[:, 0], p1[:, 1]
+    box = np.empty((4, n_e))
+    box[0], box[1] = np.minimum(x0, x1), np.maximum(x0, x1)
+    box[2], box[3] = np.minimum(y0, y1), np.maximum(y0, y1)
+    xs = _crossing_abscissae(x0, y0, x1, y1, box)
+    events = np.unique(np.concatenate((x0, x1, xs)))
     areas = np.zeros(2 * n_e + 1)
     ys = np.empty(n_e)
     sg = np.empty(n_e, np.int64)
     for k in range(len(events) - 1):
-        xl, xr = events[k], events[k + 1]
-        width = xr - xl
-        if width <= 0.0:
-            continue
-        xm = 0.5 * (xl + xr)
-        m = 0
-        for e in range(n_e):
-            if xmin[e] < xm < xmax[e]:
-                t = (xm - x0[e]) / (x1[e] - x0[e])
-                ys[m] = y0[e] + t * (y1[e] - y0[e])
-                sg[m] = 1 if x1[e] > x0[e] else -1
-                m += 1
-        if m == 0:
-            continue
-        order = np.argsort(ys[:m])
-        w = 0
-        for q in range(m - 1):
-            w += sg[order[q]]
-            areas[w + n_e] += width * (ys[order[q + 1]] - ys[order[q]])
+        if events[k + 1] > events[k]:
+            _add_slab(x0, y0, x1, y1, events[k], events[k + 1], areas, ys, sg)
     return areas
 
 

@@ -49,26 +49,11 @@ BATCH_FLOATS = (
 BATCH_INTS = ("max_winding", "min_winding", "n_boundary_edges", "n_samples")
 
 
-@numba.njit(cache=True)
-def _diagnose_one(vertices, faces, area_normals, areas, ids, frame, bary, out_f, out_i):
-    """One pair of :func:`_diagnose_batch`: fill ``out_f`` (BATCH_FLOATS) and ``out_i``."""
-    u, v, w = frame[0], frame[1], frame[2]
-    n = ids.shape[0]
-    fv = np.empty((n, 3), np.int64)
-    a_tot = 0.0
-    s_dot_w = 0.0
-    proj = np.empty(n)
-    for i in range(n):
-        f = ids[i]
-        fv[i] = faces[f]
-        a_tot += areas[f]
-        proj[i] = area_normals[f, 0] * w[0] + area_normals[f, 1] * w[1] + area_normals[f, 2] * w[2]
-        s_dot_w += proj[i]
-    out_f[0] = s_dot_w
-    # Exact region areas of the projected algebraic boundary.
-    src, dst = _boundary_segments(fv, vertices.shape[0])
-    n_e = src.shape[0]
-    p0, p1 = projected_segments(vertices, src, dst, frame)
+@numba.njit(cache=True, inline="always")
+def _region_terms(p0, p1, a_tot, out_f, out_i):
+    """The exact region areas of the projected boundary p0→p1 into ``out_f[1:5]``
+    (signed, non-zero, w ≥ 2, Σ_{w≥2}(w − 1)α) and ``out_i[0:3]`` (max, min w, edges)."""
+    n_e = p0.shape[0]
     signed = nonzero = ge2 = over = 0.0
     w_max = w_min = 0
     if n_e:
@@ -86,10 +71,14 @@ def _diagnose_one(vertices, faces, area_normals, areas, ids, frame, bary, out_f,
                 over += (wk - 1) * reg[k]
     out_f[1], out_f[2], out_f[3], out_f[4] = signed, nonzero, ge2, over
     out_i[0], out_i[1], out_i[2] = w_max, w_min, n_e
-    k_s = bary.shape[0]
-    if k_s == 0 or n == 0:
-        return
-    # Layers over sample points (k_s per face, on every face that is not edge-on).
+
+
+@numba.njit(cache=True, inline="always")
+def _projected_faces(vertices, fv, proj, areas, ids, frame):
+    """Projected corners (n, 3, 2), corner depths (n, 3) and facing sign (n,) of the faces
+    ``fv`` (0 where edge-on), with the number of faces not edge-on."""
+    u, v, w = frame[0], frame[1], frame[2]
+    n = fv.shape[0]
     tri = np.empty((n, 3, 2))
     depth = np.empty((n, 3))
     sign = np.zeros(n, np.int64)
@@ -103,10 +92,17 @@ def _diagnose_one(vertices, faces, area_normals, areas, ids, frame, bary, out_f,
         if abs(proj[i]) > 1e-15 * areas[ids[i]]:
             sign[i] = 1 if proj[i] > 0 else -1
             n_live += 1
+    return tri, depth, sign, n_live
+
+
+@numba.njit(cache=True, inline="always")
+def _sample_points(tri, sign, n_live, bary):
+    """The ``bary`` points (k_s, 3) of every face not edge-on, and the face of each."""
+    k_s = bary.shape[0]
     pts = np.empty((n_live * k_s, 2))
     owner = np.empty(n_live * k_s, np.int64)
     q = 0
-    for i in range(n):
+    for i in range(tri.shape[0]):
         if sign[i] == 0:
             continue
         for s in range(k_s):
@@ -115,9 +111,16 @@ def _diagnose_one(vertices, faces, area_normals, areas, ids, frame, bary, out_f,
                 pts[q, d] += bary[s, 2] * tri[i, 2, d]
             owner[q] = i
             q += 1
-    front, back, top = _layer_counts(tri, sign, depth, pts)
+    return pts, owner
+
+
+@numba.njit(cache=True, inline="always")
+def _sample_terms(proj, sign, k_s, owner, layers, out_f):
+    """Silhouette, visible, covered areas and the VPA from the sample points' ``layers``
+    (front, back, top) into ``out_f[5:9]``."""
+    front, back, top = layers
     sil = vis = cov = vpa = 0.0
-    for q in range(pts.shape[0]):
+    for q in range(owner.shape[0]):
         i = owner[q]
         wt = abs(proj[i]) / k_s / max(front[q] + back[q], 1)
         ts = sign[top[q]] if top[q] >= 0 else 0
@@ -129,6 +132,35 @@ def _diagnose_one(vertices, faces, area_normals, areas, ids, frame, bary, out_f,
         if sign[i] > 0 and top[q] == i:
             vpa += proj[i] / k_s
     out_f[5], out_f[6], out_f[7], out_f[8] = sil, vis, cov, vpa
+
+
+@numba.njit(cache=True)
+def _diagnose_one(vertices, faces, area_normals, areas, ids, frame, bary, out_f, out_i):
+    """One pair of :func:`_diagnose_batch`: fill ``out_f`` (BATCH_FLOATS) and ``out_i``."""
+    w = frame[2]
+    n = ids.shape[0]
+    fv = np.empty((n, 3), np.int64)
+    a_tot = 0.0
+    s_dot_w = 0.0
+    proj = np.empty(n)
+    for i in range(n):
+        f = ids[i]
+        fv[i] = faces[f]
+        a_tot += areas[f]
+        proj[i] = area_normals[f, 0] * w[0] + area_normals[f, 1] * w[1] + area_normals[f, 2] * w[2]
+        s_dot_w += proj[i]
+    out_f[0] = s_dot_w
+    # Exact region areas of the projected algebraic boundary.
+    src, dst = _boundary_segments(fv, vertices.shape[0])
+    p0, p1 = projected_segments(vertices, src, dst, frame)
+    _region_terms(p0, p1, a_tot, out_f, out_i)
+    k_s = bary.shape[0]
+    if k_s == 0 or n == 0:
+        return
+    # Layers over sample points (k_s per face, on every face that is not edge-on).
+    tri, depth, sign, n_live = _projected_faces(vertices, fv, proj, areas, ids, frame)
+    pts, owner = _sample_points(tri, sign, n_live, bary)
+    _sample_terms(proj, sign, k_s, owner, _layer_counts(tri, sign, depth, pts), out_f)
     out_i[3] = pts.shape[0]
 
 

@@ -34,35 +34,21 @@ from harness.winding import (
 )
 
 
-@numba.njit(cache=True)
-def _layer_counts(tri, sign, depth, pts):
-    """Front (sign > 0) and back (sign < 0) projected triangles strictly containing each point,
-    and the one nearest the viewer (largest interpolated depth; -1 if none)."""
+@numba.njit(cache=True, inline="always")
+def _bin_triangles(tri, sign, g, lo, cell):
+    """Bin the triangles not edge-on by bounding box into a g × g grid of cells ``cell``
+    (2,) from ``lo`` (2,): CSR ``(ptr (g² + 1,), items)``."""
     n_t = tri.shape[0]
-    n_p = pts.shape[0]
-    front = np.zeros(n_p, np.int64)
-    back = np.zeros(n_p, np.int64)
-    top = np.full(n_p, -1, np.int64)
-    if n_t == 0 or n_p == 0:
-        return front, back, top
-    lo_x, lo_y = tri[:, :, 0].min(), tri[:, :, 1].min()
-    hi_x, hi_y = tri[:, :, 0].max(), tri[:, :, 1].max()
-    g = max(1, min(512, int(np.sqrt(n_t))))
-    cw = max((hi_x - lo_x) / g, 1e-300)
-    ch = max((hi_y - lo_y) / g, 1e-300)
-    # Bin triangles by bounding box into a g x g grid (CSR).
     c0 = np.empty((n_t, 4), np.int64)
     count = np.zeros(g * g + 1, np.int64)
     for t in range(n_t):
-        ix0 = min(g - 1, int((tri[t, :, 0].min() - lo_x) / cw))
-        ix1 = min(g - 1, int((tri[t, :, 0].max() - lo_x) / cw))
-        iy0 = min(g - 1, int((tri[t, :, 1].min() - lo_y) / ch))
-        iy1 = min(g - 1, int((tri[t, :, 1].max() - lo_y) / ch))
-        c0[t, 0], c0[t, 1], c0[t, 2], c0[t, 3] = ix0, ix1, iy0, iy1
+        for d in range(2):
+            c0[t, 2 * d] = min(g - 1, int((tri[t, :, d].min() - lo[d]) / cell[d]))
+            c0[t, 2 * d + 1] = min(g - 1, int((tri[t, :, d].max() - lo[d]) / cell[d]))
         if sign[t] == 0:
             continue
-        for ix in range(ix0, ix1 + 1):
-            for iy in range(iy0, iy1 + 1):
+        for ix in range(c0[t, 0], c0[t, 1] + 1):
+            for iy in range(c0[t, 2], c0[t, 3] + 1):
                 count[ix * g + iy + 1] += 1
     ptr = np.cumsum(count)
     fill = ptr[:-1].copy()
@@ -74,39 +60,61 @@ def _layer_counts(tri, sign, depth, pts):
             for iy in range(c0[t, 2], c0[t, 3] + 1):
                 items[fill[ix * g + iy]] = t
                 fill[ix * g + iy] += 1
+    return ptr, items
+
+
+@numba.njit(cache=True, inline="always")
+def _depth_inside(tri, depth, t, s, px, py, ef):
+    """Depth of triangle ``t`` (facing sign ``s``) at (px, py) if it strictly contains the
+    point, else -inf; ``ef`` (3,) is scratch."""
+    for k in range(3):
+        ax, ay = tri[t, k, 0], tri[t, k, 1]
+        bx, by = tri[t, (k + 1) % 3, 0], tri[t, (k + 1) % 3, 1]
+        ef[k] = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+        if s * ef[k] <= 0.0:
+            return -np.inf
+    # Edge k's function is proportional to the barycentric of corner k + 2.
+    return (ef[0] * depth[t, 2] + ef[1] * depth[t, 0] + ef[2] * depth[t, 1]) / (
+        ef[0] + ef[1] + ef[2]
+    )
+
+
+@numba.njit(cache=True)
+def _layer_counts(tri, sign, depth, pts):
+    """Front (sign > 0) and back (sign < 0) projected triangles strictly containing each point,
+    and the one nearest the viewer (largest interpolated depth; -1 if none)."""
+    n_t = tri.shape[0]
+    n_p = pts.shape[0]
+    front = np.zeros(n_p, np.int64)
+    back = np.zeros(n_p, np.int64)
+    top = np.full(n_p, -1, np.int64)
+    if n_t == 0 or n_p == 0:
+        return front, back, top
+    lo = np.array([tri[:, :, 0].min(), tri[:, :, 1].min()])
+    g = max(1, min(512, int(np.sqrt(n_t))))
+    cell = np.array([max((tri[:, :, d].max() - lo[d]) / g, 1e-300) for d in range(2)])
+    ptr, items = _bin_triangles(tri, sign, g, lo, cell)
     ef = np.empty(3)
     for p in range(n_p):
         px, py = pts[p, 0], pts[p, 1]
         best = -np.inf
-        ix = int((px - lo_x) / cw)
-        iy = int((py - lo_y) / ch)
+        ix = int((px - lo[0]) / cell[0])
+        iy = int((py - lo[1]) / cell[1])
         if ix < 0 or iy < 0 or ix > g or iy > g:
             continue
         ix, iy = min(ix, g - 1), min(iy, g - 1)
-        cell = ix * g + iy
-        for q in range(ptr[cell], ptr[cell + 1]):
+        for q in range(ptr[ix * g + iy], ptr[ix * g + iy + 1]):
             t = items[q]
-            s = sign[t]
-            inside = True
-            for k in range(3):
-                ax, ay = tri[t, k, 0], tri[t, k, 1]
-                bx, by = tri[t, (k + 1) % 3, 0], tri[t, (k + 1) % 3, 1]
-                ef[k] = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
-                if s * ef[k] <= 0.0:
-                    inside = False
-                    break
-            if inside:
-                if s > 0:
-                    front[p] += 1
-                else:
-                    back[p] += 1
-                # Edge k's function is proportional to the barycentric of corner k + 2.
-                h = (ef[0] * depth[t, 2] + ef[1] * depth[t, 0] + ef[2] * depth[t, 1]) / (
-                    ef[0] + ef[1] + ef[2]
-                )
-                if h > best:
-                    best = h
-                    top[p] = t
+            h = _depth_inside(tri, depth, t, sign[t], px, py, ef)
+            if h == -np.inf:
+                continue
+            if sign[t] > 0:
+                front[p] += 1
+            else:
+                back[p] += 1
+            if h > best:
+                best = h
+                top[p] = t
     return front, back, top
 
 
