@@ -260,6 +260,7 @@ def _report_diagnosis(rep, config: Config, acc: _Measured) -> None:
     thr = config.stats.thresholds
     labels = [threshold_label(t) for t in thr]
     diag = pd.concat(acc.diags, ignore_index=True)
+    vpa = "exact" if p.exact_census else "converged"
     rep.heading("Winding-number diagnosis of the exceptions")
     if diag.empty:
         rep.text("No exceptions to diagnose.")
@@ -280,7 +281,7 @@ def _report_diagnosis(rep, config: Config, acc: _Measured) -> None:
             f"over all {n} clusters with Δx > {labels[-1]} (all models): "
             f"{pct['w_ge_2']:.1f} % accounted for by w ≥ 2 regions, {pct['covered']:.1f} % need "
             f"a front region under a back-facing sheet, {pct['artifact']:.1f} % go with the "
-            f"converged VPA, {pct['neither']:.1f} % neither ({pct['w_ge_2_present']:.1f} % have "
+            f"{vpa} VPA, {pct['neither']:.1f} % neither ({pct['w_ge_2_present']:.1f} % have "
             "some w ≥ 2 region)",
             "differs: w ≥ 2 is not necessary (a covered front region also violates the bound)"
             if pct["covered"] > 0
@@ -303,10 +304,10 @@ def _report_diagnosis(rep, config: Config, acc: _Measured) -> None:
         rep.csv(chk, "diagnosis_crosscheck")
         rep.table(
             census.crosscheck_summary(chk),
-            f"Converged VPA (2D layers) against the ray engine's stratified VPA "
-            f"(K={p.crosscheck_samples}) on {p.crosscheck} random diagnosed pairs per model: "
-            f"(rays − layers)/A, and the share whose class at Δx > {labels[-1]} is the same "
-            "with either",
+            ("Exact VPA" if p.exact_census else "Converged VPA (2D layers)")
+            + f" against the ray engine's stratified VPA (K={p.crosscheck_samples}) on "
+            f"{p.crosscheck} random diagnosed pairs per model: (rays − {vpa})/A, and the share "
+            f"whose class at Δx > {labels[-1]} is the same with either",
             csv="diagnosis_crosscheck_summary",
         )
 
