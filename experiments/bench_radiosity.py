@@ -323,8 +323,10 @@ def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples:
     scene = load_scene(scene_path)
     B_ref, noise_ref = _reference(scene, ref_dir, rays)[:2]
     reference_noise(scene, B_ref, noise_ref, out / "reference_noise.csv")
-    nodes, t_nodes, c_nodes, _ = _timed(lambda: build_nodes(scene), {})
-    solve(scene, epsilon=0.1, nodes=nodes, max_iter=2)  # warm-up
+    nodes, t_nodes, c_nodes = None, 0.0, 0.0
+    if eps or final:  # the solver's rows (none: the gather's alone)
+        nodes, t_nodes, c_nodes, _ = _timed(lambda: build_nodes(scene), {})
+        solve(scene, epsilon=0.1, nodes=nodes, max_iter=2)  # warm-up
     reference_solve(scene, rays_per_face=2, light_samples=2, seed=1)  # warm-up
     rows = []
 
@@ -481,9 +483,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-scaling", action="store_true")
     ap.add_argument("--sizes", nargs="+", default=["10k", "100k", "1.6M"])
     ap.add_argument("--versus", action="store_true", help="solver vs low-sample gather")
-    ap.add_argument("--versus-eps", type=float, nargs="+", default=[1e-3, 3e-4, 1e-4, 3e-5])
+    ap.add_argument("--versus-eps", type=float, nargs="*", default=[1e-3, 3e-4, 1e-4, 3e-5])
     ap.add_argument(
-        "--versus-samples", nargs="+", default=["4/2", "8/2", "16/4", "32/8"],
+        "--versus-samples", nargs="*", default=["4/2", "8/2", "16/4", "32/8"],
         help="gather rays / light samples per face of the Monte-Carlo gather",
     )  # fmt: skip
     ap.add_argument("--ablation", action="store_true", help="one approximation at a time")
