@@ -175,3 +175,48 @@ def measure_each(
     atomic_write_csv(out, pd.DataFrame(rows))
     print(f"wrote {out} ({os.cpu_count()} CPUs)")
     return out
+
+
+def staged(fn: Callable[[], object], stages: dict[str, tuple[str, str]]):
+    """Run ``fn()`` with the CPU seconds (process clock: every thread) of some functions.
+
+    ``stages`` maps a column name to ``(module, name)``: the function as that module looks
+    it up (``"harness.radiosity.state", "make_links"``, or a method
+    ``"harness.radiosity.state", "SolverState.sweep"``), wrapped with a timer for the call
+    (a handful of attributes, so no profiler overhead); nested stages include their callees,
+    a name the module lacks counts 0. Returns ``(result, wall s, CPU s, {column: CPU s})``.
+    """
+    import functools
+    import importlib
+
+    cols = dict.fromkeys(stages, 0.0)
+    patched = []
+
+    def timer(col, f):
+        @functools.wraps(f)
+        def run(*a, **k):
+            c0 = time.process_time()
+            try:
+                return f(*a, **k)
+            finally:
+                cols[col] += time.process_time() - c0
+
+        return run
+
+    for col, (module, name) in stages.items():
+        owner = importlib.import_module(module)
+        *path, attr = name.split(".")
+        for part in path:
+            owner = getattr(owner, part, None)
+        if owner is None or not hasattr(owner, attr):
+            log.warning("staged: %s has no %s (column %s stays 0)", module, name, col)
+            continue
+        patched.append((owner, attr, getattr(owner, attr)))
+        setattr(owner, attr, timer(col, getattr(owner, attr)))
+    t0, c0 = time.perf_counter(), time.process_time()
+    try:
+        out = fn()
+    finally:
+        for owner, attr, f in reversed(patched):
+            setattr(owner, attr, f)
+    return out, time.perf_counter() - t0, time.process_time() - c0, cols
