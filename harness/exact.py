@@ -120,7 +120,7 @@ def _grid(px, py, live):
         if rep == 1:
             for c in range(g * g):
                 count[c + 1] += count[c]
-            faces = np.empty(count[g * g], np.int64)
+            faces = np.empty(count[g * g], np.int32)
             fill = count[:-1].copy()
         for f in range(len(px)):
             if not live[f]:
@@ -136,7 +136,7 @@ def _grid(px, py, live):
     return x0, y0, hx, hy, g, count, faces
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _cells(xs, ys, x0, y0, hx, hy, g):
     i0 = min(g - 1, max(0, int((xs.min() - x0) / hx)))
     i1 = min(g - 1, max(0, int((xs.max() - x0) / hx)))
@@ -162,6 +162,21 @@ def _piece(px, py, pz, nrm, slope, f, g, buf, lines, hp):
         x1, y1 = px[g, k1] - ox, py[g, k1] - oy
         lines[e, 0], lines[e, 1] = -(y1 - y0), x1 - x0
         lines[e, 2] = (y1 - y0) * x0 - (x1 - x0) * y0
+        hi = -np.inf
+        for k in range(3):
+            hi = max(hi, lines[e, 0] * (px[f, k] - ox) + lines[e, 1] * (py[f, k] - oy) + lines[e, 2])
+        if hi <= 0.0:  # proj(f) outside this edge of proj(g)
+            return 0, 0
+    for e in range(3):  # proj(g) outside an edge of proj(f)
+        k0 = e if nrm[f, 2] > 0.0 else 2 - e
+        k1 = (e + 1) % 3 if nrm[f, 2] > 0.0 else (4 - e) % 3
+        x0, y0 = px[f, k0] - ox, py[f, k0] - oy
+        ex, ey = px[f, k1] - ox - x0, py[f, k1] - oy - y0
+        hi = -np.inf
+        for k in range(3):
+            hi = max(hi, ex * (py[g, k] - oy - y0) - ey * (px[g, k] - ox - x0))
+        if hi <= 0.0:
+            return 0, 0
     # depth planes z(x, y) = z0 − (su (x − x0) + sv (y − y0)); f's through the origin
     gx0, gy0 = px[g, 0] - ox, py[g, 0] - oy
     au, av = slope[g, 0], slope[g, 1]
@@ -210,7 +225,7 @@ def _may_hide(px, py, pz, slope, f, h):
     return False
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _lca(st, lg, i, j):
     """Depth and split of ``LCA`` of the leaves at distinct DFS positions ``i``, ``j``."""
     if i > j:
@@ -220,7 +235,7 @@ def _lca(st, lg, i, j):
     return m >> 32, m & 0xFFFFFFFF
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _sort_desc(key, idx, n):
     """``idx[:n]`` reordered by decreasing ``key[idx]`` (insertion sort: the lists are short;
     stable, so the order is deterministic)."""

@@ -26,7 +26,7 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def area(xs, ys, n):
     """Signed area of the polygon ``xs[:n], ys[:n]`` (positive counter-clockwise)."""
     if n < 3:
@@ -38,7 +38,7 @@ def area(xs, ys, n):
     return 0.5 * s
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def clip_keep(xs, ys, n, vals, ox, oy):
     """The part of a convex polygon where the linear function with vertex values ``vals``
     is >= 0, into ``ox``, ``oy`` (capacity ``n + 1``). Returns its vertex count (the
@@ -58,7 +58,7 @@ def clip_keep(xs, ys, n, vals, ox, oy):
     return m
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _split(xs, ys, n, vals, ix, iy, qx, qy):
     """Both sides of a convex polygon cut where ``vals`` (vertex values of a linear function)
     changes sign: ``vals >= 0`` into ``ix, iy``, ``vals <= 0`` into ``qx, qy``; returns both
@@ -84,7 +84,7 @@ def _split(xs, ys, n, vals, ix, iy, qx, qy):
     return m_in, m_out
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _append(out, start, n_out, xs, ys, n):
     """Append a polygon to the flat list ``out`` (2, cap) with offsets ``start``, growing
     both as needed; returns them."""
@@ -103,7 +103,7 @@ def _append(out, start, n_out, xs, ys, n):
     return out, start
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _keep(out, start, oarea, obox, n_out, xs, ys, n, a, box):
     """Append a polygon with its area ``a`` and box ``box`` (x0, x1, y0, y1) to the flat
     list ``out``, ``start`` and its rows ``oarea`` (cap,), ``obox`` (cap, 4), growing all as
@@ -123,7 +123,7 @@ def _keep(out, start, oarea, obox, n_out, xs, ys, n, a, box):
     return out, start, oarea, obox
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def box_of(xs, ys, n, box):
     """The box (x0, x1, y0, y1) of ``xs[:n], ys[:n]`` into ``box`` (4,)."""
     box[0], box[1], box[2], box[3] = xs[0], xs[0], ys[0], ys[0]
