@@ -182,27 +182,24 @@ def _piece(px, py, pz, nrm, slope, f, g, buf, lines, hp):
     au, av = slope[g, 0], slope[g, 1]
     lines[3, 0], lines[3, 1] = slope[f, 0] - au, slope[f, 1] - av
     lines[3, 2] = (pz[g, 0] - oz) + au * gx0 + av * gy0 - DEPTH_TOL
-    ax, ay = buf[0], buf[1]
-    bx, by = buf[2], buf[3]
     for k in range(3):
-        ax[k], ay[k] = px[f, k] - ox, py[f, k] - oy
+        buf[0, k], buf[1, k] = px[f, k] - ox, py[f, k] - oy
     n = 3
     hn = 0
-    vals = buf[4]
     for e in range(4):
         lo = 0.0
         for i in range(n):
-            vals[i] = lines[e, 0] * ax[i] + lines[e, 1] * ay[i] + lines[e, 2]
-            lo = min(lo, vals[i])
+            buf[4, i] = lines[e, 0] * buf[0, i] + lines[e, 1] * buf[1, i] + lines[e, 2]
+            lo = min(lo, buf[4, i])
         if lo >= 0.0:
             continue
         hp[hn, 0], hp[hn, 1], hp[hn, 2] = lines[e, 0], lines[e, 1], lines[e, 2]
         hn += 1
-        n = clip_keep(ax, ay, n, vals, bx, by)
+        n = clip_keep(buf, n)
         if n < 3:
             return 0, 0
         for i in range(n):
-            ax[i], ay[i] = bx[i], by[i]
+            buf[0, i], buf[1, i] = buf[2, i], buf[3, i]
     return n, hn
 
 
@@ -391,7 +388,8 @@ def _direction(tri, an, mag, frame, st, lg, leaf_slot, split_slot, val, cnt, sta
                     break
                 if area(buf[0], buf[1], m) <= tiny:
                     continue
-                php[n_p, :hn] = hp[:hn]
+                for e in range(hn):
+                    php[n_p, e, 0], php[n_p, e, 1], php[n_p, e, 2] = hp[e, 0], hp[e, 1], hp[e, 2]
                 phn[n_p] = hn
                 box_of(buf[0], buf[1], m, pbox[n_p])
                 n_p += 1

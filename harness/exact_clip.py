@@ -39,21 +39,22 @@ def area(xs, ys, n):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def clip_keep(xs, ys, n, vals, ox, oy):
-    """The part of a convex polygon where the linear function with vertex values ``vals``
-    is >= 0, into ``ox``, ``oy`` (capacity ``n + 1``). Returns its vertex count (the
-    result may have no area: callers drop such pieces by area)."""
+def clip_keep(buf, n):
+    """The part of the convex polygon ``buf[0, :n], buf[1, :n]`` where the linear function
+    with vertex values ``buf[4, :n]`` is >= 0, into ``buf[2], buf[3]`` (capacity ``n + 1``;
+    rows of one array, as views would cost refcounts in the callers' loops). Returns its
+    vertex count (the result may have no area: callers drop such pieces by area)."""
     m = 0
     for i in range(n):
         j = i + 1 if i + 1 < n else 0
-        si, sj = vals[i], vals[j]
+        si, sj = buf[4, i], buf[4, j]
         if si >= 0.0:
-            ox[m], oy[m] = xs[i], ys[i]
+            buf[2, m], buf[3, m] = buf[0, i], buf[1, i]
             m += 1
         if (si > 0.0 and sj < 0.0) or (si < 0.0 and sj > 0.0):
             t = si / (si - sj)
-            ox[m] = xs[i] + t * (xs[j] - xs[i])
-            oy[m] = ys[i] + t * (ys[j] - ys[i])
+            buf[2, m] = buf[0, i] + t * (buf[0, j] - buf[0, i])
+            buf[3, m] = buf[1, i] + t * (buf[1, j] - buf[1, i])
             m += 1
     return m
 
