@@ -164,7 +164,9 @@ def _piece(px, py, pz, nrm, slope, f, g, buf, lines, hp):
         lines[e, 2] = (y1 - y0) * x0 - (x1 - x0) * y0
         hi = -np.inf
         for k in range(3):
-            hi = max(hi, lines[e, 0] * (px[f, k] - ox) + lines[e, 1] * (py[f, k] - oy) + lines[e, 2])
+            hi = max(
+                hi, lines[e, 0] * (px[f, k] - ox) + lines[e, 1] * (py[f, k] - oy) + lines[e, 2]
+            )
         if hi <= 0.0:  # proj(f) outside this edge of proj(g)
             return 0, 0
     for e in range(3):  # proj(g) outside an edge of proj(f)
