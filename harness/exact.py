@@ -146,14 +146,33 @@ def _cells(xs, ys, x0, y0, hx, hy, g):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _piece(px, py, pz, nrm, slope, f, g, buf, lines, hp):
-    """Hiding piece ``H = proj(f) ∩ proj(g) ∩ {z_g − z_f > DEPTH_TOL}``, in coordinates
-    relative to ``f``'s first corner: of its four lines (g's edges, counter-clockwise, and
+def _outside(px, py, nrm, f, g, ox, oy):
+    """True if ``proj(g)`` lies outside an edge of ``proj(f)`` (coordinates relative to
+    ``(ox, oy)``)."""
+    for e in range(3):
+        k0 = e if nrm[f, 2] > 0.0 else 2 - e
+        k1 = (e + 1) % 3 if nrm[f, 2] > 0.0 else (4 - e) % 3
+        x0, y0 = px[f, k0] - ox, py[f, k0] - oy
+        ex, ey = px[f, k1] - ox - x0, py[f, k1] - oy - y0
+        hi = -np.inf
+        for k in range(3):
+            hi = max(hi, ex * (py[g, k] - oy - y0) - ey * (px[g, k] - ox - x0))
+        if hi <= 0.0:
+            return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _piece(proj, f, g, buf, lines, hp):
+    """Hiding piece ``H = proj(f) ∩ proj(g) ∩ {z_g − z_f > DEPTH_TOL}`` of the projected faces
+    ``proj = (px, py, pz, nrm, slope)``, in coordinates relative to ``f``'s first corner: of
+    its four lines (g's edges, counter-clockwise, and
     the depth line; rows ``(A, B, C)``, inside ``A x + B y + C >= 0``) the ``hn`` that cut
     ``proj(f)`` into ``hp[:hn]`` (the others hold on all of it, so within ``proj(f)`` they
     change nothing), and its vertices in ``buf[0], buf[1]`` (``buf`` (5, 8), ``buf[4]``
     scratch; ``lines`` (4, 3) scratch). Returns ``(n, hn)``: the vertex count (0 if empty)
     and the lines kept (0: ``H`` is all of ``proj(f)``)."""
+    px, py, pz, nrm, slope = proj
     ox, oy, oz = px[f, 0], py[f, 0], pz[f, 0]
     for e in range(3):
         k0 = e if nrm[g, 2] > 0.0 else 2 - e  # counter-clockwise
@@ -169,16 +188,8 @@ def _piece(px, py, pz, nrm, slope, f, g, buf, lines, hp):
             )
         if hi <= 0.0:  # proj(f) outside this edge of proj(g)
             return 0, 0
-    for e in range(3):  # proj(g) outside an edge of proj(f)
-        k0 = e if nrm[f, 2] > 0.0 else 2 - e
-        k1 = (e + 1) % 3 if nrm[f, 2] > 0.0 else (4 - e) % 3
-        x0, y0 = px[f, k0] - ox, py[f, k0] - oy
-        ex, ey = px[f, k1] - ox - x0, py[f, k1] - oy - y0
-        hi = -np.inf
-        for k in range(3):
-            hi = max(hi, ex * (py[g, k] - oy - y0) - ey * (px[g, k] - ox - x0))
-        if hi <= 0.0:
-            return 0, 0
+    if _outside(px, py, nrm, f, g, ox, oy):
+        return 0, 0
     # depth planes z(x, y) = z0 − (su (x − x0) + sv (y − y0)); f's through the origin
     gx0, gy0 = px[g, 0] - ox, py[g, 0] - oy
     au, av = slope[g, 0], slope[g, 1]
@@ -265,11 +276,15 @@ def _boxes(px, py, pz, nrm, live):
 
 
 @numba.njit(cache=True, nogil=True)
-def _candidates(f, px, py, box, pz, slope, grid, stamp, st, lg, cand):
+def _candidates(f, proj, box, grid, stamp, lca, cand):
     """The faces that may hide some of ``f`` (projected boxes overlap, nearer somewhere,
     :func:`_may_hide`) with the depth and split of their LCA with ``f``: rows
-    ``(h, depth, split)`` of ``cand`` (grown as needed). Returns ``cand`` and the count.
-    With ``st`` of size 0 the LCA is not looked up."""
+    ``(h, depth, split)`` of ``cand`` (grown as needed). ``proj = (px, py, pz, nrm, slope)``,
+    ``box`` as :func:`_boxes`, ``grid`` as :func:`_grid`, ``lca = (st, lg)`` the sparse
+    table of :func:`harness.vpa.tree_queries.lca_table` (with ``st`` of size 0 the LCA is
+    not looked up). Returns ``cand`` and the count."""
+    px, py, pz, _, slope = proj
+    st, lg = lca
     x0, y0, hx, hy, g, cstart, cfaces = grid
     i0, i1, k0, k1 = _cells(px[f], py[f], x0, y0, hx, hy, g)
     fx0, fx1, fy0, fy1, fz0 = box[f, 0], box[f, 1], box[f, 2], box[f, 3], box[f, 4] + DEPTH_TOL
@@ -300,118 +315,128 @@ def _candidates(f, px, py, box, pz, slope, grid, stamp, st, lg, cand):
     return cand, n_c
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _start(px, py, f, vis):
+    """``f``'s projected triangle, relative to its first corner, as the only polygon of the
+    flat list ``vis = (poly, start, area, box)``; returns its area."""
+    poly, start, parea, pbox = vis
+    for k in range(3):
+        poly[0, k], poly[1, k] = px[f, k] - px[f, 0], py[f, k] - py[f, 0]
+    start[0], start[1] = 0, 3
+    parea[0] = area(poly[0], poly[1], 3)
+    box_of(poly[0], poly[1], 3, pbox[0])
+    return parea[0]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _level(proj, f, cand, cidx, n_c, r, work, pieces, tiny):
+    """The hiding pieces (:func:`_piece`) of ``f``'s candidates ``cand[cidx[r:n_c]]`` at the
+    LCA depth of ``cand[cidx[r]]``, those of area above ``tiny``, as lines and box into
+    ``pieces = (php (P, 4, 3), phn (P,), pbox (P, 4))``; ``work = (buf, lines, hp)`` scratch.
+    Returns the next ``r``, the piece count and whether a piece hides all of ``f`` (then
+    the level's remaining candidates are not clipped)."""
+    buf, lines, hp = work
+    php, phn, pbox = pieces
+    lev = cand[cidx[r], 1]
+    n_p = 0
+    while r < n_c and cand[cidx[r], 1] == lev:
+        h = cand[cidx[r], 0]
+        r += 1
+        m, hn = _piece(proj, f, h, buf, lines, hp)
+        if m == 0:
+            continue
+        if hn == 0:  # hides all of f
+            return r, n_p, True
+        if area(buf[0], buf[1], m) <= tiny:
+            continue
+        for e in range(hn):
+            php[n_p, e, 0], php[n_p, e, 1], php[n_p, e, 2] = hp[e, 0], hp[e, 1], hp[e, 2]
+        phn[n_p] = hn
+        box_of(buf[0], buf[1], m, pbox[n_p])
+        n_p += 1
+    return r, n_p, False
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _cut(vis, tmp, n_vis, pieces, n_p, tiny, scratch):
+    """The flat polygon list ``vis`` (``n_vis`` polygons) minus the first ``n_p`` of
+    ``pieces`` (:func:`_level`), ``tmp`` the other list (:func:`harness.exact_clip.subtract`
+    swaps them). Returns both lists, the polygon count and area left."""
+    php, phn, pbox = pieces
+    left = 0.0
+    for p in range(n_p):
+        if n_vis == 0:
+            break
+        tmp, n_vis, left = subtract(vis, n_vis, (php[p], phn[p], pbox[p]), tmp, tiny, scratch)
+        vis, tmp = tmp, vis
+    return vis, tmp, n_vis, left
+
+
 @numba.njit(cache=True, nogil=True)
-def _direction(tri, an, mag, frame, st, lg, leaf_slot, split_slot, val, cnt, stats):
-    """One direction: every front face's ``+a_f·ω`` at its leaf slot and ``−Δ`` at the LCA
-    slots of its hiders, into the pre-order rows ``val``, ``cnt``; ``stats`` (STATS).
+def _direction(faces, frame, lca, slots, out):
+    """One direction (``frame`` (3, 3)) of the faces ``(tri, an, mag)``: every front face's
+    ``+a_f·ω`` at its leaf slot and ``−Δ`` at the LCA slots of its hiders into the
+    pre-order rows ``val``, ``cnt`` of ``out = (val, cnt, stats)``, ``stats`` (STATS);
+    ``lca = (st, lg)``, ``slots = (leaf_slot, split_slot)`` (:mod:`harness.vpa.tree_queries`).
 
     A face's candidate occluders are ordered by decreasing LCA depth and clipped one
     level at a time; once nothing of the face is left, the shallower levels are not
     clipped (it is hidden in every ancestor above)."""
+    tri, an, mag = faces
+    leaf_slot, split_slot = slots
+    val, cnt, stats = out
     px, py, pz, nrm, live = _project(tri, an, mag, frame)
     grid = _grid(px, py, live)
     box, slope = _boxes(px, py, pz, nrm, live)
+    proj = (px, py, pz, nrm, slope)
     n_f = len(tri)
     stamp = np.full(n_f, -1, np.int64)
-    buf = np.empty((5, 8))
-    lines = np.empty((4, 3))
-    hp = np.empty((4, 3))
+    work = (np.empty((5, 8)), np.empty((4, 3)), np.empty((4, 3)))
     scratch = np.empty((8, 64))
     cand = np.empty((64, 3), np.int64)
     cidx = np.empty(64, np.int64)
-    php = np.empty((64, 4, 3))
-    phn = np.empty(64, np.int64)
-    pbox = np.empty((64, 4))
-    vis, vstart, varea, vbox = (
-        np.empty((2, 64)),
-        np.zeros(16, np.int64),
-        np.empty(15),
-        np.empty((15, 4)),
-    )
-    tmp, tstart, tarea, tbox = (
-        np.empty((2, 64)),
-        np.zeros(16, np.int64),
-        np.empty(15),
-        np.empty((15, 4)),
-    )
-    tx, ty = np.empty(3), np.empty(3)
+    pieces = (np.empty((64, 4, 3)), np.empty(64, np.int64), np.empty((64, 4)))
+    vis = (np.empty((2, 64)), np.zeros(16, np.int64), np.empty(15), np.empty((15, 4)))
+    tmp = (np.empty((2, 64)), np.zeros(16, np.int64), np.empty(15), np.empty((15, 4)))
     for f in range(n_f):
         w_f = nrm[f, 2]
         if not w_f > 0.0:
             continue
         stats[2] += 1
-        x = leaf_slot[f]
-        val[x] += w_f
-        cnt[x] += 1
+        val[leaf_slot[f]] += w_f
+        cnt[leaf_slot[f]] += 1
         if not live[f]:
             continue
-        for k in range(3):
-            tx[k], ty[k] = px[f, k] - px[f, 0], py[f, k] - py[f, 0]
-        a_full = area(tx, ty, 3)
+        a_full = _start(px, py, f, vis)
         if not a_full > 0.0:
             continue
-        tiny = TINY * a_full
-        cand, n_c = _candidates(f, px, py, box, pz, slope, grid, stamp, st, lg, cand)
+        cand, n_c = _candidates(f, proj, box, grid, stamp, lca, cand)
         if n_c == 0:
             continue
         stats[3] += n_c
         if n_c > len(cidx):
-            cidx = np.empty(len(cand), np.int64)
-            php, phn, pbox = (
-                np.empty((len(cand), 4, 3)),
-                np.empty(len(cand), np.int64),
-                np.empty((len(cand), 4)),
-            )
+            n = len(cand)
+            cidx = np.empty(n, np.int64)
+            pieces = (np.empty((n, 4, 3)), np.empty(n, np.int64), np.empty((n, 4)))
         for r in range(n_c):
             cidx[r] = r
         _sort_desc(cand[:, 1], cidx, n_c)
-        vis[0, :3], vis[1, :3] = tx, ty
-        vstart[0], vstart[1] = 0, 3
-        varea[0] = a_full
-        box_of(tx, ty, 3, vbox[0])
-        n_vis = 1
+        tiny = TINY * a_full
         scale = w_f / a_full
+        n_vis = 1
         before = w_f
         r = 0
         while r < n_c:
-            lev = cand[cidx[r], 1]
             node = split_slot[cand[cidx[r], 2]]
-            n_p = 0
-            whole = False
-            while r < n_c and cand[cidx[r], 1] == lev:
-                h = cand[cidx[r], 0]
-                r += 1
-                stats[0] += 1
-                m, hn = _piece(px, py, pz, nrm, slope, f, h, buf, lines, hp)
-                if m == 0:
-                    continue
-                if hn == 0:  # hides all of f
-                    whole = True
-                    break
-                if area(buf[0], buf[1], m) <= tiny:
-                    continue
-                for e in range(hn):
-                    php[n_p, e, 0], php[n_p, e, 1], php[n_p, e, 2] = hp[e, 0], hp[e, 1], hp[e, 2]
-                phn[n_p] = hn
-                box_of(buf[0], buf[1], m, pbox[n_p])
-                n_p += 1
+            r0 = r
+            r, n_p, whole = _level(proj, f, cand, cidx, n_c, r, work, pieces, tiny)
+            stats[0] += r - r0
             if whole:
                 n_vis = 0
             elif n_p == 0:
                 continue
             stats[1] += n_p + whole
-            left = 0.0
-            for p in range(n_p):
-                if n_vis == 0:
-                    break
-                tmp, tstart, tarea, tbox, n_vis, left = subtract(
-                    vis, vstart, varea, vbox, n_vis, php[p], phn[p], pbox[p], tmp, tstart,
-                    tarea, tbox, tiny, scratch,
-                )  # fmt: skip
-                vis, tmp = tmp, vis
-                vstart, tstart = tstart, vstart
-                varea, tarea = tarea, varea
-                vbox, tbox = tbox, vbox
+            vis, tmp, n_vis, left = _cut(vis, tmp, n_vis, pieces, n_p, tiny, scratch)
             after = left * scale if n_vis else 0.0
             val[node] -= before - after
             if n_vis == 0:
@@ -421,12 +446,13 @@ def _direction(tri, an, mag, frame, st, lg, leaf_slot, split_slot, val, cnt, sta
 
 
 @numba.njit(cache=True, parallel=True)
-def _block(tri, an, mag, frames, st, lg, leaf_slot, split_slot, right_at, val_t, cnt_t, stats):
+def _block(faces, frames, lca, slots, right_at, out):
     """Directions of ``frames`` (d, 3, 3) in parallel, one thread each, into the pre-order
-    rows of ``val_t``, ``cnt_t`` (d, C), then their subtree sums."""
+    rows of ``out = (val_t, cnt_t, stats)`` (d, C), (d, C), (d, STATS), then their subtree
+    sums; ``faces``, ``lca``, ``slots`` as :func:`_direction`."""
+    val_t, cnt_t, stats = out
     for j in numba.prange(len(frames)):
-        _direction(tri, an, mag, frames[j], st, lg, leaf_slot, split_slot, val_t[j], cnt_t[j],
-                   stats[j])  # fmt: skip
+        _direction(faces, frames[j], lca, slots, (val_t[j], cnt_t[j], stats[j]))
         v, n = val_t[j], cnt_t[j]
         for x in range(len(right_at) - 1, -1, -1):
             b = right_at[x]
@@ -479,8 +505,8 @@ def exact_blocks(
             val_t = np.zeros((n_d, tr.n_nodes))
             cnt_t = np.zeros((n_d, tr.n_nodes), np.int32)
             stats = np.zeros((n_d, len(STATS)), np.int64)
-            _block(tri, an, mag, np.ascontiguousarray(fr[sl]), st, lg, leaf_slot, split_slot,
-                   right_at, val_t, cnt_t, stats)  # fmt: skip
+            _block((tri, an, mag), np.ascontiguousarray(fr[sl]), (st, lg),
+                   (leaf_slot, split_slot), right_at, (val_t, cnt_t, stats))  # fmt: skip
             val = np.empty((tr.n_nodes, n_d))
             cnt = np.empty((tr.n_nodes, n_d) if with_counts else (0, 0), np.int32)
             write_out(val_t, cnt_t, node_at, val, cnt, with_counts, 0, tr.n_nodes)

@@ -105,10 +105,11 @@ def _append(out, start, n_out, xs, ys, n):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _keep(out, start, oarea, obox, n_out, xs, ys, n, a, box):
+def _keep(dst, n_out, xs, ys, n, a, box):
     """Append a polygon with its area ``a`` and box ``box`` (x0, x1, y0, y1) to the flat
-    list ``out``, ``start`` and its rows ``oarea`` (cap,), ``obox`` (cap, 4), growing all as
-    needed; returns them."""
+    list ``dst = (out, start, oarea, obox)`` (``oarea`` (cap,), ``obox`` (cap, 4)), growing
+    its arrays as needed; returns it."""
+    out, start, oarea, obox = dst
     out, start = _append(out, start, n_out, xs, ys, n)
     if n_out >= len(oarea):
         cap = len(start)
@@ -134,18 +135,20 @@ def box_of(xs, ys, n, box):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def subtract(poly, pstart, parea, pbox, n_poly, hp, hn, hbox, out, ostart, oarea, obox, tiny,
-             scratch):  # fmt: skip
-    """Polygons ``0..n_poly-1`` of the flat list (``poly`` (2, cap), offsets ``pstart``, areas
-    ``parea`` and boxes ``pbox`` (cap, 4)) minus the convex region ``{A x + B y + C >= 0}``
+def subtract(src, n_poly, region, dst, tiny, scratch):
+    """Polygons ``0..n_poly-1`` of the flat list ``src = (poly, pstart, parea, pbox)``
+    (vertices ``poly`` (2, cap), offsets ``pstart``, areas ``parea`` and boxes ``pbox``
+    (cap, 4)) minus the convex region ``region = (hp, hn, hbox)``: ``{A x + B y + C >= 0}``
     over the rows ``(A, B, C)`` of ``hp[:hn]``, whose part in the polygons lies in the box
-    ``hbox`` (x0, x1, y0, y1); into the flat list ``out``, ``ostart``, ``oarea``, ``obox``
-    (grown if needed). ``scratch`` (8, S) is working space (a larger one is made if a
-    polygon needs it). Returns ``out, ostart, oarea, obox, n_out, area_out``.
+    ``hbox`` (x0, x1, y0, y1); into the flat list ``dst`` of the same form (its arrays grown
+    if needed). ``scratch`` (8, S) is working space (a larger one is made if a polygon
+    needs it). Returns ``dst, n_out, area_out``.
 
     The region is given by its lines, not its vertices: a short edge between two nearly
     coincident vertices would give a line of arbitrary direction. Inlined into its callers
     (a call passes and returns a dozen arrays, which cost more than the small cases)."""
+    poly, pstart, parea, pbox = src
+    hp, hn, hbox = region
     cap = 8
     for p in range(n_poly):
         cap = max(cap, pstart[p + 1] - pstart[p] + hn + 2)
@@ -153,7 +156,7 @@ def subtract(poly, pstart, parea, pbox, n_poly, hp, hn, hbox, out, ostart, oarea
         scratch = np.empty((8, 2 * cap))
     cx, cy, ix, iy = scratch[0], scratch[1], scratch[2], scratch[3]
     qx, qy, vals, box = scratch[4], scratch[5], scratch[6], scratch[7]
-    ostart[0] = 0
+    dst[1][0] = 0
     n_out = 0
     total = 0.0
     for p in range(n_poly):
@@ -163,8 +166,7 @@ def subtract(poly, pstart, parea, pbox, n_poly, hp, hn, hbox, out, ostart, oarea
             pbox[p, 1] <= hbox[0] or pbox[p, 0] >= hbox[1]
             or pbox[p, 3] <= hbox[2] or pbox[p, 2] >= hbox[3]
         ):  # fmt: skip
-            out, ostart, oarea, obox = _keep(out, ostart, oarea, obox, n_out, poly[0, s0:s1],
-                                             poly[1, s0:s1], n, parea[p], pbox[p])  # fmt: skip
+            dst = _keep(dst, n_out, poly[0, s0:s1], poly[1, s0:s1], n, parea[p], pbox[p])
             n_out += 1
             total += parea[p]
             continue
@@ -185,8 +187,7 @@ def subtract(poly, pstart, parea, pbox, n_poly, hp, hn, hbox, out, ostart, oarea
                 else:
                     a = area(cx, cy, n)
                     box_of(cx, cy, n, box)
-                out, ostart, oarea, obox = _keep(out, ostart, oarea, obox, n_out, cx, cy, n, a,
-                                                 box)  # fmt: skip
+                dst = _keep(dst, n_out, cx, cy, n, a, box)
                 n_out += 1
                 total += a
                 break
@@ -195,8 +196,7 @@ def subtract(poly, pstart, parea, pbox, n_poly, hp, hn, hbox, out, ostart, oarea
             a_out = area(qx, qy, m_out)
             if a_out > tiny:
                 box_of(qx, qy, m_out, box)
-                out, ostart, oarea, obox = _keep(out, ostart, oarea, obox, n_out, qx, qy, m_out,
-                                                 a_out, box)  # fmt: skip
+                dst = _keep(dst, n_out, qx, qy, m_out, a_out, box)
                 n_out += 1
                 total += a_out
             if area(ix, iy, m_in) <= tiny:
@@ -204,4 +204,4 @@ def subtract(poly, pstart, parea, pbox, n_poly, hp, hn, hbox, out, ostart, oarea
             n = m_in
             cx[:n] = ix[:n]
             cy[:n] = iy[:n]
-    return out, ostart, oarea, obox, n_out, total
+    return dst, n_out, total

@@ -62,41 +62,38 @@ def _visible(proj, f, grid, box, stamp, tiny):
     """Visible region of face ``f`` (counter-clockwise) among the faces of the grid, as a flat
     polygon list ``(poly, start, n)`` in coordinates relative to ``f``'s first corner;
     ``proj = (px, py, pz, nrm, slope)`` are the projected faces (:mod:`harness.exact`)."""
-    px, py, pz, nrm, slope = proj
+    px, py = proj[0], proj[1]
     buf = np.empty((5, 8))
     lines = np.empty((4, 3))
     hp = np.empty((4, 3))
     hbox = np.empty(4)
     scratch = np.empty((8, 64))
-    vis, vs, va, vb = np.empty((2, 64)), np.zeros(16, np.int64), np.empty(15), np.empty((15, 4))
-    tmp, ts, ta, tb = np.empty((2, 64)), np.zeros(16, np.int64), np.empty(15), np.empty((15, 4))
+    vis = (np.empty((2, 64)), np.zeros(16, np.int64), np.empty(15), np.empty((15, 4)))
+    tmp = (np.empty((2, 64)), np.zeros(16, np.int64), np.empty(15), np.empty((15, 4)))
+    poly, vs, va, vb = vis
     for k in range(3):
-        vis[0, k], vis[1, k] = px[f, k] - px[f, 0], py[f, k] - py[f, 0]
+        poly[0, k], poly[1, k] = px[f, k] - px[f, 0], py[f, k] - py[f, 0]
     vs[1] = 3
-    va[0] = area(vis[0], vis[1], 3)
-    box_of(vis[0], vis[1], 3, vb[0])
+    va[0] = area(poly[0], poly[1], 3)
+    box_of(poly[0], poly[1], 3, vb[0])
     n_vis = 1
     no_lca = np.empty((0, 0), np.int64)
-    cand, n_c = _candidates(f, px, py, box, pz, slope, grid, stamp, no_lca, np.empty(0, np.int8),
+    cand, n_c = _candidates(f, proj, box, grid, stamp, (no_lca, np.empty(0, np.int8)),
                             np.empty((16, 3), np.int64))  # fmt: skip
     for r in range(n_c):
-        m, hn = _piece(px, py, pz, nrm, slope, f, cand[r, 0], buf, lines, hp)
+        m, hn = _piece(proj, f, cand[r, 0], buf, lines, hp)
         if m == 0:
             continue
         if hn == 0:
-            return vis, vs, 0
+            return vis[0], vis[1], 0
         if area(buf[0], buf[1], m) <= tiny:
             continue
         box_of(buf[0], buf[1], m, hbox)
-        tmp, ts, ta, tb, n_vis, _ = subtract(vis, vs, va, vb, n_vis, hp, hn, hbox, tmp, ts, ta, tb,
-                                             tiny, scratch)  # fmt: skip
+        tmp, n_vis, _ = subtract(vis, n_vis, (hp, hn, hbox), tmp, tiny, scratch)
         vis, tmp = tmp, vis
-        vs, ts = ts, vs
-        va, ta = ta, va
-        vb, tb = tb, vb
         if n_vis == 0:
             break
-    return vis, vs, n_vis
+    return vis[0], vis[1], n_vis
 
 
 @numba.njit(cache=True, nogil=True)
