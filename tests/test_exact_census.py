@@ -155,11 +155,9 @@ def test_exact_census_on_sampled_exception_pairs_of_a_statue():
     _check_census(mesh, tree, dirs, diag)
 
 
-def test_table4_experiment_with_exact_rows_and_exact_census(tmp_path):
-    """configs/table4_exact.toml's settings on a procedural model: centroid, stratified and
-    exact rows in one table4.csv, the numerical stress counters zero on each, and the
-    census exact by default with no `neither`."""
-    from experiments.table4 import Table4Params, run
+def _run_table4_on_teacup(tmp_path, params):
+    """The table4 experiment on the procedural teacup, 16 directions; its output folder."""
+    from experiments.table4 import run
 
     cfg = Config(
         experiment="table4",
@@ -168,11 +166,22 @@ def test_table4_experiment_with_exact_rows_and_exact_census(tmp_path):
         out=str(tmp_path),
         directions=DirectionsConfig(count=16, method="stratified"),
         stats=StatsConfig(thresholds=THR, block=16),
-        params=Table4Params(stratified_models=("procedural:teacup",), stratified_samples=4,
-                            exact_models=("procedural:teacup",), crosscheck=5,
-                            form_factors=False),
+        params=params,
+    )
+    return run(cfg).parent
+
+
+def test_table4_experiment_with_exact_rows_and_exact_census(tmp_path):
+    """configs/table4_exact.toml's settings on a procedural model: centroid, stratified and
+    exact rows in one table4.csv, the numerical stress counters zero on each, and the
+    census exact by default with no `neither`."""
+    from experiments.table4 import Table4Params
+
+    out = _run_table4_on_teacup(
+        tmp_path,
+        Table4Params(stratified_models=("procedural:teacup",), stratified_samples=4,
+                     exact_models=("procedural:teacup",), crosscheck=5, form_factors=False),
     )  # fmt: skip
-    out = run(cfg).parent
     table = pd.read_csv(out / "table4.csv")
     assert table["estimator"].tolist() == ["centroid", "stratified", "exact"]
     assert table.loc[2, "rays"] == 0 and table.loc[2, "pairs_clipped"] > 0
@@ -186,18 +195,11 @@ def test_table4_experiment_with_exact_rows_and_exact_census(tmp_path):
 
 def test_table4_sampled_census_on_request(tmp_path):
     """``exact_census = false``: the sampled census (2D layers, a stated tolerance)."""
-    from experiments.table4 import Table4Params, run
+    from experiments.table4 import Table4Params
 
-    cfg = Config(
-        experiment="table4",
-        name="t",
-        models=("procedural:teacup",),
-        out=str(tmp_path),
-        directions=DirectionsConfig(count=16, method="stratified"),
-        stats=StatsConfig(thresholds=THR, block=16),
-        params=Table4Params(exact_census=False, crosscheck=0, form_factors=False),
+    out = _run_table4_on_teacup(
+        tmp_path, Table4Params(exact_census=False, crosscheck=0, form_factors=False)
     )
-    out = run(cfg).parent
     diag = pd.read_csv(out / "diagnosis.csv", keep_default_na=False)
     assert len(diag) and "vpa_layers" in diag.columns and "vpa_exact" not in diag.columns
     assert (diag["vpa_layers"] > 0).all() and "refined" in diag.columns
