@@ -202,7 +202,11 @@ class ExceptionStats:
             yield pair, self._sum(SUM_PAIRS + i), self._nviol[:, i], self._worst[:, i]
 
     def _count_bad(self, vpa: np.ndarray) -> None:
-        self.vpa_bad += (np.count_nonzero(np.isnan(vpa)), np.count_nonzero(vpa < 0))
+        # one pass over the block in the usual case (no NaN, nothing negative)
+        n_bad = vpa.size - np.count_nonzero(vpa >= 0)
+        if n_bad:
+            n_nan = np.count_nonzero(np.isnan(vpa))
+            self.vpa_bad += (n_nan, n_bad - n_nan)
 
     def add(self, first: int, blocks: Mapping[str, np.ndarray]) -> None:
         """Accumulate one block of directions ``first .. first + d - 1``.
