@@ -31,7 +31,8 @@ reused, computed there if missing; ``--eps-L1/--eps-L2/--eps-Linf`` lists; ``--n
   and its change against the default: the direct light through links instead of at the
   faces, 4 light samples per face instead of 16, no transfer resampling, 32 and 64
   visibility samples per link instead of 16 (visibility and kernel nearer converged), the
-  larger-projected-area split rule, each
+  larger-projected-area split rule, the exact VPA instead of SUPA in the irradiance vector's
+  split of a node's flux (with and without the final ray gather; slow, small scenes), each
   leaf rule (``balance``, ``none``), with ``--ablation-gather m`` the final pair gather,
   and the final ray gather at each of ``--ablation-final`` rays per face, one and two
   passes, and every link refined to single faces without the final ray gather (to compare
@@ -389,6 +390,11 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
         ("32 visibility samples per link", {"visibility_rays": 32}),
         ("64 visibility samples per link", {"visibility_rays": 64}),
         ("split by larger projected area", {"subdivide": "area"}),
+        ("exact VPA in the irradiance vector", {"split_vpa": "exact"}),
+        (
+            "exact VPA in the irradiance vector, links alone",
+            {"split_vpa": "exact", "final_rays": 0},
+        ),
         ("leaf rule balance", {"leaf": "balance"}),
         ("leaf rule none", {"leaf": "none"}),
         ("face-face links only (links alone)", {"epsilon": FACE_PAIRS_EPSILON, "final_rays": 0}),

@@ -221,6 +221,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     direct_samples: int = DEFAULT_DIRECT_SAMPLES,
     final_rays: int = DEFAULT_FINAL_RAYS,
     final_passes: int = DEFAULT_FINAL_PASSES,
+    split_vpa: str = "supa",
 ) -> SolveResult:
     """Solve radiosity on a scene with face cluster hierarchical radiosity (module docstring).
 
@@ -272,12 +273,18 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         Jacobi passes of that gather on its fixed rays (each a bounce more from the rays,
         one less from the hierarchy); 0 (default): until the largest change is below
         ``tol``, as the reference iterates.
+    split_vpa : {"supa", "exact"}
+        Projected areas that split a node's flux among its children and a leaf's among its
+        faces along the irradiance vector: SUPA, or the exact VPA within the node
+        (:class:`~harness.radiosity.pushpull.ExactSplit`, slow: small scenes, the ablation).
 
     Returns
     -------
     SolveResult
     """
     _check(norm, subdivide, leaf, epsilon, visibility_rays)
+    if split_vpa not in ("supa", "exact"):
+        raise HarnessError(f"solve: split_vpa must be 'supa' or 'exact', got {split_vpa!r}")
     t_start = time.perf_counter()
     if nodes is None:
         nodes = build_nodes(scene)
@@ -286,7 +293,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     direct_samples = int(direct_samples) if light_sampled(scene) else 0
     opts = SolveOptions(
         norm, float(epsilon), subdivide, int(visibility_rays), int(seed), int(max_samples),
-        float(rel_noise), direct_samples,
+        float(rel_noise), direct_samples, split_vpa,
     )  # fmt: skip
     rows = []
     with RayScene(scene.mesh, threads=threads) as rays:
@@ -360,6 +367,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         "epsilon": float(epsilon),
         "subdivide": subdivide,
         "leaf": leaf,
+        "split_vpa": split_vpa,
         "visibility_rays": int(visibility_rays),
         "max_samples": int(max_samples),
         "direct_samples": int(direct_samples),

@@ -13,7 +13,7 @@ import numpy as np
 
 from harness.radiosity.direct import face_direct, node_flux
 from harness.radiosity.links import make_links
-from harness.radiosity.pushpull import face_output, gather_flux, push_pull
+from harness.radiosity.pushpull import NO_WEIGHTS, ExactSplit, face_output, gather_flux, push_pull
 from harness.radiosity.scene import Scene
 from harness.radiosity.volume import SceneNodes
 from harness.rays import RayScene, step_distance
@@ -39,6 +39,7 @@ class SolveOptions:
     max_samples: int
     rel_noise: float
     direct_samples: int = 0
+    split_vpa: str = "supa"
 
 
 @dataclass
@@ -159,6 +160,7 @@ class SolverState:
         self.links = LinkSet.empty()
         self.rays_cast = getattr(self, "rays_cast_direct", 0)
         self.links_made = 0
+        self.exact = ExactSplit(scene.scene_mesh, nodes) if opts.split_vpa == "exact" else None
 
     # --- errors -------------------------------------------------------------------------
     def link_error(self, a: np.ndarray, b: np.ndarray, gdiff: np.ndarray) -> np.ndarray:
@@ -368,11 +370,15 @@ class SolverState:
         self.Pown[sol] = 0.0
         send = self.B - self.send_off
         gather_flux(L.a, L.b, L.Tab, L.Tba, L.Kab, L.Kba, send, self.Iown, self.Pown)
-        push_pull(
+        args = (
             sol, (n.parent, n.left, n.right, self.expanded, n.is_volume, n.obj),
             (n.S, n.A, n.fint_lo), (self.E_obj, self.rho_obj),
             (self.Iown, self.Itot, self.Pown, self.Ptot, self.Pd), self.B, mode,
         )  # fmt: skip
+        if self.exact is None:
+            push_pull(*args, NO_WEIGHTS)
+        else:
+            self.exact.push_pull(*args)
         self.bm[sol] = (self.B[sol] - self.send_off[sol]).mean(axis=1)
         new = self.B[sol]
         scale = max(float(new.max()) if len(new) else 0.0, 1e-300)
@@ -388,5 +394,6 @@ class SolverState:
             leaves, (n.gstart, n.gend, n.gorder, n.A, n.fint_lo, n.obj),
             (n.area_normals, self.scene.areas, self.Dface), (self.E_obj, self.rho_obj),
             (self.Itot, self.Ptot), mode, (Bf, Hf, leaf_of),
+            NO_WEIGHTS if self.exact is None else self.exact.face_weights(leaves, self.Itot),
         )  # fmt: skip
         return Bf, Hf, leaf_of
