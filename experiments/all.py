@@ -38,7 +38,7 @@ def run(config: Config) -> Path:
     write_run_info(config, config.out_dir)
     rows, sections = [], []
     t_all = time.perf_counter()
-    for cfg in tqdm(configs, desc="all", unit="experiment"):
+    for cfg in tqdm(configs, desc="all", unit="experiment", disable=None):
         t0 = time.perf_counter()
         report = run_config(cfg)  # each experiment's folder staged and swapped in whole
         seconds = time.perf_counter() - t0

@@ -57,7 +57,7 @@ def models(config: Config, skipped: list[str], desc: str) -> Iterator[Prepared]:
     A model that is not on the search path is appended to ``skipped`` (with the
     reason) instead of failing the run: real models are optional.
     """
-    for spec in tqdm(config.models, desc=desc, unit="model"):
+    for spec in tqdm(config.models, desc=desc, unit="model", disable=None):
         try:
             yield prepare(spec, config)
         except ModelNotFound as exc:

@@ -38,7 +38,7 @@ def run(config: Config) -> Path:
     out = config.out_dir
     write_run_info(config, out)
     rows = []
-    for spec in tqdm(config.models, desc="hierarchy", unit="model"):
+    for spec in tqdm(config.models, desc="hierarchy", unit="model", disable=None):
         try:
             mesh = resolve_model(spec)
         except ModelNotFound as exc:

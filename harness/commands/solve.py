@@ -85,6 +85,7 @@ def _common(p: argparse.ArgumentParser) -> None:
         "--threads", type=positive_int, default=2, help="ray-tracing threads (default 2)"
     )
     p.add_argument("--no-image", action="store_true", help="skip render.png")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress display")
 
 
 def _load(args: argparse.Namespace):
@@ -100,6 +101,7 @@ def _load(args: argparse.Namespace):
 def cmd_solve(args: argparse.Namespace) -> int:
     from harness.io import check_output_dir, output_folder
     from harness.radiosity import solver
+    from harness.stages import Stages
 
     out = check_output_dir(args.out or Path("results/solve") / Path(args.scene).stem)
     scene = _load(args)
@@ -107,9 +109,11 @@ def cmd_solve(args: argparse.Namespace) -> int:
     for key in ("epsilon", "final_rays", "final_passes", "direct_samples"):
         if getattr(args, key) is not None:
             kwargs[key] = getattr(args, key)
-    result = solver.solve(scene, threads=args.threads, **kwargs)
+    stages = Stages(progress=not args.quiet)
+    with stages.stage(f"{args.scene}: solving"):
+        result = solver.solve(scene, threads=args.threads, **kwargs)
     _check_finite(result.B, args.scene)
-    with output_folder(out) as stage:
+    with output_folder(out) as stage, stages.stage(f"writing {out}"):
         _write_solve(stage, args, scene, result)
     st = result.stats
     print(
@@ -156,6 +160,7 @@ def cmd_reference(args: argparse.Namespace) -> int:
     from harness.io import atomic_write_csv, check_output_dir, output_folder
     from harness.radiosity.output import write_outputs
     from harness.radiosity.reference import reference_solve
+    from harness.stages import Stages
 
     if args.rays < 2:
         raise HarnessError(f"--rays: need at least 2 rays per face, got {args.rays}")
@@ -165,15 +170,17 @@ def cmd_reference(args: argparse.Namespace) -> int:
         raise HarnessError(f"--area-boost: need at least 1, got {args.area_boost}")
     out = check_output_dir(args.out or Path("results/reference") / Path(args.scene).stem)
     scene = _load(args)
-    r = reference_solve(
-        scene,
-        args.rays,
-        args.seed,
-        args.tol,
-        threads=args.threads,
-        light_samples=args.light_samples,
-        area_boost=args.area_boost,
-    )
+    stages = Stages(progress=not args.quiet)
+    with stages.stage(f"{args.scene}: reference"):
+        r = reference_solve(
+            scene,
+            args.rays,
+            args.seed,
+            args.tol,
+            threads=args.threads,
+            light_samples=args.light_samples,
+            area_boost=args.area_boost,
+        )
     _check_finite(r.B, args.scene)
     w = scene.areas / scene.areas.sum()
     row = {
@@ -193,7 +200,7 @@ def cmd_reference(args: argparse.Namespace) -> int:
         "escaped_fraction": float(np.mean(r.hits == -1)),
         "back_fraction": float(np.mean(r.hits == -2)),
     }
-    with output_folder(out) as stage:
+    with output_folder(out) as stage, stages.stage(f"writing {out}"):
         write_outputs(stage, scene, r.B, r.noise, image=not args.no_image, threads=args.threads)
         atomic_write_csv(stage / "reference.csv", pd.DataFrame([row]))
     print(
