@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import resource
 import subprocess
 import sys
 import time
@@ -36,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from experiments.common import peak_mb
 
 REAL = ("happy_buddha_100k", "dragon_100k", "isis_94k", "igea_100k")
 NAIVE_MODEL = ("fandisk_13k", "rocker_arm_20k")
@@ -55,10 +56,6 @@ def _warm_up() -> None:
     vpa(m, t, d)
     vpa(m, t, d, estimator="stratified", samples=2)
     vpa_naive(m, t, d)
-
-
-def _peak_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _first_cast_rays(mesh, tree, dirs):
@@ -113,7 +110,7 @@ def one_model(spec: str, models: str | None, n_dirs: int, threads: int) -> dict:
     dirs = sphere_directions(n_dirs) if int(np.sqrt(n_dirs)) ** 2 == n_dirs else None
     if dirs is None:
         dirs = sphere_directions(n_dirs, "fibonacci")
-    base_mb = _peak_mb()
+    base_mb = peak_mb()
     t0 = time.perf_counter()
     tree = build_hierarchy(mesh)
     t1 = time.perf_counter()
@@ -160,8 +157,8 @@ def one_model(spec: str, models: str | None, n_dirs: int, threads: int) -> dict:
         "embreex_run_rays_per_s": len(o) / embreex_s,
         "direct_rays_per_s": len(o) / direct_s,
         "direct_equals_embreex": bool(np.array_equal(face, embreex_face)),
-        "peak_mb": _peak_mb(),
-        "peak_delta_mb": _peak_mb() - base_mb,
+        "peak_mb": peak_mb(),
+        "peak_delta_mb": peak_mb() - base_mb,
     }
 
 

@@ -1,7 +1,8 @@
 """Shared plumbing of the experiment entries: model → tree → attributes, report folder setup.
 
 No math: this wires library stages together (caching the hierarchy by
-content hash) and reports which models were skipped.
+content hash) and reports which models were skipped; and the radiosity benchmarks'
+shared helpers (saved references, per-object errors, model variants, stage timers).
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
+import resource
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -220,3 +222,101 @@ def staged(fn: Callable[[], object], stages: dict[str, tuple[str, str]]):
         for owner, attr, f in reversed(patched):
             setattr(owner, attr, f)
     return out, time.perf_counter() - t0, time.process_time() - c0, cols
+
+
+def peak_mb() -> float:
+    """Peak resident memory of this process so far, MB."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+# --- the radiosity benchmarks (bench_radiosity, bench_radiosity_versus) ------------------
+
+MODEL_OBJECT = "buddha"
+"""The statue of the room_buddha scenes: its per-object and per-quintile errors are reported."""
+
+SOLVER_STAGES = {
+    "cpu_direct": ("harness.radiosity.state", "face_direct"),
+    "cpu_links": ("harness.radiosity.state", "make_links"),
+    "cpu_link_rays": ("harness.radiosity.links", "visibility"),
+    "cpu_transfers": ("harness.radiosity.state", "SolverState.transfers"),
+    "cpu_sweeps": ("harness.radiosity.state", "SolverState.sweep"),
+    "cpu_output": ("harness.radiosity.state", "SolverState.faces"),
+    "cpu_pair_gather": ("harness.radiosity.solver", "final_gather"),
+    "cpu_final_rays": ("harness.radiosity.solver", "ray_gather"),
+}
+"""CPU seconds per solver stage (:func:`~experiments.common.staged`): direct light at the
+faces; link evaluation (oracle and transfer samples, of which ``cpu_link_rays`` their
+visibility rays and ``cpu_transfers`` the kept links' transfer samples); the gather /
+push-pull sweeps; the per-face output; the final pair and ray gathers."""
+
+
+def _scene_with(scene, name: str, vertices: np.ndarray, faces: np.ndarray):
+    """The scene with object ``name``'s mesh replaced (scene units)."""
+    from harness.mesh import from_arrays
+    from harness.radiosity.scene import SceneObject, make_scene
+
+    objs = []
+    for o in scene.objects:
+        if o.name == name:
+            m = from_arrays(vertices, faces, name=name, normalise=False)
+            o = SceneObject(o.name, m, o.reflectance, o.emission)
+        objs.append(o)
+    return make_scene(objs, source=scene.source)
+
+
+def variant(scene, size: str | int):
+    """The scene with its model at ~10k (decimated), ~100k (as is) or ~1.6M (subdivided),
+    or decimated to about ``size`` faces (an int)."""
+    o = next(o for o in scene.objects if o.name == MODEL_OBJECT)
+    v, f = o.mesh.vertices, o.mesh.faces
+    if size == "10k" or isinstance(size, int):
+        import fast_simplification
+
+        keep = 0.1 if size == "10k" else min(1.0, size / len(f))
+        v, f = fast_simplification.simplify(v, f, target_reduction=1.0 - keep)
+    elif size == "1.6M":
+        from harness.procedural import midpoint_subdivide
+
+        for _ in range(2):
+            v, f = midpoint_subdivide(v, f)
+    return _scene_with(scene, MODEL_OBJECT, np.asarray(v, np.float64), np.asarray(f, np.int64))
+
+
+def saved_reference(scene, ref_dir: Path, rays: int):
+    """Saved reference faces (B, noise) and its seconds; computed and saved when missing."""
+    from harness.io import atomic_write_csv
+    from harness.radiosity.output import read_faces_csv, write_faces_csv
+
+    faces = ref_dir / "faces.csv"
+    if faces.is_file():
+        ref = read_faces_csv(faces)
+        if len(ref) != scene.n_faces or not np.allclose(ref["area"], scene.areas, rtol=1e-6):
+            raise SystemExit(f"{faces}: not a reference of {scene.source}")
+        info = pd.read_csv(ref_dir / "reference.csv").iloc[0]
+        B = ref[["B_r", "B_g", "B_b"]].to_numpy()
+        noise = ref[["noise_r", "noise_g", "noise_b"]].to_numpy()
+        return B, noise, float(info["seconds"]), int(info["rays"]), int(info["rays_per_face"])
+    from harness.radiosity.reference import reference_solve
+
+    r = reference_solve(scene, rays_per_face=rays, seed=0)
+    write_faces_csv(faces, scene, r.B, r.noise)
+    row = {"seconds": r.seconds, "rays": r.rays, "rays_per_face": rays}
+    atomic_write_csv(ref_dir / "reference.csv", pd.DataFrame([row]))
+    return r.B, r.noise, r.seconds, r.rays, rays
+
+
+def per_object(scene, B: np.ndarray, B_ref: np.ndarray) -> dict[str, float]:
+    """Object-relative luminance L1 / L2 / L∞ and bias per object, and the statue's L1 per
+    brightness quintile (``L1_<object>``, ``L1_<model>_q1`` darkest ... ``_q5``)."""
+    from harness.radiosity.compare import breakdown
+
+    objects = np.array(scene.names, dtype=object)[scene.face_object]
+    g = breakdown(B, B_ref, scene.areas, objects)
+    out = {}
+    for row in g.itertuples():
+        if row.scope == "object":
+            for k in ("L1", "L2", "Linf", "bias"):
+                out[f"{k}_{row.object}"] = getattr(row, k)
+        elif row.scope == "quintile" and row.object == MODEL_OBJECT:
+            out[f"L1_{row.object}_q{row.quintile}"] = row.L1
+    return out
