@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from harness.commands import nonneg_int, positive_float, positive_int
+from harness.commands import nonneg_float, nonneg_int, positive_float, positive_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -42,6 +42,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--final-passes",
         type=nonneg_int,
         help="passes of the final gather on its rays (0: until converged, the default)",
+    )
+    p.add_argument(
+        "--patch-size",
+        type=nonneg_float,
+        help="largest gather patch diagonal, fraction of the scene's (0: per face; "
+        "default: the solver's)",
+    )
+    p.add_argument(
+        "--patch-cone",
+        type=nonneg_float,
+        help="largest angle (degrees) of a gather patch's normals to its mean normal",
     )
     p.add_argument("--out", help="output folder (default: results/solve/<scene name>)")
     _common(p)
@@ -104,7 +115,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out or Path("results/solve") / Path(args.scene).stem)
     scene = _load(args)
     kwargs = {"norm": args.norm}
-    for key in ("epsilon", "final_rays", "final_passes", "direct_samples"):
+    for key in (
+        "epsilon", "final_rays", "final_passes", "direct_samples", "patch_size", "patch_cone",
+    ):  # fmt: skip
         if getattr(args, key) is not None:
             kwargs[key] = getattr(args, key)
     result = solver.solve(scene, threads=args.threads, **kwargs)
@@ -143,6 +156,7 @@ def _write_solve(out: Path, args: argparse.Namespace, scene, result) -> None:
     keys = ("norm", "epsilon", "subdivide", "leaf", "visibility_rays", "faces", "nodes",
             "nodes_touched", "links", "links_made", "rays", "iterations", "converged",
             "direct_samples", "final_rays", "final_passes", "final_passes_made",
+            "patch_size", "patch_cone", "patches",
             "seconds_nodes", "seconds", "emitted", "absorbed")  # fmt: skip
     summary = {"scene": str(args.scene), **{k: st[k] for k in keys}}
     atomic_write_json(out / "summary.json", summary)

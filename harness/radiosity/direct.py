@@ -16,11 +16,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.radiosity.reference_direct import direct_light
-from harness.radiosity.reference_rays import coincident_of, ray_counts
+from harness.radiosity.patches import Patches, patch_points
+from harness.radiosity.reference_direct import (
+    emitters_of,
+    pair_stderr,
+    point_direct,
+    point_form_factors,
+)
+from harness.radiosity.reference_rays import RAYS_PER_BLOCK, coincident_of, count_groups, ray_counts
 from harness.radiosity.scene import Scene
 from harness.radiosity.volume import SceneNodes
 from harness.rays import RayScene
+from harness.sampling import paired_strata
 
 SALT = 0xD1EC7
 """Mixed into the solve's seed for the direct-light samples (independent of the reference's)."""
@@ -49,40 +56,77 @@ def light_sampled(scene: Scene) -> bool:
 def face_direct(
     rays: RayScene,
     scene: Scene,
+    patches: Patches,
     samples: int,
     seed: int,
     flux_tol: float,
     max_samples: int = 1024,
 ) -> tuple[np.ndarray, int]:
-    """Direct irradiance per face, re-estimated with more samples where it is noisy.
+    """Direct irradiance per face from light samples per gather patch, resampled where noisy.
 
-    Each face starts with ``samples`` light samples (area-boosted as in the reference,
-    :func:`~harness.radiosity.reference.ray_counts`); a face whose flux standard error
-    ``A_f σ_f`` (channel mean) exceeds ``flux_tol`` is estimated afresh, independently,
-    with :data:`RESAMPLE` times the samples, up to ``max_samples``. On a room of a few
-    large faces 4 samples per face left the direct flux ±4% off in all; on a statue's
-    small faces they are plenty.
+    Each patch (:mod:`harness.radiosity.patches`) starts with ``samples`` light samples
+    (area-boosted over the patches, :func:`~harness.radiosity.reference_rays.ray_counts`) at
+    area-uniform points on its faces, each estimated with the normal of its own face
+    (:func:`~harness.radiosity.reference_direct.point_direct`); a patch whose flux standard
+    error ``A_g σ_g`` (channel mean) exceeds ``flux_tol`` is estimated afresh, independently,
+    with :data:`RESAMPLE` times the samples, up to ``max_samples``. On a room of a few large
+    faces 4 samples per face left the direct flux ±4% off in all; on a statue's small faces
+    they are plenty. A one-face patch's ``D_f`` is the mean of its samples (the reference's
+    estimator); a face ``f`` of a larger patch takes its own exact unoccluded irradiance at
+    its centroid times the patch's visible share ``Σ_s D̂_s / Σ_s U_s`` (``U_s`` the
+    unoccluded irradiance of sample ``s``): exact where the patch sees the emitters wholly
+    or not at all, its shadows shared within the patch.
 
     Returns
     -------
     D : (F, 3) float64
     shadow_rays : int
     """
-    counts = ray_counts(scene.areas, int(samples))
-    D = np.zeros((scene.n_faces, 3))
+    counts = ray_counts(patches.area, int(samples))
+    G = len(patches.node)
+    mean_d = np.zeros((G, 3))
+    mean_u = np.zeros((G, 3))
+    lights = emitters_of(scene)
+    if lights is None:
+        return np.zeros((scene.n_faces, 3)), 0
     coincident = coincident_of(scene)
+    tri = scene.mesh.triangles
     todo = counts > 0
     shadow = 0
     step = 0
     while todo.any():
         rng = np.random.default_rng([int(seed), SALT, step])
-        d, err, cast = direct_light(rays, scene, np.where(todo, counts, 0), rng, coincident)
-        D[todo] = d[todo]
-        shadow += int(cast)
-        noisy = todo & (scene.areas * err.mean(axis=1) > flux_tol)
+        err = np.zeros((G, 3))
+        for g, n in count_groups(np.where(todo, counts, 0), RAYS_PER_BLOCK):
+            b = len(g)
+            xp, own = patch_points(tri, patches, g, paired_strata(rng, b, n))
+            st = paired_strata(rng, b, n).reshape(-1, 2)
+            U = np.empty((b * n, 3))
+            d, cast = point_direct(rays, scene, lights, xp, own, st, coincident, U)
+            shadow += cast
+            d = d.reshape(b, n, 3)
+            mean_d[g] = d.mean(axis=1)
+            mean_u[g] = U.reshape(b, n, 3).mean(axis=1)
+            e = np.empty((b, 3))
+            pair_stderr(d, e)
+            err[g] = e
+        noisy = todo & (patches.area * err.mean(axis=1) > flux_tol)
         todo = noisy & (counts * RESAMPLE <= max_samples)
         counts[todo] *= RESAMPLE
         step += 1
+    D = np.maximum(mean_d[patches.of_face], 0.0)  # D >= 0: never farther from it
+    faces = np.flatnonzero((patches.end - patches.start)[patches.of_face] > 1)
+    if len(faces):
+        m = scene.mesh
+        Uf = np.empty((len(faces), 3))
+        point_form_factors(
+            np.ascontiguousarray(m.centroids[faces]), np.ascontiguousarray(m.normals[faces]),
+            faces, lights.tri, lights.normals, lights.faces, lights.emission, Uf,
+        )  # fmt: skip
+        g = patches.of_face[faces]
+        u = mean_u[g]
+        share = np.where(u > 0, mean_d[g] / np.where(u > 0, u, 1.0), 0.0)
+        D[faces] = np.maximum(Uf * share, 0.0)
     return D, shadow
 
 

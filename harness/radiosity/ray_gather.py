@@ -26,8 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.radiosity.reference import gather_mean
-from harness.radiosity.reference_rays import coincident_of, gather_hits, ray_counts
+from harness.radiosity.patches import Patches, patch_hits, patch_irradiance
+from harness.radiosity.reference_rays import coincident_of, ray_counts
 from harness.radiosity.scene import Scene
 from harness.rays import RayScene
 
@@ -42,32 +42,37 @@ MAX_PASSES = 1000
 """Most Jacobi passes of a convergence-controlled gather (``passes=0``)."""
 
 
-def ray_gather(
+def ray_gather(  # noqa: PLR0913 (the solution, its patches and the gather settings)
     rays: RayScene,
     scene: Scene,
+    patches: Patches,
     B: np.ndarray,
     H: np.ndarray,
     direct: np.ndarray | None,
-    rays_per_face: int,
+    rays_per_patch: int,
     seed: int,
     passes: int = 1,
     tol: float = 1e-4,
 ) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """Gather passes of cosine rays per face from a converged solution (module docstring).
+    """Gather passes of cosine rays per patch from a converged solution (module docstring).
 
     Parameters
     ----------
     rays : RayScene
         Of ``scene.mesh`` (normalised units).
     scene : Scene
+    patches : Patches
+        Gather patches (:func:`harness.radiosity.patches.make_patches`; one per face: the
+        per-face gather).
     B, H : (F, 3) float64
         Converged per-face radiosity and total irradiance.
     direct : (F, 3) float64 or None
         Direct irradiance per face (the solver's ``direct_samples > 0``); the rays then
         gather ``B − E`` only. None: they gather all of ``B``.
-    rays_per_face : int
-        Gather rays ``N`` >= 1 of a face of at most the mean area (at least
-        ``MIN_RAYS / F``: :data:`MIN_RAYS`).
+    rays_per_patch : int
+        Gather rays ``N`` >= 1 of a patch of at most the mean patch area (at least
+        ``MIN_RAYS / G``: :data:`MIN_RAYS`), area-boosted
+        (:func:`~harness.radiosity.reference_rays.ray_counts`).
     seed : int
     passes : int
         Jacobi passes >= 1 on the fixed hits; 0: until the largest change of a face's
@@ -79,23 +84,30 @@ def ray_gather(
     -------
     B, H : (F, 3) float64
         Radiosity and total irradiance after the passes (``B = E + ρ H``); faces of zero
-        area cast no rays and keep theirs.
+        area, or in a patch without rays, keep theirs.
     rays_cast : int
     passes_made : int
     """
-    n = max(int(rays_per_face), -(-MIN_RAYS // max(1, scene.n_faces)))
-    counts = ray_counts(scene.areas, n)
+    G = len(patches.node)
+    n = max(int(rays_per_patch), -(-MIN_RAYS // max(1, G)))
+    counts = ray_counts(patches.area, n)
     rng = np.random.default_rng([int(seed), SALT])
-    hits, offsets, cast = gather_hits(rays, scene.mesh, counts, rng, coincident_of(scene))
+    hits, offsets, u, cast = patch_hits(
+        rays, scene.mesh, patches, counts, rng, coincident_of(scene)
+    )
     E = scene.emission
-    live = (counts > 0)[:, None]
-    G = np.zeros_like(B)
+    normals = scene.mesh.normals
+    live = ((counts[patches.of_face] > 0) & (scene.areas > 0))[:, None]
+    G_ = np.zeros_like(B)
     limit = int(passes) if int(passes) > 0 else MAX_PASSES
     made = 0
     while made < limit:
         R = B - E if direct is not None else B
-        gather_mean(hits, offsets, np.ascontiguousarray(R, dtype=np.float64), G)
-        Hn = G + (direct if direct is not None else 0.0)
+        patch_irradiance(
+            hits, offsets, u, np.ascontiguousarray(R, dtype=np.float64), patches.start,
+            patches.end, patches.order, normals, G_,
+        )  # fmt: skip
+        Hn = G_ + (direct if direct is not None else 0.0)
         Bn = np.where(live, E + scene.reflectance * Hn, B)
         H = np.where(live, Hn, H)
         made += 1

@@ -28,6 +28,7 @@ closed convex furnace every face sees all others, so ``D_i = E`` to rounding.
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -157,54 +158,120 @@ def direct_light(
     F = mesh.n_faces
     D = np.zeros((F, 3))
     err = np.zeros((F, 3))
-    em = _emitters(scene)
-    if not len(em) or not counts.any():
+    lights = emitters_of(scene)
+    if lights is None or not counts.any():
         return D, err, 0
-    tri, normals, areas = mesh.triangles, mesh.normals, mesh.areas
-    etri = np.ascontiguousarray(tri[em])
-    enorm, eE = np.ascontiguousarray(normals[em]), np.ascontiguousarray(scene.emission[em])
-    cdf = np.cumsum(areas[em])
-    a_tot = float(cdf[-1])
-    if counts.sum() * len(em) > LAMBERT_WARN:
+    if counts.sum() * len(lights.faces) > LAMBERT_WARN:
         log.warning(
             "reference: %d emitter faces × %d receiver points: the analytic direct term is slow",
-            len(em),
+            len(lights.faces),
             counts.sum(),
         )
-    eps = normal_offset(mesh)
     shadow = 0
     for faces, n in count_groups(counts, RAYS_PER_BLOCK):
         b = len(faces)
-        xp = triangle_points(tri[faces], paired_strata(rng, b, n))
+        xp = triangle_points(mesh.triangles[faces], paired_strata(rng, b, n))
         xp = xp.reshape(-1, 3)
         st = paired_strata(rng, b, n).reshape(-1, 2)
-        t = st[:, 0] * a_tot
-        j = np.minimum(np.searchsorted(cdf, t, side="right"), len(em) - 1)
-        lo = cdf[j] - areas[em[j]]
-        u = np.clip((t - lo) / areas[em[j]], 0.0, np.nextafter(1.0, 0.0))
-        yp = triangle_points(etri[j], np.stack([u, st[:, 1]], -1)[:, None])[:, 0]
-        own = np.repeat(faces, n)
-        xn = normals[own]
-        unocc = np.empty((b * n, 3))
-        point_form_factors(xp, xn, own, etri, enorm, em, eE, unocc)
-        ke = np.empty((b * n, 3))
-        _pair_kernels(xp, xn, own, yp, enorm[j], em[j], eE[j], a_tot, ke)
-        test = np.flatnonzero(ke.max(axis=1) > 0)
-        # shadow segment x + eps n_x → y + eps n_y, both ends off their faces (harness.rays)
-        seg = yp[test] - xp[test]
-        origins = offset_origins(xp[test], xn[test], seg, eps)
-        dirs = offset_origins(yp[test], enorm[j[test]], -seg, eps) - origins
-        hit = segment_hits(rays, origins, dirs, 1.0 - SHADOW_EPSILON)
-        shadow += len(test)
-        blocked = (hit >= 0) & (hit != own[test]) & (hit != em[j[test]])
-        unocc[test[blocked]] -= ke[test[blocked]]
-        if coincident is not None:
-            c = coincident
-            under = on_faces(xp, own, c.cover_ptr, c.cover_idx, c.tri, c.tol) >= 0
-            unocc[under] = 0.0
+        unocc, cast = point_direct(rays, scene, lights, xp, np.repeat(faces, n), st, coincident)
+        shadow += cast
         samples = unocc.reshape(b, n, 3)
         D[faces] = np.maximum(samples.mean(axis=1), 0.0)  # D >= 0: never farther from it
         e = np.empty((b, 3))
         pair_stderr(samples, e)
         err[faces] = e
     return D, err, shadow
+
+
+@dataclass(frozen=True, eq=False)
+class Emitters:
+    """A scene's emitter faces for light sampling (traced mesh's units).
+
+    Attributes
+    ----------
+    faces : (m,) int64
+    tri : (m, 3, 3) float64
+    normals, emission : (m, 3) float64
+    cdf : (m,) float64
+        Cumulative emitter area.
+    """
+
+    faces: np.ndarray
+    tri: np.ndarray
+    normals: np.ndarray
+    emission: np.ndarray
+    cdf: np.ndarray
+
+
+def emitters_of(scene: Scene) -> Emitters | None:
+    """The emitters of ``scene`` (None if it has none)."""
+    em = _emitters(scene)
+    if not len(em):
+        return None
+    m = scene.mesh
+    return Emitters(
+        em, np.ascontiguousarray(m.triangles[em]), np.ascontiguousarray(m.normals[em]),
+        np.ascontiguousarray(scene.emission[em]), np.cumsum(m.areas[em]),
+    )  # fmt: skip
+
+
+def point_direct(
+    rays: RayScene,
+    scene: Scene,
+    lights: Emitters,
+    xp: np.ndarray,
+    own: np.ndarray,
+    st: np.ndarray,
+    coincident: Coincident | None = None,
+    unoccluded: np.ndarray | None = None,
+) -> tuple[np.ndarray, int]:
+    """Per receiver point, the control-variate estimate ``D̂_s`` (module docstring).
+
+    Parameters
+    ----------
+    rays : RayScene
+    scene : Scene
+    lights : Emitters
+    xp : (n, 3) float64
+        Receiver points on faces ``own`` (n,) int64.
+    st : (n, 2) float64
+        Unit-square samples choosing each point's emitter point.
+    coincident : Coincident, optional
+    unoccluded : (n, 3) float64, optional
+        Written with the unoccluded irradiance ``Σ_j E_j F(x_s, j)`` of each point.
+
+    Returns
+    -------
+    samples : (n, 3) float64
+    shadow_rays : int
+    """
+    mesh = scene.mesh
+    normals, areas = mesh.normals, mesh.areas
+    em, etri, enorm, eE, cdf = lights.faces, lights.tri, lights.normals, lights.emission, lights.cdf
+    a_tot = float(cdf[-1])
+    t = st[:, 0] * a_tot
+    j = np.minimum(np.searchsorted(cdf, t, side="right"), len(em) - 1)
+    lo = cdf[j] - areas[em[j]]
+    u = np.clip((t - lo) / areas[em[j]], 0.0, np.nextafter(1.0, 0.0))
+    yp = triangle_points(etri[j], np.stack([u, st[:, 1]], -1)[:, None])[:, 0]
+    xn = normals[own]
+    unocc = np.empty((len(xp), 3))
+    point_form_factors(xp, xn, own, etri, enorm, em, eE, unocc)
+    if unoccluded is not None:
+        unoccluded[:] = unocc
+    ke = np.empty((len(xp), 3))
+    _pair_kernels(xp, xn, own, yp, enorm[j], em[j], eE[j], a_tot, ke)
+    test = np.flatnonzero(ke.max(axis=1) > 0)
+    # shadow segment x + eps n_x → y + eps n_y, both ends off their faces (harness.rays)
+    eps = normal_offset(mesh)
+    seg = yp[test] - xp[test]
+    origins = offset_origins(xp[test], xn[test], seg, eps)
+    dirs = offset_origins(yp[test], enorm[j[test]], -seg, eps) - origins
+    hit = segment_hits(rays, origins, dirs, 1.0 - SHADOW_EPSILON)
+    blocked = (hit >= 0) & (hit != own[test]) & (hit != em[j[test]])
+    unocc[test[blocked]] -= ke[test[blocked]]
+    if coincident is not None:
+        c = coincident
+        under = on_faces(xp, own, c.cover_ptr, c.cover_idx, c.tri, c.tol) >= 0
+        unocc[under] = 0.0
+    return unocc, len(test)

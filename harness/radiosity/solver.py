@@ -116,6 +116,7 @@ import pandas as pd
 from harness.errors import HarnessError
 from harness.radiosity.direct import light_sampled
 from harness.radiosity.gather import final_gather, gather_passes
+from harness.radiosity.patches import make_patches
 from harness.radiosity.ray_gather import ray_gather
 from harness.radiosity.scene import Scene
 from harness.radiosity.state import SolveOptions, SolverState
@@ -153,6 +154,10 @@ DEFAULT_FINAL_RAYS = 32
 """Cosine rays per face of the final ray gather (:mod:`.ray_gather`). On room_buddha at the
 default epsilon, iterated to convergence, the Buddha's L1 is 5.7 / 4.7 / 4.1% with 16 / 32 /
 64 rays (17.0% without the gather) for +3 / +5 / +11 CPU s on the solve's ~18 (CHANGELOG.md)."""
+DEFAULT_PATCH_SIZE = 0.02
+"""Largest diagonal of a gather patch as a fraction of the scene's (:mod:`.patches`)."""
+DEFAULT_PATCH_CONE = 20.0
+"""Largest angle (degrees) of a gather patch's face normals to its mean normal."""
 DEFAULT_FINAL_PASSES = 0
 """Passes of the final ray gather: 0, until converged (a fixed count leaves the hierarchy's
 errors at the hit faces times ``ρ^p``: Buddha bias −3.3% after one pass, −1.7% after two)."""
@@ -221,6 +226,8 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     direct_samples: int = DEFAULT_DIRECT_SAMPLES,
     final_rays: int = DEFAULT_FINAL_RAYS,
     final_passes: int = DEFAULT_FINAL_PASSES,
+    patch_size: float = DEFAULT_PATCH_SIZE,
+    patch_cone: float = DEFAULT_PATCH_CONE,
 ) -> SolveResult:
     """Solve radiosity on a scene with face cluster hierarchical radiosity (module docstring).
 
@@ -272,6 +279,11 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         Jacobi passes of that gather on its fixed rays (each a bounce more from the rays,
         one less from the hierarchy); 0 (default): until the largest change is below
         ``tol``, as the reference iterates.
+    patch_size : float
+        Largest bounding-box diagonal of a gather patch, as a fraction of the scene's
+        (:mod:`harness.radiosity.patches`); 0: every face its own patch.
+    patch_cone : float
+        Largest angle in degrees between a patch face's normal and the patch's mean normal.
 
     Returns
     -------
@@ -289,8 +301,10 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         float(rel_noise), direct_samples,
     )  # fmt: skip
     rows = []
+    diag = float(np.linalg.norm(nodes.box_hi[nodes.root] - nodes.box_lo[nodes.root]))
+    patches = make_patches(nodes, float(patch_size) * diag, float(patch_cone))
     with RayScene(scene.mesh, threads=threads) as rays:
-        st = SolverState(scene, nodes, rays, opts)
+        st = SolverState(scene, nodes, rays, opts, patches)
         st.touched[nodes.root] = True
         converged = False
         change = np.inf
@@ -346,8 +360,9 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
             B_links, H_links = Bf, Hf
             D = st.Dface if st.direct else None
             Bf, Hf, rays_final, final_made = ray_gather(
-                rays, scene, Bf, Hf, D, int(final_rays), seed, int(final_passes), tol
-            )
+                rays, scene, patches, Bf, Hf, D, int(final_rays), seed,
+                int(final_passes), tol,
+            )  # fmt: skip
             st.rays_cast += rays_final
         t_final = time.perf_counter() - t_final
     if not converged:
@@ -382,6 +397,9 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         "final_rays": int(final_rays),
         "final_passes": int(final_passes),
         "final_passes_made": final_made,
+        "patch_size": float(patch_size),
+        "patch_cone": float(patch_cone),
+        "patches": len(patches.node),
         "seconds_final_rays": t_final,
         "rays_final": rays_final,
         "gather_passes": passes,

@@ -13,6 +13,7 @@ import numpy as np
 
 from harness.radiosity.direct import face_direct, node_flux
 from harness.radiosity.links import make_links
+from harness.radiosity.patches import Patches, make_patches
 from harness.radiosity.pushpull import face_output, gather_flux, push_pull
 from harness.radiosity.scene import Scene
 from harness.radiosity.volume import SceneNodes
@@ -105,8 +106,17 @@ def transfer_seed(seed: int) -> int:
 class SolverState:
     """State of one solve (internal; see :func:`solve`)."""
 
-    def __init__(self, scene: Scene, nodes: SceneNodes, rays: RayScene, opts: SolveOptions) -> None:
+    def __init__(
+        self,
+        scene: Scene,
+        nodes: SceneNodes,
+        rays: RayScene,
+        opts: SolveOptions,
+        patches: Patches | None = None,
+    ) -> None:
         self.scene, self.nodes, self.rays = scene, nodes, rays
+        # gather patches of the direct light (default: every face its own)
+        self.patches = patches if patches is not None else make_patches(nodes, 0.0, 0.0)
         self.M = int(opts.visibility_rays)
         self.max_samples = max(int(opts.max_samples), self.M)
         self.rel_noise = float(opts.rel_noise)
@@ -142,7 +152,9 @@ class SolverState:
         self.inv_A = 1.0 / safe
         if self.direct:
             tol = min(float(opts.epsilon), ENERGY_GUARD) * power
-            self.Dface, cast = face_direct(rays, scene, opts.direct_samples, opts.seed, tol)
+            self.Dface, cast = face_direct(
+                rays, scene, self.patches, opts.direct_samples, opts.seed, tol
+            )
             self.rays_cast_direct = cast
             self.Pd = node_flux(nodes, scene.areas, self.Dface)
             self.send_off[cl] = E_obj[nodes.obj[cl]]

@@ -1,0 +1,127 @@
+"""Solver: gather patches (face clusters sharing final-gather rays and light samples)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_solver import furnace, parallel_squares
+from test_solver_direct import shadow_scene
+
+from harness.radiosity.direct import SALT, face_direct
+from harness.radiosity.patches import make_patches, patch_hits, patch_irradiance
+from harness.radiosity.reference import gather_mean
+from harness.radiosity.reference_direct import direct_light, emitters_of, point_form_factors
+from harness.radiosity.reference_rays import coincident_of, ray_counts
+from harness.radiosity.volume import build_nodes
+from harness.rays import RayScene
+
+
+def diagonal(nodes):
+    return float(np.linalg.norm(nodes.box_hi[nodes.root] - nodes.box_lo[nodes.root]))
+
+
+@pytest.mark.parametrize(("size", "cone"), [(0.05, 20.0), (0.2, 30.0), (0.0, 20.0)])
+def test_patches_partition_the_faces(size, cone):
+    """Every face lies in exactly one patch; a patch of several faces is a node within the
+    size and the normal cone; size 0 leaves every face alone."""
+    scene = furnace("statue")
+    nodes = build_nodes(scene)
+    p = make_patches(nodes, size * diagonal(nodes), cone)
+    sizes = p.end - p.start
+    assert sizes.sum() == scene.n_faces
+    seen = np.zeros(scene.n_faces, int)
+    for g in range(len(p.node)):
+        faces = nodes.gorder[p.start[g] : p.end[g]]
+        seen[faces] += 1
+        assert (p.of_face[faces] == g).all()
+        if len(faces) > 1:
+            n = p.node[g]
+            assert np.linalg.norm(nodes.box_hi[n] - nodes.box_lo[n]) <= size * diagonal(nodes)
+            cos = nodes.normals[faces] @ p.normal[g]
+            assert cos.min() >= np.cos(np.radians(cone)) - 1e-12
+    assert (seen == 1).all()
+    assert np.isclose(p.area.sum(), scene.areas.sum())
+    if size == 0:
+        assert len(p.node) == scene.n_faces
+    else:
+        assert len(p.node) < scene.n_faces / 2
+
+
+def test_one_face_patches_are_the_per_face_mean():
+    """With every face its own patch the reweighted estimate is the plain mean of the
+    face's rays (``n̄ · u_r = 1``), the reference's per-face gather, on the same hits."""
+    scene = furnace("statue")
+    nodes = build_nodes(scene)
+    p = make_patches(nodes, 0.0, 0.0)
+    rng = np.random.default_rng(4)
+    R = rng.random((scene.n_faces, 3))
+    with RayScene(scene.mesh, threads=2) as rays:
+        counts = ray_counts(p.area, 6)
+        hits, offsets, u, _ = patch_hits(rays, scene.mesh, p, counts, rng, coincident_of(scene))
+    H = np.zeros_like(R)
+    patch_irradiance(hits, offsets, u, R, p.start, p.end, p.order, scene.mesh.normals, H)
+    # patch g is face g here (patches ordered by their first face)
+    assert (p.order[p.start] == np.arange(scene.n_faces)).all()
+    ref = np.zeros_like(R)
+    gather_mean(hits, offsets, R, ref)
+    np.testing.assert_allclose(H, ref, rtol=1e-12, atol=1e-15)
+
+
+def test_patch_form_factor():
+    """Each square of the parallel pair is one patch: its rays leave area-uniform points
+    of the whole square, so the receiver's faces get the square's form factor ``F`` (both
+    triangles alike) within 3.5 standard errors of 4096 rays."""
+    exact = 0.19982
+    scene = parallel_squares(1)
+    nodes = build_nodes(scene)
+    p = make_patches(nodes, 2.0 * diagonal(nodes), 10.0)
+    assert len(p.node) == 2
+    B = scene.emission[:, :1].repeat(3, axis=1).astype(np.float64)
+    with RayScene(scene.mesh, threads=2) as rays:
+        counts = np.full(2, 4096)
+        hits, offsets, u, _ = patch_hits(
+            rays, scene.mesh, p, counts, np.random.default_rng(2), coincident_of(scene)
+        )
+    H = np.zeros_like(B)
+    patch_irradiance(hits, offsets, u, B, p.start, p.end, p.order, scene.mesh.normals, H)
+    lo, hi = scene.object_ranges[1]
+    sigma = np.sqrt(exact * (1 - exact) / 4096)
+    np.testing.assert_allclose(H[lo:hi, 0], exact, atol=3.5 * sigma)
+    assert np.ptp(H[lo:hi, 0]) < 1e-12
+
+
+def test_direct_one_face_patches_equal_the_reference_estimator():
+    """Per-face patches give the reference's direct estimator, sample for sample."""
+    scene = shadow_scene()
+    nodes = build_nodes(scene)
+    p = make_patches(nodes, 0.0, 0.0)
+    with RayScene(scene.mesh, threads=2) as rays:
+        D, cast = face_direct(rays, scene, p, 8, 3, np.inf)
+        rng = np.random.default_rng([3, SALT, 0])
+        ref, _, ref_cast = direct_light(
+            rays, scene, ray_counts(scene.areas, 8), rng, coincident_of(scene)
+        )
+    np.testing.assert_array_equal(D, ref)
+    assert cast == ref_cast
+
+
+def test_patch_direct_exact_where_unshadowed():
+    """A receiver patch that sees the whole emitter: every face gets its own exact
+    unoccluded irradiance at its centroid (the patch's visible share is 1)."""
+    scene = parallel_squares(2)
+    nodes = build_nodes(scene)
+    p = make_patches(nodes, 2.0 * diagonal(nodes), 10.0)
+    assert len(p.node) == 2
+    with RayScene(scene.mesh, threads=2) as rays:
+        D, _ = face_direct(rays, scene, p, 16, 0, np.inf)
+    lo, hi = scene.object_ranges[1]
+    m = scene.mesh
+    L = emitters_of(scene)
+    faces = np.arange(lo, hi)
+    U = np.empty((len(faces), 3))
+    point_form_factors(
+        np.ascontiguousarray(m.centroids[faces]), np.ascontiguousarray(m.normals[faces]),
+        faces, L.tri, L.normals, L.faces, L.emission, U,
+    )  # fmt: skip
+    np.testing.assert_allclose(D[lo:hi], U, rtol=1e-12)
+    assert np.ptp(U[:, 0]) > 1e-3  # the faces differ: each takes its own
