@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from test_solver import furnace, parallel_squares
@@ -12,6 +14,13 @@ from harness.radiosity.patches import make_patches, patch_hits, patch_irradiance
 from harness.radiosity.reference import gather_mean
 from harness.radiosity.reference_direct import direct_light, emitters_of, point_form_factors
 from harness.radiosity.reference_rays import coincident_of, ray_counts
+from harness.radiosity.solver import (
+    DEFAULT_DIRECT_SAMPLES,
+    DEFAULT_EPSILON,
+    DEFAULT_FINAL_RAYS,
+    samples_for,
+    solve,
+)
 from harness.radiosity.volume import build_nodes
 from harness.rays import RayScene
 
@@ -125,3 +134,24 @@ def test_patch_direct_exact_where_unshadowed():
     )  # fmt: skip
     np.testing.assert_allclose(D[lo:hi], U, rtol=1e-12)
     assert np.ptp(U[:, 0]) > 1e-3  # the faces differ: each takes its own
+
+
+def test_samples_follow_epsilon():
+    """The default epsilon gives the default rays and light samples; a tighter epsilon
+    never fewer, ``∝ ε^(-1/2)`` within the limits."""
+    assert samples_for(DEFAULT_EPSILON) == (DEFAULT_FINAL_RAYS, DEFAULT_DIRECT_SAMPLES)
+    eps = [1e-2, 1e-3, 1e-4, 3e-5, 1e-5, 1e-7, 1e-9]
+    got = [samples_for(e) for e in eps]
+    assert all(a[0] <= b[0] and a[1] <= b[1] for a, b in itertools.pairwise(got))
+    assert samples_for(1e-6) == (256, 128)  # 320 and 160, clamped
+    assert samples_for(1e-5) == (round(32 * 10**0.5), round(16 * 10**0.5))
+
+
+def test_patch_solve_thread_invariant():
+    """Patches change nothing about determinism: one and two ray threads, the same B
+    (the shadow scene: light-sampled direct light and final gather both on patches)."""
+    scene = shadow_scene()
+    a = solve(scene, threads=1, final_rays=8, patch_size=0.5, patch_cone=10.0)
+    b = solve(scene, threads=2, final_rays=8, patch_size=0.5, patch_cone=10.0)
+    assert a.stats["patches"] < scene.n_faces / 2 and a.stats["direct_samples"] > 0
+    np.testing.assert_array_equal(a.B, b.B)

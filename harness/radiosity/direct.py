@@ -16,14 +16,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.radiosity.patches import Patches, patch_points
+from harness.radiosity.patches import Patches, one_face_patches, patch_points
 from harness.radiosity.reference_direct import (
+    Emitters,
     emitters_of,
     pair_stderr,
     point_direct,
     point_form_factors,
 )
-from harness.radiosity.reference_rays import RAYS_PER_BLOCK, coincident_of, count_groups, ray_counts
+from harness.radiosity.reference_rays import (
+    RAYS_PER_BLOCK,
+    Coincident,
+    coincident_of,
+    count_groups,
+    ray_counts,
+)
 from harness.radiosity.scene import Scene
 from harness.radiosity.volume import SceneNodes
 from harness.rays import RayScene
@@ -62,40 +69,96 @@ def face_direct(
     flux_tol: float,
     max_samples: int = 1024,
 ) -> tuple[np.ndarray, int]:
-    """Direct irradiance per face from light samples per gather patch, resampled where noisy.
+    """Direct irradiance per face from light samples per gather patch, per face in penumbra.
 
     Each patch (:mod:`harness.radiosity.patches`) starts with ``samples`` light samples
     (area-boosted over the patches, :func:`~harness.radiosity.reference_rays.ray_counts`) at
     area-uniform points on its faces, each estimated with the normal of its own face
-    (:func:`~harness.radiosity.reference_direct.point_direct`); a patch whose flux standard
-    error ``A_g σ_g`` (channel mean) exceeds ``flux_tol`` is estimated afresh, independently,
-    with :data:`RESAMPLE` times the samples, up to ``max_samples``. On a room of a few large
-    faces 4 samples per face left the direct flux ±4% off in all; on a statue's small faces
-    they are plenty. A one-face patch's ``D_f`` is the mean of its samples (the reference's
-    estimator); a face ``f`` of a larger patch takes its own exact unoccluded irradiance at
-    its centroid times the patch's visible share ``Σ_s D̂_s / Σ_s U_s`` (``U_s`` the
-    unoccluded irradiance of sample ``s``): exact where the patch sees the emitters wholly
-    or not at all, its shadows shared within the patch.
+    (:func:`~harness.radiosity.reference_direct.point_direct`), resampled where noisy
+    (:func:`_sample`). A one-face patch's ``D_f`` is the mean of its samples (the
+    reference's estimator). A face ``f`` of a larger patch whose shadow rays were all
+    blocked or all free takes its own exact unoccluded irradiance at its centroid times the
+    patch's visible share ``Σ_s D̂_s / Σ_s U_s`` (``U_s`` the unoccluded irradiance of
+    sample ``s``): exact where the patch sees the emitters wholly. A larger patch in
+    penumbra (some shadow rays blocked, some free) is estimated again face by face, as the
+    one-face patches are: its shadow edges are the faces' own. The cost then grows with the
+    patches and the faces in penumbra.
 
     Returns
     -------
     D : (F, 3) float64
     shadow_rays : int
     """
-    counts = ray_counts(patches.area, int(samples))
-    G = len(patches.node)
-    mean_d = np.zeros((G, 3))
-    mean_u = np.zeros((G, 3))
     lights = emitters_of(scene)
     if lights is None:
         return np.zeros((scene.n_faces, 3)), 0
     coincident = coincident_of(scene)
+    counts = ray_counts(patches.area, int(samples))
+    d, u, mixed, shadow = _sample(
+        rays, scene, lights, coincident, patches, counts, (int(seed), SALT), flux_tol, max_samples
+    )
+    D = np.maximum(d[patches.of_face], 0.0)  # D >= 0: never farther from it
+    many = (patches.end - patches.start)[patches.of_face] > 1
+    shared = np.flatnonzero(many & ~mixed[patches.of_face])
+    if len(shared):
+        m = scene.mesh
+        Uf = np.empty((len(shared), 3))
+        point_form_factors(
+            np.ascontiguousarray(m.centroids[shared]), np.ascontiguousarray(m.normals[shared]),
+            shared, lights.tri, lights.normals, lights.faces, lights.emission, Uf,
+        )  # fmt: skip
+        g = patches.of_face[shared]
+        share = np.where(u[g] > 0, d[g] / np.where(u[g] > 0, u[g], 1.0), 0.0)
+        D[shared] = np.maximum(Uf * share, 0.0)
+    own = np.flatnonzero(many & mixed[patches.of_face])
+    if len(own):
+        faces = one_face_patches(patches, own, scene.areas, scene.mesh.normals)
+        fc = ray_counts(scene.areas, int(samples))[own]
+        df, _, _, cast = _sample(
+            rays, scene, lights, coincident, faces, fc, (int(seed), SALT, 1), flux_tol,
+            max_samples,
+        )  # fmt: skip
+        D[own] = np.maximum(df, 0.0)
+        shadow += cast
+    return D, shadow
+
+
+def _sample(
+    rays: RayScene,
+    scene: Scene,
+    lights: Emitters,
+    coincident: Coincident,
+    patches: Patches,
+    counts: np.ndarray,
+    stream: tuple[int, ...],
+    flux_tol: float,
+    max_samples: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Light samples per patch, re-estimated with more samples where noisy.
+
+    A patch whose flux standard error ``A_g σ_g`` (channel mean) exceeds ``flux_tol`` is
+    estimated afresh, independently, with :data:`RESAMPLE` times the samples, up to
+    ``max_samples``. On a room of a few large faces 4 samples per face left the direct flux
+    ±4% off in all; on a statue's small faces they are plenty.
+
+    Returns
+    -------
+    mean_d, mean_u : (G, 3) float64
+        Mean ``D̂_s`` and unoccluded ``U_s`` of each patch's last samples.
+    mixed : (G,) bool
+        Some of those samples blocked and some not.
+    shadow_rays : int
+    """
+    G = len(patches.area)
+    mean_d = np.zeros((G, 3))
+    mean_u = np.zeros((G, 3))
+    mixed = np.zeros(G, bool)
     tri = scene.mesh.triangles
     todo = counts > 0
     shadow = 0
     step = 0
     while todo.any():
-        rng = np.random.default_rng([int(seed), SALT, step])
+        rng = np.random.default_rng([*stream, step])
         err = np.zeros((G, 3))
         for g, n in count_groups(np.where(todo, counts, 0), RAYS_PER_BLOCK):
             b = len(g)
@@ -104,6 +167,9 @@ def face_direct(
             U = np.empty((b * n, 3))
             d, cast = point_direct(rays, scene, lights, xp, own, st, coincident, U)
             shadow += cast
+            blocked = (d != U).any(axis=1).reshape(b, n)
+            free = ((d == U).all(axis=1) & (U.max(axis=1) > 0)).reshape(b, n)
+            mixed[g] = blocked.any(axis=1) & free.any(axis=1)
             d = d.reshape(b, n, 3)
             mean_d[g] = d.mean(axis=1)
             mean_u[g] = U.reshape(b, n, 3).mean(axis=1)
@@ -112,22 +178,9 @@ def face_direct(
             err[g] = e
         noisy = todo & (patches.area * err.mean(axis=1) > flux_tol)
         todo = noisy & (counts * RESAMPLE <= max_samples)
-        counts[todo] *= RESAMPLE
+        counts = np.where(todo, counts * RESAMPLE, counts)
         step += 1
-    D = np.maximum(mean_d[patches.of_face], 0.0)  # D >= 0: never farther from it
-    faces = np.flatnonzero((patches.end - patches.start)[patches.of_face] > 1)
-    if len(faces):
-        m = scene.mesh
-        Uf = np.empty((len(faces), 3))
-        point_form_factors(
-            np.ascontiguousarray(m.centroids[faces]), np.ascontiguousarray(m.normals[faces]),
-            faces, lights.tri, lights.normals, lights.faces, lights.emission, Uf,
-        )  # fmt: skip
-        g = patches.of_face[faces]
-        u = mean_u[g]
-        share = np.where(u > 0, mean_d[g] / np.where(u > 0, u, 1.0), 0.0)
-        D[faces] = np.maximum(Uf * share, 0.0)
-    return D, shadow
+    return mean_d, mean_u, mixed, shadow
 
 
 def node_flux(nodes: SceneNodes, areas: np.ndarray, D: np.ndarray) -> np.ndarray:

@@ -140,6 +140,35 @@ def make_patches(nodes: SceneNodes, size: float, cone_deg: float) -> Patches:
     return Patches(sel, start, end, area, normal, of_face, nodes.gorder, nodes.cum_area)
 
 
+def one_face_patches(
+    patches: Patches, faces: np.ndarray, areas: np.ndarray, normals: np.ndarray
+) -> Patches:
+    """The given faces each as a patch of its own (the other faces in none).
+
+    Parameters
+    ----------
+    patches : Patches
+        Of the scene (for its global face order).
+    faces : (k,) int64
+    areas : (F,) float64
+    normals : (F, 3) float64
+
+    Returns
+    -------
+    Patches
+        Patch ``i`` is ``faces[i]``; ``node`` is -1 and ``of_face`` -1 off ``faces``.
+    """
+    pos = np.empty(len(patches.order), np.int64)
+    pos[patches.order] = np.arange(len(patches.order))
+    start = pos[faces]
+    of_face = np.full(len(patches.order), -1, np.int64)
+    of_face[faces] = np.arange(len(faces))
+    return Patches(
+        np.full(len(faces), -1, np.int64), start, start + 1, areas[faces], normals[faces],
+        of_face, patches.order, patches.cum_area,
+    )  # fmt: skip
+
+
 def patch_points(
     tri: np.ndarray, patches: Patches, g: np.ndarray, st: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:

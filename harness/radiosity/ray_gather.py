@@ -1,25 +1,28 @@
-"""Final ray gather: cosine rays per face, started from the converged solution.
+"""Final ray gather: cosine rays per gather patch, started from the converged solution.
 
 The hierarchical solution shares a link's flux among a receiver node's faces by the
 node's irradiance vector, so a face inside a cluster receives its cluster's light as if
 nothing of the cluster shadowed it (a statue's crevices). The ray gather re-evaluates
-the reflected irradiance of every face from what it sees:
+the reflected irradiance of every face from what its gather patch sees
+(:mod:`harness.radiosity.patches`: small, nearly flat face clusters, single faces where
+none qualifies):
 
-* ``N_i`` stratified cosine-weighted rays per face and their first hits, exactly the
-  reference's ray sets (:func:`harness.radiosity.reference_rays.gather_hits`, area boost
-  included, its own seed stream);
-* ``H_i = D_i + (1/N_i) Σ_k R[hit_ik]`` with the current per-face radiosity
+* ``N_g`` stratified cosine-weighted rays per patch about its mean normal (area-boosted
+  over the patches, :func:`~harness.radiosity.reference_rays.ray_counts`, its own seed
+  stream) and their first hits, found once;
+* ``H_f = D_f + h_f(R)``, ``h_f`` the patch's rays reweighted to face ``f``'s normal
+  (:func:`~harness.radiosity.patches.patch_irradiance`; one-face patches: the mean of
+  ``R`` at the hits, the reference's update) with the current per-face radiosity
   ``R = B − E`` at the hit faces (``R = B`` without the direct light at the faces), and
-  ``B_i = E_i + ρ_i H_i``.
+  ``B_f = E_f + ρ_f H_f``.
 
-These are Jacobi passes of :func:`harness.radiosity.reference.jacobi` on fixed hits,
-started from the solver's solution instead of ``E``. After ``p`` passes the solution's
-errors at the hits enter times ``ρ^p``, averaged over the hits (one pass: Buddha bias
-−3.3%); by default the passes run until converged, and the result is then the reference's
-fixed point on these rays with the solver's direct light: in a closed furnace, where every
-ray ends on a front face and ``B = E/(1 − ρ)`` is a fixed point, exact at every face; the
-hierarchy gives the start, so fewer passes. Its noise is that of the rays (and of the
-direct light), ``∝ 1/√N``; its cost is ``Σ N_i`` rays, linear in the faces.
+These are Jacobi passes on fixed hits, started from the solver's solution instead of
+``E``. After ``p`` passes the solution's errors at the hits enter times ``ρ^p``, averaged
+over the hits (one pass: Buddha bias −3.3%); by default the passes run until converged:
+in a closed furnace, where every ray ends on a front face and ``B = E/(1 − ρ)`` is a
+fixed point of the self-normalised estimate, exact at every face; the hierarchy gives the
+start, so fewer passes. Its noise is that of the rays (and of the direct light),
+``∝ 1/√N``; its cost is ``Σ N_g`` rays, following the patches rather than the faces.
 """
 
 from __future__ import annotations

@@ -93,9 +93,16 @@ for how a link is evaluated and :mod:`harness.radiosity.volume` for the node spa
   shares of a leaf's flux ignore what the leaf's own faces hide from each other (a
   statue's crevices), so each face finally gathers ``B − E`` (``B`` without the direct
   light at the faces) from stratified cosine rays, starting from the converged
-  hierarchical solution and iterated on the fixed rays until converged. The converged
-  gather is the reference's update on those rays with the solver's direct light: the
-  hierarchy gives it its start (fewer passes), not its limit.
+  hierarchical solution and iterated on the fixed rays until converged: the hierarchy
+  gives it its start (fewer passes), not its limit.
+* **Gather patches** (:mod:`.patches`). The final gather's rays and the direct light's
+  samples are cast per patch (the highest face clusters of diagonal at most
+  ``patch_size`` of the scene's and normals within ``patch_cone`` degrees; single faces
+  elsewhere) and reweighted to each face's normal, so their cost follows the patches
+  rather than the faces; a patch in penumbra takes its direct light face by face.
+* **Epsilon is the accuracy knob.** Without explicit ``final_rays`` /
+  ``direct_samples``, both scale as ``ε^(-1/2)`` from 32 / 16 at the default
+  (:func:`samples_for`), so the gather's noise falls with epsilon as the links' error does.
 * **Direct light only from small emitters.** Where more than
   :data:`~harness.radiosity.direct.MAX_EMITTER_SHARE` of the scene's area emits (a
   furnace), light sampling is off (:func:`~harness.radiosity.direct.light_sampled`): the
@@ -154,9 +161,27 @@ DEFAULT_FINAL_RAYS = 32
 """Cosine rays per face of the final ray gather (:mod:`.ray_gather`). On room_buddha at the
 default epsilon, iterated to convergence, the Buddha's L1 is 5.7 / 4.7 / 4.1% with 16 / 32 /
 64 rays (17.0% without the gather) for +3 / +5 / +11 CPU s on the solve's ~18 (CHANGELOG.md)."""
+SAMPLE_LIMITS = ((8, 256), (4, 128))
+"""Least and most final-gather rays and light samples that :func:`samples_for` gives."""
+
+
+def samples_for(epsilon: float) -> tuple[int, int]:
+    """Final-gather rays and light samples per patch that go with ``epsilon``.
+
+    ``DEFAULT_FINAL_RAYS`` and ``DEFAULT_DIRECT_SAMPLES`` at the default epsilon, scaled by
+    ``(DEFAULT_EPSILON / epsilon)^(1/2)`` and clamped to :data:`SAMPLE_LIMITS`: their noise
+    ``∝ 1/√N`` then falls with epsilon as the links' error does, so epsilon is the one
+    accuracy knob (explicit ``final_rays`` / ``direct_samples`` override it).
+    """
+    scale = np.sqrt(DEFAULT_EPSILON / float(epsilon))
+    (r_lo, r_hi), (d_lo, d_hi) = SAMPLE_LIMITS
+    rays = int(np.clip(round(DEFAULT_FINAL_RAYS * scale), r_lo, r_hi))
+    return rays, int(np.clip(round(DEFAULT_DIRECT_SAMPLES * scale), d_lo, d_hi))
+
+
 DEFAULT_PATCH_SIZE = 0.02
 """Largest diagonal of a gather patch as a fraction of the scene's (:mod:`.patches`)."""
-DEFAULT_PATCH_CONE = 20.0
+DEFAULT_PATCH_CONE = 10.0
 """Largest angle (degrees) of a gather patch's face normals to its mean normal."""
 DEFAULT_FINAL_PASSES = 0
 """Passes of the final ray gather: 0, until converged (a fixed count leaves the hierarchy's
@@ -223,8 +248,8 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     gather_iter: int = 50,
     max_samples: int = DEFAULT_MAX_SAMPLES,
     rel_noise: float = DEFAULT_REL_NOISE,
-    direct_samples: int = DEFAULT_DIRECT_SAMPLES,
-    final_rays: int = DEFAULT_FINAL_RAYS,
+    direct_samples: int | None = None,
+    final_rays: int | None = None,
     final_passes: int = DEFAULT_FINAL_PASSES,
     patch_size: float = DEFAULT_PATCH_SIZE,
     patch_cone: float = DEFAULT_PATCH_CONE,
@@ -268,13 +293,15 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     rel_noise : float
         A kept link also gets more samples while its predicted relative standard error
         exceeds this.
-    direct_samples : int
-        Light samples per face (area-boosted) of the direct light taken at the faces
-        (:mod:`harness.radiosity.direct`); 0: the links carry the emitters' light as well.
-    final_rays : int
-        Cosine gather rays per face (area-boosted) of the final ray gather started from the
+    direct_samples : int, optional
+        Light samples per patch (area-boosted) of the direct light taken at the faces
+        (:mod:`harness.radiosity.direct`); 0: the links carry the emitters' light as well;
+        None: :func:`samples_for` ``epsilon``.
+    final_rays : int, optional
+        Cosine gather rays per patch (area-boosted) of the final ray gather started from the
         converged solution (:mod:`harness.radiosity.ray_gather`, after the pair gather if
-        both are on); 0: none, the faces keep their share of the hierarchy's flux.
+        both are on); 0: none, the faces keep their share of the hierarchy's flux; None:
+        :func:`samples_for` ``epsilon``.
     final_passes : int
         Jacobi passes of that gather on its fixed rays (each a bounce more from the rays,
         one less from the hierarchy); 0 (default): until the largest change is below
@@ -295,7 +322,10 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         nodes = build_nodes(scene)
     t_nodes = time.perf_counter() - t_start
     mode = _LEAF_CODE[leaf]
-    direct_samples = int(direct_samples) if light_sampled(scene) else 0
+    auto_rays, auto_direct = samples_for(float(epsilon))
+    final_rays = auto_rays if final_rays is None else int(final_rays)
+    direct_samples = auto_direct if direct_samples is None else int(direct_samples)
+    direct_samples = direct_samples if light_sampled(scene) else 0
     opts = SolveOptions(
         norm, float(epsilon), subdivide, int(visibility_rays), int(seed), int(max_samples),
         float(rel_noise), direct_samples,
