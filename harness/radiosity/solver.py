@@ -181,7 +181,7 @@ def samples_for(epsilon: float) -> tuple[int, int]:
 
 DEFAULT_PATCH_SIZE = 0.02
 """Largest diagonal of a gather patch as a fraction of the scene's (:mod:`.patches`)."""
-DEFAULT_PATCH_CONE = 10.0
+DEFAULT_PATCH_CONE = 15.0
 """Largest angle (degrees) of a gather patch's face normals to its mean normal."""
 DEFAULT_FINAL_PASSES = 0
 """Passes of the final ray gather: 0, until converged (a fixed count leaves the hierarchy's
