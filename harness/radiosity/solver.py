@@ -253,6 +253,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     final_passes: int = DEFAULT_FINAL_PASSES,
     patch_size: float = DEFAULT_PATCH_SIZE,
     patch_cone: float = DEFAULT_PATCH_CONE,
+    split_vpa: str = "supa",
 ) -> SolveResult:
     """Solve radiosity on a scene with face cluster hierarchical radiosity (module docstring).
 
@@ -311,12 +312,18 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         (:mod:`harness.radiosity.patches`); 0: every face its own patch.
     patch_cone : float
         Largest angle in degrees between a patch face's normal and the patch's mean normal.
+    split_vpa : {"supa", "exact"}
+        Projected areas that split a node's flux among its children and a leaf's among its
+        faces along the irradiance vector: SUPA, or the exact VPA within the node
+        (:class:`~harness.radiosity.pushpull.ExactSplit`, slow: small scenes, the ablation).
 
     Returns
     -------
     SolveResult
     """
     _check(norm, subdivide, leaf, epsilon, visibility_rays)
+    if split_vpa not in ("supa", "exact"):
+        raise HarnessError(f"solve: split_vpa must be 'supa' or 'exact', got {split_vpa!r}")
     t_start = time.perf_counter()
     if nodes is None:
         nodes = build_nodes(scene)
@@ -328,7 +335,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     direct_samples = direct_samples if light_sampled(scene) else 0
     opts = SolveOptions(
         norm, float(epsilon), subdivide, int(visibility_rays), int(seed), int(max_samples),
-        float(rel_noise), direct_samples,
+        float(rel_noise), direct_samples, split_vpa,
     )  # fmt: skip
     rows = []
     diag = float(np.linalg.norm(nodes.box_hi[nodes.root] - nodes.box_lo[nodes.root]))
@@ -405,6 +412,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         "epsilon": float(epsilon),
         "subdivide": subdivide,
         "leaf": leaf,
+        "split_vpa": split_vpa,
         "visibility_rays": int(visibility_rays),
         "max_samples": int(max_samples),
         "direct_samples": int(direct_samples),
