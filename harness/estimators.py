@@ -152,23 +152,33 @@ def _clipped_dots(vecs, dirs):
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def _nupa(an, left, right, dirs):
+def _nupa(an, left, right, dirs, first=0):
     """Leaves' (a_f·ω)⁺, then node = left + right; parallel over groups of 8 directions
-    (a cache line of a result row each), every value the same operation."""
+    (a cache line of a result row each), every value the same operation. Rows of nodes
+    ``first..C-1`` only (``first = F``: the internal nodes; the leaves below ``first`` are
+    computed where a parent needs them)."""
     n_leaves = an.shape[0]
     n, d = len(left), dirs.shape[0]
-    out = np.empty((n, d))
+    out = np.empty((n - first, d))
     for g in numba.prange((d + 7) // 8):
         k0, k1 = 8 * g, min(d, 8 * g + 8)
-        for f in range(n_leaves):
-            v0, v1, v2 = an[f, 0], an[f, 1], an[f, 2]
+        for f in range(first, n_leaves):
             for k in range(k0, k1):
-                out[f, k] = _pos(_dot(v0, v1, v2, dirs[k, 0], dirs[k, 1], dirs[k, 2]))
+                out[f - first, k] = _leaf_nupa(an, f, dirs[k, 0], dirs[k, 1], dirs[k, 2])
         for c in range(n_leaves, n):
             a, b = left[c], right[c]
             for k in range(k0, k1):
-                out[c, k] = out[a, k] + out[b, k]
+                w0, w1, w2 = dirs[k, 0], dirs[k, 1], dirs[k, 2]
+                va = out[a - first, k] if a >= first else _leaf_nupa(an, a, w0, w1, w2)
+                vb = out[b - first, k] if b >= first else _leaf_nupa(an, b, w0, w1, w2)
+                out[c - first, k] = va + vb
     return out
+
+
+@numba.njit(cache=True, inline="always")
+def _leaf_nupa(an, f, w0, w1, w2):
+    """NUPA of leaf ``f``: ``(a_f·ω)⁺``."""
+    return _pos(_dot(an[f, 0], an[f, 1], an[f, 2], w0, w1, w2))
 
 
 @numba.njit(cache=True, inline="always")
@@ -266,8 +276,17 @@ def pack(attrs: ClusterAttrs) -> Packed:
 
 
 def packed_nupa(packed: Packed, dirs: np.ndarray) -> np.ndarray:
-    """:func:`nupa` from the packed layout: the same (C, d) float64 array."""
-    return _nupa(packed.face_area_normals, packed.left, packed.right, _dirs(dirs))
+    """:func:`nupa` of the internal nodes from the packed layout: rows ``F..C-1`` of the same
+    (C, d) float64 array (a leaf's is :func:`leaf_nupa`, computed where it is needed)."""
+    an = packed.face_area_normals
+    return _nupa(an, packed.left, packed.right, _dirs(dirs), len(an))
+
+
+@numba.njit(cache=True)
+def leaf_nupa(an, f, dirs_t, out):
+    """``out[k]`` = :func:`nupa` of leaf ``f`` along ``dirs_t[:, k]`` (``dirs_t``: (3, d))."""
+    for k in range(len(out)):
+        out[k] = _leaf_nupa(an, f, dirs_t[0, k], dirs_t[1, k], dirs_t[2, k])
 
 
 @numba.njit(cache=True)

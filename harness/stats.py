@@ -289,9 +289,9 @@ class ExceptionStats:
         ).reshape(-1, 3)
         nupa = packed_nupa(packed, dirs)
         fused_block(
-            packed.rows, nupa, vpa if vpa is not None else np.empty((0, 0)),
-            np.ascontiguousarray(dirs.T), self.A, rows, self._tiles(first, d), self._checks(),
-            self._dx(),
+            packed.rows, packed.face_area_normals, nupa,
+            vpa if vpa is not None else np.empty((0, 0)), np.ascontiguousarray(dirs.T), self.A,
+            rows, self._tiles(first, d), self._checks(), self._dx(),
         )  # fmt: skip
 
     def state(self) -> dict:

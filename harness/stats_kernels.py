@@ -25,7 +25,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from harness.estimators import ROW_NUPA, ROW_SUPA, TILE_VALUES, cluster_values
+from harness.estimators import ROW_NUPA, ROW_SUPA, TILE_VALUES, cluster_values, leaf_nupa
 
 SUM_TILE = 32
 """Directions per tile of the sums over directions (:mod:`harness.stats`)."""
@@ -158,10 +158,12 @@ def accumulate_dx(supa, vpa, A, first, dx):
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def fused_block(rows, nupa, vpa, dirs_t, A, pairs, tiles, checks, dx):
+def fused_block(rows, an, nupa, vpa, dirs_t, A, pairs, tiles, checks, dx):  # noqa: PLR0913 (kernel on flat arrays)
     """Estimators of one direction block, straight into the accumulators.
 
-    ``rows``: :attr:`harness.estimators.Packed.rows`; ``nupa``: the block's (C, d) NUPA;
+    ``rows``: :attr:`harness.estimators.Packed.rows`; ``an``: the (F, 3) face area normals
+    (a leaf's NUPA, :func:`harness.estimators.leaf_nupa`); ``nupa``: the block's NUPA of
+    the internal nodes, (C − F, d);
     ``vpa``: its (C, d) VPA, or no rows. ``pairs`` rows are (upper value, lower value,
     accumulator column), values in :data:`~harness.estimators.TILE_VALUES` order then
     ``vpa``. Chunks of clusters run in parallel. Per cluster: all values of the block
@@ -169,7 +171,7 @@ def fused_block(rows, nupa, vpa, dirs_t, A, pairs, tiles, checks, dx):
     :func:`accumulate_sum`, :func:`accumulate_pair` and :func:`accumulate_dx`, by the same
     per-cluster kernels.
     """
-    C = rows.shape[0]
+    C, F = rows.shape[0], an.shape[0]
     d = dirs_t.shape[1]
     has_vpa = vpa.shape[0] > 0
     first = tiles[0]
@@ -178,7 +180,10 @@ def fused_block(rows, nupa, vpa, dirs_t, A, pairs, tiles, checks, dx):
         xs = np.empty(d)
         for c in range(chunk * CHUNK, min(C, (chunk + 1) * CHUNK)):
             cluster_values(rows, c, dirs_t, vals)
-            vals[ROW_NUPA, :] = nupa[c]
+            if c < F:
+                leaf_nupa(an, c, dirs_t, vals[ROW_NUPA])
+            else:
+                vals[ROW_NUPA, :] = nupa[c - F]
             if has_vpa:
                 vals[ROW_VPA, :] = vpa[c]
             _tile_sum(vals[ROW_SUPA], tiles, c, SUM_SUPA, False)
