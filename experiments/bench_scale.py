@@ -132,18 +132,18 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
         "vpa block (val_t, cnt_t, val)": block * C * (8 + 4 + 8),
         "nupa block": block * C * 8,
         # the pairs' two int32 arrays and one int32 split per ray (centroid: a ray per pair)
-        "front pairs and splits": 1.5 * size(*_pairs(setup.af, block)),
+        "front pairs and splits": 12 * _front_count(setup.af, block),
     }  # fmt: skip
     return pd.DataFrame(
         {"structure": list(groups), "bytes_per_face": [v / F for v in groups.values()]}
     )
 
 
-def _pairs(af: np.ndarray, block: int):
+def _front_count(af: np.ndarray, block: int) -> int:
     from harness.directions import sphere_directions
-    from harness.vpa.engine import front_pairs
+    from harness.vpa.engine import _count_front
 
-    return front_pairs(af, sphere_directions(484)[:block].copy(), 0, block)
+    return _count_front(af, sphere_directions(484)[:block].copy(), 0, block)
 
 
 def function_profile(spec: str) -> list[dict]:
@@ -254,9 +254,7 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
             rblk = np.ascontiguousarray(setup.rdirs[j0 : j0 + block])
             val = np.empty((tr.n_nodes, len(dblk)))
             parts = eng._split(len(dblk), scene.threads, align=8)
-            found = timed("front_pairs", eng.pmap, scene, eng.front_pairs, parts, setup.af, dblk)
-            pj = np.concatenate([x[0] for x in found])
-            pf = np.concatenate([x[1] for x in found])
+            pj, pf = timed("front_pairs", eng.front_pairs, scene, setup.af, dblk, parts)
             for p0 in range(0, len(pj), eng.MAX_RAYS):
                 cj, cf = pj[p0 : p0 + eng.MAX_RAYS], pf[p0 : p0 + eng.MAX_RAYS]
                 split = np.empty(len(cj), np.int32)

@@ -88,23 +88,38 @@ class Setup:
 
 
 @numba.njit(cache=True, nogil=True)
-def front_pairs(af, dirs, j0, j1):
-    """(direction, DFS position) pairs with ``a_f·ω > 0`` for directions j0..j1-1,
-    direction-major (``af`` in DFS order), as two int32 arrays."""
+def _count_front(af, dirs, j0, j1):
+    """Number of (direction, face) pairs with ``a_f·ω > 0`` for directions j0..j1-1."""
     n = 0
     for j in range(j0, j1):
         for i in range(len(af)):
             if area_dot(af, i, dirs[j]) > 0.0:
                 n += 1
-    pj = np.empty(n, np.int32)  # (half the bytes of int64: the block's largest list)
-    pp = np.empty(n, np.int32)
-    n = 0
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_front(af, dirs, pj, pp, j0, j1, n):
+    """Those pairs of directions j0..j1-1, direction-major, into ``pj``, ``pp`` from ``n``."""
     for j in range(j0, j1):
         for i in range(len(af)):
             if area_dot(af, i, dirs[j]) > 0.0:
                 pj[n] = j
                 pp[n] = i
                 n += 1
+
+
+def front_pairs(scene, af, dirs, jparts):
+    """(direction, DFS position) pairs with ``a_f·ω > 0``, direction-major (``af`` in DFS
+    order), as two int32 arrays (half the bytes of int64: the block's largest list); the
+    direction ranges ``jparts`` are counted and filled on the scene's threads, straight into
+    the two arrays."""
+    counts = pmap(scene, _count_front, jparts, af, dirs)
+    offsets = np.cumsum([0, *counts])
+    pj = np.empty(offsets[-1], np.int32)
+    pp = np.empty(offsets[-1], np.int32)
+    parts = [(a, b, int(n)) for (a, b), n in zip(jparts, offsets, strict=False)]
+    pmap(scene, _fill_front, parts, af, dirs, pj, pp)
     return pj, pp
 
 
@@ -273,6 +288,32 @@ def ray_ranges(scene, n: int) -> list[tuple[int, int]]:
     return _split(n, max(1, min(16 * scene.threads, n // 4096)))
 
 
+def _trace_block(scene, setup, tables, leaf_slot, split_slot, dblk, rblk, jparts, val_t, cnt_t):  # noqa: PLR0913 (the block's arrays)
+    """The rays of one block of directions, added to ``val_t`` and ``cnt_t``
+    (:func:`_accumulate`), :data:`MAX_RAYS` at a time; returns the candidate hits seen. The
+    pair lists live only while the block is traced."""
+    pj, pf = front_pairs(scene, setup.af, dblk, jparts)
+    seen = 0
+    pairs_per_chunk = max(1, MAX_RAYS // setup.k)
+    for p0 in range(0, len(pj), pairs_per_chunk):
+        cj, cf = pj[p0 : p0 + pairs_per_chunk], pf[p0 : p0 + pairs_per_chunk]
+        n = len(cj) * setup.k
+        split = np.empty(n, np.int32)  # (splits < F - 1 < 2**31)
+        walked = pmap(
+            scene, _shared_walk, ray_ranges(scene, n), scene.fn16, scene.handle,
+            _shared_filter.address, tables, cj, cf, setup.k, split, setup.pts, rblk,
+            setup.launch, BOX_PAD,
+        )  # fmt: skip
+        seen += sum(walked)
+        scene.count(n)
+        pmap(
+            scene, _accumulate, jparts, cj, cf, setup.k, split, leaf_slot, split_slot,
+            setup.af, dblk, val_t, cnt_t,
+        )  # fmt: skip
+        del split  # (before the next chunk's)
+    return seen
+
+
 def shared_blocks(  # noqa: PLR0913 (vpa_blocks's arguments)
     mesh: Mesh,
     tree: ClusterTree,
@@ -303,7 +344,6 @@ def shared_blocks(  # noqa: PLR0913 (vpa_blocks's arguments)
         np.int64,
     )  # fmt: skip
     block = max(1, int(block))
-    pairs_per_chunk = max(1, MAX_RAYS // setup.k)
     val_t = np.zeros((min(block, len(setup.dirs)), tr.n_nodes))
     cnt_t = np.zeros(val_t.shape, np.int32)
     val = cnt = None
@@ -318,26 +358,9 @@ def shared_blocks(  # noqa: PLR0913 (vpa_blocks's arguments)
                 cnt = np.empty((tr.n_nodes, len(dblk)) if with_counts else (0, 0), np.int32)
             # column ranges per thread, 8 columns (one cache line of val) apart
             jparts = _split(len(dblk), scene.threads, align=8)
-            found = pmap(scene, front_pairs, jparts, setup.af, dblk)
-            pj = np.concatenate([x[0] for x in found])
-            pf = np.concatenate([x[1] for x in found])
             before = scene.rays_cast
-            seen = 0
-            for p0 in range(0, len(pj), pairs_per_chunk):
-                cj, cf = pj[p0 : p0 + pairs_per_chunk], pf[p0 : p0 + pairs_per_chunk]
-                n = len(cj) * setup.k
-                split = np.empty(n, np.int32)  # (splits < F - 1 < 2**31)
-                walked = pmap(
-                    scene, _shared_walk, ray_ranges(scene, n), scene.fn16, scene.handle,
-                    _shared_filter.address, tables, cj, cf, setup.k, split, setup.pts, rblk,
-                    setup.launch, BOX_PAD,
-                )  # fmt: skip
-                seen += sum(walked)
-                scene.count(n)
-                pmap(
-                    scene, _accumulate, jparts, cj, cf, setup.k, split, leaf_slot, split_slot,
-                    setup.af, dblk, val_t, cnt_t,
-                )  # fmt: skip
+            seen = _trace_block(scene, setup, tables, leaf_slot, split_slot, dblk, rblk,
+                                jparts, val_t, cnt_t)  # fmt: skip
             pmap(scene, _subtree_sums, jparts, val_t, cnt_t, right_at)
             if reuse is not None:
                 reuse()
