@@ -130,7 +130,7 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
         # (the engine frees setup.box once kid_boxes has copied its rows)
         "vpa tables": size(setup.pts, setup.af, st, lg, node, kid, *pre),
         "vpa block (val_t, cnt_t, val)": block * C * (8 + 4 + 8),
-        "nupa block": block * C * 8,
+        "nupa block (internal nodes)": block * (C - F) * 8,
         # the pairs' two int32 arrays and one int32 split per ray (centroid: a ray per pair)
         "front pairs and splits": 12 * _front_count(setup.af, block),
     }  # fmt: skip
