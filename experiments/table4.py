@@ -269,7 +269,7 @@ def _report_diagnosis(rep, config: Config, acc: _Measured) -> None:
         frac = census.diagnosis_fractions(diag, thr, p.min_faces)
         rep.text(_scope_exact(labels) if p.exact_census else _scope_sampled(labels, p))
         rep.table(
-            frac.rename(columns=FRACTION_HEADERS),
+            frac.rename(columns=_fraction_headers(vpa)),
             "Exception clusters per model, threshold and size (all, or ≥ min_faces faces), by "
             "the mechanism that accounts for them",
             csv="diagnosis_summary",
@@ -350,18 +350,20 @@ def _scope_exact(labels) -> str:
     )
 
 
-#: Report headers of :func:`harness.census.diagnosis_fractions`' columns.
-FRACTION_HEADERS = {
-    "w_ge_2": "w ≥ 2 (%)",
-    "covered": "covered (%)",
-    "artifact": "artifact (%)",
-    "neither": "neither (%)",
-    "w_ge_2_present": "w ≥ 2 present (%)",
-    "median_dx": "median Δx",
-    "median_dx_converged": "median Δx converged",
-    "median_excess_w_ge_2": "median Σ(w−1)α/A",
-    "median_covered": "median covered/A",
-}
+def _fraction_headers(vpa: str) -> dict[str, str]:
+    """Report headers of :func:`harness.census.diagnosis_fractions`' columns; ``vpa`` names
+    the census's VPA (``exact`` or ``converged``) in the header of ``median_dx_converged``."""
+    return {
+        "w_ge_2": "w ≥ 2 (%)",
+        "covered": "covered (%)",
+        "artifact": "artifact (%)",
+        "neither": "neither (%)",
+        "w_ge_2_present": "w ≥ 2 present (%)",
+        "median_dx": "median Δx",
+        "median_dx_converged": f"median Δx {vpa}",
+        "median_excess_w_ge_2": "median Σ(w−1)α/A",
+        "median_covered": "median covered/A",
+    }
 
 
 def _report_form_factors(rep, config: Config, ff: pd.DataFrame, n_dirs: int) -> None:

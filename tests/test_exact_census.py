@@ -3,6 +3,8 @@ exact classification with no class left unexplained."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -190,7 +192,9 @@ def test_table4_experiment_with_exact_rows_and_exact_census(tmp_path):
     diag = pd.read_csv(out / "diagnosis.csv", keep_default_na=False)
     assert len(diag) and not (diag.filter(like="class_gt_") == "neither").any().any()
     assert "vpa_exact" in diag.columns
-    assert "no tolerance beyond float rounding" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "no tolerance beyond float rounding" in report
+    assert "median Δx exact" in report and "median Δx converged" not in report
 
 
 def test_table4_sampled_census_on_request(tmp_path):
@@ -203,7 +207,19 @@ def test_table4_sampled_census_on_request(tmp_path):
     diag = pd.read_csv(out / "diagnosis.csv", keep_default_na=False)
     assert len(diag) and "vpa_layers" in diag.columns and "vpa_exact" not in diag.columns
     assert (diag["vpa_layers"] > 0).all() and "refined" in diag.columns
-    assert "within the converged estimate's resolution 0.002·A" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "within the converged estimate's resolution 0.002·A" in report
+    assert "median Δx converged" in report and "median Δx exact" not in report
+
+
+@pytest.mark.parametrize("name", ["table4", "table4_exact", "table4_pairs"])
+def test_shipped_table4_configs_run_the_exact_census(name):
+    """No shipped Table 4 config falls back to the sampled census (its 0.002·A tolerance)."""
+    import experiments.table4  # noqa: F401  (registers the experiment's params)
+    from harness.config import load_config
+
+    cfg = load_config(Path(__file__).parents[1] / "configs" / f"{name}.toml")
+    assert cfg.params.exact_census
 
 
 def test_exact_pass_has_no_nan_negative_or_excess_vpa_on_the_stress_mesh():
