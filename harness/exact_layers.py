@@ -32,7 +32,8 @@ import numba
 import numpy as np
 import pandas as pd
 
-from harness.exact import TINY, _boxes, _candidates, _cells, _grid, _piece, _project, frames
+from harness.exact import TINY, _piece
+from harness.exact_candidates import _boxes, _candidates, _cells, _grid, _project, frames
 from harness.exact_clip import _append, _split, area, box_of, subtract
 from harness.mesh import Mesh
 from harness.tree import ClusterTree
@@ -181,9 +182,9 @@ def _cut_line(work, wstart, n_work, hp, tiny):
 
 @numba.njit(cache=True, nogil=True)
 def _prepare(vertices, faces, area_normals, areas, ids, frame):
-    """The faces ``ids`` projected in ``frame`` (:func:`harness.exact._project`), back faces
-    turned counter-clockwise (corners 1, 2 swapped, normal negated) so that every face hides
-    as one; also their corner indices ``fv`` (n, 3) and signs (+1 front, −1 back, 0)."""
+    """The faces ``ids`` projected in ``frame`` (:func:`harness.exact_candidates._project`),
+    back faces turned counter-clockwise (corners 1, 2 swapped, normal negated) so that every
+    face hides as one; also their corner indices ``fv`` (n, 3) and signs (+1 front, −1 back, 0)."""
     n = len(ids)
     tri = np.empty((n, 3, 3))
     an = np.empty((n, 3))
@@ -265,7 +266,8 @@ def _winding_terms(s0, s1):
 
 @numba.njit(cache=True, nogil=True)
 def _segment_grid(s0, s1):
-    """Grid (:func:`harness.exact._grid`) of the segments ``s0 → s1`` as degenerate triangles."""
+    """Grid (:func:`harness.exact_candidates._grid`) of the segments ``s0 → s1`` as degenerate
+    triangles."""
     n_e = len(s0)
     sx, sy = np.empty((n_e, 3)), np.empty((n_e, 3))
     for e in range(n_e):

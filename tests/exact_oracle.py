@@ -18,7 +18,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon, box
 
-from harness.exact import DEPTH_TOL, EDGE_ON
+from harness.exact_candidates import DEPTH_TOL, EDGE_ON
 from harness.mesh import Mesh
 from harness.tree import ClusterTree
 from harness.winding import projection_basis
