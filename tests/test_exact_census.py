@@ -123,11 +123,23 @@ def _exact_census(mesh, tree, n_dirs, sample=0):
     return dirs, diag
 
 
+def _assert_no_bad_vpa(mesh, tree, dirs, vpa):
+    """Over every (cluster, direction) pair: no NaN, no negative VPA, none above the
+    cluster's projected front area Σ (a_f·ω)⁺ (up to the prefix sums' rounding)."""
+    per_face = np.clip(mesh.area_normals[tree.order] @ dirs.T, 0, None)
+    csum = np.vstack([np.zeros(len(dirs)), np.cumsum(per_face, axis=0)])
+    front = csum[tree.end] - csum[tree.start]
+    counts = (np.isnan(vpa).sum(), (vpa < 0).sum(), (vpa > front + 1e-12 * csum[-1]).sum())
+    assert counts == (0, 0, 0), counts
+
+
 def _check_census(mesh, tree, dirs, diag):
     assert len(diag) > 0
     area = diag["area"].to_numpy()
     assert (np.abs(_identity_gap(diag)) <= 1e-9 * area).all()
-    ex = exact_vpa(mesh, tree, dirs)[diag["cluster"], diag["direction"]]
+    full = exact_vpa(mesh, tree, dirs)
+    _assert_no_bad_vpa(mesh, tree, dirs, full)
+    ex = full[diag["cluster"], diag["direction"]]
     np.testing.assert_allclose(diag["vpa_exact"], ex, rtol=0, atol=1e-12 * area.max())
     dx_true = (np.maximum(diag["s_dot_w_exact"], 0) - ex) / area
     for t in THR:
@@ -151,6 +163,8 @@ def test_exact_census_classifies_every_exception_of_a_teacup():
 
 @pytest.mark.real
 def test_exact_census_on_sampled_exception_pairs_of_a_statue():
+    """The identity and the classes on 150 exception pairs of the Buddha, and no NaN,
+    negative or above-front exact VPA over all its (cluster, direction) pairs (16 dirs)."""
     mesh = load_mesh(real_model_path("happy_buddha_100k"))
     tree = build_hierarchy(mesh)
     dirs, diag = _exact_census(mesh, tree, 16, sample=150)
