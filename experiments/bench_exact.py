@@ -19,6 +19,12 @@ Run ``.venv/bin/python -m experiments.bench_exact [--model happy_buddha_100k] [-
 * ``bounds.csv`` (``--bounds-only``, ``--model`` may list several): on the same directions,
   the exact VPA's pairs that are NaN, negative or above the cluster's projected front area
   (each should be 0).
+* ``census.csv`` (``--census 500,2000``): the cost of the census of the model's exception
+  pairs (:func:`harness.census.diagnose_and_classify`) on seeded samples of that many pairs
+  of all ``--dirs`` directions, exact and sampled (16/64 points per face) side by side in
+  one process: CPU and wall seconds, CPU ms per pair, the exact census's first stage (the
+  winding regions, ``regions_cpu_s``; the rest is the exact layers), the pairs left
+  ``neither`` (0 when exact) and the class shares at the largest threshold.
 """
 
 from __future__ import annotations
@@ -179,6 +185,52 @@ def bench_bounds(model: str, n_dirs: int, every: int, threads: int) -> pd.DataFr
     }])  # fmt: skip
 
 
+def bench_census(model: str, n_dirs: int, ns: list[int], threads: int) -> pd.DataFrame:
+    """CPU and wall seconds of the exact and the sampled census on ``ns`` seeded exception
+    pairs of ``model`` (the centroid pass's, as :func:`harness.census.exception_pairs`)."""
+    from harness import census
+    from harness.attributes import compute_attributes
+    from harness.directions import sphere_directions
+    from harness.hierarchy import build_hierarchy
+    from harness.models import resolve_model
+    from harness.winding_batch import diagnose_exceptions
+
+    _warm_up()
+    mesh = resolve_model(model)
+    tree = build_hierarchy(mesh)
+    dirs = sphere_directions(n_dirs)
+    pairs = census.exception_pairs(mesh, tree, compute_attributes(mesh, tree), dirs,
+                                   _config("centroid", n_dirs, threads))  # fmt: skip
+    top = f"class_gt_{max(THRESHOLDS):g}"
+    rows = []
+    for i, n in enumerate(ns):
+        sub = census.sample_pairs(pairs, n, 0).reset_index(drop=True)
+        for exact in (True, False) if i == 0 else ():  # compile outside the timings
+            census.diagnose_and_classify(mesh, tree, sub[:2], dirs, THRESHOLDS,
+                                         census.Convergence(), exact, threads)  # fmt: skip
+        c0 = time.process_time()
+        diagnose_exceptions(mesh, tree, sub, dirs, 0)
+        regions = time.process_time() - c0
+        for exact in (True, False):
+            w0, c0 = time.perf_counter(), time.process_time()
+            diag = census.diagnose_and_classify(mesh, tree, sub, dirs, THRESHOLDS,
+                                                census.Convergence(), exact, threads)  # fmt: skip
+            wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+            cls = diag.filter(like="class_gt_")
+            shares = diag.loc[diag[top] != "", top].value_counts(normalize=True) * 100
+            rows.append({
+                "model": model, "directions": n_dirs, "exception_pairs": len(pairs),
+                "pairs": len(sub), "mean_faces": float(sub["faces"].mean()),
+                "census": "exact" if exact else "sampled", "cpu_s": cpu, "wall_s": wall,
+                "cpu_ms_per_pair": 1e3 * cpu / len(sub),
+                "regions_cpu_s": regions if exact else np.nan,
+                "neither": int((cls == "neither").any(axis=1).sum()),
+                **{f"pct_{c}_gt_{max(THRESHOLDS):g}": float(shares.get(c, 0.0))
+                   for c in census.CLASSES},
+            })  # fmt: skip
+    return pd.DataFrame(rows)
+
+
 def _plot(err: pd.DataFrame, path: Path) -> None:
     import matplotlib
 
@@ -208,6 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-pipeline", action="store_true")
     ap.add_argument("--pipeline-only", action="store_true", help="only write pipeline.csv")
     ap.add_argument("--bounds-only", action="store_true", help="only write bounds.csv")
+    ap.add_argument("--census", help="only write census.csv, on these pair sample sizes")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
@@ -218,6 +271,11 @@ def main(argv: list[str] | None = None) -> int:
     from harness.io import atomic_write_csv
 
     every = max(1, a.dirs // a.error_dirs)
+    if a.census:
+        c = bench_census(a.model, a.dirs, [int(n) for n in a.census.split(",")], a.threads)
+        atomic_write_csv(OUT / "census.csv", c)
+        print(c.to_string(index=False))
+        return 0
     if a.bounds_only:
         b = pd.concat([bench_bounds(m, a.dirs, every, a.threads) for m in a.model.split(",")])
         atomic_write_csv(OUT / "bounds.csv", b)
