@@ -1,33 +1,36 @@
-"""Final ray gather: cosine rays per face, started from the converged solution.
+"""Final ray gather: cosine rays per gather patch, started from the converged solution.
 
 The hierarchical solution shares a link's flux among a receiver node's faces by the
 node's irradiance vector, so a face inside a cluster receives its cluster's light as if
 nothing of the cluster shadowed it (a statue's crevices). The ray gather re-evaluates
-the reflected irradiance of every face from what it sees:
+the reflected irradiance of every face from what its gather patch sees
+(:mod:`harness.radiosity.patches`: small, nearly flat face clusters, single faces where
+none qualifies):
 
-* ``N_i`` stratified cosine-weighted rays per face and their first hits, exactly the
-  reference's ray sets (:func:`harness.radiosity.reference_rays.gather_hits`, area boost
-  included, its own seed stream);
-* ``H_i = D_i + (1/N_i) Σ_k R[hit_ik]`` with the current per-face radiosity
+* ``N_g`` stratified cosine-weighted rays per patch about its mean normal (area-boosted
+  over the patches, :func:`~harness.radiosity.reference_rays.ray_counts`, its own seed
+  stream) and their first hits, found once;
+* ``H_f = D_f + h_f(R)``, ``h_f`` the patch's rays reweighted to face ``f``'s normal
+  (:func:`~harness.radiosity.patches.patch_irradiance`; one-face patches: the mean of
+  ``R`` at the hits, the reference's update) with the current per-face radiosity
   ``R = B − E`` at the hit faces (``R = B`` without the direct light at the faces), and
-  ``B_i = E_i + ρ_i H_i``.
+  ``B_f = E_f + ρ_f H_f``.
 
-These are Jacobi passes of :func:`harness.radiosity.reference.jacobi` on fixed hits,
-started from the solver's solution instead of ``E``. After ``p`` passes the solution's
-errors at the hits enter times ``ρ^p``, averaged over the hits (one pass: Buddha bias
-−3.3%); by default the passes run until converged, and the result is then the reference's
-fixed point on these rays with the solver's direct light: in a closed furnace, where every
-ray ends on a front face and ``B = E/(1 − ρ)`` is a fixed point, exact at every face; the
-hierarchy gives the start, so fewer passes. Its noise is that of the rays (and of the
-direct light), ``∝ 1/√N``; its cost is ``Σ N_i`` rays, linear in the faces.
+These are Jacobi passes on fixed hits, started from the solver's solution instead of
+``E``. After ``p`` passes the solution's errors at the hits enter times ``ρ^p``, averaged
+over the hits (one pass: Buddha bias −3.3%); by default the passes run until converged:
+in a closed furnace, where every ray ends on a front face and ``B = E/(1 − ρ)`` is a
+fixed point of the self-normalised estimate, exact at every face; the hierarchy gives the
+start, so fewer passes. Its noise is that of the rays (and of the direct light),
+``∝ 1/√N``; its cost is ``Σ N_g`` rays, following the patches rather than the faces.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from harness.radiosity.reference import gather_mean
-from harness.radiosity.reference_rays import coincident_of, gather_hits, ray_counts
+from harness.radiosity.patches import Patches, patch_hits, patch_irradiance
+from harness.radiosity.reference_rays import coincident_of, ray_counts
 from harness.radiosity.scene import Scene
 from harness.rays import RayScene
 
@@ -42,32 +45,37 @@ MAX_PASSES = 1000
 """Most Jacobi passes of a convergence-controlled gather (``passes=0``)."""
 
 
-def ray_gather(
+def ray_gather(  # noqa: PLR0913 (the solution, its patches and the gather settings)
     rays: RayScene,
     scene: Scene,
+    patches: Patches,
     B: np.ndarray,
     H: np.ndarray,
     direct: np.ndarray | None,
-    rays_per_face: int,
+    rays_per_patch: int,
     seed: int,
     passes: int = 1,
     tol: float = 1e-4,
 ) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """Gather passes of cosine rays per face from a converged solution (module docstring).
+    """Gather passes of cosine rays per patch from a converged solution (module docstring).
 
     Parameters
     ----------
     rays : RayScene
         Of ``scene.mesh`` (normalised units).
     scene : Scene
+    patches : Patches
+        Gather patches (:func:`harness.radiosity.patches.make_patches`; one per face: the
+        per-face gather).
     B, H : (F, 3) float64
         Converged per-face radiosity and total irradiance.
     direct : (F, 3) float64 or None
         Direct irradiance per face (the solver's ``direct_samples > 0``); the rays then
         gather ``B − E`` only. None: they gather all of ``B``.
-    rays_per_face : int
-        Gather rays ``N`` >= 1 of a face of at most the mean area (at least
-        ``MIN_RAYS / F``: :data:`MIN_RAYS`).
+    rays_per_patch : int
+        Gather rays ``N`` >= 1 of a patch of at most the mean patch area (at least
+        ``MIN_RAYS / G``: :data:`MIN_RAYS`), area-boosted
+        (:func:`~harness.radiosity.reference_rays.ray_counts`).
     seed : int
     passes : int
         Jacobi passes >= 1 on the fixed hits; 0: until the largest change of a face's
@@ -79,23 +87,30 @@ def ray_gather(
     -------
     B, H : (F, 3) float64
         Radiosity and total irradiance after the passes (``B = E + ρ H``); faces of zero
-        area cast no rays and keep theirs.
+        area, or in a patch without rays, keep theirs.
     rays_cast : int
     passes_made : int
     """
-    n = max(int(rays_per_face), -(-MIN_RAYS // max(1, scene.n_faces)))
-    counts = ray_counts(scene.areas, n)
+    G = len(patches.node)
+    n = max(int(rays_per_patch), -(-MIN_RAYS // max(1, G)))
+    counts = ray_counts(patches.area, n)
     rng = np.random.default_rng([int(seed), SALT])
-    hits, offsets, cast = gather_hits(rays, scene.mesh, counts, rng, coincident_of(scene))
+    hits, offsets, u, cast = patch_hits(
+        rays, scene.mesh, patches, counts, rng, coincident_of(scene)
+    )
     E = scene.emission
-    live = (counts > 0)[:, None]
-    G = np.zeros_like(B)
+    normals = scene.mesh.normals
+    live = ((counts[patches.of_face] > 0) & (scene.areas > 0))[:, None]
+    G_ = np.zeros_like(B)
     limit = int(passes) if int(passes) > 0 else MAX_PASSES
     made = 0
     while made < limit:
         R = B - E if direct is not None else B
-        gather_mean(hits, offsets, np.ascontiguousarray(R, dtype=np.float64), G)
-        Hn = G + (direct if direct is not None else 0.0)
+        patch_irradiance(
+            hits, offsets, u, np.ascontiguousarray(R, dtype=np.float64), patches.start,
+            patches.end, patches.order, normals, G_,
+        )  # fmt: skip
+        Hn = G_ + (direct if direct is not None else 0.0)
         Bn = np.where(live, E + scene.reflectance * Hn, B)
         H = np.where(live, Hn, H)
         made += 1
