@@ -3,6 +3,8 @@ exact classification with no class left unexplained."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -121,11 +123,23 @@ def _exact_census(mesh, tree, n_dirs, sample=0):
     return dirs, diag
 
 
+def _assert_no_bad_vpa(mesh, tree, dirs, vpa):
+    """Over every (cluster, direction) pair: no NaN, no negative VPA, none above the
+    cluster's projected front area Σ (a_f·ω)⁺ (up to the prefix sums' rounding)."""
+    per_face = np.clip(mesh.area_normals[tree.order] @ dirs.T, 0, None)
+    csum = np.vstack([np.zeros(len(dirs)), np.cumsum(per_face, axis=0)])
+    front = csum[tree.end] - csum[tree.start]
+    counts = (np.isnan(vpa).sum(), (vpa < 0).sum(), (vpa > front + 1e-12 * csum[-1]).sum())
+    assert counts == (0, 0, 0), counts
+
+
 def _check_census(mesh, tree, dirs, diag):
     assert len(diag) > 0
     area = diag["area"].to_numpy()
     assert (np.abs(_identity_gap(diag)) <= 1e-9 * area).all()
-    ex = exact_vpa(mesh, tree, dirs)[diag["cluster"], diag["direction"]]
+    full = exact_vpa(mesh, tree, dirs)
+    _assert_no_bad_vpa(mesh, tree, dirs, full)
+    ex = full[diag["cluster"], diag["direction"]]
     np.testing.assert_allclose(diag["vpa_exact"], ex, rtol=0, atol=1e-12 * area.max())
     dx_true = (np.maximum(diag["s_dot_w_exact"], 0) - ex) / area
     for t in THR:
@@ -149,6 +163,8 @@ def test_exact_census_classifies_every_exception_of_a_teacup():
 
 @pytest.mark.real
 def test_exact_census_on_sampled_exception_pairs_of_a_statue():
+    """The identity and the classes on 150 exception pairs of the Buddha, and no NaN,
+    negative or above-front exact VPA over all its (cluster, direction) pairs (16 dirs)."""
     mesh = load_mesh(real_model_path("happy_buddha_100k"))
     tree = build_hierarchy(mesh)
     dirs, diag = _exact_census(mesh, tree, 16, sample=150)
@@ -190,7 +206,9 @@ def test_table4_experiment_with_exact_rows_and_exact_census(tmp_path):
     diag = pd.read_csv(out / "diagnosis.csv", keep_default_na=False)
     assert len(diag) and not (diag.filter(like="class_gt_") == "neither").any().any()
     assert "vpa_exact" in diag.columns
-    assert "no tolerance beyond float rounding" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "no tolerance beyond float rounding" in report
+    assert "median Δx exact" in report and "median Δx converged" not in report
 
 
 def test_table4_sampled_census_on_request(tmp_path):
@@ -203,7 +221,19 @@ def test_table4_sampled_census_on_request(tmp_path):
     diag = pd.read_csv(out / "diagnosis.csv", keep_default_na=False)
     assert len(diag) and "vpa_layers" in diag.columns and "vpa_exact" not in diag.columns
     assert (diag["vpa_layers"] > 0).all() and "refined" in diag.columns
-    assert "within the converged estimate's resolution 0.002·A" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "within the converged estimate's resolution 0.002·A" in report
+    assert "median Δx converged" in report and "median Δx exact" not in report
+
+
+@pytest.mark.parametrize("name", ["table4", "table4_exact", "table4_pairs"])
+def test_shipped_table4_configs_run_the_exact_census(name):
+    """No shipped Table 4 config falls back to the sampled census (its 0.002·A tolerance)."""
+    import experiments.table4  # noqa: F401  (registers the experiment's params)
+    from harness.config import load_config
+
+    cfg = load_config(Path(__file__).parents[1] / "configs" / f"{name}.toml")
+    assert cfg.params.exact_census
 
 
 def test_exact_pass_has_no_nan_negative_or_excess_vpa_on_the_stress_mesh():
