@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from harness.errors import HarnessError
@@ -335,11 +336,34 @@ def dual_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return pairs, edges[inv[order][::2]]
 
 
+@numba.njit(cache=True)
+def _components(half_edge, n_faces, n_edges):
+    """Number of connected components of the faces through shared edges (manifold or not):
+    union-find over the half-edges (``half_edge``: (3F,) edge ids, face ``h // 3``)."""
+    parent = np.arange(n_faces)
+    first = np.full(n_edges, -1)  # the first face seen on each edge
+    for h in range(len(half_edge)):
+        e, f = half_edge[h], h // 3
+        if first[e] < 0:
+            first[e] = f
+            continue
+        a, b = _root(parent, first[e]), _root(parent, f)
+        if a != b:
+            parent[max(a, b)] = min(a, b)
+    return np.count_nonzero(parent == np.arange(n_faces))
+
+
+@numba.njit(cache=True)
+def _root(parent, x):
+    """The root of ``x``'s set, halving the path on the way."""
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
 def check_mesh(mesh: Mesh) -> MeshReport:
     """Count degenerate and duplicate faces, edge valences, winding and components."""
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-
     f = mesh.faces
     degenerate = int((mesh.areas <= 1e-14 * max(float(mesh.areas.max()), 1e-300)).sum())
     key = np.ascontiguousarray(np.sort(f, axis=1)).view(np.dtype((np.void, 24))).ravel()
@@ -353,14 +377,7 @@ def check_mesh(mesh: Mesh) -> MeshReport:
     forward = (half[:, 0] < half[:, 1]).astype(np.int64)
     fwd_count = np.bincount(inv, weights=forward, minlength=len(edges))
     inconsistent = int(((counts == 2) & (fwd_count != 1)).sum())
-    # Components through shared edges (manifold or not).
-    face_id = np.repeat(np.arange(len(f)), 3)
-    order = np.argsort(inv, kind="stable")
-    e_sorted, f_sorted = inv[order], face_id[order]
-    same = e_sorted[1:] == e_sorted[:-1]
-    a, b = f_sorted[:-1][same], f_sorted[1:][same]
-    graph = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(len(f), len(f)))
-    n_comp, _ = connected_components(graph, directed=False)
+    n_comp = _components(inv, len(f), len(edges))
     return MeshReport(
         faces=len(f),
         vertices=len(mesh.vertices),

@@ -136,3 +136,34 @@ def test_real_model_loads_with_its_face_count():
     m = load_mesh(real_model_path("teacup_newell_1040"))
     assert m.n_faces == 1040
     assert check_mesh(m).components == 2
+
+
+def test_components_match_scipy_on_scattered_pieces():
+    """The union-find count against scipy's connected components (the independent oracle),
+    on 40 grids, two of them joined by a strip of three triangles, faces shuffled."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    from harness.mesh import edge_table
+
+    rng = np.random.default_rng(3)
+    g = procedural.grid(3, 3, normalise=False)
+    verts, faces = [], []
+    for k in range(40):
+        verts.append(g.vertices + np.array([2.0 * k, 0, 0]))
+        faces.append(g.faces + k * len(g.vertices))
+    faces = np.concatenate(faces)
+    glue = faces.max() + 1
+    strip = [[0, 1, glue], [1, glue, 80], [glue, 80, 81]]  # grid 0's edge (0, 1), grid 5's
+    faces = np.concatenate([faces, strip])[rng.permutation(len(faces) + 3)]
+    mesh = from_arrays(np.concatenate([*verts, [[0.5, -1.0, 0.0]]]), faces)
+    _, half_edge, _ = edge_table(mesh.faces)
+    inv = half_edge.ravel()
+    face_id = np.repeat(np.arange(mesh.n_faces), 3)
+    order = np.argsort(inv, kind="stable")
+    same = inv[order][1:] == inv[order][:-1]
+    a, b = face_id[order][:-1][same], face_id[order][1:][same]
+    graph = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(mesh.n_faces, mesh.n_faces))
+    expected, _ = connected_components(graph, directed=False)
+    assert check_mesh(mesh).components == expected
+    assert expected == 39
