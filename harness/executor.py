@@ -26,7 +26,7 @@ import logging
 import math
 import os
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -71,13 +71,14 @@ _MESHES: dict[str, Mesh] = {}
 def load_mesh(spec: str, env: dict[str, str]) -> None:
     """Load the model ``spec`` into this worker (the last one kept): the driver sends this
     task to every worker before it builds the hierarchy, so the workers read the mesh
-    meanwhile and their ranges start from the tree."""
+    meanwhile and their ranges start from the tree. The driver has checked the mesh and
+    logged its warnings: the worker does not check it again."""
     from harness.pipeline import load_for_run
 
     os.environ.update(env)
     if spec not in _MESHES:
         _MESHES.clear()
-        _MESHES[spec] = load_for_run(spec)
+        _MESHES[spec] = load_for_run(spec, check=False)
 
 
 def _prepare(spec: str, config: Config):
@@ -160,6 +161,7 @@ def run_exceptions_dask(
     stages: Stages,
     *,
     threads: int | None = None,
+    hierarchy: Future | None = None,
 ) -> tuple[dict[str, Any], pd.DataFrame]:
     """:func:`harness.pipeline.run_exceptions` with the directions spread over ``client``'s
     workers; the same summary row and clusters table, bit for bit (``seconds`` aside).
@@ -172,6 +174,9 @@ def run_exceptions_dask(
         The same model, loaded by the driver (for the hierarchy cache and the tables).
     threads : int, optional
         Ray threads per task (default: the config's).
+    hierarchy : Future, optional
+        Of :func:`harness.hierarchy.cached_hierarchy` of ``mesh``, already started (the
+        ``hierarchy`` stage then waits for it).
     """
     from distributed import as_completed
 
@@ -190,7 +195,10 @@ def run_exceptions_dask(
     workers = list(client.scheduler_info().get("workers", {}))
     preload = [client.submit(load_mesh, spec, env, workers=[w], pure=False) for w in workers]
     with stages.stage("hierarchy", **info):  # built here once; the workers read the cache
-        tree, cached = cached_hierarchy(mesh, config.hierarchy)
+        if hierarchy is not None:
+            tree, cached = hierarchy.result()
+        else:
+            tree, cached = cached_hierarchy(mesh, config.hierarchy)
     dirs = sphere_directions(config.directions.count, config.directions.method)
     with stages.stage("attributes", **info):  # the driver needs only areas and face counts
         A, n_faces = cluster_areas(mesh, tree)
@@ -250,12 +258,13 @@ def _worker_spec(spec: str, models: str | None) -> str:
     return str(path.resolve())
 
 
-def _task_threads(scheduler: str | None, workers: int, config: Config) -> int:
-    """Ray threads per task: the machine's cores shared by a LocalCluster's workers, else
-    the config's (results do not depend on it)."""
+def _task_threads(scheduler: str | None, config: Config) -> int:
+    """Ray threads per task: on a LocalCluster all the machine's cores, so a worker whose
+    range ends last gets the cores the others leave (the ranges are whole sum tiles and
+    rarely equal), else the config's (results do not depend on it)."""
     if scheduler:
         return config.vpa.threads
-    return max(1, (os.cpu_count() or 1) // max(1, workers))
+    return max(1, os.cpu_count() or 1)
 
 
 def _run_key(config: Config) -> dict[str, Any]:
@@ -296,13 +305,19 @@ def run_collection(
         raise HarnessError(f"models: several files named {', '.join(dup)} (rename one)")
     key = _run_key(config)
     thresholds = config.stats.thresholds
-    threads = _task_threads(scheduler, workers, config)
+    threads = _task_threads(scheduler, config)
     from harness.sweep import dask_client
 
-    # one model: the driver reads it while the cluster starts (``load`` is the wait after)
-    pool = ThreadPoolExecutor(1, thread_name_prefix="load")
-    first = pool.submit(load_for_run, specs[0][1]) if len(specs) == 1 else None
-    pool.shutdown(wait=False)
+    # one model: the driver reads it and builds its hierarchy while the cluster starts
+    # (``load`` and ``hierarchy`` are the waits after; the contraction releases the GIL)
+    first = tree = None
+    if len(specs) == 1:
+        from harness.hierarchy import cached_hierarchy
+
+        pool = ThreadPoolExecutor(1, thread_name_prefix="load")
+        first = pool.submit(load_for_run, specs[0][1])
+        tree = pool.submit(lambda: cached_hierarchy(first.result(), config.hierarchy))
+        pool.shutdown(wait=False)
     # the local cluster's warnings are kept (no Ctrl-C noise to hide here)
     with dask_client(workers, scheduler, logging.WARNING) as client:
 
@@ -312,7 +327,7 @@ def run_collection(
                 mesh = first.result() if first is not None else load_for_run(wspec)
                 row["faces"] = mesh.n_faces
             summary, frame = run_exceptions_dask(
-                wspec, mesh, config, client, stages, threads=threads
+                wspec, mesh, config, client, stages, threads=threads, hierarchy=tree
             )
             with stages.stage("write", faces=mesh.n_faces):
                 atomic_write_csv(folder / "table4.csv", table4_frame([summary], thresholds))

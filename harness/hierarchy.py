@@ -64,7 +64,7 @@ log = logging.getLogger(__name__)
 CODE_VERSION = "hierarchy-2"
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape):
     """Greedy dual-edge contraction, then Huffman joining of the remaining roots.
 
@@ -196,7 +196,7 @@ def _join_roots(mom, node, live, k, left, right, joined):
         k += 1
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def _initial_costs(mom, eu, ev, elen, w_fit, w_orient, w_shape):
     """(E,) cost of every dual edge before any merge (each on its own, so in parallel)."""
     n_edges = len(eu)

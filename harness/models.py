@@ -65,8 +65,9 @@ def find_model(spec: str, models: str | None = None) -> Path | None:
     return None
 
 
-def resolve_model(spec: str, models: str | None = None) -> Mesh:
-    """Load the model a spec names (see module docstring); log its mesh-check warnings.
+def resolve_model(spec: str, models: str | None = None, check: bool = True) -> Mesh:
+    """Load the model a spec names (see module docstring); log its mesh-check warnings
+    (``check``; a Dask worker loading what its driver checked skips them).
 
     Raises
     ------
@@ -82,6 +83,6 @@ def resolve_model(spec: str, models: str | None = None) -> Mesh:
         where = ", ".join(str(p) for p in search_path(models))
         raise ModelNotFound(f"{spec}: model not found (searched {where}; set HARNESS_MODEL_PATH)")
     mesh = load_mesh(path)
-    for line in check_mesh(mesh).warnings():
+    for line in check_mesh(mesh).warnings() if check else ():
         log.warning("%s: %s", mesh.name, line)
     return mesh

@@ -459,11 +459,11 @@ def exceptions_experiment(
     return out
 
 
-def load_for_run(spec: str, models: str | None = None) -> Mesh:
+def load_for_run(spec: str, models: str | None = None, check: bool = True) -> Mesh:
     """:func:`harness.models.resolve_model` with the face geometry the stages use computed."""
     from harness.models import resolve_model
 
-    mesh = resolve_model(spec, models)
+    mesh = resolve_model(spec, models, check)
     _ = mesh.triangles, mesh.area_normals, mesh.areas, mesh.centroids
     return mesh
 
