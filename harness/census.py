@@ -347,8 +347,9 @@ def diagnosis_fractions(
     Classes are those of :func:`classify`; rows for all clusters (``size`` =
     ``all``) and for those of at least ``min_faces`` faces. Also, for comparison
     with the thesis's rule read as presence only, the share with any region of
-    w ≥ 2 (``w_ge_2_present``), and magnitudes: the medians of Δx, of the
-    converged Δx and of the two mechanisms' areas over the cluster's area.
+    w ≥ 2 (``w_ge_2_present``), and magnitudes: the medians of Δx, of Δx under the
+    census's VPA (``median_dx_converged``: the exact VPA in the exact census) and of the
+    two mechanisms' areas over the cluster's area.
     """
     exact = "covered_exact" in diag.columns  # the exact census's columns
     cov_col = "covered_exact" if exact else "covered_w_pos_area"
