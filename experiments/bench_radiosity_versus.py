@@ -96,7 +96,8 @@ def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples:
     if eps or final:  # the solver's rows (none: the gather's alone)
         nodes, t_nodes, c_nodes, _ = staged(lambda: build_nodes(scene), {})
         solve(scene, epsilon=0.1, nodes=nodes, max_iter=2)  # warm-up
-    reference_solve(scene, rays_per_face=2, light_samples=2, seed=1)  # warm-up
+    if samples:  # the gather's rows (none: the solver's alone)
+        reference_solve(scene, rays_per_face=2, light_samples=2, seed=1)  # warm-up
     rows = []
 
     def row(method, setting, B, timed, extra):
