@@ -50,12 +50,16 @@ class Table4Params:
     exception pair (cluster, direction), not only at each cluster's worst direction
     (:func:`harness.census.exception_pairs`), or at a uniform random sample of
     ``pair_sample`` of them (seeded by ``crosscheck_seed``; 0 = all).
+    ``pair_verdict_models`` have every exception pair judged violated or artifact by the
+    exact VPA of every cluster and direction (:func:`harness.census.pair_verdicts`:
+    no layers, so all pairs at the cost of one exact pass).
     """
 
     stratified_models: tuple[str, ...] = ()
     exact_models: tuple[str, ...] = ()
     pair_census_models: tuple[str, ...] = ()
     pair_sample: int = 0
+    pair_verdict_models: tuple[str, ...] = ()
     stratified_samples: int = 4
     min_faces: int = 16
     converge_samples: int = 16
@@ -87,6 +91,7 @@ class _Measured:
     ffs: list = dataclasses.field(default_factory=list)
     pair_diags: list = dataclasses.field(default_factory=list)
     pair_counts: list = dataclasses.field(default_factory=list)
+    verdicts: list = dataclasses.field(default_factory=list)
     done: list = dataclasses.field(default_factory=list)
 
 
@@ -98,7 +103,7 @@ def _check(config: Config) -> None:
         raise HarnessError(f"table4: crosscheck must be >= 0, got {p.crosscheck}")
     if p.pair_sample < 0:
         raise HarnessError(f"table4: pair_sample must be >= 0, got {p.pair_sample}")
-    for key in ("stratified_models", "exact_models", "pair_census_models"):
+    for key in ("stratified_models", "exact_models", "pair_census_models", "pair_verdict_models"):
         extra = sorted(set(getattr(p, key)) - set(config.models))
         if extra:
             raise HarnessError(f"table4: {key} lists {', '.join(extra)}, not among the models")
@@ -135,6 +140,10 @@ def _measure(m: common.Prepared, config: Config, dirs, acc: _Measured) -> None:
             _census(m, pairs.reset_index(drop=True), dirs, thr, conv, p.exact_census,
                     config.vpa.threads)
         )  # fmt: skip
+    if m.spec in p.pair_verdict_models:
+        verdict = census.pair_verdicts(m.mesh, m.tree, m.attrs, dirs, config)
+        verdict.insert(0, "model", m.spec)
+        acc.verdicts.append(verdict)
     if p.crosscheck:
         acc.checks.append(
             census.crosscheck_vpa(
@@ -298,6 +307,14 @@ def _report_diagnosis(rep, config: Config, acc: _Measured) -> None:
             + ", not only each cluster's worst direction (a seeded uniform sample where not "
             "all): the same diagnosis and classes (%)",
             csv="diagnosis_pairs_summary",
+        )
+    if acc.verdicts:
+        rep.table(
+            pd.concat(acc.verdicts, ignore_index=True),
+            "Every exception pair (cluster, direction) of the centroid estimator judged by the "
+            "exact VPA of every cluster: violated (an exception under the exact VPA too) or "
+            "artifact; missed: exact exceptions the centroid estimator does not count (pairs)",
+            csv="pair_verdicts",
         )
     if acc.checks:
         chk = pd.concat(acc.checks, ignore_index=True)

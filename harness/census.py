@@ -224,6 +224,53 @@ def exception_pairs(
     )
 
 
+def pair_verdicts(
+    mesh: Mesh, tree: ClusterTree, attrs: ClusterAttrs, dirs: np.ndarray, config: Config
+) -> pd.DataFrame:
+    """Every exception pair (cluster, direction) of the centroid estimator judged by the exact VPA.
+
+    The centroid and the exact VPA of every cluster (:func:`harness.vpa.vpa_blocks`, one
+    block of directions at a time, in lockstep) against the public SUPA: a pair the
+    centroid estimator counts at threshold t (Δx > t + eps, as :func:`exception_pairs`) is
+    *violated* if the exact Δx is above ``t +`` :data:`EXACT_ROUNDING` too, else an
+    *artifact* — the rule of :func:`classify` with the exact VPA, so on the pairs the exact
+    census diagnoses ``violated`` = ``w_ge_2`` + ``covered`` and ``artifact`` agree. The
+    violated pairs' mechanism (w ≥ 2 or covered front) needs the layer terms
+    (:func:`diagnose_and_classify`); this verdict needs only the two VPAs.
+
+    Returns
+    -------
+    DataFrame
+        One row per threshold: ``threshold``, ``pairs`` (cluster × direction),
+        ``exceptions`` (centroid), ``violated``, ``artifact``, ``missed`` (exact exceptions
+        the centroid estimator does not count), ``exact_exceptions``.
+    """
+    from harness.estimators import supa
+    from harness.vpa import vpa_blocks
+
+    thr, eps = config.stats.thresholds, config.stats.eps
+    A = np.asarray(attrs.A, dtype=np.float64)
+    counts = np.zeros((len(thr), 4), np.int64)  # exceptions, violated, artifact, missed
+    args = (mesh, tree, dirs)
+    kw = {"threads": config.vpa.threads, "block": config.stats.block}
+    blocks = zip(vpa_blocks(*args, **kw), vpa_blocks(*args, "exact", **kw), strict=True)
+    for (sl, vpa_c, _, _), (sl_e, vpa_e, _, _) in blocks:
+        if sl != sl_e:
+            raise HarnessError(f"pair_verdicts: blocks {sl} and {sl_e} differ")
+        s = supa(attrs, dirs[sl])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dx_c = np.where(A[:, None] > 0, (s - vpa_c) / A[:, None], 0.0)
+            dx_e = np.where(A[:, None] > 0, (s - vpa_e) / A[:, None], 0.0)
+        for i, t in enumerate(thr):
+            exc, true = dx_c > t + eps, dx_e > t + EXACT_ROUNDING
+            counts[i] += (exc.sum(), (exc & true).sum(), (exc & ~true).sum(), (~exc & true).sum())
+    out = pd.DataFrame(counts, columns=["exceptions", "violated", "artifact", "missed"])
+    out.insert(0, "pairs", len(A) * len(dirs))
+    out.insert(0, "threshold", [threshold_label(t) for t in thr])
+    out["exact_exceptions"] = out["violated"] + out["missed"]
+    return out
+
+
 def sample_pairs(pairs: pd.DataFrame, n: int, seed: int) -> pd.DataFrame:
     """A seeded uniform sample of ``n`` rows of ``pairs`` in their order (all if ``n`` is 0)."""
     if 0 < n < len(pairs):

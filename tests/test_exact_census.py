@@ -12,9 +12,16 @@ from conftest import real_model_path
 from test_exact import _stress_mesh, _two_sheets
 
 from harness.attributes import compute_attributes
-from harness.census import Convergence, diagnose_and_classify, exception_pairs, sample_pairs
+from harness.census import (
+    Convergence,
+    diagnose_and_classify,
+    exception_pairs,
+    pair_verdicts,
+    sample_pairs,
+)
 from harness.config import Config, DirectionsConfig, StatsConfig, VpaConfig
 from harness.directions import sphere_directions
+from harness.estimators import supa
 from harness.exact import exact_vpa
 from harness.exact_layers import exact_layers
 from harness.hierarchy import build_hierarchy
@@ -291,3 +298,29 @@ def test_stress_counters_catch_bad_vpa_blocks():
     st.add_estimators(0, pack(attrs), dirs, good)
     assert (st.summary()["vpa_nan"], st.summary()["vpa_negative"]) == (0, 0)
     assert st.summary()["vpa_above_front"] == 0
+
+
+def test_pair_verdicts_agree_with_the_exact_census_on_every_pair():
+    """The lockstep verdict (two VPA passes, no layers) and the exact census of every
+    exception pair of a teacup give the same violated / artifact counts, and its missed
+    pairs are the exact exceptions outside the centroid estimator's list."""
+    mesh = teacup()
+    tree = build_hierarchy(mesh)
+    dirs, diag = _exact_census(mesh, tree, 64)
+    attrs = compute_attributes(mesh, tree)
+    v = pair_verdicts(mesh, tree, attrs, dirs, _config(64)).set_index("threshold")
+    full = exact_vpa(mesh, tree, dirs)
+    dx_true = np.where(attrs.A[:, None] > 0, (supa(attrs, dirs) - full) / attrs.A[:, None], 0)
+    listed = np.zeros_like(dx_true, dtype=bool)
+    for t in THR:
+        cls = diag[f"class_gt_{t:g}"]
+        row = v.loc[f"{t:g}"]
+        assert row["exceptions"] == (cls != "").sum() > 0
+        assert row["artifact"] == (cls == "artifact").sum() > 0
+        assert row["violated"] == cls.isin(["w_ge_2", "covered"]).sum()
+        listed[:] = False
+        exc = diag[diag[f"exc_gt_{t:g}"]]
+        listed[exc["cluster"], exc["direction"]] = True
+        assert row["missed"] == (~listed & (dx_true > t + 1e-9)).sum()
+        assert row["pairs"] == dx_true.size
+    assert v.loc["0", "violated"] > 0
