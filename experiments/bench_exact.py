@@ -237,6 +237,8 @@ def _plot(err: pd.DataFrame, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from experiments.common import save_png
+
     fig, ax = plt.subplots(figsize=(5, 3.5))
     e = err[err["estimator"] != "exact"]
     for est, g in e.groupby("estimator"):
@@ -246,8 +248,7 @@ def _plot(err: pd.DataFrame, path: Path) -> None:
     ax.set_xlabel("seconds")
     ax.set_ylabel("mean |VPA − exact| / A (occluded pairs)")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_png(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -45,6 +45,7 @@ from experiments.common import (
     SOLVER_STAGES,
     peak_mb,
     per_object,
+    save_png,
     saved_reference,
     staged,
     variant,
@@ -183,8 +184,6 @@ def plot(df: pd.DataFrame, ref_seconds: float, ref_noise: float, path: Path) -> 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from harness.io import atomic_path
-
     fig, ax = plt.subplots(figsize=(7, 5))
     for (norm, rule), g in df.groupby(["norm", "subdivide"]):
         g = g.sort_values("seconds")
@@ -196,10 +195,7 @@ def plot(df: pd.DataFrame, ref_seconds: float, ref_noise: float, path: Path) -> 
     ax.set_xlabel("solve seconds")
     ax.set_ylabel("L1 error vs reference (relative, luminance)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, format="png", dpi=120)
-    plt.close(fig)
+    save_png(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -45,6 +45,7 @@ from experiments.common import (
     MODEL_OBJECT,
     SOLVER_STAGES,
     per_object,
+    save_png,
     saved_reference,
     staged,
     variant,
@@ -196,8 +197,6 @@ def plot_versus(df: pd.DataFrame, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from harness.io import atomic_path
-
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     panels = [("L1", "overall (area-weighted)"), (f"L1_{MODEL_OBJECT}", "statue (object-relative)")]
     for ax, (key, title) in zip(axes, panels, strict=True):
@@ -212,10 +211,7 @@ def plot_versus(df: pd.DataFrame, path: Path) -> None:
         ax.set_ylabel("L1 of luminance vs reference")
         ax.set_title(title)
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, format="png", dpi=120)
-    plt.close(fig)
+    save_png(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from experiments.common import peak_mb
+from experiments.common import peak_mb, save_png
 
 REAL = ("happy_buddha_100k", "dragon_100k", "isis_94k", "igea_100k")
 NAIVE_MODEL = ("fandisk_13k", "rocker_arm_20k")
@@ -236,8 +236,6 @@ def plot_error(frame: pd.DataFrame, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from harness.io import atomic_path
-
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for est, g in frame.groupby("estimator"):
         y = g["mean_err_occluded"]
@@ -248,10 +246,7 @@ def plot_error(frame: pd.DataFrame, path: Path) -> None:
     ax.set_ylabel("mean |VPA − VPA(K=256)| / A, occluded pairs")
     ax.set_title(f"{frame['model'].iloc[0]}, {frame['directions'].iloc[0]} directions")
     ax.legend()
-    fig.tight_layout()
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
+    save_png(fig, path)
 
 
 def _prepared(names, models):

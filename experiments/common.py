@@ -320,3 +320,15 @@ def per_object(scene, B: np.ndarray, B_ref: np.ndarray) -> dict[str, float]:
         elif row.scope == "quintile" and row.object == MODEL_OBJECT:
             out[f"L1_{row.object}_q{row.quintile}"] = row.L1
     return out
+
+
+def save_png(fig, path: Path, dpi: int = 120) -> None:
+    """Lay out a matplotlib figure, write it to ``path`` as PNG atomically and close it."""
+    import matplotlib.pyplot as plt
+
+    from harness.io import atomic_path
+
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)
+    plt.close(fig)
