@@ -17,9 +17,10 @@ computed there if missing). Writes under ``results/bench_radiosity/``:
 * Every solver and gather row has its CPU seconds per stage
   (:data:`~experiments.common.SOLVER_STAGES`, :data:`GATHER_STAGES`).
 * ``ablation.csv`` (``--ablation``): at the default epsilon, one setting swapped at a time
-  for its finer (or, for transfer resampling, coarser) counterpart, with the statue's L1
+  for its finer counterpart, with the statue's L1
   and its change against the default: the direct light through links instead of at the
-  faces, 4 light samples per face instead of 16, no transfer resampling, 32 and 64
+  faces, 4 light samples per face instead of 16, the noisy links' transfers resampled
+  (the default for the links alone), 32 and 64
   visibility samples per link instead of 16 (visibility and kernel nearer converged), the
   larger-projected-area split rule, the exact VPA instead of SUPA in the irradiance vector's
   split of a node's flux (with and without the final ray gather; slow, small scenes), each
@@ -156,7 +157,7 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
         ("no final ray gather (links alone)", {"final_rays": 0}),
         ("direct light through links (thesis)", {"direct_samples": 0}),
         ("4 light samples per face", {"direct_samples": 4}),
-        ("no transfer resampling", {"max_samples": 16}),
+        ("transfer resampling (up to 256 samples)", {"max_samples": 256}),
         ("32 visibility samples per link", {"visibility_rays": 32}),
         ("64 visibility samples per link", {"visibility_rays": 64}),
         ("split by larger projected area", {"subdivide": "area"}),

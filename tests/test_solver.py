@@ -37,9 +37,10 @@ def escaped_fraction(scene, rays=4096, seed=1):
     return frac[:, 1] + frac[:, 2]
 
 
-def assert_energy(scene, result, closed, rtol=0.01):
+def assert_energy(scene, result, closed, rtol=0.01, links=True):
     """Emitted = absorbed at front sides (+ escaped or absorbed at back sides, open scenes),
-    for the result and, with the final ray gather, for the links' solution before it.
+    for the result and, with the final ray gather and ``links``, for the links' solution
+    before it.
 
     A room lit by a one-sided panel is open in this sense: light reaching the panel's
     back is absorbed there (0.7-2% of the power in the rooms below).
@@ -47,7 +48,7 @@ def assert_energy(scene, result, closed, rtol=0.01):
     emitted = result.stats["emitted"][0]
     lost = 0.0 if closed else escaped_fraction(scene)
     pairs = [(result.B, result.H)]
-    if result.B_links is not None:
+    if links and result.B_links is not None:
         pairs.append((result.B_links, result.H_links))
     for B, H in pairs:
         absorbed = float((scene.areas * (1.0 - scene.reflectance[:, 0]) * H[:, 0]).sum())
@@ -267,16 +268,21 @@ def test_energy_empty_room(eps):
 def test_energy_cornell_seeds(seed):
     """Cornell scene (a sphere resting on the floor) at the defaults: absorbed + escaped =
     emitted to 1%, at the two seeds of 0-5 that were furthest off (all six measured in
-    the README, Known limits).
+    the README, Known limits), for the final ray gather's solution and for the links alone.
 
     The near-contact links' 16-sample transfers are heavy-tailed; the links whose oracle
     samples predict a noisy transfer get more samples (max_samples). Measured without that:
     97.5-99.5% over seeds 0-5 (102.3% at seed 0 before the tie-robust hierarchy); with it
-    99.2-100.5%.
+    99.2-100.5%. Under the converged final ray gather (the default) no link is resampled,
+    so the links that only start it are not checked there (98.1% at seed 2).
     """
     scene = load_scene("configs/scenes/cornell.toml")
     r = solve(scene, seed=seed)
-    assert_energy(scene, r, closed=False)
+    assert r.stats["max_samples"] == r.stats["visibility_rays"]
+    assert_energy(scene, r, closed=False, links=False)
+    links = solve(scene, seed=seed, final_rays=0)
+    assert links.stats["max_samples"] > links.stats["visibility_rays"]
+    assert_energy(scene, links, closed=False)
 
 
 @pytest.mark.parametrize("scale", [1e-3, 1e3])

@@ -145,9 +145,11 @@ DEFAULT_RAYS = 16
 their cost (CHANGELOG.md)."""
 DEFAULT_MAX_SAMPLES = 256
 """Most samples of a kept link's transfer estimate
-(:meth:`~harness.radiosity.state.SolverState.samples_needed`): only the noisy links get
+(:meth:`~harness.radiosity.state.SolverState.samples_needed`) when the links' solution is the
+answer (no final ray gather, or a fixed number of its passes): only the noisy links get
 more samples, which costs less than raising the samples of every link for the same energy
-balance and error (the measurements are in CHANGELOG.md)."""
+balance and error (the measurements are in CHANGELOG.md). Under the converged final ray
+gather the links only start it, and no link is resampled (``solve(max_samples=None)``)."""
 DEFAULT_REL_NOISE = 0.1
 """A kept link's transfer gets more samples while its predicted relative standard error
 exceeds this (:meth:`~harness.radiosity.state.SolverState.samples_needed`)."""
@@ -246,7 +248,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     nodes: SceneNodes | None = None,
     gather_samples: int = 0,
     gather_iter: int = 50,
-    max_samples: int = DEFAULT_MAX_SAMPLES,
+    max_samples: int | None = None,
     rel_noise: float = DEFAULT_REL_NOISE,
     direct_samples: int | None = None,
     final_rays: int | None = None,
@@ -287,10 +289,14 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         faces), ~2,000 pairs per face (211M) at 1 on room_buddha, so off by default.
     gather_iter : int
         Most Jacobi passes of the gather on its fixed pairs.
-    max_samples : int
+    max_samples : int, optional
         Most samples of a kept link's transfer: a link whose oracle samples predict a
         transfer standard error times radiosity above the threshold gets 4× the samples
         (repeatedly, re-checked every iteration), up to this (``visibility_rays``: never).
+        None: ``visibility_rays`` (no resampling) under the converged final ray gather
+        (``final_rays > 0``, ``final_passes=0``), whose fixed point does not depend on the
+        links (on room_buddha the same errors to every digit shown, a third of the links'
+        CPU time), else :data:`DEFAULT_MAX_SAMPLES`.
     rel_noise : float
         A kept link also gets more samples while its predicted relative standard error
         exceeds this.
@@ -333,6 +339,9 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     final_rays = auto_rays if final_rays is None else int(final_rays)
     direct_samples = auto_direct if direct_samples is None else int(direct_samples)
     direct_samples = direct_samples if light_sampled(scene) else 0
+    if max_samples is None:  # the converged gather's fixed point does not depend on the links
+        converged_gather = final_rays > 0 and int(final_passes) <= 0
+        max_samples = int(visibility_rays) if converged_gather else DEFAULT_MAX_SAMPLES
     opts = SolveOptions(
         norm, float(epsilon), subdivide, int(visibility_rays), int(seed), int(max_samples),
         float(rel_noise), direct_samples, split_vpa,
