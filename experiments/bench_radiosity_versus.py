@@ -10,7 +10,7 @@ computed there if missing). Writes under ``results/bench_radiosity/``:
   epsilon list) beside that of the Monte-Carlo gather it is judged against,
   ``reference_solve`` at low sample counts (``--versus-samples`` gather-ray / light-sample
   pairs, seed 7, so it is not the reference's own samples), and the solver at the default
-  epsilon with the final ray gather (``--versus-final`` rays/passes per face), all against
+  epsilon with the final ray gather (``--versus-final`` rays/passes per patch), all against
   the saved reference: overall L1 and the statue's object-relative L1, wall and CPU seconds
   side by side in one process; ``reference_noise.csv`` the reference's own noise overall and
   per object.
@@ -19,12 +19,12 @@ computed there if missing). Writes under ``results/bench_radiosity/``:
 * ``ablation.csv`` (``--ablation``): at the default epsilon, one setting swapped at a time
   for its finer (or, for transfer resampling, coarser) counterpart, with the statue's L1
   and its change against the default: the direct light through links instead of at the
-  faces, 4 light samples per face instead of 16, no transfer resampling, 32 and 64
+  faces, 4 light samples per patch instead of 16, no transfer resampling, 32 and 64
   visibility samples per link instead of 16 (visibility and kernel nearer converged), the
   larger-projected-area split rule, the exact VPA instead of SUPA in the irradiance vector's
   split of a node's flux (with and without the final ray gather; slow, small scenes), each
   leaf rule (``balance``, ``none``), with ``--ablation-gather m`` the final pair gather,
-  and the final ray gather at each of ``--ablation-final`` rays per face, one and two
+  and the final ray gather at each of ``--ablation-final`` rays per patch, one and two
   passes, and every link refined to single faces without the final ray gather (to compare
   with the links alone: "face-face links only", on a small scene:
   ``--decimate N`` decimates the statue to about ``N`` faces first, its reference made for
@@ -155,7 +155,7 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
         ("default", {}),
         ("no final ray gather (links alone)", {"final_rays": 0}),
         ("direct light through links (thesis)", {"direct_samples": 0}),
-        ("4 light samples per face", {"direct_samples": 4}),
+        ("4 light samples per patch", {"direct_samples": 4}),
         ("no transfer resampling", {"max_samples": 16}),
         ("32 visibility samples per link", {"visibility_rays": 32}),
         ("64 visibility samples per link", {"visibility_rays": 64}),
@@ -171,8 +171,8 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
     ]
     if gather > 0:
         variants.append((f"final gather, {gather} pairs", {"gather_samples": gather}))
-    variants += [(f"final ray gather, {n} rays per face", {"final_rays": n}) for n in final]
-    variants += [(f"final ray gather, {n} rays per face, 2 passes",
+    variants += [(f"final ray gather, {n} rays per patch", {"final_rays": n}) for n in final]
+    variants += [(f"final ray gather, {n} rays per patch, 2 passes",
                   {"final_rays": n, "final_passes": 2}) for n in final]  # fmt: skip
     if select:
         variants = [v for v in variants if v[0] == "default" or any(w in v[0] for w in select)]
@@ -230,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ablation", action="store_true", help="one approximation at a time")
     ap.add_argument("--ablation-gather", type=int, default=0, help="final gather pairs (0: skip)")
     ap.add_argument("--ablation-final", type=int, nargs="*", default=[16, 64],
-                    help="final ray gather rays per face, one row each")  # fmt: skip
+                    help="final ray gather rays per patch, one row each")  # fmt: skip
     ap.add_argument("--ablation-select", nargs="+", help="only variants naming one of these")
     ap.add_argument("--decimate", type=int, default=0,
                     help="ablation: the statue decimated to about N faces")  # fmt: skip
