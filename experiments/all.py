@@ -20,6 +20,7 @@ from harness.api import run as run_config
 from harness.config import Config, load_config, register_experiment
 from harness.io import atomic_write_text
 from harness.report import markdown_table, read_verdicts, write_run_info
+from harness.stages import bar_disable
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,7 @@ def run(config: Config) -> Path:
     write_run_info(config, config.out_dir)
     rows, sections = [], []
     t_all = time.perf_counter()
-    for cfg in tqdm(configs, desc="all", unit="experiment", disable=None):
+    for cfg in tqdm(configs, desc="all", unit="experiment", disable=bar_disable()):
         t0 = time.perf_counter()
         report = run_config(cfg)  # each experiment's folder staged and swapped in whole
         seconds = time.perf_counter() - t0

@@ -28,6 +28,7 @@ from harness.directions import sphere_directions
 from harness.errors import ModelNotFound
 from harness.mesh import Mesh
 from harness.report import Report, write_run_info
+from harness.stages import bar_disable
 from harness.tree import ClusterTree
 
 log = logging.getLogger(__name__)
@@ -59,7 +60,7 @@ def models(config: Config, skipped: list[str], desc: str) -> Iterator[Prepared]:
     A model that is not on the search path is appended to ``skipped`` (with the
     reason) instead of failing the run: real models are optional.
     """
-    for spec in tqdm(config.models, desc=desc, unit="model", disable=None):
+    for spec in tqdm(config.models, desc=desc, unit="model", disable=bar_disable()):
         try:
             yield prepare(spec, config)
         except ModelNotFound as exc:

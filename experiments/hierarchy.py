@@ -21,6 +21,7 @@ from harness.hierarchy import build_hierarchy, cached_hierarchy, tree_summary
 from harness.io import atomic_write_csv
 from harness.models import resolve_model
 from harness.report import write_run_info
+from harness.stages import bar_disable
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +39,7 @@ def run(config: Config) -> Path:
     out = config.out_dir
     write_run_info(config, out)
     rows = []
-    for spec in tqdm(config.models, desc="hierarchy", unit="model", disable=None):
+    for spec in tqdm(config.models, desc="hierarchy", unit="model", disable=bar_disable()):
         try:
             mesh = resolve_model(spec)
         except ModelNotFound as exc:

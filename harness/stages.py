@@ -6,7 +6,8 @@ during the stage (Linux: the peak is reset at each stage start through
 ``/proc/self/clear_refs``; elsewhere the process's peak so far), and the share
 of the machine's CPU time the hypervisor gave other guests meanwhile (steal,
 ``/proc/stat``). Progress bars are tqdm bars on a terminal only (``disable=None``:
-quiet when stderr is not a TTY, as in CI logs) and never with ``progress=False``.
+quiet when stderr is not a TTY, as in CI logs), never with ``progress=False`` and never
+inside :func:`quiet` (``harness run -q``: the experiments' bars too).
 """
 
 from __future__ import annotations
@@ -17,6 +18,25 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
+
+_quiet = False
+
+
+@contextmanager
+def quiet() -> Iterator[None]:
+    """No progress bar inside the ``with`` body, whatever ``progress`` a caller passes."""
+    global _quiet
+    before, _quiet = _quiet, True
+    try:
+        yield
+    finally:
+        _quiet = before
+
+
+def bar_disable(progress: bool = True) -> bool | None:
+    """tqdm's ``disable`` for a bar: None (on a terminal only) or True (never: ``progress``
+    off or inside :func:`quiet`)."""
+    return None if progress and not _quiet else True
 
 
 def _status_kb(field: str) -> float:
@@ -134,6 +154,6 @@ class Stages:
         from tqdm.auto import tqdm
 
         return tqdm(
-            total=total, desc=desc, unit=unit, disable=None if self.progress else True,
+            total=total, desc=desc, unit=unit, disable=bar_disable(self.progress),
             leave=False, dynamic_ncols=True, **kw,
         )  # fmt: skip

@@ -151,6 +151,30 @@ def test_run_out_and_models_leave_the_environment_alone(tmp_path, monkeypatch):
     assert json.loads((tmp_path / "o" / "h" / "env.json").read_text())["model_path"] == models
 
 
+def test_run_q_draws_no_progress_bar_even_on_a_terminal(tmp_path, monkeypatch):
+    """``harness run -q`` silences the experiments' bars as ``exceptions/solve/reference -q``
+    silence theirs; the same run without ``-q`` on a (fake) terminal draws one."""
+    import io
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    cfg = tmp_path / "h.toml"
+    cfg.write_text('experiment = "hierarchy"\nname = "h"\nmodels = ["procedural:teacup"]\n')
+
+    def stderr_of(*flags: str) -> str:
+        err = Terminal()
+        monkeypatch.setattr(sys, "stderr", err)
+        assert main(["run", str(cfg), "--out", str(tmp_path / "o"), *flags]) == 0
+        monkeypatch.setattr(sys, "stderr", sys.__stderr__)
+        return err.getvalue()
+
+    assert "hierarchy: 100%" in stderr_of()
+    assert "hierarchy:" not in stderr_of("-q")
+    assert "hierarchy: 100%" in stderr_of()  # -q does not outlive its command
+
+
 def test_compare_checks_the_face_lists(tmp_path):
     faces = pd.DataFrame(
         {

@@ -17,6 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("configs", nargs="+", metavar="CONFIG")
     p.add_argument("--out", metavar="DIR", help="results folder (default: each config's out)")
     p.add_argument("--models", help="model search path")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_run)
 
 
@@ -41,6 +42,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     import dataclasses
+    from contextlib import nullcontext
     from pathlib import Path
 
     from harness.api import run
@@ -48,6 +50,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from harness.errors import HarnessError
     from harness.io import check_output_dir
     from harness.models import use_models
+    from harness.stages import quiet
 
     configs = [load_config(path) for path in args.configs]  # validate all before running any
     if args.out:
@@ -59,7 +62,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         if folder in seen:
             raise HarnessError(f"{cfg.source} and {seen[folder]}: both write {cfg.out_dir}")
         seen[folder] = cfg.source
-    with use_models(args.models):
+    with use_models(args.models), quiet() if args.quiet else nullcontext():
         for cfg in configs:
             out = run(cfg)  # staged and swapped in whole: nothing half-written, nothing stale
             print(f"{cfg.name}: wrote {out}")
