@@ -9,7 +9,7 @@ text column), and the columns or rows only one side has. Columns whose name matc
 ``--timing`` (seconds, CPU, memory) are measurements of the run, not results: they are
 reported as ``timing`` and do not count as a difference. Exit code 1 when any result
 differs, so ``make``-style checks can use it. Used to show that a refactor changes no
-result (README, Design: "The refactor changes no result").
+result (README, Design: "Refactors are checked against the outputs").
 """
 
 from __future__ import annotations

@@ -50,7 +50,7 @@ interpolation of the six box-capped samples above (``up``, at least ``lo``).
   and of the face-level form factor: light that reaches a face is taken by its
   cluster, light that leaves a face leaves its cluster. SUPA in its place (the
   lower bound) loses what a curved cluster's faces receive and send from behind
-  their mean plane (README, Known limits). Between two single faces the flux
+  their mean plane (README, Design). Between two single faces the flux
   comes from Lambert's formula (:func:`finish_links`).
 * Direction (vector radiosity, Eq. 39/42): the irradiance vector at ``b`` per
   unit radiosity of ``a``, ``T_ab = (1/M) Σ_k lo_a V_k g_k (−ω_k)`` (``T_ba``
