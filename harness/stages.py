@@ -7,7 +7,7 @@ during the stage (Linux: the peak is reset at each stage start through
 of the machine's CPU time the hypervisor gave other guests meanwhile (steal,
 ``/proc/stat``). Progress bars are tqdm bars on a terminal only (``disable=None``:
 quiet when stderr is not a TTY, as in CI logs), never with ``progress=False`` and never
-inside :func:`quiet` (``harness run -q``: the experiments' bars too).
+inside :func:`quiet` (``harness run -q``, and every sweep job: the experiments' bars too).
 """
 
 from __future__ import annotations

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import json
 import math
 import os
@@ -215,6 +216,54 @@ def test_failing_job_recorded_others_finish_and_retried(tmp_path):
     assert [starts(log, j.id) for j in jobs] == [1, 2, 1]
     assert (result.root / "jobs" / jobs[0].id / "stamp.json").read_text() == stamp
     assert not hidden_files(result.root)
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_sweep_run_q_draws_no_progress_bar(tmp_path, monkeypatch):
+    """``harness sweep run -q`` draws no bar even on a terminal; without ``-q`` its bar over
+    the jobs shows (the rerun skips the finished job and still draws it)."""
+    from harness.cli import main
+
+    path = write_sweep(tmp_path, '"params.value" = [1.0]', f"[params]\nlog_dir = '{tmp_path}'\n")
+
+    def stderr_of(*flags: str) -> str:
+        err = _Terminal()
+        monkeypatch.setattr(sys, "stderr", err)
+        assert main(["sweep", "run", str(path), "--plugin", PLUGIN[0], *flags]) == 0
+        monkeypatch.setattr(sys, "stderr", sys.__stderr__)
+        return err.getvalue()
+
+    assert "probe:" not in stderr_of("-q")
+    assert "probe:" in stderr_of()
+
+
+def test_a_job_draws_no_bar_of_its_own(tmp_path, monkeypatch):
+    """A job's experiment runs inside :func:`harness.stages.quiet`: the hierarchy experiment
+    that draws its bar on a terminal under ``harness.run`` draws none as a sweep job."""
+    import harness
+    from harness.sweep.jobs import payload, run_job
+
+    cfg = tmp_path / "h.toml"
+    cfg.write_text(
+        'experiment = "hierarchy"\nname = "h"\nmodels = ["procedural:teacup"]\n'
+        f'out = "{tmp_path / "r"}"\n[sweep]\n"params.cache" = [false]\n'
+    )
+    (job,) = expand(load_sweep(cfg))
+    p = payload(job, tmp_path / "r" / "h")
+    for key, value in p["env"].items():
+        monkeypatch.setenv(key, value)  # run_job sets them; restored after the test
+    err = _Terminal()
+    monkeypatch.setattr(sys, "stderr", err)
+    assert run_job(p)["status"] == "ok"
+    assert "hierarchy:" not in err.getvalue()
+    plain = tmp_path / "plain.toml"
+    plain.write_text('experiment = "hierarchy"\nname = "p"\nmodels = ["procedural:teacup"]\n')
+    harness.run(plain, out=tmp_path / "direct")
+    assert "hierarchy:" in err.getvalue()
 
 
 def test_dask_cluster_matches_local_executor(tmp_path):

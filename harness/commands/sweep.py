@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 
 from harness.commands import positive_int
 
@@ -42,6 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     q.add_argument("--out", metavar="DIR", help="results folder (default: the config's out)")
     q.add_argument("--models", help="model search path (passed to the workers)")
+    q.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=cmd_run)
 
     q = ssub.add_parser("report", help="rewrite report.md and the plot from summary.csv")
@@ -76,6 +76,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from harness.models import use_models
+    from harness.stages import bar_disable
     from harness.sweep import expand, run_sweep
 
     if args.executor == "dask" and not args.verbose:
@@ -84,7 +85,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         logging.getLogger("distributed").setLevel(logging.WARNING)
     sweep, imports = _load(args)
     n = len(expand(sweep))
-    bar = tqdm(total=n, desc=sweep.name, unit="job", disable=not sys.stderr.isatty())
+    bar = tqdm(total=n, desc=sweep.name, unit="job", disable=bar_disable(not args.quiet))
 
     def progress(done: dict) -> None:
         bar.update(1)

@@ -21,6 +21,7 @@ import pandas as pd
 from harness.config import EXPERIMENTS, config_from_dict
 from harness.errors import HarnessError
 from harness.io import atomic_write_json, atomic_write_text
+from harness.stages import quiet
 from harness.sweep.spec import Job
 
 log = logging.getLogger(__name__)
@@ -106,7 +107,8 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
 
     Pure apart from its folder: the folder is cleared first, then gets
     ``config.json``, ``env.json``, the experiment's files, ``error.txt`` (the
-    traceback, if the experiment raised) and ``done.json`` last. An exception
+    traceback, if the experiment raised) and ``done.json`` last; no progress bar (the
+    sweep's bar over the jobs is the progress). An exception
     from the experiment is recorded as status ``failed``, never raised.
     """
     from harness.envinfo import environment
@@ -133,7 +135,8 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
         atomic_write_json(folder / "config.json", cfg.to_dict())
         atomic_write_json(folder / "env.json", environment())
         _, run = EXPERIMENTS[cfg.experiment]
-        out = run(cfg)
+        with quiet():  # the driver's bar over the jobs is the progress, not each job's own
+            out = run(cfg)
         out_dir = Path(out) if out is not None and Path(out).is_dir() else folder
         summary = read_job_summary(out_dir)
         done.update(status="ok", error="", summary=summary, summary_columns=list(summary))
