@@ -4,7 +4,7 @@ its ablation, on a room with a real ~100k-face model.
 Run ``HARNESS_MODEL_PATH=/work/shared/models .venv/bin/python -m
 experiments.bench_radiosity_versus --versus`` and/or ``--ablation`` (``--scene``;
 ``--reference`` a reference folder, made once with ``harness reference`` and reused,
-computed there if missing). Writes under ``results/bench_radiosity/``:
+computed there if missing). Writes under ``results/bench_radiosity/`` (``--out``):
 
 * ``versus.csv`` and ``versus.png`` (``--versus``): the solver's error-vs-time curve (an
   epsilon list) beside that of the Monte-Carlo gather it is judged against,
@@ -12,7 +12,10 @@ computed there if missing). Writes under ``results/bench_radiosity/``:
   pairs, seed 7, so it is not the reference's own samples), and the solver at the default
   epsilon with the final ray gather (``--versus-final`` rays/passes per patch), all against
   the saved reference: overall L1 and the statue's object-relative L1, wall and CPU seconds
-  side by side in one process; ``reference_noise.csv`` the reference's own noise overall and
+  side by side in one process, and for each solver row the gather's CPU seconds at its
+  overall L1 (``gather_cpu_at_L1``, log-log interpolation between the measured gather
+  rows, none outside them) and the ratio (``cpu_ratio_to_gather``); the plot's axis is CPU
+  seconds; ``reference_noise.csv`` the reference's own noise overall and
   per object.
 * Every solver and gather row has its CPU seconds per stage
   (:data:`~experiments.common.SOLVER_STAGES`, :data:`GATHER_STAGES`).
@@ -128,9 +131,28 @@ def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples:
             GATHER_STAGES,
         )
         row("gather", f"rays={n} light={m}", r.B, timed, {"rays": r.rays})
-    df = pd.DataFrame(rows)
+    df = gather_ratio(pd.DataFrame(rows))
+    atomic_write_csv(out / "versus.csv", df)
     plot_versus(df, out / "versus.png")
     return df
+
+
+def gather_ratio(df: pd.DataFrame) -> pd.DataFrame:
+    """Add ``gather_cpu_at_L1`` and ``cpu_ratio_to_gather`` to the non-gather rows.
+
+    The gather's CPU seconds at a row's overall L1, interpolated linearly in log-log between
+    the two measured gather rows whose L1 bracket it (NaN outside the measured range: no
+    extrapolation), and the row's CPU seconds over it.
+    """
+    g = df[df["method"] == "gather"].sort_values("L1")
+    out = df.copy()
+    out["gather_cpu_at_L1"] = np.nan
+    if len(g) >= 2:
+        x, y = np.log(g["L1"].to_numpy()), np.log(g["cpu_seconds"].to_numpy())
+        mine = (out["method"] != "gather") & out["L1"].between(g["L1"].min(), g["L1"].max())
+        out.loc[mine, "gather_cpu_at_L1"] = np.exp(np.interp(np.log(out.loc[mine, "L1"]), x, y))
+    out["cpu_ratio_to_gather"] = out["cpu_seconds"] / out["gather_cpu_at_L1"]
+    return out
 
 
 def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
@@ -202,13 +224,13 @@ def plot_versus(df: pd.DataFrame, path: Path) -> None:
     panels = [("L1", "overall (area-weighted)"), (f"L1_{MODEL_OBJECT}", "statue (object-relative)")]
     for ax, (key, title) in zip(axes, panels, strict=True):
         for method, g in df.groupby("method"):
-            g = g.sort_values("seconds")
-            ax.plot(g["seconds"], g[key], "o-", label=method)
+            g = g.sort_values("cpu_seconds")
+            ax.plot(g["cpu_seconds"], g[key], "o-", label=method)
             for _, r in g.iterrows():
-                ax.annotate(r["setting"], (r["seconds"], r[key]), fontsize=6)
+                ax.annotate(r["setting"], (r["cpu_seconds"], r[key]), fontsize=6)
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel("wall seconds")
+        ax.set_xlabel("CPU seconds")
         ax.set_ylabel("L1 of luminance vs reference")
         ax.set_title(title)
         ax.legend(fontsize=8)
@@ -220,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scene", default=SCENE)
     ap.add_argument("--reference", default=str(OUT / "reference"), help="reference folder")
     ap.add_argument("--rays", type=int, default=256, help="reference rays per face (if missing)")
+    ap.add_argument("--out", default=str(OUT), help="output folder")
     ap.add_argument("--versus", action="store_true", help="solver vs low-sample gather")
     ap.add_argument("--versus-eps", type=float, nargs="*", default=[1e-3, 3e-4, 1e-4, 3e-5])
     ap.add_argument(
@@ -239,14 +262,14 @@ def main(argv: list[str] | None = None) -> int:
     if not (args.versus or args.ablation):
         ap.error("give --versus and/or --ablation")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    ref_dir = Path(args.reference)
-    OUT.mkdir(parents=True, exist_ok=True)
+    ref_dir, out = Path(args.reference), Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     ref_dir.mkdir(parents=True, exist_ok=True)
     if args.versus:
-        versus(args.scene, ref_dir, args.rays, args.versus_eps, args.versus_samples, OUT,
+        versus(args.scene, ref_dir, args.rays, args.versus_eps, args.versus_samples, out,
                args.versus_final)  # fmt: skip
     if args.ablation:
-        ablation(args.scene, ref_dir, args.rays, OUT, args.ablation_gather, args.ablation_final,
+        ablation(args.scene, ref_dir, args.rays, out, args.ablation_gather, args.ablation_final,
                  args.ablation_select, args.decimate)  # fmt: skip
     return 0
 
