@@ -5,7 +5,7 @@ embreex ships Embree 4 (``embreex.libs/libembree4*.so*``) but exposes only
 rays in and the hits out (u, v, Ng, ...) every time, with no packets, occlusion
 queries or filter callbacks. This module opens the same library with
 :mod:`ctypes`, builds a scene with it, and gives numba
-kernels direct calls of ``rtcIntersect1``, ``rtcIntersect16`` and ``rtcOccluded1``,
+kernels direct calls of ``rtcIntersect1``, ``rtcIntersect8`` and ``rtcOccluded1``,
 with an optional *filter*: a numba ``cfunc`` that embree calls for every candidate
 hit along a ray, which may reject it (traversal goes on) or accept it and shorten
 the ray. A query that needs every hit along a ray then costs one traversal.
@@ -13,8 +13,8 @@ the ray. A query that needs every hit along a ray then costs one traversal.
 Layouts from ``embree4/rtcore_ray.h`` (Embree 4.4, checked against the library):
 ``RTCRayHit`` is 16-byte aligned; the ray is ``org_x, org_y, org_z, tnear, dir_x,
 dir_y, dir_z, time, tfar, mask, id, flags`` (words 0–11), the hit ``Ng_x, Ng_y,
-Ng_z, u, v, primID, geomID, instID`` (words 12–19). ``RTCRayHit16`` is the same
-fields as 16-lane arrays (structure of arrays, 64-byte aligned), with an ``int``
+Ng_z, u, v, primID, geomID, instID`` (words 12–19). ``RTCRayHit8`` is the same
+fields as 8-lane arrays (structure of arrays, 32-byte aligned), with an ``int``
 valid mask per lane (-1 active, 0 inactive). A null ``RTCIntersectArguments``
 pointer means the defaults (incoherent rays, every feature, no filter). Our
 ``RTCIntersectArguments`` (:func:`query_args`): ``flags`` (uint32, ``COHERENT =
@@ -63,12 +63,13 @@ RAY_WORDS = 12
 HIT_NG_X, HIT_NG_Y, HIT_NG_Z, HIT_U, HIT_V, HIT_PRIM_ID, HIT_GEOM_ID, HIT_INST_ID = range(8)
 RAYHIT_WORDS = 32
 """Words (float32/uint32) reserved per ``RTCRayHit`` (it uses 20; room for ``instPrimID``)."""
-PACKET = 16
-"""Rays per ``rtcIntersect16`` packet."""
+PACKET = 8
+"""Rays per ``rtcIntersect8`` packet. On AVX2 (no AVX-512) embree has packet traversal for
+8 rays but none for 16: ``rtcIntersect16`` traces its lanes one by one."""
 _PACKET_WORDS = 24 * PACKET
-"""Words reserved per ``RTCRayHit16`` (20 fields of 16 lanes; room for ``instPrimID``)."""
+"""Words reserved per ``RTCRayHit8`` (20 fields of 8 lanes; room for ``instPrimID``)."""
 _VALID_WORD = _PACKET_WORDS
-_ARGS_WORD = _VALID_WORD + PACKET
+_ARGS_WORD = _VALID_WORD + 16
 _VALID_AT, _ARGS_AT = 4 * _VALID_WORD, 4 * _ARGS_WORD
 """Byte offsets of the valid mask and the arguments in a :func:`packet_buffer` (multiples of 64)."""
 _QUERY_COHERENT = 0x10000
@@ -126,8 +127,8 @@ class RtcScene:
         ``RTCScene`` pointer, for :func:`intersect1`.
     intersect : int
         Address of ``rtcIntersect1``, for :func:`intersect1`.
-    intersect16 : int
-        Address of ``rtcIntersect16``, for :func:`intersect16`.
+    intersect_packet : int
+        Address of ``rtcIntersect8``, for :func:`intersect_packet`.
     occluded : int
         Address of ``rtcOccluded1``, for :func:`occluded1`.
     """
@@ -159,7 +160,7 @@ class RtcScene:
             raise HarnessError(f"rays: embree failed to build the scene (error {err})")
         self.handle = int(self._scene)
         self.intersect = ctypes.cast(lib.rtcIntersect1, _VP).value
-        self.intersect16 = ctypes.cast(lib.rtcIntersect16, _VP).value
+        self.intersect_packet = ctypes.cast(lib.rtcIntersect8, _VP).value
         self.occluded = ctypes.cast(lib.rtcOccluded1, _VP).value
 
     def close(self) -> None:
@@ -220,12 +221,12 @@ def query_args(u, word, filter_fn, context, coherent):
 
 @numba.njit(cache=True, nogil=True)
 def packet_buffer(filter_fn, context):
-    """An ``RTCRayHit16``, its valid mask and coherent-query arguments (with ``filter_fn``
+    """An ``RTCRayHit8``, its valid mask and coherent-query arguments (with ``filter_fn``
     and ``context``, see :func:`query_args`) in one 64-byte-aligned allocation (so no
     part is freed while another is in use).
 
     Returns ``(f, u, valid, addr)``: the float32 and uint32 views of the whole buffer, the
-    (16,) int32 mask (a view into it) and the buffer's address. The packet starts at
+    (PACKET,) int32 mask (a view into it) and the buffer's address. The packet starts at
     ``addr``, the mask at ``addr + _VALID_AT``, the arguments at ``addr + _ARGS_AT``.
     """
     f, addr = aligned(_ARGS_WORD + 16, np.float32, 64)
@@ -251,7 +252,7 @@ def set_lane(f, u, valid, lane, ox, oy, oz, dx, dy, dz, tfar):  # noqa: PLR0913 
 
 
 @numba.njit(cache=True, nogil=True)
-def intersect16(fn, scene, valid, addr, m):
+def intersect_packet(fn, scene, valid, addr, m):
     """Closest hits of the rays in lanes 0..m-1 of a :func:`packet_buffer` at ``addr`` (the
     other lanes are masked off); the filter of the arguments sees every candidate hit."""
     for lane in range(m, PACKET):

@@ -150,8 +150,8 @@ class RayScene:
     rays_cast : int
         Rays traced so far (:meth:`cast32` counts its own; walk kernels report theirs
         through :meth:`count`).
-    fn, fn16, occluded, handle : int
-        ``rtcIntersect1``'s, ``rtcIntersect16``'s and ``rtcOccluded1``'s addresses and the
+    fn, fn_packet, occluded, handle : int
+        ``rtcIntersect1``'s, ``rtcIntersect8``'s and ``rtcOccluded1``'s addresses and the
         scene pointer, for the calls of :mod:`harness.embree` inside compiled walks.
     """
 
@@ -161,7 +161,7 @@ class RayScene:
         self._scene = RtcScene(mesh.triangles if order is None else mesh.triangles[order])
         self.handle = self._scene.handle
         self.fn = self._scene.intersect
-        self.fn16 = self._scene.intersect16
+        self.fn_packet = self._scene.intersect_packet
         self.occluded = self._scene.occluded
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self._lock = threading.Lock()

@@ -17,7 +17,7 @@ ray from a sample on ``f`` is blocked inside ``C`` exactly when it hits a face
 of ``C``, so with ``d*`` the deepest depth of ``LCA(f, g)`` over the faces
 ``g`` it hits, the sample is visible in the ancestors of ``f`` deeper than
 ``d*`` and hidden in the others. One ray per (sample, direction) therefore
-serves the whole chain. It is one embree traversal (in coherent packets of 16
+serves the whole chain. It is one embree traversal (in coherent packets of 8
 neighbouring rays) whose filter callback sees every candidate hit along the ray
 and keeps ``d*``, never a re-cast: no ray for faces with ``a_f·ω <= 0``; a hit
 counts only if it lies in the subtree of the ancestor at depth ``d* + 1``;

@@ -2,7 +2,7 @@
 sample's face's chain (the method is described in :mod:`harness.vpa`).
 
 Per block of directions: :func:`front_pairs` lists the front-facing (direction, face)
-pairs; :func:`_shared_walk` traces their rays in packets of 16 through embree, whose filter
+pairs; :func:`_shared_walk` traces their rays in packets of 8 through embree, whose filter
 :func:`_shared_filter` keeps each ray's deepest hiding cluster; :func:`_accumulate` adds
 ``+w`` at the leaf and ``−w`` there; :func:`_subtree_sums` and :func:`write_out` turn these
 into per-cluster sums. :class:`Setup` holds what the walks read, also for the oracle
@@ -27,7 +27,7 @@ from harness.embree import (
     RAY_TFAR,
     aligned,
     filter_arguments,
-    intersect16,
+    intersect_packet,
     packet_buffer,
     ptr_f64,
     ptr_i8,
@@ -174,14 +174,14 @@ def _shared_filter(args):
 
 @numba.njit(cache=True, nogil=True)
 def _shared_walk(  # noqa: PLR0913 (kernel on flat arrays)
-    fn16, scene, filter_fn, tables, pj, pp, k, split, pts, rdirs, launch, pad, r0, r1,
+    fn_packet, scene, filter_fn, tables, pj, pp, k, split, pts, rdirs, launch, pad, r0, r1,
 ):  # fmt: skip
     """Trace rays r0..r1-1 of the (pair, sample) list; ``split[r]`` gets the split of the
     LCA of the ray's face and its deciding hit (-1 if nothing is hit): that LCA is the
     deepest cluster hiding the sample. Returns the number of candidate hits the filter
     examined.
 
-    One traversal per ray, in coherent packets of 16 neighbouring rays (same direction,
+    One traversal per ray, in coherent packets of 8 neighbouring rays (same direction,
     neighbouring faces in DFS order); :func:`_shared_filter` sees every hit along the ray
     and keeps d*, so no ray is re-cast. Ray ``r`` is sample ``r % k`` of pair ``r // k``;
     ``pts`` and the scene's primitive ids are in DFS order.
@@ -210,7 +210,7 @@ def _shared_walk(  # noqa: PLR0913 (kernel on flat arrays)
                 cf[b + _L_W + j] = w[j]
             o0, o1, o2 = p[0] + launch * w[0], p[1] + launch * w[1], p[2] + launch * w[2]
             set_lane(pk, pu, valid, lane, o0, o1, o2, w[0], w[1], w[2], np.inf)
-        intersect16(fn16, scene, valid, addr, m)
+        intersect_packet(fn_packet, scene, valid, addr, m)
         for lane in range(m):
             split[q + lane] = c[_LANES + _LANE * lane + _L_SPLIT]
     return c[_T_SEEN]
@@ -300,7 +300,7 @@ def _trace_block(scene, setup, tables, leaf_slot, split_slot, dblk, rblk, jparts
         n = len(cj) * setup.k
         split = np.empty(n, np.int32)  # (splits < F - 1 < 2**31)
         walked = pmap(
-            scene, _shared_walk, ray_ranges(scene, n), scene.fn16, scene.handle,
+            scene, _shared_walk, ray_ranges(scene, n), scene.fn_packet, scene.handle,
             _shared_filter.address, tables, cj, cf, setup.k, split, setup.pts, rblk,
             setup.launch, BOX_PAD,
         )  # fmt: skip
