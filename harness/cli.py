@@ -9,6 +9,7 @@ and exits 2; Ctrl-C exits 130, SIGTERM 143 and SIGHUP 129, all after the same cl
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import logging
 import signal
@@ -60,6 +61,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command ``argv`` (default: the process's own arguments); returns the exit
+    code."""
+    code = _run(argv)
+    if argv is None:
+        # The process exits next: the interpreter's final collections then skip the objects
+        # in gc's permanent generation (numba's and pandas' object graphs are large).
+        # In-process callers pass argv and keep gc as it was.
+        gc.freeze()
+    return code
+
+
+def _run(argv: list[str] | None) -> int:
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:  # --help (0) or a usage error (2, already printed)
