@@ -12,7 +12,7 @@ Beside each run's ``table4.csv`` it records:
   and ``startup`` (the rest of the process's wall time: imports, numba's cache, exit);
   wall and CPU seconds, cores (CPU-s / wall), peak RSS during the stage, and bytes per
   face: (stage peak − base) / faces, with base the whole-process peak of the same command
-  on the 1,012-face teacup (Python, numpy, numba, embree: the fixed part); and each
+  on the 1,040-face teacup PLY (Python, numpy, numba, embree: the fixed part); and each
   stage's exponent of CPU-s against faces (``cpu_exponent``, same value in its rows).
 * ``bench_scale.csv``: one row per model: faces, wall, CPU-s (the process and the children
   it waited for, from ``wait4``), cores, peak RSS (the largest stage peak: the driver's
@@ -55,6 +55,7 @@ import numpy as np
 import pandas as pd
 
 BASE = "happy_buddha_100k"
+TEACUP = "teacup_newell_1040"
 TIMING_COLUMNS = ("seconds", "hierarchy_cached")
 
 
@@ -260,7 +261,7 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
                 split = np.empty(len(cj), np.int32)
                 timed(
                     "walk", eng.pmap, scene, eng._shared_walk, eng.ray_ranges(scene, len(cj)),
-                    scene.fn16, scene.handle, eng._shared_filter.address, tables, cj, cf, 1,
+                    scene.fn_packet, scene.handle, eng._shared_filter.address, tables, cj, cf, 1,
                     split, setup.pts, rblk, setup.launch, BOX_PAD,
                 )  # fmt: skip
                 timed("accumulate", eng.pmap, scene, eng._accumulate, parts, cj, cf, 1, split,
@@ -327,7 +328,9 @@ def run_models(args: argparse.Namespace, paths: dict[str, str]) -> tuple[list, l
     env = dict(os.environ)
     stage_rows, rows = [], []
     with tempfile.TemporaryDirectory(prefix="bench_scale_") as tmp:
-        base_run = run_cli("procedural:teacup", Path(tmp) / "teacup", [],
+        # a file, not procedural:teacup, so that the base run also compiles the mesh check
+        # (procedural models skip it) and the first model measured does not
+        base_run = run_cli(TEACUP, Path(tmp) / "teacup", [],
                            {**env, "HARNESS_CACHE_DIR": f"{tmp}/cache_teacup"})  # fmt: skip
         base_mb = base_run["peak_rss_mb"]
         print(f"base: teacup peak RSS {base_mb:.0f} MB")
