@@ -12,7 +12,7 @@ Beside each run's ``table4.csv`` it records:
   and ``startup`` (the rest of the process's wall time: imports, numba's cache, exit);
   wall and CPU seconds, cores (CPU-s / wall), peak RSS during the stage, and bytes per
   face: (stage peak − base) / faces, with base the whole-process peak of the same command
-  on the 1,040-face teacup PLY (Python, numpy, numba, embree: the fixed part); and each
+  on the 1,012-face teacup (Python, numpy, numba, embree: the fixed part); and each
   stage's exponent of CPU-s against faces (``cpu_exponent``, same value in its rows).
 * ``bench_scale.csv``: one row per model: faces, wall, CPU-s (the process and the children
   it waited for, from ``wait4``), cores, peak RSS (the largest stage peak: the driver's
@@ -322,15 +322,16 @@ def fit_exponent(faces: np.ndarray, values: np.ndarray) -> float:
 
 
 def run_models(args: argparse.Namespace, paths: dict[str, str]) -> tuple[list, list]:
-    """The teacup base, then every size of ``args.sizes`` (and the Dask runs of
-    ``args.dask_sizes``) with :func:`run_cli`: the rows of ``bench_scale.csv`` and the stage
-    frames of ``stages.csv``."""
+    """An unmeasured warm-up (the teacup PLY), the teacup base, then every size of
+    ``args.sizes`` (and the Dask runs of ``args.dask_sizes``) with :func:`run_cli`: the rows
+    of ``bench_scale.csv`` and the stage frames of ``stages.csv``."""
     env = dict(os.environ)
     stage_rows, rows = [], []
     with tempfile.TemporaryDirectory(prefix="bench_scale_") as tmp:
-        # a file, not procedural:teacup, so that the base run also compiles the mesh check
-        # (procedural models skip it) and the first model measured does not
-        base_run = run_cli(TEACUP, Path(tmp) / "teacup", [],
+        # unmeasured, so that neither the base nor the first model includes numba compiling
+        # what its cache lacks: a file, as procedural models skip the mesh check
+        run_cli(TEACUP, Path(tmp) / "warm", [], {**env, "HARNESS_CACHE_DIR": f"{tmp}/cache_warm"})
+        base_run = run_cli("procedural:teacup", Path(tmp) / "teacup", [],
                            {**env, "HARNESS_CACHE_DIR": f"{tmp}/cache_teacup"})  # fmt: skip
         base_mb = base_run["peak_rss_mb"]
         print(f"base: teacup peak RSS {base_mb:.0f} MB")
