@@ -55,6 +55,7 @@ import numpy as np
 import pandas as pd
 
 BASE = "happy_buddha_100k"
+TEACUP = "teacup_newell_1040"
 TIMING_COLUMNS = ("seconds", "hierarchy_cached")
 
 
@@ -260,7 +261,7 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
                 split = np.empty(len(cj), np.int32)
                 timed(
                     "walk", eng.pmap, scene, eng._shared_walk, eng.ray_ranges(scene, len(cj)),
-                    scene.fn16, scene.handle, eng._shared_filter.address, tables, cj, cf, 1,
+                    scene.fn_packet, scene.handle, eng._shared_filter.address, tables, cj, cf, 1,
                     split, setup.pts, rblk, setup.launch, BOX_PAD,
                 )  # fmt: skip
                 timed("accumulate", eng.pmap, scene, eng._accumulate, parts, cj, cf, 1, split,
@@ -321,12 +322,15 @@ def fit_exponent(faces: np.ndarray, values: np.ndarray) -> float:
 
 
 def run_models(args: argparse.Namespace, paths: dict[str, str]) -> tuple[list, list]:
-    """The teacup base, then every size of ``args.sizes`` (and the Dask runs of
-    ``args.dask_sizes``) with :func:`run_cli`: the rows of ``bench_scale.csv`` and the stage
-    frames of ``stages.csv``."""
+    """An unmeasured warm-up (the teacup PLY), the teacup base, then every size of
+    ``args.sizes`` (and the Dask runs of ``args.dask_sizes``) with :func:`run_cli`: the rows
+    of ``bench_scale.csv`` and the stage frames of ``stages.csv``."""
     env = dict(os.environ)
     stage_rows, rows = [], []
     with tempfile.TemporaryDirectory(prefix="bench_scale_") as tmp:
+        # unmeasured, so that neither the base nor the first model includes numba compiling
+        # what its cache lacks: a file, as procedural models skip the mesh check
+        run_cli(TEACUP, Path(tmp) / "warm", [], {**env, "HARNESS_CACHE_DIR": f"{tmp}/cache_warm"})
         base_run = run_cli("procedural:teacup", Path(tmp) / "teacup", [],
                            {**env, "HARNESS_CACHE_DIR": f"{tmp}/cache_teacup"})  # fmt: skip
         base_mb = base_run["peak_rss_mb"]
