@@ -259,14 +259,29 @@ def _quoted(text: str) -> str:
     return text
 
 
+def _with_point(values: np.ndarray):
+    """Integral floats of magnitude below 1e9 as ``"5.0"``, an Arrow string array."""
+    digits = pc.cast(pa.array(values.astype(np.int64)), pa.string())
+    return pc.binary_join_element_wise(digits, ".0", "")
+
+
 def _csv_fields(values: np.ndarray):
     """One column's CSV fields as an Arrow string array (see :func:`atomic_write_csv`)."""
     kind = values.dtype.kind
     if kind == "f":
-        text = pc.cast(pa.array(values), pa.string())
         # only finite integral values can print without ".", "e" ("5", "-0", not "1e+16"):
         # Arrow's work on those rows alone
         whole = np.isfinite(values) & (values == np.trunc(values))
+        # float64 integers below 1e9 (not -0): Arrow prints their integer digits, so the
+        # integer kernel (cheaper) and ".0" give the same text
+        small = whole & (np.abs(values) < 1e9) & ~((values == 0) & np.signbit(values))
+        small &= values.dtype.itemsize == 8
+        if small.all():
+            return _with_point(values)
+        text = pc.cast(pa.array(values), pa.string())
+        if small.any():
+            text = pc.replace_with_mask(text, pa.array(small), _with_point(values[small]))
+        whole &= ~small
         if whole.any():
             sub = pc.filter(text, whole)
             bare = pc.invert(pc.or_(pc.match_substring(sub, "."), pc.match_substring(sub, "e")))

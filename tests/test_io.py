@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from harness.io import CSV_CHUNK, atomic_write_csv
 
 SPECIAL = [0.0, -0.0, 5.0, -3.0, 1e-5, 1e-7, 1e15, 1e16, 1e22, 1e300, 5e-324, 0.1, 1 / 3]
+SPECIAL += [1e9 - 1, 1e9, -(1e9 - 1), -1e9, 1e10, 123456789.0]  # the integer kernel's edge
 
 
 def _pandas_round_trip(frame: pd.DataFrame) -> pd.DataFrame:
