@@ -100,14 +100,17 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
     from harness.hierarchy import cached_hierarchy
     from harness.pipeline import load_for_run
     from harness.stats import ExceptionStats
+    from harness.vpa import pre_order_nodes
     from harness.vpa.engine import Setup
     from harness.vpa.tree_queries import kid_boxes, lca_table, preorder
 
     mesh = load_for_run(spec)
     tree, _ = cached_hierarchy(mesh)
     attrs = compute_attributes(mesh, tree)
-    packed = pack(attrs)
-    stats = ExceptionStats(attrs.A, attrs.n_faces, 484, StatsConfig())
+    order = pre_order_nodes(tree)
+    packed = pack(attrs, order)
+    stats = ExceptionStats(attrs.A, attrs.n_faces, 484, StatsConfig(), order)
+    stats._tiles_for(0, block)  # (a block that ends inside a sum tile keeps its partial sums)
     setup = Setup(mesh, tree, np.eye(3), "centroid", 1, 0)
     st, lg, node = lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
     kid = kid_boxes(setup.box, tree.left, tree.right, node, tree.n_faces)
@@ -126,13 +129,16 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
                                                  attrs.nupa_obb, attrs.nupa_world),
         "packed attributes": packed.rows.nbytes,
         "statistics": size(stats.A, stats.n_faces, stats.n_exc, stats.dx_max, stats.dx_argmax,
-                           stats._sums, stats._part, stats._nviol, stats._worst),
+                           stats._sums, stats._part, stats._nviol, stats._worst, stats.order,
+                           stats._slot),
         # (the engine frees setup.box once kid_boxes has copied its rows)
         "vpa tables": size(setup.pts, setup.af, st, lg, node, kid, *pre),
-        "vpa block (val_t, cnt_t, val)": block * C * (8 + 4 + 8),
+        # the engine's rows, read in place by the statistics; a count row per thread
+        "vpa block (val_t rows)": block * C * 8,
+        "row scratch (2 threads)": 2 * C * 4,
         "nupa block (internal nodes)": block * (C - F) * 8,
-        # the pairs' two int32 arrays and one int32 split per ray (centroid: a ray per pair)
-        "front pairs and splits": 12 * _front_count(setup.af, block),
+        # the pairs' int32 DFS positions and one int32 split per ray (centroid: a ray per pair)
+        "front pairs and splits": 8 * _front_count(setup.af, block),
     }  # fmt: skip
     return pd.DataFrame(
         {"structure": list(groups), "bytes_per_face": [v / F for v in groups.values()]}
@@ -143,7 +149,9 @@ def _front_count(af: np.ndarray, block: int) -> int:
     from harness.directions import sphere_directions
     from harness.vpa.engine import _count_front
 
-    return _count_front(af, sphere_directions(484)[:block].copy(), 0, block)
+    counts = np.zeros(block, np.int64)
+    _count_front(af, sphere_directions(484)[:block].copy(), counts, 0, block)
+    return int(counts.sum())
 
 
 def function_profile(spec: str) -> list[dict]:
@@ -219,13 +227,14 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
     from harness.pipeline import load_for_run
     from harness.rays import RayScene
     from harness.stats import ExceptionStats
+    from harness.vpa import pre_order_nodes
     from harness.vpa.tree_queries import BOX_PAD, kid_boxes, lca_table, preorder
 
     rows: dict[str, list[float]] = {}
 
-    def timed(name: str, f, *a):
+    def timed(name: str, f, *a, **kw):
         c0, w0 = time.process_time(), time.perf_counter()
-        r = f(*a)
+        r = f(*a, **kw)
         acc = rows.setdefault(name, [0.0, 0.0])
         acc[0] += time.process_time() - c0
         acc[1] += time.perf_counter() - w0
@@ -234,46 +243,45 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
     mesh = load_for_run(spec)
     tr, _ = cached_hierarchy(mesh)
     attrs = timed("attributes", compute_attributes, mesh, tr)
-    packed = timed("pack", pack, attrs)
+    order = timed("pre_order", pre_order_nodes, tr)
+    packed = timed("pack", pack, attrs, order)
     dirs = sphere_directions(484)[:n_dirs].copy()
-    stats = ExceptionStats(attrs.A, attrs.n_faces, n_dirs, StatsConfig())
+    stats = ExceptionStats(attrs.A, attrs.n_faces, n_dirs, StatsConfig(), order)
     del attrs
     setup = timed("vpa_setup", eng.Setup, mesh, tr, dirs, "centroid", 1, 0)
     st, lg, node = timed("lca_table", lca_table, tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
     kid = timed("kid_boxes", kid_boxes, setup.box, tr.left, tr.right, node, tr.n_faces)
-    node_at, right_at, leaf_slot, split_slot = timed(
+    _, right_at, leaf_slot, split_slot = timed(
         "preorder", preorder, tr.left, tr.right, tr.root, tr.n_faces, node
     )
+    slots = (leaf_slot, split_slot, right_at)
     tables = np.array([st.ctypes.data, st.shape[1], st.shape[0], lg.ctypes.data,
                        kid.ctypes.data, tr.n_faces], np.int64)  # fmt: skip
-    val_t = np.zeros((block, tr.n_nodes))
-    cnt_t = np.zeros(val_t.shape, np.int32)
+    val_t = np.empty((block, tr.n_nodes))
+    no_counts = np.empty((0, 0), np.int32)
     with RayScene(mesh, 2, order=tr.order) as scene:
         for j0 in range(0, n_dirs, block):
             dblk = np.ascontiguousarray(setup.dirs[j0 : j0 + block])
             rblk = np.ascontiguousarray(setup.rdirs[j0 : j0 + block])
-            val = np.empty((tr.n_nodes, len(dblk)))
-            parts = eng._split(len(dblk), scene.threads, align=8)
-            pj, pf = timed("front_pairs", eng.front_pairs, scene, setup.af, dblk, parts)
-            for p0 in range(0, len(pj), eng.MAX_RAYS):
-                cj, cf = pj[p0 : p0 + eng.MAX_RAYS], pf[p0 : p0 + eng.MAX_RAYS]
-                split = np.empty(len(cj), np.int32)
+            d = len(dblk)
+            parts = eng._split(d, scene.threads)
+            starts, pp = timed("front_pairs", eng.front_pairs, scene, setup.af, dblk, parts)
+            for ja, jb in eng._chunks(starts, 1):
+                r0, r1 = int(starts[ja]), int(starts[jb])
+                split = np.empty(r1 - r0, np.int32)
                 timed(
-                    "walk", eng.pmap, scene, eng._shared_walk, eng.ray_ranges(scene, len(cj)),
-                    scene.fn16, scene.handle, eng._shared_filter.address, tables, cj, cf, 1,
-                    split, setup.pts, rblk, setup.launch, BOX_PAD,
+                    "walk", eng.pmap, scene, eng._shared_walk, eng.ray_ranges(scene, r1 - r0, r0),
+                    scene.fn16, scene.handle, eng._shared_filter.address, tables, starts, pp, 1,
+                    split, r0, setup.pts, rblk, setup.launch, BOX_PAD,
                 )  # fmt: skip
-                timed("accumulate", eng.pmap, scene, eng._accumulate, parts, cj, cf, 1, split,
-                      leaf_slot, split_slot, setup.af, dblk, val_t, cnt_t)  # fmt: skip
-            timed("subtree_sums", eng.pmap, scene, eng._subtree_sums, parts, val_t, cnt_t,
-                  right_at)  # fmt: skip
-            timed("write_out", eng.pmap, scene, eng.write_out, eng._split(tr.n_nodes, 2),
-                  val_t[: len(dblk)], cnt_t[: len(dblk)], node_at, val,
-                  np.empty((0, 0), np.int32), False)  # fmt: skip
+                jparts = [(ja + a, ja + b) for a, b in eng._split(jb - ja, scene.threads)]
+                timed("rows", eng.pmap, scene, eng._rows, jparts, starts, pp, 1, split, r0,
+                      slots, setup.af, dblk, val_t[:d], no_counts)  # fmt: skip
             timed("nupa", packed_nupa, packed, dblk)
-            timed("statistics", stats.add_estimators, j0, packed, dblk, val)
+            timed("statistics", stats.add_estimators, j0, packed, dblk, val_t[:d],
+                  pre_order=True)  # fmt: skip
     depth = tr.depth[: tr.n_faces]
-    once = {"attributes", "pack", "vpa_setup", "lca_table", "kid_boxes", "preorder"}
+    once = {"attributes", "pre_order", "pack", "vpa_setup", "lca_table", "kid_boxes", "preorder"}
     return [
         {"model": mesh.name, "faces": mesh.n_faces, "directions": n_dirs,
          "mean_leaf_depth": float(depth.mean()), "kernel": k, "cpu_s": c, "wall_s": w,

@@ -245,33 +245,42 @@ class Packed:
     ----------
     rows : (C, 33) float64
         S (3), frame x, y, z rows (9), ``nupa_obb`` (6), the capped samples of
-        :func:`upper_obb_box` (6), ``nupa_world`` (6), side areas (3).
+        :func:`upper_obb_box` (6), ``nupa_world`` (6), side areas (3); row ``x`` is
+        cluster ``order[x]``.
     face_area_normals : (F, 3) float64
     left, right : (C,) int64
+    order : (C,) int64 or None
+        The rows' clusters (None: row ``c`` is cluster ``c``).
     """
 
     rows: np.ndarray
     face_area_normals: np.ndarray
     left: np.ndarray
     right: np.ndarray
+    order: np.ndarray | None = None
 
     @property
     def n_clusters(self) -> int:
         return self.rows.shape[0]
 
 
-def pack(attrs: ClusterAttrs) -> Packed:
-    """Lay out ``attrs`` for :func:`cluster_values` (O(C), once per model)."""
+def pack(attrs: ClusterAttrs, order: np.ndarray | None = None) -> Packed:
+    """Lay out ``attrs`` for :func:`cluster_values` (O(C), once per model), the clusters in
+    ``order`` if given (row ``x``: cluster ``order[x]``)."""
     capped = np.minimum(attrs.nupa_obb, np.repeat(attrs.side_areas, 2, axis=1))
-    rows = np.concatenate(
-        [attrs.S, attrs.frame.reshape(-1, 9), attrs.nupa_obb, capped, attrs.nupa_world,
-         attrs.side_areas], axis=1,
-    )  # fmt: skip
+    parts = [attrs.S, attrs.frame.reshape(-1, 9), attrs.nupa_obb, capped, attrs.nupa_world,
+             attrs.side_areas]  # fmt: skip
+    rows = np.empty((len(attrs.S), sum(p.shape[1] for p in parts)))
+    col = 0
+    for p in parts:  # one part reordered at a time
+        rows[:, col : col + p.shape[1]] = p if order is None else p[order]
+        col += p.shape[1]
     return Packed(
-        rows=np.ascontiguousarray(rows),
+        rows=rows,
         face_area_normals=attrs.face_area_normals,
         left=attrs.left,
         right=attrs.right,
+        order=None if order is None else np.asarray(order, np.int64),
     )
 
 

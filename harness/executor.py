@@ -86,6 +86,7 @@ def _prepare(spec: str, config: Config):
     from harness.attributes import compute_attributes
     from harness.estimators import pack
     from harness.hierarchy import cached_hierarchy
+    from harness.vpa import pre_order_nodes
 
     key = (spec, config.hierarchy, os.environ.get("HARNESS_CACHE_DIR"))
     if key not in _PREPARED:
@@ -94,7 +95,8 @@ def _prepare(spec: str, config: Config):
         mesh = _MESHES[spec]
         tree, _ = cached_hierarchy(mesh, config.hierarchy)
         attrs = compute_attributes(mesh, tree)
-        _PREPARED[key] = (mesh, tree, pack(attrs), attrs.A, attrs.n_faces)
+        order = pre_order_nodes(tree)  # the statistics' order (harness.pipeline.accumulate)
+        _PREPARED[key] = (mesh, tree, pack(attrs, order), attrs.A, attrs.n_faces)
     return _PREPARED[key]
 
 
@@ -115,7 +117,7 @@ def run_range(task: RangeTask) -> dict[str, Any]:
     mesh, tree, packed, A, n_faces = _prepare(task.spec, task.config)
     cfg = task.config
     dirs = sphere_directions(cfg.directions.count, cfg.directions.method)
-    stats = ExceptionStats(A, n_faces, len(dirs), cfg.stats)
+    stats = ExceptionStats(A, n_faces, len(dirs), cfg.stats, packed.order)
     tiles: dict[int, np.ndarray] = {}
 
     def on_tile(t: int) -> None:
@@ -185,6 +187,7 @@ def run_exceptions_dask(
     from harness.hierarchy import cached_hierarchy
     from harness.pipeline import check_config, summarize
     from harness.sweep import job_environment, silence_dask
+    from harness.vpa import pre_order_nodes
 
     check_config(config)
     info = {"model": mesh.name, "faces": mesh.n_faces}
@@ -202,7 +205,7 @@ def run_exceptions_dask(
     dirs = sphere_directions(config.directions.count, config.directions.method)
     with stages.stage("attributes", **info):  # the driver needs only areas and face counts
         A, n_faces = cluster_areas(mesh, tree)
-        stats = ExceptionStats(A, n_faces, len(dirs), config.stats)
+        stats = ExceptionStats(A, n_faces, len(dirs), config.stats, pre_order_nodes(tree))
     task_config = config
     if threads is not None:
         task_config = replace(config, vpa=replace(config.vpa, threads=threads))

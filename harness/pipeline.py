@@ -31,7 +31,7 @@ from harness.mesh import Mesh
 from harness.stages import Stages
 from harness.stats import SUM_TILE, ExceptionStats, threshold_label
 from harness.tree import ClusterTree
-from harness.vpa import VPA_ESTIMATORS
+from harness.vpa import VPA_ESTIMATORS, pre_order_nodes
 
 log = logging.getLogger(__name__)
 
@@ -158,11 +158,14 @@ def run_exceptions(
     est = config.vpa.estimator
     with stages.stage("attributes", **info):
         attrs = compute_attributes(mesh, tree)
-        stats = ExceptionStats(attrs.A, attrs.n_faces, D, config.stats)
+        # the statistics hold the clusters in the VPA engine's pre-order, so they read its
+        # rows in place (no transposed copy of each block)
+        order = pre_order_nodes(tree)
+        stats = ExceptionStats(attrs.A, attrs.n_faces, D, config.stats, order)
         # without areas to keep, the fused kernel computes the estimators inside the
         # statistics (bit-identical to the per-estimator arrays, see harness.stats) from the
         # packed rows; the statistics hold A and the face counts: the rest can go
-        packed = None if keep_areas else pack(attrs)
+        packed = None if keep_areas else pack(attrs, order)
         if packed is not None:
             attrs = None
     areas: dict[str, np.ndarray] | None = None
@@ -179,6 +182,7 @@ def run_exceptions(
             Inputs(mesh, tree, attrs, packed, dirs), config, stats, areas=areas,
             on_block=lambda sl, r: _advance(bar, sl, r, "pairs" if est == "exact" else "rays"),
         )  # fmt: skip
+    packed = None  # (the clusters table needs only the statistics)
     seconds = time.perf_counter() - t0
     with stages.stage("frame", **info):
         summary, clusters = summarize(mesh, tree, stats, dirs, config, rays, seconds, cached)
@@ -223,11 +227,13 @@ def accumulate(
     The VPA (``config.vpa.estimator``, through :func:`harness.vpa.vpa_blocks`) of direction
     blocks of ``config.stats.block``; the statistics of block j run on their own thread
     while the rays of block j + 1 are traced, blocks reaching ``stats`` one at a time in
-    direction order. With ``inputs.packed`` the fused kernel computes the estimators;
-    otherwise ``inputs.attrs`` gives the public estimators, written into ``areas``
-    (name -> (C, D)). ``on_block(slice, rays so far)`` follows each block (main thread);
-    ``on_tile(t)`` follows the statistics of every sum tile ``t`` that ends in the range,
-    and of its last direction (statistics thread; blocks are cut at tile ends for it).
+    direction order; the VPA arrives as the engine's (d, C) rows in pre-order
+    (``stats.order`` must be :func:`harness.vpa.pre_order_nodes`). With ``inputs.packed``
+    the fused kernel computes the estimators; otherwise ``inputs.attrs`` gives the public
+    estimators, written into ``areas`` (name -> (C, D)). ``on_block(slice, rays so far)``
+    follows each block (main thread); ``on_tile(t)`` follows the statistics of every sum
+    tile ``t`` that ends in the range, and of its last direction (statistics thread; blocks
+    are cut at tile ends for it).
     """
     j1 = len(inputs.dirs) if j1 is None else j1
     sink = _Sink(inputs, config.vpa.estimator, stats, areas, on_tile, j1)
@@ -268,11 +274,12 @@ class _Sink:
     def add(self, sl: slice, block_vpa: np.ndarray | None) -> None:
         dirs = self.inputs.dirs[sl]
         if self.inputs.packed is not None:
-            self.stats.add_estimators(sl.start, self.inputs.packed, dirs, block_vpa)
+            self.stats.add_estimators(sl.start, self.inputs.packed, dirs, block_vpa, pre_order=True)
             return
         blocks = {name: f(self.inputs.attrs, dirs) for name, f in ESTIMATORS.items()}
-        if block_vpa is not None:
-            blocks["vpa"] = block_vpa
+        if block_vpa is not None:  # (d, C) in pre-order -> (C, d) by cluster id
+            blocks["vpa"] = np.empty(block_vpa.shape[::-1])
+            blocks["vpa"][self.stats.order] = block_vpa.T
         self.stats.add(sl.start, blocks)
         if self.areas is not None:
             for name, arr in blocks.items():
@@ -287,7 +294,7 @@ class _Sink:
         for a, b in itertools.pairwise(cuts):
             part = block_vpa
             if block_vpa is not None and len(cuts) > 2:
-                part = block_vpa[:, a - sl.start : b - sl.start]
+                part = block_vpa[a - sl.start : b - sl.start]
             self.add(slice(a, b), part)
             if b % tile == 0 or b == self.j1:
                 self.on_tile((b - 1) // tile)
@@ -351,7 +358,7 @@ def _vpa_blocks(mesh, tree, dirs, config, j0, j1, reuse):
     v = config.vpa
     for sl, vpa, _n_visible, rays in vpa_blocks(
         mesh, tree, dirs[j0:j1], estimator=v.estimator, samples=v.samples, seed=v.seed,
-        threads=v.threads, block=block, reuse=reuse,
+        threads=v.threads, block=block, reuse=reuse, pre_order=True,
     ):  # fmt: skip
         yield slice(j0 + sl.start, j0 + sl.stop), (vpa, rays)
 

@@ -97,6 +97,12 @@ SUM_COLUMNS = SUM_PAIRS + len(PAIRS)
 _NO_PART = np.zeros((0, SUM_COLUMNS))
 
 
+def _same_order(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    return a is b or np.array_equal(a, b)
+
+
 def threshold_label(t: float) -> str:
     """Column suffix for a threshold, its shortest round-trip repr: 0 -> '0', 0.001 -> '0.001'.
 
@@ -119,6 +125,11 @@ class ExceptionStats:
         Total directions D that will be added.
     config : StatsConfig
         Thresholds, eps, min_faces.
+    order : (C,) int, optional
+        The accumulators' row order: row ``x`` holds cluster ``order[x]`` (the VPA engine's
+        pre-order slots, :func:`harness.vpa.pre_order_nodes`, so that the fused path reads
+        the engine's rows in place); the outputs are by cluster id whatever the order.
+        Instances merged with each other need the same order.
     """
 
     def __init__(
@@ -127,15 +138,27 @@ class ExceptionStats:
         n_faces: np.ndarray,
         n_directions: int,
         config: StatsConfig | None = None,
+        order: np.ndarray | None = None,
     ) -> None:
         self.config = config or StatsConfig()
-        self.A = np.ascontiguousarray(A, dtype=np.float64)
-        self.n_faces = np.asarray(n_faces, dtype=np.int64)
+        A = np.ascontiguousarray(A, dtype=np.float64)
+        n_faces = np.asarray(n_faces, dtype=np.int64)
+        C = len(A)
+        self.order = None if order is None else np.asarray(order, dtype=np.int64)
+        self._slot = None  # the row of each cluster id
+        if self.order is not None:
+            if self.order.shape != (C,):
+                raise ValueError(f"order has shape {self.order.shape}, expected {(C,)}")
+            self._slot = np.empty(C, np.int64)
+            self._slot[self.order] = np.arange(C)
+            A, n_faces = A[self.order], n_faces[self.order]
+        self.A, self.n_faces = A, n_faces
         self.n_directions = int(n_directions)
-        C = len(self.A)
         self._thr = np.array(self.config.thresholds, dtype=np.float64) + self.config.eps
-        # int32 counters and direction indices (at most D): half the bytes per cluster
-        self.n_exc = np.zeros((C, len(self._thr)), np.int32)
+        # counters no larger than D (uint16 below 65,536 directions) and int32 direction
+        # indices: a quarter / half the bytes per cluster of int64
+        count = np.uint16 if self.n_directions < 2**16 else np.int32
+        self.n_exc = np.zeros((C, len(self._thr)), count)
         self.dx_max = np.full(C, -np.inf)
         self.dx_argmax = np.full(C, -1, np.int32)
         self.has_dx = False
@@ -145,7 +168,7 @@ class ExceptionStats:
         self._sums = np.zeros((C, SUM_COLUMNS))
         self._part = _NO_PART  # allocated once a block ends inside a tile
         # one column per entry of PAIRS (a cluster's accumulators share a cache line or two)
-        self._nviol = np.zeros((C, len(PAIRS)), np.int32)
+        self._nviol = np.zeros((C, len(PAIRS)), count)
         self._worst = np.zeros((C, len(PAIRS)))
         #: the PAIRS in use, by their column
         self.pairs: dict[tuple[str, str], int] = {}
@@ -153,10 +176,19 @@ class ExceptionStats:
         #: VPA values seen that are NaN, and that are negative (a sound estimator has none)
         self.vpa_bad = np.zeros(2, np.int64)
 
+    def _ids(self, rows: np.ndarray) -> np.ndarray:
+        """Per-row values (first axis) by cluster id."""
+        return rows if self._slot is None else rows[self._slot]
+
+    def _rows(self, by_id: np.ndarray) -> np.ndarray:
+        """Per-cluster values (first axis, by cluster id) in the accumulators' row order."""
+        return by_id if self.order is None else by_id[self.order]
+
     def _sum(self, col: int) -> np.ndarray:
+        """Column ``col`` of the sums, by cluster id."""
         if self._part is _NO_PART:
-            return self._sums[:, col].copy()
-        return self._sums[:, col] + self._part[:, col]
+            return self._ids(self._sums[:, col]).copy()
+        return self._ids(self._sums[:, col] + self._part[:, col])
 
     def _tiles_for(self, first: int, d: int) -> np.ndarray:
         """The running tile sums to pass to the kernels for block ``first..first+d-1``."""
@@ -197,9 +229,11 @@ class ExceptionStats:
         return (first, self.n_directions, self._sums, self._tiles_for(first, d))
 
     def _pair_arrays(self):
-        """(upper, lower), squared-gap sums, violations, worst excess of each pair in use."""
+        """(upper, lower), squared-gap sums, violations, worst excess of each pair in use (by
+        cluster id)."""
         for pair, i in self.pairs.items():
-            yield pair, self._sum(SUM_PAIRS + i), self._nviol[:, i], self._worst[:, i]
+            nviol, worst = self._ids(self._nviol[:, i]), self._ids(self._worst[:, i])
+            yield pair, self._sum(SUM_PAIRS + i), nviol, worst
 
     def _count_bad(self, vpa: np.ndarray) -> None:
         # one pass over the block in the usual case (no NaN, nothing negative)
@@ -220,13 +254,14 @@ class ExceptionStats:
             :data:`PAIRS` present gives a bound check. The same names must be
             given for every block.
         """
-        arrays = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in blocks.items()}
+        arrays = {k: np.asarray(v, dtype=np.float64) for k, v in blocks.items()}
         shapes = {v.shape for v in arrays.values()}
         if len(shapes) != 1:
             raise ValueError(f"blocks must share one (C, d) shape, got {sorted(shapes)}")
         (shape,) = shapes
-        if shape[0] != len(self.A):
+        if len(shape) != 2 or shape[0] != len(self.A):
             raise ValueError(f"blocks have {shape[0]} clusters, expected {len(self.A)}")
+        arrays = {k: np.ascontiguousarray(self._rows(v)) for k, v in arrays.items()}
         self._mark(first, shape[1])
         tiles = self._tiles(first, shape[1])
         if "vpa" in arrays:
@@ -244,7 +279,13 @@ class ExceptionStats:
                 accumulate_pair(arrays[upper], arrays[lower], self.A, i, tiles, self._checks())
 
     def add_estimators(
-        self, first: int, packed: Packed, dirs: np.ndarray, vpa: np.ndarray | None = None
+        self,
+        first: int,
+        packed: Packed,
+        dirs: np.ndarray,
+        vpa: np.ndarray | None = None,
+        *,
+        pre_order: bool = False,
     ) -> None:
         """Accumulate one block, computing the estimators on the fly (the fused path).
 
@@ -257,11 +298,15 @@ class ExceptionStats:
         first : int
             Index of the block's first direction in the full set.
         packed : Packed
-            :func:`harness.estimators.pack` of the clusters' attributes.
+            :func:`harness.estimators.pack` of the clusters' attributes, in this
+            instance's ``order``.
         dirs : (d, 3) float
             The block's unit directions.
         vpa : (C, d) float, optional
-            The block's VPA; without it only the unoccluded bound checks run.
+            The block's VPA by cluster id; without it only the unoccluded bound checks run.
+        pre_order : bool
+            ``vpa`` is (d, C), its columns in this instance's ``order`` (the VPA engine's
+            rows, read in place).
         """
         dirs = np.ascontiguousarray(dirs, dtype=np.float64)
         C = len(self.A)
@@ -269,12 +314,16 @@ class ExceptionStats:
             raise ValueError(f"dirs must be a (d, 3) array, got shape {dirs.shape}")
         if packed.n_clusters != C:
             raise ValueError(f"packed attributes have {packed.n_clusters} clusters, expected {C}")
+        if not _same_order(packed.order, self.order):
+            raise ValueError("packed attributes are not in the statistics' cluster order")
         d = len(dirs)
         names = list(TILE_VALUES)
         if vpa is not None:
-            vpa = np.ascontiguousarray(vpa, dtype=np.float64)
-            if vpa.shape != (C, d):
-                raise ValueError(f"vpa has shape {vpa.shape}, expected {(C, d)}")
+            vpa = np.asarray(vpa, dtype=np.float64)
+            want = (d, C) if pre_order else (C, d)
+            if vpa.shape != want:
+                raise ValueError(f"vpa has shape {vpa.shape}, expected {want}")
+            vpa = np.ascontiguousarray(vpa if pre_order else self._rows(vpa).T)
             names.append("vpa")
             self._count_bad(vpa)
             self.has_dx = True
@@ -288,8 +337,9 @@ class ExceptionStats:
             [[names.index(PAIRS[i][0]), names.index(PAIRS[i][1]), i] for i in use], np.int64
         ).reshape(-1, 3)
         nupa = packed_nupa(packed, dirs)
+        ids = self.order if self.order is not None else np.empty(0, np.int64)
         fused_block(
-            packed.rows, packed.face_area_normals, nupa,
+            (packed.rows, ids), packed.face_area_normals, nupa,
             vpa if vpa is not None else np.empty((0, 0)), np.ascontiguousarray(dirs.T), self.A,
             rows, self._tiles(first, d), self._checks(), self._dx(),
         )  # fmt: skip
@@ -349,32 +399,40 @@ class ExceptionStats:
     def clusters(self) -> pd.DataFrame:
         """One row per cluster: faces, area, Δx_max and argmax, exception counts, sums, checks, RMS.
 
-        ``supa_sum`` / ``vpa_sum`` appear once SUPA / VPA values were added.
+        ``supa_sum`` / ``vpa_sum`` appear once SUPA / VPA values were added; the counts are
+        int32.
         """
+        ids = self._ids
         cols: dict[str, np.ndarray] = {
             "cluster": np.arange(len(self.A)),
-            "faces": self.n_faces,
-            "area": self.A,
+            "faces": ids(self.n_faces),
+            "area": ids(self.A),
         }
         if self.has_dx:
-            cols["dx_max"] = self.dx_max
-            cols["dx_argmax"] = self.dx_argmax
+            cols["dx_max"] = ids(self.dx_max)
+            cols["dx_argmax"] = ids(self.dx_argmax)
+            n_exc = ids(self.n_exc).astype(np.int32)
             for j, t in enumerate(self.config.thresholds):
-                cols[f"n_exc_gt_{threshold_label(t)}"] = self.n_exc[:, j]
+                cols[f"n_exc_gt_{threshold_label(t)}"] = n_exc[:, j]
         for col, name in ((SUM_SUPA, "supa"), (SUM_VPA, "vpa")):
             if self.has_sum[name]:
                 cols[f"{name}_sum"] = self._sum(col)
         n = max(int(self.seen.sum()), 1)
         for (upper, lower), sumsq, nviol, worst in self._pair_arrays():
             cols[f"rms_{upper}_{lower}"] = np.sqrt(sumsq / n)
-            cols[f"viol_{upper}_{lower}"] = nviol
+            cols[f"viol_{upper}_{lower}"] = nviol.astype(np.int32)
             cols[f"worst_{upper}_{lower}"] = worst
         return pd.DataFrame(cols)
 
     def summary(self) -> dict[str, float | int]:
         """Model-level Table 4 numbers (see module docstring for the definitions)."""
         C = len(self.A)
-        internal = self.n_faces > 1
+        n_faces, n_exc, dx_max = (
+            self._ids(self.n_faces),
+            self._ids(self.n_exc),
+            self._ids(self.dx_max),
+        )
+        internal = n_faces > 1
         n_int = int(internal.sum())
         D = int(self.seen.sum())
         out: dict[str, float | int] = {"clusters": C, "internal": n_int, "directions": D}
@@ -382,17 +440,17 @@ class ExceptionStats:
             return out
         for j, t in enumerate(self.config.thresholds):
             lab = threshold_label(t)
-            total = int(self.n_exc[:, j].sum())
-            inner = int(self.n_exc[internal, j].sum())
+            total = int(n_exc[:, j].sum())
+            inner = int(n_exc[internal, j].sum())
             out[f"n_gt_{lab}"] = total
             out[f"pct_gt_{lab}"] = 100.0 * total / (C * D) if C * D else 0.0
             out[f"pct_internal_gt_{lab}"] = 100.0 * inner / (n_int * D) if n_int * D else 0.0
-        pos = np.maximum(self.dx_max, 0.0)
+        pos = np.maximum(dx_max, 0.0)
         jmin = int(np.argmin(self.config.thresholds)) if len(self.config.thresholds) else None
-        exc = self.n_exc[:, jmin] > 0 if jmin is not None else np.zeros(C, bool)
-        big = self.n_faces >= self.config.min_faces
+        exc = n_exc[:, jmin] > 0 if jmin is not None else np.zeros(C, bool)
+        big = n_faces >= self.config.min_faces
         out["avg_max_all"] = float(pos.mean()) if C else 0.0
-        out["avg_max_exc"] = float(self.dx_max[exc].mean()) if exc.any() else 0.0
+        out["avg_max_exc"] = float(dx_max[exc].mean()) if exc.any() else 0.0
         out["clusters_with_exception"] = int(exc.sum())
         out[f"max_ge{self.config.min_faces}"] = float(pos[big].max()) if big.any() else 0.0
         # numerical stress: VPA values no sound estimator gives (NaN, < 0, > Σ(a_i·ω)⁺)
@@ -407,7 +465,7 @@ class ExceptionStats:
         rows = []
         D = int(self.seen.sum())
         C = len(self.A)
-        internal = self.n_faces > 1
+        internal = self._ids(self.n_faces) > 1
         for (upper, lower), sumsq, nviol, worst in self._pair_arrays():
             n = int(nviol.sum())
             rms = np.sqrt(sumsq / max(D, 1))

@@ -158,43 +158,49 @@ def accumulate_dx(supa, vpa, A, first, dx):
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def fused_block(rows, an, nupa, vpa, dirs_t, A, pairs, tiles, checks, dx):  # noqa: PLR0913 (kernel on flat arrays)
+def fused_block(clusters, an, nupa, vpa, dirs_t, A, pairs, tiles, checks, dx):  # noqa: PLR0913 (kernel on flat arrays)
     """Estimators of one direction block, straight into the accumulators.
 
-    ``rows``: :attr:`harness.estimators.Packed.rows`; ``an``: the (F, 3) face area normals
-    (a leaf's NUPA, :func:`harness.estimators.leaf_nupa`); ``nupa``: the block's NUPA of
-    the internal nodes, (C − F, d);
-    ``vpa``: its (C, d) VPA, or no rows. ``pairs`` rows are (upper value, lower value,
-    accumulator column), values in :data:`~harness.estimators.TILE_VALUES` order then
-    ``vpa``. Chunks of clusters run in parallel. Per cluster: all values of the block
-    (:func:`harness.estimators.cluster_values`), then the statistics of
-    :func:`accumulate_sum`, :func:`accumulate_pair` and :func:`accumulate_dx`, by the same
-    per-cluster kernels.
+    ``clusters = (rows, ids)``: :attr:`harness.estimators.Packed.rows` and the cluster id of
+    each row (no entries: row ``c`` is cluster ``c``), the order of the rows of ``A`` and of
+    every accumulator too; ``an``: the (F, 3) face area normals (a leaf's NUPA,
+    :func:`harness.estimators.leaf_nupa`); ``nupa``: the block's NUPA of the internal
+    nodes by id, (C − F, d); ``vpa``: its (d, C) VPA, columns in row order, or no rows.
+    ``pairs`` rows are (upper value, lower value, accumulator column), values in
+    :data:`~harness.estimators.TILE_VALUES` order then ``vpa``. Chunks of rows run in
+    parallel. Per row: all values of the block (:func:`harness.estimators.cluster_values`),
+    then the statistics of :func:`accumulate_sum`, :func:`accumulate_pair` and
+    :func:`accumulate_dx`, by the same per-cluster kernels.
     """
+    rows, ids = clusters
     C, F = rows.shape[0], an.shape[0]
     d = dirs_t.shape[1]
     has_vpa = vpa.shape[0] > 0
+    has_ids = ids.shape[0] > 0
     first = tiles[0]
     for chunk in numba.prange((C + CHUNK - 1) // CHUNK):
         vals = np.empty((ROW_VPA + 1, d))
         xs = np.empty(d)
-        for c in range(chunk * CHUNK, min(C, (chunk + 1) * CHUNK)):
-            cluster_values(rows, c, dirs_t, vals)
+        for x in range(chunk * CHUNK, min(C, (chunk + 1) * CHUNK)):
+            c = ids[x] if has_ids else x
+            cluster_values(rows, x, dirs_t, vals)
             if c < F:
                 leaf_nupa(an, c, dirs_t, vals[ROW_NUPA])
             else:
                 vals[ROW_NUPA, :] = nupa[c - F]
             if has_vpa:
-                vals[ROW_VPA, :] = vpa[c]
-            _tile_sum(vals[ROW_SUPA], tiles, c, SUM_SUPA, False)
+                v = vals[ROW_VPA]
+                for k in range(d):
+                    v[k] = vpa[k, x]
+            _tile_sum(vals[ROW_SUPA], tiles, x, SUM_SUPA, False)
             if has_vpa:
-                _tile_sum(vals[ROW_VPA], tiles, c, SUM_VPA, False)
-            inv = _inverse(A[c])
+                _tile_sum(vals[ROW_VPA], tiles, x, SUM_VPA, False)
+            inv = _inverse(A[x])
             for p in range(pairs.shape[0]):
                 _scaled_gap(vals[pairs[p, 0]], vals[pairs[p, 1]], inv, xs)
                 r = pairs[p, 2]
-                _tile_sum(xs, tiles, c, SUM_PAIRS + r, True)
-                _gap_checks(xs, checks, c, r)
+                _tile_sum(xs, tiles, x, SUM_PAIRS + r, True)
+                _gap_checks(xs, checks, x, r)
             if has_vpa:
-                _scaled_diff(vals[ROW_SUPA], vals[ROW_VPA], A[c], xs)
-                _exceptions(xs, first, dx, c)
+                _scaled_diff(vals[ROW_SUPA], vals[ROW_VPA], A[x], xs)
+                _exceptions(xs, first, dx, x)

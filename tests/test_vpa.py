@@ -302,6 +302,33 @@ def test_counts_are_optional_and_do_not_change_the_vpa():
         assert ((w == 0) == (n == 0)).all() and (n >= 0).all()
 
 
+def test_pre_order_rows_and_ray_chunks_do_not_change_the_vpa(monkeypatch):
+    """The engine's own (d, C) rows in pre-order are the (C, d) results reordered, for every
+    estimator; rays traced in chunks of a few directions give the same bits."""
+    import harness.vpa.engine as engine
+    from harness.vpa import pre_order_nodes
+
+    mesh = teacup()
+    tree = build_hierarchy(mesh)
+    dirs = sphere_directions(36)
+    order = pre_order_nodes(tree)
+    for kw in ({}, {"estimator": "stratified", "samples": 4}, {"estimator": "exact"}):
+        ref = _shared(mesh, tree, dirs, **kw, block=10)
+        rows = list(vpa_blocks(mesh, tree, dirs, **kw, block=10, with_counts=True, pre_order=True))
+        v = np.concatenate([r[1] for r in rows])
+        n = np.concatenate([r[2] for r in rows])
+        np.testing.assert_array_equal(v, ref[0][order].T)
+        np.testing.assert_array_equal(n, ref[1][order].T)
+        assert sum(r[3] for r in rows) == ref[2]
+    ref = _shared(mesh, tree, dirs, estimator="stratified", samples=4, block=10)
+    fronts = (mesh.area_normals @ dirs.T > 0).sum(axis=0)
+    monkeypatch.setattr(engine, "MAX_RAYS", 3 * 4 * int(fronts.max()))  # ~3 directions a chunk
+    assert len(engine._chunks(np.concatenate([[0], np.cumsum(fronts[:10])]), 4)) >= 3
+    chunked = _shared(mesh, tree, dirs, estimator="stratified", samples=4, block=10)
+    for x, y in zip(ref, chunked, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
 def _rotation(seed: int) -> np.ndarray:
     q, r = np.linalg.qr(np.random.default_rng(seed).standard_normal((3, 3)))
     q = q * np.sign(np.diag(r))

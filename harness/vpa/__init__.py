@@ -137,6 +137,7 @@ def vpa_blocks(  # noqa: PLR0913 (the public signature: eight positionals and tw
     *,
     with_counts: bool = False,
     reuse: Callable[[], None] | None = None,
+    pre_order: bool = False,
 ) -> Iterator[tuple[slice, np.ndarray, np.ndarray | None, int]]:
     """VPA of every cluster, one block of directions at a time (one shared ray per sample).
 
@@ -166,13 +167,17 @@ def vpa_blocks(  # noqa: PLR0913 (the public signature: eight positionals and tw
         that works on block j while block j + 1 is traced): ``reuse()`` is called before a
         block's results overwrite the previous one's and must return only once the caller
         is done with them.
+    pre_order : bool
+        Yield the arrays as (d, C), one row per direction, the clusters in the pre-order
+        slots of :func:`pre_order_nodes`: the engine's own rows, with no transposed copy
+        (the ``exact`` estimator's are reordered).
 
     Yields
     ------
     dir_slice : slice
         The block's directions within ``dirs``.
     vpa : (C, d) float64
-        Exactly 0 where no sample is visible.
+        Exactly 0 where no sample is visible ((d, C) with ``pre_order``).
     n_visible : (C, d) int32 or None
         Visible samples per cluster and direction (with ``with_counts``).
     rays_cast : int
@@ -182,13 +187,30 @@ def vpa_blocks(  # noqa: PLR0913 (the public signature: eight positionals and tw
         from harness.exact import exact_blocks
 
         check_estimator(estimator, samples)
-        yield from exact_blocks(mesh, tree, dirs, threads, block, with_counts=with_counts)
+        blocks = exact_blocks(mesh, tree, dirs, threads, block, with_counts=with_counts)
+        if not pre_order:
+            yield from blocks
+            return
+        node_at = pre_order_nodes(tree)
+        for sl, v, n, pairs in blocks:
+            rows = np.ascontiguousarray(v[node_at].T)
+            yield sl, rows, None if n is None else np.ascontiguousarray(n[node_at].T), pairs
         return
     from harness.vpa.engine import shared_blocks
 
     yield from shared_blocks(
-        mesh, tree, dirs, estimator, samples, seed, threads, block, with_counts, reuse
-    )
+        mesh, tree, dirs, estimator, samples, seed, threads, block, with_counts, reuse,
+        pre_order,
+    )  # fmt: skip
+
+
+def pre_order_nodes(tree: ClusterTree) -> np.ndarray:
+    """(C,) int64: the node in each pre-order slot of the VPA engine's accumulators (a node,
+    then its left subtree, then its right; :func:`harness.vpa.tree_queries.preorder`)."""
+    from harness.vpa.tree_queries import preorder
+
+    empty = np.empty(0, np.int64)
+    return preorder(tree.left, tree.right, tree.root, tree.n_faces, empty)[0]
 
 
 def vpa(

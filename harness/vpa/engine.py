@@ -3,10 +3,11 @@ sample's face's chain (the method is described in :mod:`harness.vpa`).
 
 Per block of directions: :func:`front_pairs` lists the front-facing (direction, face)
 pairs; :func:`_shared_walk` traces their rays in packets of 16 through embree, whose filter
-:func:`_shared_filter` keeps each ray's deepest hiding cluster; :func:`_accumulate` adds
-``+w`` at the leaf and ``−w`` there; :func:`_subtree_sums` and :func:`write_out` turn these
-into per-cluster sums. :class:`Setup` holds what the walks read, also for the oracle
-(:mod:`harness.vpa.naive`).
+:func:`_shared_filter` keeps each ray's deepest hiding cluster; :func:`_rows` adds ``+w``
+at the leaf and ``−w`` there and turns these into per-cluster sums, one (d, C) row per
+direction in pre-order slots, which :func:`write_out` copies into (C, d) by node id unless
+the caller reads the rows in place (``pre_order``). :class:`Setup` holds what the walks
+read, also for the oracle (:mod:`harness.vpa.naive`).
 """
 
 from __future__ import annotations
@@ -51,8 +52,9 @@ from harness.vpa.tree_queries import (
 
 log = logging.getLogger(__name__)
 
-MAX_RAYS = 2_000_000
-"""Rays traced at once (bounds memory: the pair lists and one int32 result per ray)."""
+MAX_RAYS = 1 << 25
+"""Rays traced at once (bounds memory: one int32 result per ray; a block of 32 directions of a
+2M-face model is one chunk)."""
 
 
 @numba.njit(cache=True)
@@ -88,39 +90,38 @@ class Setup:
 
 
 @numba.njit(cache=True, nogil=True)
-def _count_front(af, dirs, j0, j1):
-    """Number of (direction, face) pairs with ``a_f·ω > 0`` for directions j0..j1-1."""
-    n = 0
+def _count_front(af, dirs, counts, j0, j1):
+    """``counts[j]``: the faces with ``a_f·ω_j > 0``, for directions j0..j1-1."""
     for j in range(j0, j1):
+        n = 0
         for i in range(len(af)):
             if area_dot(af, i, dirs[j]) > 0.0:
                 n += 1
-    return n
+        counts[j] = n
 
 
 @numba.njit(cache=True, nogil=True)
-def _fill_front(af, dirs, pj, pp, j0, j1, n):
-    """Those pairs of directions j0..j1-1, direction-major, into ``pj``, ``pp`` from ``n``."""
+def _fill_front(af, dirs, starts, pp, j0, j1):
+    """The DFS positions of those faces, direction j's from ``starts[j]``, for j0..j1-1."""
     for j in range(j0, j1):
+        n = starts[j]
         for i in range(len(af)):
             if area_dot(af, i, dirs[j]) > 0.0:
-                pj[n] = j
                 pp[n] = i
                 n += 1
 
 
 def front_pairs(scene, af, dirs, jparts):
-    """(direction, DFS position) pairs with ``a_f·ω > 0``, direction-major (``af`` in DFS
-    order), as two int32 arrays (half the bytes of int64: the block's largest list); the
-    direction ranges ``jparts`` are counted and filled on the scene's threads, straight into
-    the two arrays."""
-    counts = pmap(scene, _count_front, jparts, af, dirs)
-    offsets = np.cumsum([0, *counts])
-    pj = np.empty(offsets[-1], np.int32)
-    pp = np.empty(offsets[-1], np.int32)
-    parts = [(a, b, int(n)) for (a, b), n in zip(jparts, offsets, strict=False)]
-    pmap(scene, _fill_front, parts, af, dirs, pj, pp)
-    return pj, pp
+    """The front-facing (direction, face) pairs (``a_f·ω > 0``), direction-major: ``starts``
+    ((d + 1,) int64, direction j's pairs are ``starts[j]..starts[j+1]-1``) and their DFS
+    positions ``pp`` (int32; ``af`` in DFS order). The direction ranges ``jparts`` are counted
+    and filled on the scene's threads."""
+    counts = np.zeros(len(dirs), np.int64)
+    pmap(scene, _count_front, jparts, af, dirs, counts)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    pp = np.empty(starts[-1], np.int32)
+    pmap(scene, _fill_front, jparts, af, dirs, starts, pp)
+    return starts, pp
 
 
 # Filter context of the shared walk, in int64 / float64 words after embree's part: the
@@ -174,17 +175,17 @@ def _shared_filter(args):
 
 @numba.njit(cache=True, nogil=True)
 def _shared_walk(  # noqa: PLR0913 (kernel on flat arrays)
-    fn16, scene, filter_fn, tables, pj, pp, k, split, pts, rdirs, launch, pad, r0, r1,
+    fn16, scene, filter_fn, tables, starts, pp, k, split, base, pts, rdirs, launch, pad, r0, r1,
 ):  # fmt: skip
-    """Trace rays r0..r1-1 of the (pair, sample) list; ``split[r]`` gets the split of the
-    LCA of the ray's face and its deciding hit (-1 if nothing is hit): that LCA is the
-    deepest cluster hiding the sample. Returns the number of candidate hits the filter
-    examined.
+    """Trace rays r0..r1-1 of the block's (pair, sample) list; ``split[r - base]`` gets the
+    split of the LCA of the ray's face and its deciding hit (-1 if nothing is hit): that LCA
+    is the deepest cluster hiding the sample. Returns the number of candidate hits the
+    filter examined.
 
     One traversal per ray, in coherent packets of 16 neighbouring rays (same direction,
     neighbouring faces in DFS order); :func:`_shared_filter` sees every hit along the ray
-    and keeps d*, so no ray is re-cast. Ray ``r`` is sample ``r % k`` of pair ``r // k``;
-    ``pts`` and the scene's primitive ids are in DFS order.
+    and keeps d*, so no ray is re-cast. Ray ``r`` is sample ``r % k`` of pair ``r // k``
+    (:func:`front_pairs`); ``pts`` and the scene's primitive ids are in DFS order.
     """
     c, context = aligned(_SHARED_WORDS, np.int64, 64)
     cf = c.view(np.float64)
@@ -193,11 +194,14 @@ def _shared_walk(  # noqa: PLR0913 (kernel on flat arrays)
     cf[_T_PAD], cf[_T_LAUNCH] = pad, launch
     pk, pu, valid, addr = packet_buffer(filter_fn, np.int64(context))
     pair, sample = r0 // k, r0 % k
+    j = np.searchsorted(starts, pair, side="right") - 1
     for q in range(r0, r1, PACKET):
         m = min(PACKET, r1 - q)
         for lane in range(m):
+            while pair >= starts[j + 1]:
+                j += 1
             fpos = pp[pair]
-            w = rdirs[pj[pair]]
+            w = rdirs[j]
             p = pts[fpos * k + sample]
             sample += 1
             if sample == k:
@@ -205,68 +209,73 @@ def _shared_walk(  # noqa: PLR0913 (kernel on flat arrays)
             b = _LANES + _LANE * lane
             c[b + _L_POS], c[b + _L_SPLIT] = fpos, -1
             c[b + _L_FIRST], c[b + _L_STOP] = 0, c[_T_F]
-            for j in range(3):
-                cf[b + _L_P + j] = p[j]
-                cf[b + _L_W + j] = w[j]
+            for i in range(3):
+                cf[b + _L_P + i] = p[i]
+                cf[b + _L_W + i] = w[i]
             o0, o1, o2 = p[0] + launch * w[0], p[1] + launch * w[1], p[2] + launch * w[2]
             set_lane(pk, pu, valid, lane, o0, o1, o2, w[0], w[1], w[2], np.inf)
         intersect16(fn16, scene, valid, addr, m)
         for lane in range(m):
-            split[q + lane] = c[_LANES + _LANE * lane + _L_SPLIT]
+            split[q + lane - base] = c[_LANES + _LANE * lane + _L_SPLIT]
     return c[_T_SEEN]
 
 
 @numba.njit(cache=True, nogil=True)
-def _accumulate(pj, pp, k, split, leaf_slot, split_slot, af, dirs, val_t, cnt_t, j0, j1):  # noqa: PLR0913 (kernel on flat arrays)
-    """Add each ray's ``+w`` at its leaf and ``−w`` at its deepest hiding cluster (the
-    node of its ``split``), directions j0..j1-1 (``pp``, ``af`` in DFS order).
+def _rows(starts, pp, k, split, base, slots, af, dirs, val_t, cnt_t, j0, j1):  # noqa: PLR0913 (kernel on flat arrays)
+    """Rows j0..j1-1 of the (d, C) VPA accumulators in pre-order slots (:func:`preorder`),
+    from the block's rays (ray ``r``'s split at ``split[r - base]``).
 
-    ``val_t``, ``cnt_t`` are (d, C), one row per direction, in pre-order slots
-    (:func:`preorder`): rays of neighbouring faces add to neighbouring slots. Pairs are
-    direction-major, rays summed in ray order.
+    Per direction, with its visible-sample counts in a scratch row: ``+w`` at each ray's
+    leaf and ``−w`` at its deepest hiding cluster (the node of its ``split``), rays in
+    (DFS position, sample) order (neighbouring faces add to neighbouring slots); then the
+    subtree sums, children (later slots) before parents; then the VPA set to exactly 0
+    where no sample is visible (and clipped at 0). ``slots = (leaf_slot, split_slot,
+    right_at)``; ``cnt_t`` gets the counts if it has rows.
     """
-    r = np.searchsorted(pj, j0) * k
-    while r < len(pj) * k and pj[r // k] < j1:
-        i = r // k
-        j, x = pj[i], leaf_slot[pp[i]]
-        w = area_dot(af, pp[i], dirs[j]) / k
-        val_t[j, x] += w
-        cnt_t[j, x] += 1
-        s = split[r]
-        if s >= 0:
-            val_t[j, split_slot[s]] -= w
-            cnt_t[j, split_slot[s]] -= 1
-        r += 1
-
-
-@numba.njit(cache=True, nogil=True)
-def _subtree_sums(val_t, cnt_t, right_at, j0, j1):
-    """Subtree sums, in place, of rows j0..j1-1 of the pre-order (d, C) accumulators."""
+    leaf_slot, split_slot, right_at = slots
+    n = np.empty(val_t.shape[1], np.int32)
     for j in range(j0, j1):
-        v, n = val_t[j], cnt_t[j]
-        for x in range(len(right_at) - 1, -1, -1):  # children (later slots) before parents
+        v = val_t[j]
+        v[:] = 0.0
+        n[:] = 0
+        for i in range(starts[j], starts[j + 1]):
+            x = leaf_slot[pp[i]]
+            w = area_dot(af, pp[i], dirs[j]) / k
+            for r in range(i * k - base, (i + 1) * k - base):
+                v[x] += w
+                n[x] += 1
+                s = split[r]
+                if s >= 0:
+                    v[split_slot[s]] -= w
+                    n[split_slot[s]] -= 1
+        for x in range(len(right_at) - 1, -1, -1):
             b = right_at[x]
             if b >= 0:
                 v[x] += v[x + 1] + v[b]
                 n[x] += n[x + 1] + n[b]
+        for x in range(len(v)):
+            if n[x] == 0 or v[x] < 0.0:
+                v[x] = 0.0
+        if cnt_t.shape[0] > 0:
+            cnt_t[j] = n
 
 
 @numba.njit(cache=True, nogil=True)
 def write_out(val_t, cnt_t, node_at, val, cnt, with_counts, x0, x1):
     """Slots x0..x1-1 of the summed (d, C) accumulators into the (C, d) results by node id
     (each node's whole row, so threads never share a cache line); VPA set to exactly 0
-    where no sample is visible (and clipped at 0), counts copied if ``with_counts``. The
-    slots are zeroed for the next block."""
+    where no sample is visible (and clipped at 0; ``cnt_t`` without rows: the VPA is
+    taken as it is), counts copied if ``with_counts``."""
     d = val.shape[1]
+    has_counts = cnt_t.shape[0] > 0
     for x in range(x0, x1):
         c = node_at[x]
         for j in range(d):
-            y, m = val_t[j, x], cnt_t[j, x]
+            y = val_t[j, x]
+            m = cnt_t[j, x] if has_counts else 1
             val[c, j] = 0.0 if m == 0 or y < 0.0 else y
             if with_counts:
                 cnt[c, j] = m
-            val_t[j, x] = 0.0
-            cnt_t[j, x] = 0
 
 
 def _split(n: int, parts: int, align: int = 1) -> list[tuple[int, int]]:
@@ -282,34 +291,47 @@ def pmap(scene, kernel, ranges, *args):
     return scene.map(lambda r: kernel(*args, *r), ranges)
 
 
-def ray_ranges(scene, n: int) -> list[tuple[int, int]]:
-    """Ray ranges for the threads: 16 per thread (at least 4096 rays each), so walks of uneven
-    length balance (a thread idles at most one range's time at the end of a block)."""
-    return _split(n, max(1, min(16 * scene.threads, n // 4096)))
+def ray_ranges(scene, n: int, r0: int = 0) -> list[tuple[int, int]]:
+    """Ranges of rays r0..r0+n-1 for the threads: 16 per thread (at least 4096 rays each), so
+    walks of uneven length balance (a thread idles at most one range's time at the end)."""
+    return [(r0 + a, r0 + b) for a, b in _split(n, max(1, min(16 * scene.threads, n // 4096)))]
 
 
-def _trace_block(scene, setup, tables, leaf_slot, split_slot, dblk, rblk, jparts, val_t, cnt_t):  # noqa: PLR0913 (the block's arrays)
-    """The rays of one block of directions, added to ``val_t`` and ``cnt_t``
-    (:func:`_accumulate`), :data:`MAX_RAYS` at a time; returns the candidate hits seen. The
-    pair lists live only while the block is traced."""
-    pj, pf = front_pairs(scene, setup.af, dblk, jparts)
+def _chunks(starts: np.ndarray, k: int) -> list[tuple[int, int]]:
+    """Ranges of whole directions of at most :data:`MAX_RAYS` rays each (one direction at
+    least); direction j has ``(starts[j + 1] - starts[j]) · k`` rays."""
+    out, ja = [], 0
+    for j in range(1, len(starts)):
+        if j - 1 > ja and (starts[j] - starts[ja]) * k > MAX_RAYS:
+            out.append((ja, j - 1))
+            ja = j - 1
+    return [*out, (ja, len(starts) - 1)] if len(starts) > 1 else out
+
+
+def _trace_block(scene, setup, tables, slots, dblk, rblk, val_t, cnt_t, reuse):
+    """The rays of one block of directions into the rows of ``val_t`` (and ``cnt_t``, if it
+    has rows; :func:`_rows`), in chunks of whole directions (:func:`_chunks`); returns the
+    candidate hits seen. ``reuse`` (if given) is called once the first chunk is traced,
+    before any row is written: the walk, the bulk of the work, runs while the caller still
+    reads the previous block's rows. The pair lists live only while the block is traced."""
+    threads = scene.threads
+    starts, pp = front_pairs(scene, setup.af, dblk, _split(len(dblk), threads))
+    k = setup.k
     seen = 0
-    pairs_per_chunk = max(1, MAX_RAYS // setup.k)
-    for p0 in range(0, len(pj), pairs_per_chunk):
-        cj, cf = pj[p0 : p0 + pairs_per_chunk], pf[p0 : p0 + pairs_per_chunk]
-        n = len(cj) * setup.k
-        split = np.empty(n, np.int32)  # (splits < F - 1 < 2**31)
+    for ja, jb in _chunks(starts, k):
+        r0, r1 = int(starts[ja]) * k, int(starts[jb]) * k
+        split = np.empty(r1 - r0, np.int32)  # (splits < F - 1 < 2**31)
         walked = pmap(
-            scene, _shared_walk, ray_ranges(scene, n), scene.fn16, scene.handle,
-            _shared_filter.address, tables, cj, cf, setup.k, split, setup.pts, rblk,
+            scene, _shared_walk, ray_ranges(scene, r1 - r0, r0), scene.fn16, scene.handle,
+            _shared_filter.address, tables, starts, pp, k, split, r0, setup.pts, rblk,
             setup.launch, BOX_PAD,
         )  # fmt: skip
         seen += sum(walked)
-        scene.count(n)
-        pmap(
-            scene, _accumulate, jparts, cj, cf, setup.k, split, leaf_slot, split_slot,
-            setup.af, dblk, val_t, cnt_t,
-        )  # fmt: skip
+        scene.count(r1 - r0)
+        if ja == 0 and reuse is not None:
+            reuse()
+        jparts = [(ja + a, ja + b) for a, b in _split(jb - ja, threads)]
+        pmap(scene, _rows, jparts, starts, pp, k, split, r0, slots, setup.af, dblk, val_t, cnt_t)
         del split  # (before the next chunk's)
     return seen
 
@@ -325,6 +347,7 @@ def shared_blocks(  # noqa: PLR0913 (vpa_blocks's arguments)
     block: int,
     with_counts: bool,
     reuse: Callable[[], None] | None,
+    pre_order: bool = False,
 ) -> Iterator[tuple[slice, np.ndarray, np.ndarray | None, int]]:
     """:func:`harness.vpa.vpa_blocks` for the sampling estimators (``centroid``,
     ``stratified``): one shared ray per (sample, direction)."""
@@ -338,39 +361,41 @@ def shared_blocks(  # noqa: PLR0913 (vpa_blocks's arguments)
     node_at, right_at, leaf_slot, split_slot = preorder(
         tr.left, tr.right, tr.root, tr.n_faces, split_node
     )
+    slots = (leaf_slot, split_slot, right_at)
     tables = np.array(
         [st.ctypes.data, st.shape[1], st.shape[0], lg.ctypes.data, kid_box.ctypes.data,
          tr.n_faces],
         np.int64,
     )  # fmt: skip
     block = max(1, int(block))
-    val_t = np.zeros((min(block, len(setup.dirs)), tr.n_nodes))
-    cnt_t = np.zeros(val_t.shape, np.int32)
-    val = cnt = None
+    shape = (min(block, len(setup.dirs)), tr.n_nodes)
+    val_t = cnt_t = val = cnt = None
     with RayScene(mesh, threads, order=tr.order) as scene:
         for j0 in range(0, len(setup.dirs), block):
             t0 = time.perf_counter()
             sl = slice(j0, min(j0 + block, len(setup.dirs)))
-            dblk = np.ascontiguousarray(setup.dirs[sl])
-            rblk = np.ascontiguousarray(setup.rdirs[sl])
-            if reuse is None or val is None or len(dblk) != val.shape[1]:
-                val = np.empty((tr.n_nodes, len(dblk)))
-                cnt = np.empty((tr.n_nodes, len(dblk)) if with_counts else (0, 0), np.int32)
-            # column ranges per thread, 8 columns (one cache line of val) apart
-            jparts = _split(len(dblk), scene.threads, align=8)
+            d = sl.stop - sl.start
+            if val_t is None or (pre_order and reuse is None):  # (the caller may keep rows)
+                val_t = np.empty(shape)
+                cnt_t = np.empty(shape if with_counts else (0, 0), np.int32)
             before = scene.rays_cast
-            seen = _trace_block(scene, setup, tables, leaf_slot, split_slot, dblk, rblk,
-                                jparts, val_t, cnt_t)  # fmt: skip
-            pmap(scene, _subtree_sums, jparts, val_t, cnt_t, right_at)
-            if reuse is not None:
-                reuse()
-            pmap(
-                scene, write_out, _split(tr.n_nodes, scene.threads), val_t[: len(dblk)],
-                cnt_t[: len(dblk)], node_at, val, cnt, with_counts,
+            seen = _trace_block(
+                scene, setup, tables, slots, np.ascontiguousarray(setup.dirs[sl]),
+                np.ascontiguousarray(setup.rdirs[sl]), val_t[:d], cnt_t[:d], reuse,
             )  # fmt: skip
             cast = scene.rays_cast - before
             log.debug(
                 "%s: directions %d..%d, %d rays, %d candidate hits in %.2f s",
                 mesh.name, sl.start, sl.stop - 1, cast, seen, time.perf_counter() - t0,
+            )  # fmt: skip
+            if pre_order:
+                yield sl, val_t[:d], cnt_t[:d] if with_counts else None, cast
+                continue
+            if reuse is None or val is None or d != val.shape[1]:
+                val = np.empty((tr.n_nodes, d))
+                cnt = np.empty((tr.n_nodes, d) if with_counts else (0, 0), np.int32)
+            pmap(
+                scene, write_out, _split(tr.n_nodes, scene.threads), val_t[:d], cnt_t[:d],
+                node_at, val, cnt, with_counts,
             )  # fmt: skip
             yield sl, val, cnt if with_counts else None, cast
