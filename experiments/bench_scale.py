@@ -101,7 +101,7 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
     from harness.pipeline import load_for_run
     from harness.stats import ExceptionStats
     from harness.vpa import pre_order_nodes
-    from harness.vpa.engine import Setup
+    from harness.vpa.engine import Setup, internal_rows
     from harness.vpa.tree_queries import kid_boxes, lca_table, preorder
 
     mesh = load_for_run(spec)
@@ -114,7 +114,10 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
     setup = Setup(mesh, tree, np.eye(3), "centroid", 1, 0)
     st, lg, node = lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
     kid = kid_boxes(setup.box, tree.left, tree.right, node, tree.n_faces)
-    pre = preorder(tree.left, tree.right, tree.root, tree.n_faces, node)
+    node_at, right_at, _, split_slot = preorder(
+        tree.left, tree.right, tree.root, tree.n_faces, node
+    )
+    rows = internal_rows(node_at, right_at, split_slot, tree.n_faces)
     C, F = tree.n_nodes, mesh.n_faces
 
     def size(*arrays) -> int:
@@ -129,13 +132,14 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
                                                  attrs.nupa_obb, attrs.nupa_world),
         "packed attributes": packed.rows.nbytes,
         "statistics": size(stats.A, stats.n_faces, stats.n_exc, stats.dx_max, stats.dx_argmax,
-                           stats._sums, stats._part, stats._nviol, stats._worst, stats.order,
-                           stats._slot),
-        # (the engine frees setup.box once kid_boxes has copied its rows)
-        "vpa tables": size(setup.pts, setup.af, st, lg, node, kid, *pre),
-        # the engine's rows, read in place by the statistics; a count row per thread
-        "vpa block (val_t rows)": block * C * 8,
-        "row scratch (2 threads)": 2 * C * 4,
+                           stats._sums, stats._part, stats._nviol, stats._worst, stats.order),
+        # (the engine frees setup.box once kid_boxes has copied its rows, and the pre-order
+        # slots once it has its internal rows)
+        "vpa tables": size(setup.pts, setup.af, st, lg, node, kid, *rows),
+        # the engine's rows of the internal nodes, read in place by the statistics; a count
+        # row per thread
+        "vpa block (internal rows)": block * (C - F) * 8,
+        "row scratch (2 threads)": 2 * (C - F) * 4,
         "nupa block (internal nodes)": block * (C - F) * 8,
         # the pairs' int32 DFS positions and one int32 split per ray (centroid: a ray per pair)
         "front pairs and splits": 8 * _front_count(setup.af, block),
@@ -227,7 +231,7 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
     from harness.pipeline import load_for_run
     from harness.rays import RayScene
     from harness.stats import ExceptionStats
-    from harness.vpa import pre_order_nodes
+    from harness.vpa import VpaRows, pre_order_nodes
     from harness.vpa.tree_queries import BOX_PAD, kid_boxes, lca_table, preorder
 
     rows: dict[str, list[float]] = {}
@@ -251,13 +255,16 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
     setup = timed("vpa_setup", eng.Setup, mesh, tr, dirs, "centroid", 1, 0)
     st, lg, node = timed("lca_table", lca_table, tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
     kid = timed("kid_boxes", kid_boxes, setup.box, tr.left, tr.right, node, tr.n_faces)
-    _, right_at, leaf_slot, split_slot = timed(
+    node_at, right_at, _, split_slot = timed(
         "preorder", preorder, tr.left, tr.right, tr.root, tr.n_faces, node
     )
-    slots = (leaf_slot, split_slot, right_at)
+    kids, split_row, _ = timed(
+        "internal_rows", eng.internal_rows, node_at, right_at, split_slot, tr.n_faces
+    )
+    slots = (kids, split_row)
     tables = np.array([st.ctypes.data, st.shape[1], st.shape[0], lg.ctypes.data,
                        kid.ctypes.data, tr.n_faces], np.int64)  # fmt: skip
-    val_t = np.empty((block, tr.n_nodes))
+    val_t = np.empty((block, len(kids)))
     no_counts = np.empty((0, 0), np.int32)
     with RayScene(mesh, 2, order=tr.order) as scene:
         for j0 in range(0, n_dirs, block):
@@ -278,10 +285,11 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
                 timed("rows", eng.pmap, scene, eng._rows, jparts, starts, pp, 1, split, r0,
                       slots, setup.af, dblk, val_t[:d], no_counts)  # fmt: skip
             timed("nupa", packed_nupa, packed, dblk)
-            timed("statistics", stats.add_estimators, j0, packed, dblk, val_t[:d],
-                  pre_order=True)  # fmt: skip
+            rows = VpaRows(val_t[:d], setup.dirs[j0 : j0 + d], 1)
+            timed("statistics", stats.add_estimators, j0, packed, dblk, rows)
     depth = tr.depth[: tr.n_faces]
-    once = {"attributes", "pre_order", "pack", "vpa_setup", "lca_table", "kid_boxes", "preorder"}
+    once = {"attributes", "pre_order", "pack", "vpa_setup", "lca_table", "kid_boxes", "preorder",
+            "internal_rows"}  # fmt: skip
     return [
         {"model": mesh.name, "faces": mesh.n_faces, "directions": n_dirs,
          "mean_leaf_depth": float(depth.mean()), "kernel": k, "cpu_s": c, "wall_s": w,

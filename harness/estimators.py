@@ -62,7 +62,7 @@ def upper_obb(attrs: ClusterAttrs, dirs: np.ndarray) -> np.ndarray:
 
 def upper_obb_box(attrs: ClusterAttrs, dirs: np.ndarray) -> np.ndarray:
     """Eq. 49 with samples capped by the facing box side area (Eq. 52), (C, D) float64."""
-    capped = np.minimum(attrs.nupa_obb, np.repeat(attrs.side_areas, 2, axis=1))
+    capped = _capped(attrs.nupa_obb, attrs.side_areas)
     return _interp_frame(attrs.frame, capped, _dirs(dirs))
 
 
@@ -230,7 +230,7 @@ def _projected_box(frame, side, dirs):
 # ----------------------------------------------------------------------------- fused path
 
 #: Columns of :attr:`Packed.rows`.
-_S, _FRAME, _OBB, _BOX, _WORLD, _SIDE = 0, 3, 12, 18, 24, 30
+_S, _FRAME, _OBB, _WORLD, _SIDE = 0, 3, 12, 18, 24
 #: Value rows of :func:`cluster_values` (``nupa`` from :func:`nupa`), then ``vpa`` if given.
 TILE_VALUES = ("supa", "nupa", "upper_obb", "upper_obb_box", "upper_aabb", "projected_box")
 ROW_SUPA, ROW_NUPA, ROW_OBB, ROW_OBB_BOX, ROW_AABB, ROW_BOX = range(len(TILE_VALUES))
@@ -243,10 +243,9 @@ class Packed:
 
     Attributes
     ----------
-    rows : (C, 33) float64
-        S (3), frame x, y, z rows (9), ``nupa_obb`` (6), the capped samples of
-        :func:`upper_obb_box` (6), ``nupa_world`` (6), side areas (3); row ``x`` is
-        cluster ``order[x]``.
+    rows : (C, 27) float64
+        S (3), frame x, y, z rows (9), ``nupa_obb`` (6), ``nupa_world`` (6), side areas
+        (3); row ``x`` is cluster ``order[x]``.
     face_area_normals : (F, 3) float64
     left, right : (C,) int64
     order : (C,) int64 or None
@@ -267,8 +266,7 @@ class Packed:
 def pack(attrs: ClusterAttrs, order: np.ndarray | None = None) -> Packed:
     """Lay out ``attrs`` for :func:`cluster_values` (O(C), once per model), the clusters in
     ``order`` if given (row ``x``: cluster ``order[x]``)."""
-    capped = np.minimum(attrs.nupa_obb, np.repeat(attrs.side_areas, 2, axis=1))
-    parts = [attrs.S, attrs.frame.reshape(-1, 9), attrs.nupa_obb, capped, attrs.nupa_world,
+    parts = [attrs.S, attrs.frame.reshape(-1, 9), attrs.nupa_obb, attrs.nupa_world,
              attrs.side_areas]  # fmt: skip
     rows = np.empty((len(attrs.S), sum(p.shape[1] for p in parts)))
     col = 0
@@ -299,6 +297,24 @@ def leaf_nupa(an, f, dirs_t, out):
 
 
 @numba.njit(cache=True)
+def _np_min(a, b):
+    """``min(a, b)``, ``b`` for equal values, NaN if either is NaN (as ``np.minimum``; numba's
+    differs on the sign of a zero)."""
+    return a if a < b or a != a else b
+
+
+@numba.njit(cache=True)
+def _capped(obb, side):
+    """The (C, 6) samples of :func:`upper_obb_box`: ``obb[:, k]`` capped by ``side[:, k // 2]``
+    (the box side area facing the sample)."""
+    out = np.empty_like(obb)
+    for c in range(len(obb)):
+        for k in range(6):
+            out[c, k] = _np_min(obb[c, k], side[c, k // 2])
+    return out
+
+
+@numba.njit(cache=True)
 def cluster_values(rows, c, dirs_t, vals):
     """SUPA and the four upper bounds of cluster ``c`` along every direction of a block.
 
@@ -306,7 +322,7 @@ def cluster_values(rows, c, dirs_t, vals):
 
     Parameters
     ----------
-    rows : (C, 33) float
+    rows : (C, 27) float
         :attr:`Packed.rows`.
     c : int
         Cluster id.
@@ -321,11 +337,12 @@ def cluster_values(rows, c, dirs_t, vals):
     f20, f21, f22 = rows[c, _FRAME + 6], rows[c, _FRAME + 7], rows[c, _FRAME + 8]
     o0, o1, o2 = rows[c, _OBB], rows[c, _OBB + 1], rows[c, _OBB + 2]
     o3, o4, o5 = rows[c, _OBB + 3], rows[c, _OBB + 4], rows[c, _OBB + 5]
-    b0, b1, b2 = rows[c, _BOX], rows[c, _BOX + 1], rows[c, _BOX + 2]
-    b3, b4, b5 = rows[c, _BOX + 3], rows[c, _BOX + 4], rows[c, _BOX + 5]
     g0, g1, g2 = rows[c, _WORLD], rows[c, _WORLD + 1], rows[c, _WORLD + 2]
     g3, g4, g5 = rows[c, _WORLD + 3], rows[c, _WORLD + 4], rows[c, _WORLD + 5]
     e0, e1, e2 = rows[c, _SIDE], rows[c, _SIDE + 1], rows[c, _SIDE + 2]
+    # the samples of upper_obb_box: each capped by the box side area facing it
+    b0, b1, b2 = _np_min(o0, e0), _np_min(o1, e0), _np_min(o2, e1)
+    b3, b4, b5 = _np_min(o3, e1), _np_min(o4, e2), _np_min(o5, e2)
     d0, d1, d2 = dirs_t[0], dirs_t[1], dirs_t[2]
     v_supa, v_obb, v_box = vals[ROW_SUPA], vals[ROW_OBB], vals[ROW_OBB_BOX]
     v_world, v_pbox = vals[ROW_AABB], vals[ROW_BOX]

@@ -31,7 +31,7 @@ from harness.mesh import Mesh
 from harness.stages import Stages
 from harness.stats import SUM_TILE, ExceptionStats, threshold_label
 from harness.tree import ClusterTree
-from harness.vpa import VPA_ESTIMATORS, pre_order_nodes
+from harness.vpa import VPA_ESTIMATORS, VpaRows, pre_order_nodes
 
 log = logging.getLogger(__name__)
 
@@ -227,9 +227,9 @@ def accumulate(
     The VPA (``config.vpa.estimator``, through :func:`harness.vpa.vpa_blocks`) of direction
     blocks of ``config.stats.block``; the statistics of block j run on their own thread
     while the rays of block j + 1 are traced, blocks reaching ``stats`` one at a time in
-    direction order; the VPA arrives as the engine's (d, C) rows in pre-order
-    (``stats.order`` must be :func:`harness.vpa.pre_order_nodes`). With ``inputs.packed``
-    the fused kernel computes the estimators; otherwise ``inputs.attrs`` gives the public
+    direction order. With ``inputs.packed`` the fused kernel computes the estimators and
+    reads the engine's rows in place (:class:`harness.vpa.VpaRows`; ``stats.order`` must be
+    :func:`harness.vpa.pre_order_nodes`); otherwise ``inputs.attrs`` gives the public
     estimators, written into ``areas`` (name -> (C, D)). ``on_block(slice, rays so far)``
     follows each block (main thread); ``on_tile(t)`` follows the statistics of every sum
     tile ``t`` that ends in the range, and of its last direction (statistics thread; blocks
@@ -246,7 +246,10 @@ def accumulate(
 
     with ThreadPoolExecutor(1, thread_name_prefix="stats") as pool:
         # the engine writes each block into the arrays of the previous one, after ``wait``
-        for sl, vpa in _vpa_blocks(inputs.mesh, inputs.tree, inputs.dirs, config, j0, j1, wait):
+        blocks = _vpa_blocks(
+            inputs.mesh, inputs.tree, inputs.dirs, config, j0, j1, wait, inputs.packed is not None
+        )
+        for sl, vpa in blocks:
             block_vpa = None
             if vpa is not None:
                 block_vpa, n_rays = vpa
@@ -274,12 +277,11 @@ class _Sink:
     def add(self, sl: slice, block_vpa: np.ndarray | None) -> None:
         dirs = self.inputs.dirs[sl]
         if self.inputs.packed is not None:
-            self.stats.add_estimators(sl.start, self.inputs.packed, dirs, block_vpa, pre_order=True)
+            self.stats.add_estimators(sl.start, self.inputs.packed, dirs, block_vpa)
             return
         blocks = {name: f(self.inputs.attrs, dirs) for name, f in ESTIMATORS.items()}
-        if block_vpa is not None:  # (d, C) in pre-order -> (C, d) by cluster id
-            blocks["vpa"] = np.empty(block_vpa.shape[::-1])
-            blocks["vpa"][self.stats.order] = block_vpa.T
+        if block_vpa is not None:
+            blocks["vpa"] = block_vpa
         self.stats.add(sl.start, blocks)
         if self.areas is not None:
             for name, arr in blocks.items():
@@ -293,8 +295,10 @@ class _Sink:
         cuts = [sl.start, *range((sl.start // tile + 1) * tile, sl.stop, tile), sl.stop]
         for a, b in itertools.pairwise(cuts):
             part = block_vpa
-            if block_vpa is not None and len(cuts) > 2:
-                part = block_vpa[a - sl.start : b - sl.start]
+            if isinstance(block_vpa, VpaRows) and len(cuts) > 2:
+                part = block_vpa.part(a - sl.start, b - sl.start)
+            elif block_vpa is not None and len(cuts) > 2:
+                part = block_vpa[:, a - sl.start : b - sl.start]
             self.add(slice(a, b), part)
             if b % tile == 0 or b == self.j1:
                 self.on_tile((b - 1) // tile)
@@ -345,9 +349,9 @@ def _cluster_frame(stats: ExceptionStats, mesh: Mesh, tree: ClusterTree, dirs: n
     return clusters
 
 
-def _vpa_blocks(mesh, tree, dirs, config, j0, j1, reuse):
-    """Yield ``(slice, (vpa, rays) or None)`` per block of directions ``j0..j1-1`` (``reuse``:
-    see :func:`harness.vpa.vpa_blocks`)."""
+def _vpa_blocks(mesh, tree, dirs, config, j0, j1, reuse, pre_order):
+    """Yield ``(slice, (vpa, rays) or None)`` per block of directions ``j0..j1-1`` (``reuse``,
+    ``pre_order``: see :func:`harness.vpa.vpa_blocks`)."""
     block = config.stats.block
     if config.vpa.estimator == "none":
         for i in range(j0, j1, block):
@@ -358,7 +362,7 @@ def _vpa_blocks(mesh, tree, dirs, config, j0, j1, reuse):
     v = config.vpa
     for sl, vpa, _n_visible, rays in vpa_blocks(
         mesh, tree, dirs[j0:j1], estimator=v.estimator, samples=v.samples, seed=v.seed,
-        threads=v.threads, block=block, reuse=reuse, pre_order=True,
+        threads=v.threads, block=block, reuse=reuse, pre_order=pre_order,
     ):  # fmt: skip
         yield slice(j0 + sl.start, j0 + sl.stop), (vpa, rays)
 

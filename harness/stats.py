@@ -66,6 +66,7 @@ import pandas as pd
 from harness.config import StatsConfig
 from harness.estimators import TILE_VALUES, Packed, packed_nupa
 from harness.stats_kernels import (
+    CHUNK,
     SUM_PAIRS,
     SUM_SUPA,
     SUM_TILE,
@@ -75,6 +76,7 @@ from harness.stats_kernels import (
     accumulate_sum,
     fused_block,
 )
+from harness.vpa import VpaRows
 
 #: (upper, lower) pairs checked and RMS-accumulated when both arrays are given.
 PAIRS: tuple[tuple[str, str], ...] = (
@@ -145,12 +147,11 @@ class ExceptionStats:
         n_faces = np.asarray(n_faces, dtype=np.int64)
         C = len(A)
         self.order = None if order is None else np.asarray(order, dtype=np.int64)
-        self._slot = None  # the row of each cluster id
+        self._slot = None  # the row of each cluster id (made for the outputs)
+        self._chunk_inner = None
         if self.order is not None:
             if self.order.shape != (C,):
                 raise ValueError(f"order has shape {self.order.shape}, expected {(C,)}")
-            self._slot = np.empty(C, np.int64)
-            self._slot[self.order] = np.arange(C)
             A, n_faces = A[self.order], n_faces[self.order]
         self.A, self.n_faces = A, n_faces
         self.n_directions = int(n_directions)
@@ -178,11 +179,24 @@ class ExceptionStats:
 
     def _ids(self, rows: np.ndarray) -> np.ndarray:
         """Per-row values (first axis) by cluster id."""
-        return rows if self._slot is None else rows[self._slot]
+        if self.order is None:
+            return rows
+        if self._slot is None:
+            self._slot = np.empty(len(self.order), np.int64)
+            self._slot[self.order] = np.arange(len(self.order))
+        return rows[self._slot]
 
     def _rows(self, by_id: np.ndarray) -> np.ndarray:
         """Per-cluster values (first axis, by cluster id) in the accumulators' row order."""
         return by_id if self.order is None else by_id[self.order]
+
+    def _inner_before(self, n_faces: int) -> np.ndarray:
+        """Internal rows (cluster id >= ``n_faces``) before each chunk of the fused kernel."""
+        if self._chunk_inner is None:
+            ids = self.order if self.order is not None else np.arange(len(self.A))
+            inner = np.concatenate([[0], np.cumsum(ids >= n_faces)])
+            self._chunk_inner = inner[: len(ids) : CHUNK].copy()
+        return self._chunk_inner
 
     def _sum(self, col: int) -> np.ndarray:
         """Column ``col`` of the sums, by cluster id."""
@@ -283,9 +297,7 @@ class ExceptionStats:
         first: int,
         packed: Packed,
         dirs: np.ndarray,
-        vpa: np.ndarray | None = None,
-        *,
-        pre_order: bool = False,
+        vpa: np.ndarray | VpaRows | None = None,
     ) -> None:
         """Accumulate one block, computing the estimators on the fly (the fused path).
 
@@ -302,11 +314,10 @@ class ExceptionStats:
             instance's ``order``.
         dirs : (d, 3) float
             The block's unit directions.
-        vpa : (C, d) float, optional
-            The block's VPA by cluster id; without it only the unoccluded bound checks run.
-        pre_order : bool
-            ``vpa`` is (d, C), its columns in this instance's ``order`` (the VPA engine's
-            rows, read in place).
+        vpa : (C, d) float or VpaRows, optional
+            The block's VPA by cluster id, or an engine's rows in this instance's ``order``
+            (:class:`harness.vpa.VpaRows`, read in place); without it only the unoccluded
+            bound checks run.
         """
         dirs = np.ascontiguousarray(dirs, dtype=np.float64)
         C = len(self.A)
@@ -317,15 +328,25 @@ class ExceptionStats:
         if not _same_order(packed.order, self.order):
             raise ValueError("packed attributes are not in the statistics' cluster order")
         d = len(dirs)
+        F = len(packed.face_area_normals)
         names = list(TILE_VALUES)
+        rows, leaves = np.empty((0, 0)), (np.empty((0, 3)), 1, np.empty(0, np.int64))
         if vpa is not None:
-            vpa = np.asarray(vpa, dtype=np.float64)
-            want = (d, C) if pre_order else (C, d)
-            if vpa.shape != want:
-                raise ValueError(f"vpa has shape {vpa.shape}, expected {want}")
-            vpa = np.ascontiguousarray(vpa if pre_order else self._rows(vpa).T)
+            if isinstance(vpa, VpaRows):
+                rows = np.ascontiguousarray(vpa.rows, dtype=np.float64)
+                inner = vpa.dirs is not None  # internal nodes only: the leaves by formula
+                want = (d, C - F) if inner else (d, C)
+                if rows.shape != want:
+                    raise ValueError(f"vpa rows have shape {rows.shape}, expected {want}")
+                if inner:
+                    leaves = (np.ascontiguousarray(vpa.dirs), vpa.samples, self._inner_before(F))
+            else:
+                vpa = np.asarray(vpa, dtype=np.float64)
+                if vpa.shape != (C, d):
+                    raise ValueError(f"vpa has shape {vpa.shape}, expected {(C, d)}")
+                rows = np.ascontiguousarray(self._rows(vpa).T)
             names.append("vpa")
-            self._count_bad(vpa)
+            self._count_bad(rows)
             self.has_dx = True
             self.has_sum["vpa"] = True
         self.has_sum["supa"] = True
@@ -333,15 +354,15 @@ class ExceptionStats:
         use = [i for i, (u, lo) in enumerate(PAIRS) if u in names and lo in names]
         for i in use:
             self._use_pair(i)
-        rows = np.array(
+        pairs = np.array(
             [[names.index(PAIRS[i][0]), names.index(PAIRS[i][1]), i] for i in use], np.int64
         ).reshape(-1, 3)
         nupa = packed_nupa(packed, dirs)
         ids = self.order if self.order is not None else np.empty(0, np.int64)
         fused_block(
-            (packed.rows, ids), packed.face_area_normals, nupa,
-            vpa if vpa is not None else np.empty((0, 0)), np.ascontiguousarray(dirs.T), self.A,
-            rows, self._tiles(first, d), self._checks(), self._dx(),
+            (packed.rows, ids), packed.face_area_normals, nupa, (rows, *leaves),
+            np.ascontiguousarray(dirs.T), self.A, pairs, self._tiles(first, d), self._checks(),
+            self._dx(),
         )  # fmt: skip
 
     def state(self) -> dict:

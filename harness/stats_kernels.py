@@ -26,6 +26,7 @@ import numba
 import numpy as np
 
 from harness.estimators import ROW_NUPA, ROW_SUPA, TILE_VALUES, cluster_values, leaf_nupa
+from harness.vpa.leaves import leaf_vpa
 
 SUM_TILE = 32
 """Directions per tile of the sums over directions (:mod:`harness.stats`)."""
@@ -157,6 +158,24 @@ def accumulate_dx(supa, vpa, A, first, dx):
         _exceptions(xs, first, dx, c)
 
 
+@numba.njit(cache=True)
+def _vpa_values(vpa, x, y, c, an, out):
+    """The VPA of row ``x`` (cluster ``c``) into ``out`` (:func:`fused_block`'s ``vpa``;
+    ``y``: the next internal row, returned advanced past this one's)."""
+    vrows, leaf_dirs, k, _ = vpa
+    if leaf_dirs.shape[0] == 0:
+        for q in range(len(out)):
+            out[q] = vrows[q, x]
+    elif c < an.shape[0]:
+        for q in range(len(out)):
+            out[q] = leaf_vpa(an, c, leaf_dirs[q], k)[0]
+    else:
+        for q in range(len(out)):
+            out[q] = vrows[q, y]
+        y += 1
+    return y
+
+
 @numba.njit(cache=True, parallel=True, nogil=True)
 def fused_block(clusters, an, nupa, vpa, dirs_t, A, pairs, tiles, checks, dx):  # noqa: PLR0913 (kernel on flat arrays)
     """Estimators of one direction block, straight into the accumulators.
@@ -165,22 +184,29 @@ def fused_block(clusters, an, nupa, vpa, dirs_t, A, pairs, tiles, checks, dx):  
     each row (no entries: row ``c`` is cluster ``c``), the order of the rows of ``A`` and of
     every accumulator too; ``an``: the (F, 3) face area normals (a leaf's NUPA,
     :func:`harness.estimators.leaf_nupa`); ``nupa``: the block's NUPA of the internal
-    nodes by id, (C − F, d); ``vpa``: its (d, C) VPA, columns in row order, or no rows.
-    ``pairs`` rows are (upper value, lower value, accumulator column), values in
-    :data:`~harness.estimators.TILE_VALUES` order then ``vpa``. Chunks of rows run in
-    parallel. Per row: all values of the block (:func:`harness.estimators.cluster_values`),
-    then the statistics of :func:`accumulate_sum`, :func:`accumulate_pair` and
-    :func:`accumulate_dx`, by the same per-cluster kernels.
+    nodes by id, (C − F, d); ``vpa = (rows, leaf_dirs, k, inner_before)``: the block's VPA
+    as (d, C) rows in row order, or no rows (no VPA), or, with ``leaf_dirs`` (d, 3), rows
+    of the internal clusters only (in row order; ``inner_before``: how many come before
+    each chunk), a leaf's VPA being :func:`harness.vpa.leaves.leaf_vpa` along ``leaf_dirs``
+    with ``k`` samples. ``pairs`` rows are (upper value, lower value, accumulator column),
+    values in :data:`~harness.estimators.TILE_VALUES` order then ``vpa``. Chunks of rows run
+    in parallel. Per row: all values of the block
+    (:func:`harness.estimators.cluster_values`), then the statistics of
+    :func:`accumulate_sum`, :func:`accumulate_pair` and :func:`accumulate_dx`, by the same
+    per-cluster kernels.
     """
     rows, ids = clusters
+    vrows, leaf_dirs, _, inner_before = vpa
     C, F = rows.shape[0], an.shape[0]
     d = dirs_t.shape[1]
-    has_vpa = vpa.shape[0] > 0
+    has_vpa = vrows.shape[0] > 0
     has_ids = ids.shape[0] > 0
+    by_leaf = leaf_dirs.shape[0] > 0
     first = tiles[0]
     for chunk in numba.prange((C + CHUNK - 1) // CHUNK):
         vals = np.empty((ROW_VPA + 1, d))
         xs = np.empty(d)
+        y = inner_before[chunk] if by_leaf else 0  # the next internal row of vrows
         for x in range(chunk * CHUNK, min(C, (chunk + 1) * CHUNK)):
             c = ids[x] if has_ids else x
             cluster_values(rows, x, dirs_t, vals)
@@ -189,9 +215,7 @@ def fused_block(clusters, an, nupa, vpa, dirs_t, A, pairs, tiles, checks, dx):  
             else:
                 vals[ROW_NUPA, :] = nupa[c - F]
             if has_vpa:
-                v = vals[ROW_VPA]
-                for k in range(d):
-                    v[k] = vpa[k, x]
+                y = _vpa_values(vpa, x, y, c, an, vals[ROW_VPA])
             _tile_sum(vals[ROW_SUPA], tiles, x, SUM_SUPA, False)
             if has_vpa:
                 _tile_sum(vals[ROW_VPA], tiles, x, SUM_VPA, False)

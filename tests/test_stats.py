@@ -271,47 +271,55 @@ def test_fused_statistics_bit_identical_to_public_estimators(with_vpa):
 
 def test_statistics_in_another_row_order_are_bit_identical():
     """Accumulators held in the VPA engine's pre-order (or any order): the array path, the
-    fused path fed (d, C) rows in place, their merge and tile sums give the outputs of
-    id-ordered statistics bit for bit."""
+    fused path reading an engine's rows in place (every cluster's, or the internal nodes'
+    with the leaves by formula), their merge and tile sums give the outputs of id-ordered
+    statistics bit for bit."""
     from harness.attributes import compute_attributes
     from harness.directions import sphere_directions
     from harness.estimators import ESTIMATORS, pack
     from harness.hierarchy import build_hierarchy
     from harness.procedural import teacup
-    from harness.vpa import pre_order_nodes
+    from harness.vpa import VpaRows, check_dirs, pre_order_nodes
+    from harness.vpa.leaves import leaf_vpa
 
     mesh = teacup()
     tree = build_hierarchy(mesh)
     at = compute_attributes(mesh, tree)
     dirs = sphere_directions(49)
-    D, C = len(dirs), tree.n_nodes
+    D, C, F = len(dirs), tree.n_nodes, tree.n_faces
     nu, su = ESTIMATORS["nupa"](at, dirs), ESTIMATORS["supa"](at, dirs)
     rng = np.random.default_rng(3)
     vpa = np.where(rng.random(nu.shape) < 0.3, su, nu * rng.random(nu.shape))
+    vdirs = check_dirs(dirs)  # the leaves as the engine has them (stratified, 3 samples)
+    an = mesh.area_normals
+    vpa[:F] = [[leaf_vpa(an, c, w, 3)[0] for w in vdirs] for c in range(F)]
+    assert (vpa[:F] > 0).any() and (vpa[:F] != su[:F]).any()
     ref = ExceptionStats(at.A, at.n_faces, D)
     ref.add_estimators(0, pack(at), dirs, vpa)
     for order in (pre_order_nodes(tree), rng.permutation(C)):
         assert sorted(order) == list(range(C))
         packed = pack(at, order)
-        fused = ExceptionStats(at.A, at.n_faces, D, order=order)
-        array = ExceptionStats(at.A, at.n_faces, D, order=order)
+        inner = order[order >= F]
+        runs = {k: ExceptionStats(at.A, at.n_faces, D, order=order) for k in ("all", "in", "ar")}
         parts = [ExceptionStats(at.A, at.n_faces, D, order=order) for _ in range(2)]
         for j0, j1 in ((0, 7), (7, 32), (32, D)):  # blocks inside and across a sum tile
-            rows = np.ascontiguousarray(vpa[order, j0:j1].T)
-            fused.add_estimators(j0, packed, dirs[j0:j1], rows, pre_order=True)
+            rows = VpaRows(np.ascontiguousarray(vpa[order, j0:j1].T))
+            runs["all"].add_estimators(j0, packed, dirs[j0:j1], rows)
+            rows = VpaRows(np.ascontiguousarray(vpa[inner, j0:j1].T), vdirs[j0:j1], 3)
+            runs["in"].add_estimators(j0, packed, dirs[j0:j1], rows)
             blocks = {name: f(at, dirs[j0:j1]) for name, f in ESTIMATORS.items()}
-            array.add(j0, blocks | {"vpa": vpa[:, j0:j1]})
+            runs["ar"].add(j0, blocks | {"vpa": vpa[:, j0:j1]})
             parts[j0 >= 32].add_estimators(j0, packed, dirs[j0:j1], vpa[:, j0:j1])
         merged = ExceptionStats(at.A, at.n_faces, D, order=order)
         for part in parts:
             merged.merge(part.state())
             merged.add_tile_sums(part.take_tile_sums())
-        for st in (fused, array, merged):
+        for st in (*runs.values(), merged):
             assert st.summary() == ref.summary()
             pd.testing.assert_frame_equal(st.clusters(), ref.clusters(), check_exact=True)
             pd.testing.assert_frame_equal(st.bounds(), ref.bounds(), check_exact=True)
         with pytest.raises(ValueError, match="cluster order"):
-            fused.add_estimators(0, pack(at), dirs[:1])
+            runs["all"].add_estimators(0, pack(at), dirs[:1])
 
 
 def _check_sums(mesh, tree, dirs, clusters, with_vpa):

@@ -303,23 +303,39 @@ def test_counts_are_optional_and_do_not_change_the_vpa():
 
 
 def test_pre_order_rows_and_ray_chunks_do_not_change_the_vpa(monkeypatch):
-    """The engine's own (d, C) rows in pre-order are the (C, d) results reordered, for every
-    estimator; rays traced in chunks of a few directions give the same bits."""
+    """The engine's own rows (the internal nodes in pre-order; the leaves by formula) are the
+    (C, d) results reordered, for every estimator (exact: every node's rows); rays traced in
+    chunks of a few directions give the same bits."""
     import harness.vpa.engine as engine
     from harness.vpa import pre_order_nodes
+    from harness.vpa.leaves import leaf_vpa
 
     mesh = teacup()
     tree = build_hierarchy(mesh)
     dirs = sphere_directions(36)
     order = pre_order_nodes(tree)
+    inner = order[order >= tree.n_faces]
     for kw in ({}, {"estimator": "stratified", "samples": 4}, {"estimator": "exact"}):
         ref = _shared(mesh, tree, dirs, **kw, block=10)
         rows = list(vpa_blocks(mesh, tree, dirs, **kw, block=10, with_counts=True, pre_order=True))
-        v = np.concatenate([r[1] for r in rows])
+        v = np.concatenate([r[1].rows for r in rows])
         n = np.concatenate([r[2] for r in rows])
-        np.testing.assert_array_equal(v, ref[0][order].T)
-        np.testing.assert_array_equal(n, ref[1][order].T)
+        nodes = order if kw.get("estimator") == "exact" else inner
+        np.testing.assert_array_equal(v, ref[0][nodes].T)
+        np.testing.assert_array_equal(n, ref[1][nodes].T)
         assert sum(r[3] for r in rows) == ref[2]
+        if kw.get("estimator") != "exact":
+            w = np.concatenate([r[1].dirs for r in rows])
+            k = rows[0][1].samples
+            leaves = [
+                [leaf_vpa(mesh.area_normals, f, x, k) for x in w] for f in range(tree.n_faces)
+            ]
+            np.testing.assert_array_equal(
+                [[a for a, _ in r] for r in leaves], ref[0][: tree.n_faces]
+            )
+            np.testing.assert_array_equal(
+                [[b for _, b in r] for r in leaves], ref[1][: tree.n_faces]
+            )
     ref = _shared(mesh, tree, dirs, estimator="stratified", samples=4, block=10)
     fronts = (mesh.area_normals @ dirs.T > 0).sum(axis=0)
     monkeypatch.setattr(engine, "MAX_RAYS", 3 * 4 * int(fronts.max()))  # ~3 directions a chunk

@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -168,16 +169,17 @@ def vpa_blocks(  # noqa: PLR0913 (the public signature: eight positionals and tw
         block's results overwrite the previous one's and must return only once the caller
         is done with them.
     pre_order : bool
-        Yield the arrays as (d, C), one row per direction, the clusters in the pre-order
-        slots of :func:`pre_order_nodes`: the engine's own rows, with no transposed copy
-        (the ``exact`` estimator's are reordered).
+        Yield the VPA as :class:`VpaRows` (one row per direction, the clusters in the order
+        of :func:`pre_order_nodes`): the sampling engine's own rows of the internal nodes,
+        with no copy (the ``exact`` estimator's rows of every cluster, reordered), and the
+        counts likewise.
 
     Yields
     ------
     dir_slice : slice
         The block's directions within ``dirs``.
     vpa : (C, d) float64
-        Exactly 0 where no sample is visible ((d, C) with ``pre_order``).
+        Exactly 0 where no sample is visible (:class:`VpaRows` with ``pre_order``).
     n_visible : (C, d) int32 or None
         Visible samples per cluster and direction (with ``with_counts``).
     rays_cast : int
@@ -193,7 +195,7 @@ def vpa_blocks(  # noqa: PLR0913 (the public signature: eight positionals and tw
             return
         node_at = pre_order_nodes(tree)
         for sl, v, n, pairs in blocks:
-            rows = np.ascontiguousarray(v[node_at].T)
+            rows = VpaRows(np.ascontiguousarray(v[node_at].T))
             yield sl, rows, None if n is None else np.ascontiguousarray(n[node_at].T), pairs
         return
     from harness.vpa.engine import shared_blocks
@@ -202,6 +204,32 @@ def vpa_blocks(  # noqa: PLR0913 (the public signature: eight positionals and tw
         mesh, tree, dirs, estimator, samples, seed, threads, block, with_counts, reuse,
         pre_order,
     )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class VpaRows:
+    """One block of VPA as an engine keeps it, read in place by the statistics
+    (:meth:`harness.stats.ExceptionStats.add_estimators`).
+
+    Attributes
+    ----------
+    rows : (d, n) float64
+        One row per direction, the clusters in the order of :func:`pre_order_nodes`: every
+        cluster (n = C), or only the internal nodes (n = C − F), a leaf's VPA then being
+        :func:`harness.vpa.leaves.leaf_vpa` along ``dirs`` with ``samples``.
+    dirs : (d, 3) float64 or None
+        The engine's directions (:func:`check_dirs`), with internal rows only.
+    samples : int
+        Samples per face.
+    """
+
+    rows: np.ndarray
+    dirs: np.ndarray | None = None
+    samples: int = 1
+
+    def part(self, a: int, b: int) -> VpaRows:
+        """Directions ``a..b-1`` of the block."""
+        return VpaRows(self.rows[a:b], None if self.dirs is None else self.dirs[a:b], self.samples)
 
 
 def pre_order_nodes(tree: ClusterTree) -> np.ndarray:

@@ -3,9 +3,10 @@ sample's face's chain (the method is described in :mod:`harness.vpa`).
 
 Per block of directions: :func:`front_pairs` lists the front-facing (direction, face)
 pairs; :func:`_shared_walk` traces their rays in packets of 16 through embree, whose filter
-:func:`_shared_filter` keeps each ray's deepest hiding cluster; :func:`_rows` adds ``+w``
-at the leaf and ``−w`` there and turns these into per-cluster sums, one (d, C) row per
-direction in pre-order slots, which :func:`write_out` copies into (C, d) by node id unless
+:func:`_shared_filter` keeps each ray's deepest hiding cluster; :func:`_rows` adds ``−w``
+there and turns these and the leaves' ``+w`` (:func:`harness.vpa.leaves.leaf_vpa`) into
+per-cluster sums, one row per direction over the internal nodes in pre-order
+(:func:`internal_rows`), which :func:`_write_nodes` copies into (C, d) by node id unless
 the caller reads the rows in place (``pre_order``). :class:`Setup` holds what the walks
 read, also for the oracle (:mod:`harness.vpa.naive`).
 """
@@ -39,7 +40,8 @@ from harness.errors import HarnessError
 from harness.mesh import Mesh
 from harness.rays import RayScene, launch_distance
 from harness.tree import ClusterTree
-from harness.vpa import check_dirs, check_estimator, sample_points
+from harness.vpa import VpaRows, check_dirs, check_estimator, sample_points
+from harness.vpa.leaves import area_dot, leaf_vpa
 from harness.vpa.tree_queries import (
     BOX_PAD,
     box_exit,
@@ -55,12 +57,6 @@ log = logging.getLogger(__name__)
 MAX_RAYS = 1 << 25
 """Rays traced at once (bounds memory: one int32 result per ray; a block of 32 directions of a
 2M-face model is one chunk)."""
-
-
-@numba.njit(cache=True)
-def area_dot(a, f, w):
-    """``a[f]·w``: face ``f``'s projected area along ``w`` (``a``: (F, 3) area normals)."""
-    return a[f, 0] * w[0] + a[f, 1] * w[1] + a[f, 2] * w[2]
 
 
 class Setup:
@@ -220,59 +216,117 @@ def _shared_walk(  # noqa: PLR0913 (kernel on flat arrays)
     return c[_T_SEEN]
 
 
+@numba.njit(cache=True)
+def internal_rows(node_at, right_at, split_slot, n_faces):
+    """The engine's rows: the internal nodes in pre-order (:func:`preorder`'s slots without
+    the leaves, which :func:`harness.vpa.leaves.leaf_vpa` gives).
+
+    Returns
+    -------
+    kids : (max(F - 1, 0), 2) int64
+        Each internal row's left and right child: its row, or ``-1 - p`` for the leaf at DFS
+        position ``p``.
+    split_row : (max(F - 1, 1),) int64
+        The row of the node owning each split.
+    inner : (max(F - 1, 0),) int64
+        The node id of each row.
+    """
+    C = len(node_at)
+    rank = np.empty(C, np.int64)
+    n_in, n_leaf = 0, 0
+    for x in range(C):
+        if node_at[x] >= n_faces:
+            rank[x] = n_in
+            n_in += 1
+        else:  # (leaves come in DFS order)
+            rank[x] = -1 - n_leaf
+            n_leaf += 1
+    kids = np.empty((n_in, 2), np.int64)
+    inner = np.empty(n_in, np.int64)
+    for x in range(C):
+        y = rank[x]
+        if y >= 0:
+            kids[y, 0], kids[y, 1] = rank[x + 1], rank[right_at[x]]
+            inner[y] = node_at[x]
+    return kids, rank[split_slot], inner
+
+
+@numba.njit(cache=True)
+def _child(desc, v, n, af, w, k):
+    """VPA and count of a child: row ``desc``, or the leaf at DFS position ``-1 - desc``."""
+    if desc >= 0:
+        return v[desc], n[desc]
+    return leaf_vpa(af, -1 - desc, w, k)
+
+
 @numba.njit(cache=True, nogil=True)
 def _rows(starts, pp, k, split, base, slots, af, dirs, val_t, cnt_t, j0, j1):  # noqa: PLR0913 (kernel on flat arrays)
-    """Rows j0..j1-1 of the (d, C) VPA accumulators in pre-order slots (:func:`preorder`),
-    from the block's rays (ray ``r``'s split at ``split[r - base]``).
+    """Rows j0..j1-1 of the (d, F − 1) VPA accumulators of the internal nodes in pre-order
+    (:func:`internal_rows`), from the block's rays (ray ``r``'s split at ``split[r - base]``).
 
-    Per direction, with its visible-sample counts in a scratch row: ``+w`` at each ray's
-    leaf and ``−w`` at its deepest hiding cluster (the node of its ``split``), rays in
-    (DFS position, sample) order (neighbouring faces add to neighbouring slots); then the
-    subtree sums, children (later slots) before parents; then the VPA set to exactly 0
-    where no sample is visible (and clipped at 0). ``slots = (leaf_slot, split_slot,
-    right_at)``; ``cnt_t`` gets the counts if it has rows.
+    Per direction, with its visible-sample counts in a scratch row: ``−w`` at each hidden
+    ray's deepest hiding cluster (the node of its ``split``), rays in (DFS position, sample)
+    order; then the subtree sums, children (later rows) before parents, a leaf child's
+    ``+w`` by :func:`harness.vpa.leaves.leaf_vpa`; then the VPA set to exactly 0 where no
+    sample is visible (and clipped at 0). ``slots = (kids, split_row)``; ``cnt_t`` gets the
+    counts if it has rows.
     """
-    leaf_slot, split_slot, right_at = slots
+    kids, split_row = slots
     n = np.empty(val_t.shape[1], np.int32)
     for j in range(j0, j1):
-        v = val_t[j]
+        v, w = val_t[j], dirs[j]
         v[:] = 0.0
         n[:] = 0
         for i in range(starts[j], starts[j + 1]):
-            x = leaf_slot[pp[i]]
-            w = area_dot(af, pp[i], dirs[j]) / k
+            x = area_dot(af, pp[i], w) / k
             for r in range(i * k - base, (i + 1) * k - base):
-                v[x] += w
-                n[x] += 1
                 s = split[r]
                 if s >= 0:
-                    v[split_slot[s]] -= w
-                    n[split_slot[s]] -= 1
-        for x in range(len(right_at) - 1, -1, -1):
-            b = right_at[x]
-            if b >= 0:
-                v[x] += v[x + 1] + v[b]
-                n[x] += n[x + 1] + n[b]
-        for x in range(len(v)):
-            if n[x] == 0 or v[x] < 0.0:
-                v[x] = 0.0
+                    v[split_row[s]] -= x
+                    n[split_row[s]] -= 1
+        for y in range(len(kids) - 1, -1, -1):
+            a, na = _child(kids[y, 0], v, n, af, w, k)
+            b, nb = _child(kids[y, 1], v, n, af, w, k)
+            v[y] += a + b
+            n[y] += na + nb
+        for y in range(len(v)):
+            if n[y] == 0 or v[y] < 0.0:
+                v[y] = 0.0
         if cnt_t.shape[0] > 0:
             cnt_t[j] = n
 
 
 @numba.njit(cache=True, nogil=True)
+def _write_nodes(val_t, cnt_t, inner, leaves, val, cnt, u0, u1):
+    """Units u0..u1-1 of the (C, d) results by node id: first the internal rows of ``val_t``
+    (and ``cnt_t``) at their nodes ``inner``, then the leaves, ``leaves = (order, af, dirs,
+    k)`` (the face at each DFS position, area normals in DFS order)."""
+    order, af, dirs, k = leaves
+    n_in = len(inner)
+    for u in range(u0, u1):
+        for j in range(val.shape[1]):
+            if u < n_in:
+                y, m = val_t[j, u], cnt_t[j, u] if cnt_t.shape[0] > 0 else 0
+                c = inner[u]
+            else:
+                c = order[u - n_in]
+                y, m = leaf_vpa(af, u - n_in, dirs[j], k)
+            val[c, j] = y
+            if cnt.shape[0] > 0:
+                cnt[c, j] = m
+
+
+@numba.njit(cache=True, nogil=True)
 def write_out(val_t, cnt_t, node_at, val, cnt, with_counts, x0, x1):
-    """Slots x0..x1-1 of the summed (d, C) accumulators into the (C, d) results by node id
-    (each node's whole row, so threads never share a cache line); VPA set to exactly 0
-    where no sample is visible (and clipped at 0; ``cnt_t`` without rows: the VPA is
-    taken as it is), counts copied if ``with_counts``."""
+    """Slots x0..x1-1 of summed (d, C) pre-order accumulators of every node into the (C, d)
+    results by node id (each node's whole row, so threads never share a cache line); VPA
+    set to exactly 0 where no sample is visible (and clipped at 0), counts copied if
+    ``with_counts``."""
     d = val.shape[1]
-    has_counts = cnt_t.shape[0] > 0
     for x in range(x0, x1):
         c = node_at[x]
         for j in range(d):
-            y = val_t[j, x]
-            m = cnt_t[j, x] if has_counts else 1
+            y, m = val_t[j, x], cnt_t[j, x]
             val[c, j] = 0.0 if m == 0 or y < 0.0 else y
             if with_counts:
                 cnt[c, j] = m
@@ -358,17 +412,20 @@ def shared_blocks(  # noqa: PLR0913 (vpa_blocks's arguments)
     st, lg, split_node = lca_table(tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
     kid_box = kid_boxes(setup.box, tr.left, tr.right, split_node, tr.n_faces)
     setup.box = None  # the walk reads the children's rows of kid_box only
-    node_at, right_at, leaf_slot, split_slot = preorder(
-        tr.left, tr.right, tr.root, tr.n_faces, split_node
-    )
-    slots = (leaf_slot, split_slot, right_at)
+    node_at, right_at, _, split_slot = preorder(tr.left, tr.right, tr.root, tr.n_faces, split_node)
+    kids, split_row, inner = internal_rows(node_at, right_at, split_slot, tr.n_faces)
+    del node_at, right_at, split_slot
+    n_rows = len(inner)
+    if pre_order:
+        inner = None  # (only for the copy by node id)
+    slots = (kids, split_row)
     tables = np.array(
         [st.ctypes.data, st.shape[1], st.shape[0], lg.ctypes.data, kid_box.ctypes.data,
          tr.n_faces],
         np.int64,
     )  # fmt: skip
     block = max(1, int(block))
-    shape = (min(block, len(setup.dirs)), tr.n_nodes)
+    shape = (min(block, len(setup.dirs)), n_rows)
     val_t = cnt_t = val = cnt = None
     with RayScene(mesh, threads, order=tr.order) as scene:
         for j0 in range(0, len(setup.dirs), block):
@@ -389,13 +446,15 @@ def shared_blocks(  # noqa: PLR0913 (vpa_blocks's arguments)
                 mesh.name, sl.start, sl.stop - 1, cast, seen, time.perf_counter() - t0,
             )  # fmt: skip
             if pre_order:
-                yield sl, val_t[:d], cnt_t[:d] if with_counts else None, cast
+                rows = VpaRows(val_t[:d], setup.dirs[sl], setup.k)
+                yield sl, rows, cnt_t[:d] if with_counts else None, cast
                 continue
             if reuse is None or val is None or d != val.shape[1]:
                 val = np.empty((tr.n_nodes, d))
                 cnt = np.empty((tr.n_nodes, d) if with_counts else (0, 0), np.int32)
             pmap(
-                scene, write_out, _split(tr.n_nodes, scene.threads), val_t[:d], cnt_t[:d],
-                node_at, val, cnt, with_counts,
+                scene, _write_nodes, _split(tr.n_nodes, scene.threads), val_t[:d], cnt_t[:d],
+                inner, (tr.order, setup.af, np.ascontiguousarray(setup.dirs[sl]), setup.k),
+                val, cnt,
             )  # fmt: skip
             yield sl, val, cnt if with_counts else None, cast
