@@ -443,7 +443,9 @@ class ExceptionStats:
             cols[f"rms_{upper}_{lower}"] = np.sqrt(sumsq / n)
             cols[f"viol_{upper}_{lower}"] = nviol.astype(np.int32)
             cols[f"worst_{upper}_{lower}"] = worst
-        return pd.DataFrame(cols)
+        # the columns as they are (no second copy of the table: a million-face model's is
+        # ~0.6 KB per face)
+        return pd.DataFrame(cols, copy=False)
 
     def summary(self) -> dict[str, float | int]:
         """Model-level Table 4 numbers (see module docstring for the definitions)."""
