@@ -55,6 +55,7 @@ import numpy as np
 import pandas as pd
 
 BASE = "happy_buddha_100k"
+TEACUP = "teacup_newell_1040"
 TIMING_COLUMNS = ("seconds", "hierarchy_cached")
 
 
@@ -278,8 +279,8 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
                 split = np.empty(r1 - r0, np.int32)
                 timed(
                     "walk", eng.pmap, scene, eng._shared_walk, eng.ray_ranges(scene, r1 - r0, r0),
-                    scene.fn16, scene.handle, eng._shared_filter.address, tables, starts, pp, 1,
-                    split, r0, setup.pts, rblk, setup.launch, BOX_PAD,
+                    scene.fn_packet, scene.handle, eng._shared_filter.address, tables, starts, pp,
+                    1, split, r0, setup.pts, rblk, setup.launch, BOX_PAD,
                 )  # fmt: skip
                 jparts = [(ja + a, ja + b) for a, b in eng._split(jb - ja, scene.threads)]
                 timed("rows", eng.pmap, scene, eng._rows, jparts, starts, pp, 1, split, r0,
@@ -337,12 +338,15 @@ def fit_exponent(faces: np.ndarray, values: np.ndarray) -> float:
 
 
 def run_models(args: argparse.Namespace, paths: dict[str, str]) -> tuple[list, list]:
-    """The teacup base, then every size of ``args.sizes`` (and the Dask runs of
-    ``args.dask_sizes``) with :func:`run_cli`: the rows of ``bench_scale.csv`` and the stage
-    frames of ``stages.csv``."""
+    """An unmeasured warm-up (the teacup PLY), the teacup base, then every size of
+    ``args.sizes`` (and the Dask runs of ``args.dask_sizes``) with :func:`run_cli`: the rows
+    of ``bench_scale.csv`` and the stage frames of ``stages.csv``."""
     env = dict(os.environ)
     stage_rows, rows = [], []
     with tempfile.TemporaryDirectory(prefix="bench_scale_") as tmp:
+        # unmeasured, so that neither the base nor the first model includes numba compiling
+        # what its cache lacks: a file, as procedural models skip the mesh check
+        run_cli(TEACUP, Path(tmp) / "warm", [], {**env, "HARNESS_CACHE_DIR": f"{tmp}/cache_warm"})
         base_run = run_cli("procedural:teacup", Path(tmp) / "teacup", [],
                            {**env, "HARNESS_CACHE_DIR": f"{tmp}/cache_teacup"})  # fmt: skip
         base_mb = base_run["peak_rss_mb"]

@@ -2,7 +2,7 @@
 sample's face's chain (the method is described in :mod:`harness.vpa`).
 
 Per block of directions: :func:`front_pairs` lists the front-facing (direction, face)
-pairs; :func:`_shared_walk` traces their rays in packets of 16 through embree, whose filter
+pairs; :func:`_shared_walk` traces their rays in packets of 8 through embree, whose filter
 :func:`_shared_filter` keeps each ray's deepest hiding cluster; :func:`_rows` adds ``−w``
 there and turns these and the leaves' ``+w`` (:func:`harness.vpa.leaves.leaf_vpa`) into
 per-cluster sums, one row per direction over the internal nodes in pre-order
@@ -29,7 +29,7 @@ from harness.embree import (
     RAY_TFAR,
     aligned,
     filter_arguments,
-    intersect16,
+    intersect_packet,
     packet_buffer,
     ptr_f64,
     ptr_i8,
@@ -171,14 +171,15 @@ def _shared_filter(args):
 
 @numba.njit(cache=True, nogil=True)
 def _shared_walk(  # noqa: PLR0913 (kernel on flat arrays)
-    fn16, scene, filter_fn, tables, starts, pp, k, split, base, pts, rdirs, launch, pad, r0, r1,
+    fn_packet, scene, filter_fn, tables, starts, pp, k, split, base, pts, rdirs, launch, pad,
+    r0, r1,
 ):  # fmt: skip
     """Trace rays r0..r1-1 of the block's (pair, sample) list; ``split[r - base]`` gets the
     split of the LCA of the ray's face and its deciding hit (-1 if nothing is hit): that LCA
     is the deepest cluster hiding the sample. Returns the number of candidate hits the
     filter examined.
 
-    One traversal per ray, in coherent packets of 16 neighbouring rays (same direction,
+    One traversal per ray, in coherent packets of 8 neighbouring rays (same direction,
     neighbouring faces in DFS order); :func:`_shared_filter` sees every hit along the ray
     and keeps d*, so no ray is re-cast. Ray ``r`` is sample ``r % k`` of pair ``r // k``
     (:func:`front_pairs`); ``pts`` and the scene's primitive ids are in DFS order.
@@ -210,7 +211,7 @@ def _shared_walk(  # noqa: PLR0913 (kernel on flat arrays)
                 cf[b + _L_W + i] = w[i]
             o0, o1, o2 = p[0] + launch * w[0], p[1] + launch * w[1], p[2] + launch * w[2]
             set_lane(pk, pu, valid, lane, o0, o1, o2, w[0], w[1], w[2], np.inf)
-        intersect16(fn16, scene, valid, addr, m)
+        intersect_packet(fn_packet, scene, valid, addr, m)
         for lane in range(m):
             split[q + lane - base] = c[_LANES + _LANE * lane + _L_SPLIT]
     return c[_T_SEEN]
@@ -376,7 +377,7 @@ def _trace_block(scene, setup, tables, slots, dblk, rblk, val_t, cnt_t, reuse):
         r0, r1 = int(starts[ja]) * k, int(starts[jb]) * k
         split = np.empty(r1 - r0, np.int32)  # (splits < F - 1 < 2**31)
         walked = pmap(
-            scene, _shared_walk, ray_ranges(scene, r1 - r0, r0), scene.fn16, scene.handle,
+            scene, _shared_walk, ray_ranges(scene, r1 - r0, r0), scene.fn_packet, scene.handle,
             _shared_filter.address, tables, starts, pp, k, split, r0, setup.pts, rblk,
             setup.launch, BOX_PAD,
         )  # fmt: skip
