@@ -31,7 +31,7 @@ from harness.mesh import Mesh
 from harness.stages import Stages
 from harness.stats import SUM_TILE, ExceptionStats, threshold_label
 from harness.tree import ClusterTree
-from harness.vpa import VPA_ESTIMATORS
+from harness.vpa import VPA_ESTIMATORS, VpaRows, pre_order_nodes
 
 log = logging.getLogger(__name__)
 
@@ -158,11 +158,14 @@ def run_exceptions(
     est = config.vpa.estimator
     with stages.stage("attributes", **info):
         attrs = compute_attributes(mesh, tree)
-        stats = ExceptionStats(attrs.A, attrs.n_faces, D, config.stats)
+        # the statistics hold the clusters in the VPA engine's pre-order, so they read its
+        # rows in place (no transposed copy of each block)
+        order = pre_order_nodes(tree)
+        stats = ExceptionStats(attrs.A, attrs.n_faces, D, config.stats, order)
         # without areas to keep, the fused kernel computes the estimators inside the
         # statistics (bit-identical to the per-estimator arrays, see harness.stats) from the
         # packed rows; the statistics hold A and the face counts: the rest can go
-        packed = None if keep_areas else pack(attrs)
+        packed = None if keep_areas else pack(attrs, order)
         if packed is not None:
             attrs = None
     areas: dict[str, np.ndarray] | None = None
@@ -179,6 +182,7 @@ def run_exceptions(
             Inputs(mesh, tree, attrs, packed, dirs), config, stats, areas=areas,
             on_block=lambda sl, r: _advance(bar, sl, r, "pairs" if est == "exact" else "rays"),
         )  # fmt: skip
+    packed = None  # (the clusters table needs only the statistics)
     seconds = time.perf_counter() - t0
     with stages.stage("frame", **info):
         summary, clusters = summarize(mesh, tree, stats, dirs, config, rays, seconds, cached)
@@ -223,11 +227,13 @@ def accumulate(
     The VPA (``config.vpa.estimator``, through :func:`harness.vpa.vpa_blocks`) of direction
     blocks of ``config.stats.block``; the statistics of block j run on their own thread
     while the rays of block j + 1 are traced, blocks reaching ``stats`` one at a time in
-    direction order. With ``inputs.packed`` the fused kernel computes the estimators;
-    otherwise ``inputs.attrs`` gives the public estimators, written into ``areas``
-    (name -> (C, D)). ``on_block(slice, rays so far)`` follows each block (main thread);
-    ``on_tile(t)`` follows the statistics of every sum tile ``t`` that ends in the range,
-    and of its last direction (statistics thread; blocks are cut at tile ends for it).
+    direction order. With ``inputs.packed`` the fused kernel computes the estimators and
+    reads the engine's rows in place (:class:`harness.vpa.VpaRows`; ``stats.order`` must be
+    :func:`harness.vpa.pre_order_nodes`); otherwise ``inputs.attrs`` gives the public
+    estimators, written into ``areas`` (name -> (C, D)). ``on_block(slice, rays so far)``
+    follows each block (main thread); ``on_tile(t)`` follows the statistics of every sum
+    tile ``t`` that ends in the range, and of its last direction (statistics thread; blocks
+    are cut at tile ends for it).
     """
     j1 = len(inputs.dirs) if j1 is None else j1
     sink = _Sink(inputs, config.vpa.estimator, stats, areas, on_tile, j1)
@@ -240,7 +246,10 @@ def accumulate(
 
     with ThreadPoolExecutor(1, thread_name_prefix="stats") as pool:
         # the engine writes each block into the arrays of the previous one, after ``wait``
-        for sl, vpa in _vpa_blocks(inputs.mesh, inputs.tree, inputs.dirs, config, j0, j1, wait):
+        blocks = _vpa_blocks(
+            inputs.mesh, inputs.tree, inputs.dirs, config, j0, j1, wait, inputs.packed is not None
+        )
+        for sl, vpa in blocks:
             block_vpa = None
             if vpa is not None:
                 block_vpa, n_rays = vpa
@@ -286,7 +295,9 @@ class _Sink:
         cuts = [sl.start, *range((sl.start // tile + 1) * tile, sl.stop, tile), sl.stop]
         for a, b in itertools.pairwise(cuts):
             part = block_vpa
-            if block_vpa is not None and len(cuts) > 2:
+            if isinstance(block_vpa, VpaRows) and len(cuts) > 2:
+                part = block_vpa.part(a - sl.start, b - sl.start)
+            elif block_vpa is not None and len(cuts) > 2:
                 part = block_vpa[:, a - sl.start : b - sl.start]
             self.add(slice(a, b), part)
             if b % tile == 0 or b == self.j1:
@@ -338,9 +349,9 @@ def _cluster_frame(stats: ExceptionStats, mesh: Mesh, tree: ClusterTree, dirs: n
     return clusters
 
 
-def _vpa_blocks(mesh, tree, dirs, config, j0, j1, reuse):
-    """Yield ``(slice, (vpa, rays) or None)`` per block of directions ``j0..j1-1`` (``reuse``:
-    see :func:`harness.vpa.vpa_blocks`)."""
+def _vpa_blocks(mesh, tree, dirs, config, j0, j1, reuse, pre_order):
+    """Yield ``(slice, (vpa, rays) or None)`` per block of directions ``j0..j1-1`` (``reuse``,
+    ``pre_order``: see :func:`harness.vpa.vpa_blocks`)."""
     block = config.stats.block
     if config.vpa.estimator == "none":
         for i in range(j0, j1, block):
@@ -351,7 +362,7 @@ def _vpa_blocks(mesh, tree, dirs, config, j0, j1, reuse):
     v = config.vpa
     for sl, vpa, _n_visible, rays in vpa_blocks(
         mesh, tree, dirs[j0:j1], estimator=v.estimator, samples=v.samples, seed=v.seed,
-        threads=v.threads, block=block, reuse=reuse,
+        threads=v.threads, block=block, reuse=reuse, pre_order=pre_order,
     ):  # fmt: skip
         yield slice(j0 + sl.start, j0 + sl.stop), (vpa, rays)
 
