@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.radiosity.patches import Patches, one_face_patches, patch_points
+from harness.radiosity.patches import PATCH_BOOST, Patches, one_face_patches, patch_points
 from harness.radiosity.reference_direct import (
     Emitters,
     emitters_of,
@@ -72,7 +72,8 @@ def face_direct(
     """Direct irradiance per face from light samples per gather patch, per face in penumbra.
 
     Each patch (:mod:`harness.radiosity.patches`) starts with ``samples`` light samples
-    (area-boosted over the patches, :func:`~harness.radiosity.reference_rays.ray_counts`) at
+    (area-boosted over the patches up to :data:`~harness.radiosity.patches.PATCH_BOOST`,
+    :func:`~harness.radiosity.reference_rays.ray_counts`) at
     area-uniform points on its faces, each estimated with the normal of its own face
     (:func:`~harness.radiosity.reference_direct.point_direct`), resampled where noisy
     (:func:`_sample`). A one-face patch's ``D_f`` is the mean of its samples (the
@@ -93,7 +94,7 @@ def face_direct(
     if lights is None:
         return np.zeros((scene.n_faces, 3)), 0
     coincident = coincident_of(scene)
-    counts = ray_counts(patches.area, int(samples))
+    counts = ray_counts(patches.area, int(samples), PATCH_BOOST)
     d, u, mixed, shadow = _sample(
         rays, scene, lights, coincident, patches, counts, (int(seed), SALT), flux_tol, max_samples
     )

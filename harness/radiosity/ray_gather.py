@@ -8,8 +8,9 @@ the reflected irradiance of every face from what its gather patch sees
 none qualifies):
 
 * ``N_g`` stratified cosine-weighted rays per patch about its mean normal (area-boosted
-  over the patches, :func:`~harness.radiosity.reference_rays.ray_counts`, its own seed
-  stream) and their first hits, found once;
+  over the patches up to :data:`~harness.radiosity.patches.PATCH_BOOST`,
+  :func:`~harness.radiosity.reference_rays.ray_counts`, its own seed stream) and their
+  first hits, found once;
 * ``H_f = D_f + h_f(R)``, ``h_f`` the patch's rays reweighted to face ``f``'s normal
   (:func:`~harness.radiosity.patches.patch_irradiance`; one-face patches: the mean of
   ``R`` at the hits, the reference's update) with the current per-face radiosity
@@ -29,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.radiosity.patches import Patches, patch_hits, patch_irradiance
+from harness.radiosity.patches import PATCH_BOOST, Patches, patch_hits, patch_irradiance
 from harness.radiosity.reference_rays import coincident_of, ray_counts
 from harness.radiosity.scene import Scene
 from harness.rays import RayScene
@@ -93,7 +94,7 @@ def ray_gather(  # noqa: PLR0913 (the solution, its patches and the gather setti
     """
     G = len(patches.node)
     n = max(int(rays_per_patch), -(-MIN_RAYS // max(1, G)))
-    counts = ray_counts(patches.area, n)
+    counts = ray_counts(patches.area, n, PATCH_BOOST)
     rng = np.random.default_rng([int(seed), SALT])
     hits, offsets, u, cast = patch_hits(
         rays, scene.mesh, patches, counts, rng, coincident_of(scene)
