@@ -429,6 +429,11 @@ def shared_blocks(  # noqa: PLR0913 (vpa_blocks's arguments)
     shape = (min(block, len(setup.dirs)), n_rows)
     val_t = cnt_t = val = cnt = None
     with RayScene(mesh, threads, order=tr.order) as scene:
+        # the walk needs neither the mesh's corner coordinates nor its centres (the setup and
+        # the scene have their own copies): the cached ones go (a Mesh recomputes them on
+        # demand, the same values), 96 B/face less while the blocks are traced
+        for name in ("triangles", "centroids"):
+            vars(mesh).pop(name, None)
         for j0 in range(0, len(setup.dirs), block):
             t0 = time.perf_counter()
             sl = slice(j0, min(j0 + block, len(setup.dirs)))
