@@ -286,8 +286,8 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
                 timed("rows", eng.pmap, scene, eng._rows, jparts, starts, pp, 1, split, r0,
                       slots, setup.af, dblk, val_t[:d], no_counts)  # fmt: skip
             timed("nupa", packed_nupa, packed, dblk)
-            rows = VpaRows(val_t[:d], setup.dirs[j0 : j0 + d], 1)
-            timed("statistics", stats.add_estimators, j0, packed, dblk, rows)
+            vpa_rows = VpaRows(val_t[:d], setup.dirs[j0 : j0 + d], 1)
+            timed("statistics", stats.add_estimators, j0, packed, dblk, vpa_rows)
     depth = tr.depth[: tr.n_faces]
     once = {"attributes", "pre_order", "pack", "vpa_setup", "lca_table", "kid_boxes", "preorder",
             "internal_rows"}  # fmt: skip
