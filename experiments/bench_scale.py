@@ -125,8 +125,8 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
         return sum(a.nbytes for a in arrays)
 
     groups = {
-        "mesh": size(mesh.vertices, mesh.faces, mesh.triangles, mesh.area_normals, mesh.areas,
-                     mesh.centroids),
+        # (the walk drops the mesh's cached corner coordinates and centres)
+        "mesh": size(mesh.vertices, mesh.faces, mesh.area_normals, mesh.areas),
         "tree": size(*tree.arrays().values()),
         "attributes (freed after packing)": size(attrs.S, attrs.frame, attrs.center,
                                                  attrs.half_extents, attrs.side_areas,
