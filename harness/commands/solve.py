@@ -30,13 +30,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--final-rays",
         type=nonneg_int,
-        help="cosine rays per face of the final gather from the solution (0: none; "
-        "default: the solver's)",
+        help="cosine rays per gather patch of the final gather from the solution, more on "
+        "large patches (0: none; default: set by the epsilon, 32 at the default)",
     )
     p.add_argument(
         "--direct-samples",
         type=nonneg_int,
-        help="light samples per face of the direct light (0: through links; default 16)",
+        help="light samples per gather patch of the direct light, more on large patches "
+        "(0: through links; default: set by the epsilon, 16 at the default)",
     )
     p.add_argument(
         "--final-passes",

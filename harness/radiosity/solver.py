@@ -154,15 +154,13 @@ DEFAULT_REL_NOISE = 0.1
 """A kept link's transfer gets more samples while its predicted relative standard error
 exceeds this (:meth:`~harness.radiosity.state.SolverState.samples_needed`)."""
 DEFAULT_DIRECT_SAMPLES = 16
-"""Light samples per face of the direct light evaluated at the faces (:mod:`.direct`; 0: the
-links carry the emitters' light too, as in the thesis). On room_buddha at the default epsilon
-the Buddha's L1 is 17.0% with 16, 19.8% with 4, 23.8% with none, for about the same CPU time;
-on the shadow scene of tests/test_solver_direct.py 4 samples leave 3.5% noise, 16 1.6%."""
+"""Light samples per gather patch of the direct light evaluated at the faces (:mod:`.direct`;
+0: the links carry the emitters' light too, as in the thesis), at the default epsilon
+(:func:`samples_for` scales it with epsilon; a patch in partial shadow takes them per face)."""
 
 DEFAULT_FINAL_RAYS = 32
-"""Cosine rays per face of the final ray gather (:mod:`.ray_gather`). On room_buddha at the
-default epsilon, iterated to convergence, the Buddha's L1 is 5.7 / 4.7 / 4.1% with 16 / 32 /
-64 rays (17.0% without the gather) for +3 / +5 / +11 CPU s on the solve's ~18 (CHANGELOG.md)."""
+"""Cosine rays per gather patch of the final ray gather (:mod:`.ray_gather`), iterated to
+convergence, at the default epsilon (:func:`samples_for` scales it with epsilon)."""
 SAMPLE_LIMITS = ((8, 256), (4, 128))
 """Least and most final-gather rays and light samples that :func:`samples_for` gives."""
 
