@@ -192,8 +192,7 @@ def atomic_savez(path: str | Path, compress: bool = True, /, **arrays: np.ndarra
 
 CSV_CHUNK = 1 << 12
 """Rows formatted at a time by :func:`atomic_write_csv` (its memory: a few copies of one
-chunk's text per thread; 4,096 rows held ~0.1 GB less than 16,384 on a 200k-row clusters
-table, at the same CPU time)."""
+chunk's text per thread)."""
 CSV_THREADS = 2
 """Threads formatting chunks of :func:`atomic_write_csv` (Arrow's kernels release the GIL)."""
 

@@ -47,8 +47,7 @@ PATCH_BOOST = 64
 (A_g / Ā)^(2/3)`` with ``Ā`` the mean patch area, the allocation that minimises the
 area-weighted error for equal per-ray variances): the few large faces of a room, many times
 a statue patch's area, get their share, which the reference's per-face cap of 16 withholds
-once the patches are many (on room_buddha_400k the room's L1 0.550 → 0.471% for 4% more
-rays; on room_buddha only the light's faces pass 16, 0.4% more rays)."""
+once the patches are many (measurements: CHANGELOG.md)."""
 RAYS_PER_BLOCK = 1 << 20
 """Rays traced per batch (whole patches per batch; results do not depend on it)."""
 

@@ -293,8 +293,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         (repeatedly, re-checked every iteration), up to this (``visibility_rays``: never).
         None: ``visibility_rays`` (no resampling) under the converged final ray gather
         (``final_rays > 0``, ``final_passes=0``), whose fixed point does not depend on the
-        links (on room_buddha the same errors to every digit shown, a third of the links'
-        CPU time), else :data:`DEFAULT_MAX_SAMPLES`.
+        links, else :data:`DEFAULT_MAX_SAMPLES`.
     rel_noise : float
         A kept link also gets more samples while its predicted relative standard error
         exceeds this.
