@@ -118,7 +118,7 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
     node_at, right_at, _, split_slot = preorder(
         tree.left, tree.right, tree.root, tree.n_faces, node
     )
-    rows = internal_rows(node_at, right_at, split_slot, tree.n_faces)
+    kids, split_row, _ = internal_rows(node_at, right_at, split_slot, tree.n_faces)
     C, F = tree.n_nodes, mesh.n_faces
 
     def size(*arrays) -> int:
@@ -132,16 +132,21 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
                                                  attrs.half_extents, attrs.side_areas,
                                                  attrs.nupa_obb, attrs.nupa_world),
         "packed attributes": packed.rows.nbytes,
+        "nupa plan": size(*(a for a in packed.plan.arrays() if isinstance(a, np.ndarray))),
         "statistics": size(stats.A, stats.n_faces, stats.n_exc, stats.dx_max, stats.dx_argmax,
                            stats._sums, stats._part, stats._nviol, stats._worst, stats.order),
-        # (the engine frees setup.box once kid_boxes has copied its rows, and the pre-order
-        # slots once it has its internal rows)
-        "vpa tables": size(setup.pts, setup.af, st, lg, node, kid, *rows),
+        # (the engine frees setup.box once kid_boxes has copied its rows, the pre-order slots
+        # and the splits' nodes once it has its internal rows, and their node ids with the
+        # statistics reading the rows in place)
+        "vpa tables": size(setup.pts, setup.af, st, lg, kid, kids, split_row),
         # the engine's rows of the internal nodes, read in place by the statistics; a count
         # row per thread
         "vpa block (internal rows)": block * (C - F) * 8,
         "row scratch (2 threads)": 2 * (C - F) * 4,
-        "nupa block (internal nodes)": block * (C - F) * 8,
+        # the NUPA is summed inside the statistics kernel: a row per unit root and top node
+        # per block, and a stack of the deepest unit's height per task (2 threads)
+        "nupa unit and top rows": block * 8 * (len(packed.plan.units) + len(packed.plan.top)
+                                               + 2 * (packed.plan.height + 1)),
         # the pairs' int32 DFS positions and one int32 split per ray (centroid: a ray per pair)
         "front pairs and splits": 8 * _front_count(setup.af, block),
     }  # fmt: skip
@@ -220,14 +225,14 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
 
     A profiling replica of :func:`harness.vpa.engine.shared_blocks`'s loop: the same
     kernels on the same arrays, but the statistics run after each block instead of beside
-    the next block's rays, so each kernel's CPU time is its own (``statistics`` includes its
-    NUPA pass, also timed alone as ``nupa``). ``per_face_dir_ns`` is
+    the next block's rays, so each kernel's CPU time is its own (``statistics`` includes the
+    NUPA, summed inside it). ``per_face_dir_ns`` is
     CPU-ns per face and direction (per face for the once-per-model steps)."""
     import harness.vpa.engine as eng
     from harness.attributes import compute_attributes
     from harness.config import StatsConfig
     from harness.directions import sphere_directions
-    from harness.estimators import pack, packed_nupa
+    from harness.estimators import pack
     from harness.hierarchy import cached_hierarchy
     from harness.pipeline import load_for_run
     from harness.rays import RayScene
@@ -285,7 +290,6 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
                 jparts = [(ja + a, ja + b) for a, b in eng._split(jb - ja, scene.threads)]
                 timed("rows", eng.pmap, scene, eng._rows, jparts, starts, pp, 1, split, r0,
                       slots, setup.af, dblk, val_t[:d], no_counts)  # fmt: skip
-            timed("nupa", packed_nupa, packed, dblk)
             vpa_rows = VpaRows(val_t[:d], setup.dirs[j0 : j0 + d], 1)
             timed("statistics", stats.add_estimators, j0, packed, dblk, vpa_rows)
     depth = tr.depth[: tr.n_faces]

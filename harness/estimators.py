@@ -21,7 +21,7 @@ All dot products are written out in compiled code in one fixed order, so
 
 Each formula is written once, as a scalar kernel for one cluster and one direction
 (``_dot``, ``_interpolate``, ``_box_area``); the array kernels and the fused path
-(:func:`pack`, :func:`packed_nupa`, :func:`cluster_values`) both call it, so they
+(:func:`pack`, :func:`leaf_nupa`, :func:`cluster_values`) both call it, so they
 give the same numbers bit for bit. The fused path serves the statistics kernel of
 :meth:`harness.stats.ExceptionStats.add_estimators`, which never builds the
 (C, D) arrays.
@@ -152,26 +152,21 @@ def _clipped_dots(vecs, dirs):
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def _nupa(an, left, right, dirs, first=0):
+def _nupa(an, left, right, dirs):
     """Leaves' (a_f·ω)⁺, then node = left + right; parallel over groups of 8 directions
-    (a cache line of a result row each), every value the same operation. Rows of nodes
-    ``first..C-1`` only (``first = F``: the internal nodes; the leaves below ``first`` are
-    computed where a parent needs them)."""
+    (a cache line of a result row each), every value the same operation."""
     n_leaves = an.shape[0]
     n, d = len(left), dirs.shape[0]
-    out = np.empty((n - first, d))
+    out = np.empty((n, d))
     for g in numba.prange((d + 7) // 8):
         k0, k1 = 8 * g, min(d, 8 * g + 8)
-        for f in range(first, n_leaves):
+        for f in range(n_leaves):
             for k in range(k0, k1):
-                out[f - first, k] = _leaf_nupa(an, f, dirs[k, 0], dirs[k, 1], dirs[k, 2])
+                out[f, k] = _leaf_nupa(an, f, dirs[k, 0], dirs[k, 1], dirs[k, 2])
         for c in range(n_leaves, n):
             a, b = left[c], right[c]
             for k in range(k0, k1):
-                w0, w1, w2 = dirs[k, 0], dirs[k, 1], dirs[k, 2]
-                va = out[a - first, k] if a >= first else _leaf_nupa(an, a, w0, w1, w2)
-                vb = out[b - first, k] if b >= first else _leaf_nupa(an, b, w0, w1, w2)
-                out[c - first, k] = va + vb
+                out[c, k] = out[a, k] + out[b, k]
     return out
 
 
@@ -237,6 +232,146 @@ ROW_SUPA, ROW_NUPA, ROW_OBB, ROW_OBB_BOX, ROW_AABB, ROW_BOX = range(len(TILE_VAL
 """Their rows in :func:`cluster_values`'s output."""
 
 
+UNIT = 2048
+"""Largest subtree (nodes) whose NUPA the fused kernel sums on one thread, children before
+parents with a stack as deep as the subtree (:class:`NupaPlan`)."""
+TASK_ROWS = 1024
+"""Rows per parallel task of the fused kernel (whole units)."""
+
+
+@dataclass(frozen=True, eq=False)
+class NupaPlan:
+    """The order in which the fused kernel sums the NUPA bottom-up (node = left + right, as
+    :func:`nupa`) with no (C, d) array: the tree cut into *units*, the maximal subtrees of at
+    most :data:`UNIT` nodes (contiguous in pre-order), each summed in reverse pre-order on
+    one thread with a stack of ``height`` rows, and the few nodes above them (the *top*),
+    summed last from their children's rows.
+
+    Attributes
+    ----------
+    units : (U, 3) int64
+        Each unit's first and end pre-order slot and the internal nodes before its end.
+    tasks : (T + 1,) int64
+        Parallel tasks: units ``tasks[t]..tasks[t+1]-1``.
+    top : (N, 4) int64
+        Each top node's slot, its left and right child (its top index, or ``-1 - u`` for
+        unit ``u``) and the internal nodes before its slot.
+    height : int
+        The deepest unit's height (nodes on its longest root-to-leaf path).
+    slot_row, row_inner : (C,) int64, or (0,) when the rows are in pre-order
+        The row of each pre-order slot and each row's rank among the internal rows.
+    """
+
+    units: np.ndarray
+    tasks: np.ndarray
+    top: np.ndarray
+    height: int
+    slot_row: np.ndarray
+    row_inner: np.ndarray
+
+    def arrays(self) -> tuple:
+        """The plan as the tuple the kernels take."""
+        return (self.units, self.tasks, self.top, self.height, self.slot_row, self.row_inner)
+
+
+@numba.njit(cache=True)
+def _plan(left, right, n_faces, order, n_top, unit, task_rows):
+    """:func:`nupa_plan`'s pre-order walk (explicit stack, right child pushed first)."""
+    C = len(left)
+    F = (C + 1) // 2
+    node_at = np.empty(C, np.int64)
+    units = np.empty((n_top + 1, 3), np.int64)
+    heights = np.zeros(n_top + 1, np.int64)
+    top = np.empty((n_top, 4), np.int64)
+    cap = 64
+    stack = np.empty((cap, 3), np.int64)  # node, unit (-1 above the units), depth in it
+    stack[0, 0], stack[0, 1], stack[0, 2] = C - 1, -1, 0
+    sp, nt, nu, inner = 1, 0, 0, 0
+    identity = len(order) == C
+    for s in range(C):
+        sp -= 1
+        c, u, dep = stack[sp, 0], stack[sp, 1], stack[sp, 2]
+        node_at[s] = c
+        if identity and order[s] != c:
+            identity = False
+        if u < 0 and 2 * n_faces[c] - 1 > unit:
+            top[nt, 0], top[nt, 1], top[nt, 3] = s, s + 1, inner
+            top[nt, 2] = s + 2 * n_faces[left[c]]  # past the left subtree
+            nt += 1
+            inner += 1
+        elif u < 0:  # a unit's root
+            u, dep, size = nu, 0, 2 * n_faces[c] - 1
+            inner += (size - 1) // 2
+            units[u, 0], units[u, 1], units[u, 2] = s, s + size, inner
+            nu += 1
+        if u >= 0:
+            heights[u] = max(heights[u], dep + 1)
+        if c >= F:
+            if sp + 2 > cap:
+                cap *= 2
+                grown = np.empty((cap, 3), np.int64)
+                grown[:sp] = stack[:sp]
+                stack = grown
+            stack[sp, 0], stack[sp, 1], stack[sp, 2] = right[c], u, dep + 1
+            stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2] = left[c], u, dep + 1
+            sp += 2
+    _refer(top, units)
+    return units, _tasks(units, task_rows), top, heights.max(), node_at, identity
+
+
+@numba.njit(cache=True)
+def _refer(top, units):
+    """The top nodes' children's slots (columns 1, 2) as references: a top index, or
+    ``-1 - u`` for unit ``u``."""
+    nt = len(top)
+    top_slots, unit_slots = top[:, 0].copy(), units[:, 0].copy()
+    for t in range(nt):
+        for j in (1, 2):
+            i = np.searchsorted(top_slots, top[t, j])
+            if i < nt and top_slots[i] == top[t, j]:
+                top[t, j] = i
+            else:
+                top[t, j] = -1 - np.searchsorted(unit_slots, top[t, j])
+
+
+@numba.njit(cache=True)
+def _tasks(units, task_rows):
+    """Runs of whole units of at least ``task_rows`` rows (the last one shorter)."""
+    tasks = [0]
+    rows = 0
+    for u in range(len(units)):
+        rows += units[u, 1] - units[u, 0]
+        if rows >= task_rows:
+            tasks.append(u + 1)
+            rows = 0
+    if tasks[-1] != len(units):
+        tasks.append(len(units))
+    return np.array(tasks, np.int64)
+
+
+def nupa_plan(attrs: ClusterAttrs, order: np.ndarray | None = None, unit: int = UNIT) -> NupaPlan:
+    """The :class:`NupaPlan` of ``attrs``'s tree for rows in ``order`` (row ``x``: cluster
+    ``order[x]``; None: row ``c`` is cluster ``c``). O(C), once per model."""
+    n_faces = np.asarray(attrs.n_faces, np.int64)
+    n_top = int(np.count_nonzero(2 * n_faces - 1 > unit))
+    ids = np.empty(0, np.int64) if order is None else np.asarray(order, np.int64)
+    units, tasks, top, height, node_at, identity = _plan(
+        attrs.left, attrs.right, n_faces, ids, n_top, int(unit), TASK_ROWS
+    )
+    none = np.empty(0, np.int64)
+    if identity:
+        return NupaPlan(units, tasks, top, int(height), none, none)
+    C = len(n_faces)
+    if order is None:
+        slot_row, ids = node_at, np.arange(C)
+    else:
+        row_of = np.empty(C, np.int64)
+        row_of[ids] = np.arange(C)
+        slot_row = row_of[node_at]
+    row_inner = np.cumsum(ids >= len(attrs.face_area_normals)) - 1
+    return NupaPlan(units, tasks, top, int(height), slot_row, row_inner)
+
+
 @dataclass(frozen=True, eq=False)
 class Packed:
     """Cluster attributes laid out for the fused kernels (one row per cluster).
@@ -247,15 +382,15 @@ class Packed:
         S (3), frame x, y, z rows (9), ``nupa_obb`` (6), ``nupa_world`` (6), side areas
         (3); row ``x`` is cluster ``order[x]``.
     face_area_normals : (F, 3) float64
-    left, right : (C,) int64
+    plan : NupaPlan
+        How the fused kernel sums the NUPA of the rows.
     order : (C,) int64 or None
         The rows' clusters (None: row ``c`` is cluster ``c``).
     """
 
     rows: np.ndarray
     face_area_normals: np.ndarray
-    left: np.ndarray
-    right: np.ndarray
+    plan: NupaPlan
     order: np.ndarray | None = None
 
     @property
@@ -264,8 +399,8 @@ class Packed:
 
 
 def pack(attrs: ClusterAttrs, order: np.ndarray | None = None) -> Packed:
-    """Lay out ``attrs`` for :func:`cluster_values` (O(C), once per model), the clusters in
-    ``order`` if given (row ``x``: cluster ``order[x]``)."""
+    """Lay out ``attrs`` for :func:`cluster_values` and the fused NUPA (O(C), once per model),
+    the clusters in ``order`` if given (row ``x``: cluster ``order[x]``)."""
     parts = [attrs.S, attrs.frame.reshape(-1, 9), attrs.nupa_obb, attrs.nupa_world,
              attrs.side_areas]  # fmt: skip
     rows = np.empty((len(attrs.S), sum(p.shape[1] for p in parts)))
@@ -276,17 +411,9 @@ def pack(attrs: ClusterAttrs, order: np.ndarray | None = None) -> Packed:
     return Packed(
         rows=rows,
         face_area_normals=attrs.face_area_normals,
-        left=attrs.left,
-        right=attrs.right,
+        plan=nupa_plan(attrs, order),
         order=None if order is None else np.asarray(order, np.int64),
     )
-
-
-def packed_nupa(packed: Packed, dirs: np.ndarray) -> np.ndarray:
-    """:func:`nupa` of the internal nodes from the packed layout: rows ``F..C-1`` of the same
-    (C, d) float64 array (a leaf's is :func:`leaf_nupa`, computed where it is needed)."""
-    an = packed.face_area_normals
-    return _nupa(an, packed.left, packed.right, _dirs(dirs), len(an))
 
 
 @numba.njit(cache=True)

@@ -64,9 +64,8 @@ import numpy as np
 import pandas as pd
 
 from harness.config import StatsConfig
-from harness.estimators import TILE_VALUES, Packed, packed_nupa
+from harness.estimators import TILE_VALUES, Packed
 from harness.stats_kernels import (
-    CHUNK,
     SUM_PAIRS,
     SUM_SUPA,
     SUM_TILE,
@@ -74,6 +73,7 @@ from harness.stats_kernels import (
     accumulate_dx,
     accumulate_pair,
     accumulate_sum,
+    count_bad,
     fused_block,
 )
 from harness.vpa import VpaRows
@@ -148,12 +148,11 @@ class ExceptionStats:
         C = len(A)
         self.order = None if order is None else np.asarray(order, dtype=np.int64)
         self._slot = None  # the row of each cluster id (made for the outputs)
-        self._chunk_inner = None
         if self.order is not None:
             if self.order.shape != (C,):
                 raise ValueError(f"order has shape {self.order.shape}, expected {(C,)}")
             A, n_faces = A[self.order], n_faces[self.order]
-        self.A, self.n_faces = A, n_faces
+        self.A, self.n_faces = A, n_faces.astype(np.int32)  # (int64 in the outputs)
         self.n_directions = int(n_directions)
         self._thr = np.array(self.config.thresholds, dtype=np.float64) + self.config.eps
         # counters no larger than D (uint16 below 65,536 directions) and int32 direction
@@ -189,14 +188,6 @@ class ExceptionStats:
     def _rows(self, by_id: np.ndarray) -> np.ndarray:
         """Per-cluster values (first axis, by cluster id) in the accumulators' row order."""
         return by_id if self.order is None else by_id[self.order]
-
-    def _inner_before(self, n_faces: int) -> np.ndarray:
-        """Internal rows (cluster id >= ``n_faces``) before each chunk of the fused kernel."""
-        if self._chunk_inner is None:
-            ids = self.order if self.order is not None else np.arange(len(self.A))
-            inner = np.concatenate([[0], np.cumsum(ids >= n_faces)])
-            self._chunk_inner = inner[: len(ids) : CHUNK].copy()
-        return self._chunk_inner
 
     def _sum(self, col: int) -> np.ndarray:
         """Column ``col`` of the sums, by cluster id."""
@@ -250,11 +241,7 @@ class ExceptionStats:
             yield pair, self._sum(SUM_PAIRS + i), nviol, worst
 
     def _count_bad(self, vpa: np.ndarray) -> None:
-        # one pass over the block in the usual case (no NaN, nothing negative)
-        n_bad = vpa.size - np.count_nonzero(vpa >= 0)
-        if n_bad:
-            n_nan = np.count_nonzero(np.isnan(vpa))
-            self.vpa_bad += (n_nan, n_bad - n_nan)
+        self.vpa_bad += count_bad(vpa.reshape(vpa.shape[0], -1))  # (no block-sized temporaries)
 
     def add(self, first: int, blocks: Mapping[str, np.ndarray]) -> None:
         """Accumulate one block of directions ``first .. first + d - 1``.
@@ -330,7 +317,7 @@ class ExceptionStats:
         d = len(dirs)
         F = len(packed.face_area_normals)
         names = list(TILE_VALUES)
-        rows, leaves = np.empty((0, 0)), (np.empty((0, 3)), 1, np.empty(0, np.int64))
+        rows, leaves = np.empty((0, 0)), (np.empty((0, 3)), 1)
         if vpa is not None:
             if isinstance(vpa, VpaRows):
                 rows = np.ascontiguousarray(vpa.rows, dtype=np.float64)
@@ -339,7 +326,7 @@ class ExceptionStats:
                 if rows.shape != want:
                     raise ValueError(f"vpa rows have shape {rows.shape}, expected {want}")
                 if inner:
-                    leaves = (np.ascontiguousarray(vpa.dirs), vpa.samples, self._inner_before(F))
+                    leaves = (np.ascontiguousarray(vpa.dirs), vpa.samples)
             else:
                 vpa = np.asarray(vpa, dtype=np.float64)
                 if vpa.shape != (C, d):
@@ -357,10 +344,9 @@ class ExceptionStats:
         pairs = np.array(
             [[names.index(PAIRS[i][0]), names.index(PAIRS[i][1]), i] for i in use], np.int64
         ).reshape(-1, 3)
-        nupa = packed_nupa(packed, dirs)
         ids = self.order if self.order is not None else np.empty(0, np.int64)
         fused_block(
-            (packed.rows, ids), packed.face_area_normals, nupa, (rows, *leaves),
+            (packed.rows, ids), packed.face_area_normals, packed.plan.arrays(), (rows, *leaves),
             np.ascontiguousarray(dirs.T), self.A, pairs, self._tiles(first, d), self._checks(),
             self._dx(),
         )  # fmt: skip
@@ -426,7 +412,7 @@ class ExceptionStats:
         ids = self._ids
         cols: dict[str, np.ndarray] = {
             "cluster": np.arange(len(self.A)),
-            "faces": ids(self.n_faces),
+            "faces": ids(self.n_faces).astype(np.int64),
             "area": ids(self.A),
         }
         if self.has_dx:

@@ -31,7 +31,7 @@ from harness.vpa.leaves import leaf_vpa
 SUM_TILE = 32
 """Directions per tile of the sums over directions (:mod:`harness.stats`)."""
 CHUNK = 256
-"""Clusters per parallel chunk of the fused kernel."""
+"""Top nodes per parallel chunk of the fused kernel (:class:`harness.estimators.NupaPlan`)."""
 SUM_SUPA, SUM_VPA, SUM_PAIRS = 0, 1, 2
 """Columns of the sums: SUPA, VPA, then the squared gap of pair ``r`` at ``SUM_PAIRS + r``."""
 ROW_VPA = len(TILE_VALUES)
@@ -159,10 +159,25 @@ def accumulate_dx(supa, vpa, A, first, dx):
 
 
 @numba.njit(cache=True)
+def count_bad(vrows):
+    """NaN values and values below 0 in the (d, n) VPA rows (no temporary arrays)."""
+    n_nan, n_neg = 0, 0
+    for q in range(vrows.shape[0]):
+        for x in range(vrows.shape[1]):
+            v = vrows[q, x]
+            if not v >= 0.0:
+                if v != v:
+                    n_nan += 1
+                else:
+                    n_neg += 1
+    return n_nan, n_neg
+
+
+@numba.njit(cache=True)
 def _vpa_values(vpa, x, y, c, an, out):
-    """The VPA of row ``x`` (cluster ``c``) into ``out`` (:func:`fused_block`'s ``vpa``;
-    ``y``: the next internal row, returned advanced past this one's)."""
-    vrows, leaf_dirs, k, _ = vpa
+    """The VPA of row ``x`` (cluster ``c``, internal row ``y``) into ``out``
+    (:func:`fused_block`'s ``vpa``)."""
+    vrows, leaf_dirs, k = vpa
     if leaf_dirs.shape[0] == 0:
         for q in range(len(out)):
             out[q] = vrows[q, x]
@@ -172,59 +187,108 @@ def _vpa_values(vpa, x, y, c, an, out):
     else:
         for q in range(len(out)):
             out[q] = vrows[q, y]
-        y += 1
-    return y
+
+
+@numba.njit(cache=True)
+def _row_stats(x, c, y, vals, xs, data, tiles, checks, dx):
+    """The statistics of row ``x`` (cluster ``c``, internal row ``y``) with its NUPA in
+    ``vals[ROW_NUPA]``: the other values (:func:`harness.estimators.cluster_values`, the
+    VPA), then the per-cluster kernels of :func:`accumulate_sum`, :func:`accumulate_pair`
+    and :func:`accumulate_dx`."""
+    rows, an, vpa, dirs_t, A, pairs = data
+    has_vpa = vpa[0].shape[0] > 0
+    cluster_values(rows, x, dirs_t, vals)
+    if has_vpa:
+        _vpa_values(vpa, x, y, c, an, vals[ROW_VPA])
+    _tile_sum(vals[ROW_SUPA], tiles, x, SUM_SUPA, False)
+    if has_vpa:
+        _tile_sum(vals[ROW_VPA], tiles, x, SUM_VPA, False)
+    inv = _inverse(A[x])
+    for p in range(pairs.shape[0]):
+        _scaled_gap(vals[pairs[p, 0]], vals[pairs[p, 1]], inv, xs)
+        r = pairs[p, 2]
+        _tile_sum(xs, tiles, x, SUM_PAIRS + r, True)
+        _gap_checks(xs, checks, x, r)
+    if has_vpa:
+        _scaled_diff(vals[ROW_SUPA], vals[ROW_VPA], A[x], xs)
+        _exceptions(xs, tiles[0], dx, x)
+
+
+@numba.njit(cache=True)
+def _node_sum(left, right, out):
+    """A node's NUPA from its children's: ``out[k] = left[k] + right[k]`` (:func:`nupa`)."""
+    for k in range(len(out)):
+        out[k] = left[k] + right[k]
+
+
+@numba.njit(cache=True)
+def _child_row(ref, top_vals, unit_vals):
+    """The NUPA row of a top node's child: top node ``ref``, or unit ``-1 - ref``'s root."""
+    return top_vals[ref] if ref >= 0 else unit_vals[-1 - ref]
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def fused_block(clusters, an, nupa, vpa, dirs_t, A, pairs, tiles, checks, dx):  # noqa: PLR0913 (kernel on flat arrays)
+def fused_block(clusters, an, plan, vpa, dirs_t, A, pairs, tiles, checks, dx):  # noqa: PLR0913 (kernel on flat arrays)
     """Estimators of one direction block, straight into the accumulators.
 
     ``clusters = (rows, ids)``: :attr:`harness.estimators.Packed.rows` and the cluster id of
     each row (no entries: row ``c`` is cluster ``c``), the order of the rows of ``A`` and of
     every accumulator too; ``an``: the (F, 3) face area normals (a leaf's NUPA,
-    :func:`harness.estimators.leaf_nupa`); ``nupa``: the block's NUPA of the internal
-    nodes by id, (C − F, d); ``vpa = (rows, leaf_dirs, k, inner_before)``: the block's VPA
-    as (d, C) rows in row order, or no rows (no VPA), or, with ``leaf_dirs`` (d, 3), rows
-    of the internal clusters only (in row order; ``inner_before``: how many come before
-    each chunk), a leaf's VPA being :func:`harness.vpa.leaves.leaf_vpa` along ``leaf_dirs``
-    with ``k`` samples. ``pairs`` rows are (upper value, lower value, accumulator column),
-    values in :data:`~harness.estimators.TILE_VALUES` order then ``vpa``. Chunks of rows run
-    in parallel. Per row: all values of the block
-    (:func:`harness.estimators.cluster_values`), then the statistics of
-    :func:`accumulate_sum`, :func:`accumulate_pair` and :func:`accumulate_dx`, by the same
-    per-cluster kernels.
+    :func:`harness.estimators.leaf_nupa`); ``plan``:
+    :meth:`harness.estimators.NupaPlan.arrays`, how the NUPA is summed, children before
+    parents, with no (C, d) array; ``vpa = (rows, leaf_dirs, k)``: the block's VPA as (d, C)
+    rows in row order, or no rows (no VPA), or, with ``leaf_dirs`` (d, 3), rows of the
+    internal clusters only (in row order), a leaf's VPA being
+    :func:`harness.vpa.leaves.leaf_vpa` along ``leaf_dirs`` with ``k`` samples. ``pairs``
+    rows are (upper value, lower value, accumulator column), values in
+    :data:`~harness.estimators.TILE_VALUES` order then ``vpa``. The plan's tasks run in
+    parallel, each unit in reverse pre-order with its NUPA rows on a stack; then the top
+    nodes' NUPA (children first) and, in parallel, their statistics. Per row:
+    :func:`_row_stats`. Each row's accumulators are written by one thread in direction
+    order, so the results do not depend on the plan or the thread count.
     """
     rows, ids = clusters
-    vrows, leaf_dirs, _, inner_before = vpa
-    C, F = rows.shape[0], an.shape[0]
+    units, tasks, top, height, slot_row, row_inner = plan
+    F = an.shape[0]
     d = dirs_t.shape[1]
-    has_vpa = vrows.shape[0] > 0
+    mapped = slot_row.shape[0] > 0
     has_ids = ids.shape[0] > 0
-    by_leaf = leaf_dirs.shape[0] > 0
-    first = tiles[0]
-    for chunk in numba.prange((C + CHUNK - 1) // CHUNK):
+    unit_vals = np.empty((units.shape[0], d))
+    for t in numba.prange(len(tasks) - 1):
         vals = np.empty((ROW_VPA + 1, d))
         xs = np.empty(d)
-        y = inner_before[chunk] if by_leaf else 0  # the next internal row of vrows
-        for x in range(chunk * CHUNK, min(C, (chunk + 1) * CHUNK)):
+        stack = np.empty((height + 1, d))
+        nupa = vals[ROW_NUPA]
+        for u in range(tasks[t], tasks[t + 1]):
+            y = units[u, 2]  # internal rows before the unit's end
+            sp = 0
+            for s in range(units[u, 1] - 1, units[u, 0] - 1, -1):
+                x = slot_row[s] if mapped else s
+                c = ids[x] if has_ids else x
+                if c < F:
+                    leaf_nupa(an, c, dirs_t, nupa)
+                else:  # the left child's row on top, the right's below
+                    _node_sum(stack[sp - 1], stack[sp - 2], nupa)
+                    sp -= 2
+                    y -= 1
+                stack[sp] = nupa
+                sp += 1
+                yx = row_inner[x] if mapped else y
+                _row_stats(x, c, yx, vals, xs, (rows, an, vpa, dirs_t, A, pairs), tiles, checks, dx)
+            unit_vals[u] = stack[0]
+    n_top = top.shape[0]
+    top_vals = np.empty((n_top, d))
+    for i in range(n_top - 1, -1, -1):  # children (later slots) first
+        l_row = _child_row(top[i, 1], top_vals, unit_vals)
+        r_row = _child_row(top[i, 2], top_vals, unit_vals)
+        _node_sum(l_row, r_row, top_vals[i])
+    for g in numba.prange((n_top + CHUNK - 1) // CHUNK):
+        vals = np.empty((ROW_VPA + 1, d))
+        xs = np.empty(d)
+        for i in range(g * CHUNK, min(n_top, (g + 1) * CHUNK)):
+            s = top[i, 0]
+            x = slot_row[s] if mapped else s
             c = ids[x] if has_ids else x
-            cluster_values(rows, x, dirs_t, vals)
-            if c < F:
-                leaf_nupa(an, c, dirs_t, vals[ROW_NUPA])
-            else:
-                vals[ROW_NUPA, :] = nupa[c - F]
-            if has_vpa:
-                y = _vpa_values(vpa, x, y, c, an, vals[ROW_VPA])
-            _tile_sum(vals[ROW_SUPA], tiles, x, SUM_SUPA, False)
-            if has_vpa:
-                _tile_sum(vals[ROW_VPA], tiles, x, SUM_VPA, False)
-            inv = _inverse(A[x])
-            for p in range(pairs.shape[0]):
-                _scaled_gap(vals[pairs[p, 0]], vals[pairs[p, 1]], inv, xs)
-                r = pairs[p, 2]
-                _tile_sum(xs, tiles, x, SUM_PAIRS + r, True)
-                _gap_checks(xs, checks, x, r)
-            if has_vpa:
-                _scaled_diff(vals[ROW_SUPA], vals[ROW_VPA], A[x], xs)
-                _exceptions(xs, first, dx, x)
+            vals[ROW_NUPA] = top_vals[i]
+            yx = row_inner[x] if mapped else top[i, 3]
+            _row_stats(x, c, yx, vals, xs, (rows, an, vpa, dirs_t, A, pairs), tiles, checks, dx)

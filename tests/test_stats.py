@@ -428,3 +428,47 @@ def test_merged_tiles_identical_to_one_pass():
     assert (whole.dx_argmax == dx.argmax(axis=1)).all() and (dx.argmax(axis=1) == 10).any()
     with pytest.raises(ValueError, match="overlap"):
         driver.merge(part.state())
+
+
+def test_fused_nupa_in_small_units_is_bit_identical():
+    """The fused kernel's NUPA summed in units of a few nodes with many top nodes above them
+    (and in one unit, the default on a small model), with the rows in pre-order, in another
+    order or by id: the statistics of the public estimators' arrays, bit for bit."""
+    from dataclasses import replace
+
+    from harness.attributes import compute_attributes
+    from harness.directions import sphere_directions
+    from harness.estimators import ESTIMATORS, nupa_plan, pack
+    from harness.hierarchy import build_hierarchy
+    from harness.procedural import teacup
+    from harness.vpa import VpaRows, check_dirs, pre_order_nodes
+    from harness.vpa.leaves import leaf_vpa
+
+    mesh = teacup()
+    tree = build_hierarchy(mesh)
+    at = compute_attributes(mesh, tree)
+    dirs = sphere_directions(36)
+    D, C, F = len(dirs), tree.n_nodes, tree.n_faces
+    rng = np.random.default_rng(5)
+    nu, su = ESTIMATORS["nupa"](at, dirs), ESTIMATORS["supa"](at, dirs)
+    vpa = np.where(rng.random(nu.shape) < 0.3, su, nu * rng.random(nu.shape))
+    vdirs = check_dirs(dirs)  # the leaves as the engine has them
+    vpa[:F] = [[leaf_vpa(mesh.area_normals, c, w, 1)[0] for w in vdirs] for c in range(F)]
+    ref = ExceptionStats(at.A, at.n_faces, D)
+    ref.add(0, {name: f(at, dirs) for name, f in ESTIMATORS.items()} | {"vpa": vpa})
+    assert ref.summary()["n_gt_0.01"] > 0
+    for order in (pre_order_nodes(tree), rng.permutation(C), None):
+        ids = np.arange(C) if order is None else order
+        for unit in (1, 7, 64, C):
+            plan = nupa_plan(at, order, unit)
+            assert len(plan.top) == np.count_nonzero(2 * at.n_faces - 1 > unit)
+            assert len(plan.units) == len(plan.top) + 1 and plan.height <= min(unit, C)
+            packed = replace(pack(at, order), plan=plan)
+            st = ExceptionStats(at.A, at.n_faces, D, order=order)
+            for j0, j1 in ((0, 7), (7, D)):
+                inner = ids[ids >= F]
+                rows = VpaRows(np.ascontiguousarray(vpa[inner, j0:j1].T), vdirs[j0:j1])
+                st.add_estimators(j0, packed, dirs[j0:j1], rows)
+            assert st.summary() == ref.summary()
+            pd.testing.assert_frame_equal(st.clusters(), ref.clusters(), check_exact=True)
+            pd.testing.assert_frame_equal(st.bounds(), ref.bounds(), check_exact=True)

@@ -224,10 +224,10 @@ def internal_rows(node_at, right_at, split_slot, n_faces):
 
     Returns
     -------
-    kids : (max(F - 1, 0), 2) int64
+    kids : (max(F - 1, 0), 2) int32
         Each internal row's left and right child: its row, or ``-1 - p`` for the leaf at DFS
         position ``p``.
-    split_row : (max(F - 1, 1),) int64
+    split_row : (max(F - 1, 1),) int32
         The row of the node owning each split.
     inner : (max(F - 1, 0),) int64
         The node id of each row.
@@ -242,14 +242,14 @@ def internal_rows(node_at, right_at, split_slot, n_faces):
         else:  # (leaves come in DFS order)
             rank[x] = -1 - n_leaf
             n_leaf += 1
-    kids = np.empty((n_in, 2), np.int64)
+    kids = np.empty((n_in, 2), np.int32)  # (rows and positions < F < 2**31)
     inner = np.empty(n_in, np.int64)
     for x in range(C):
         y = rank[x]
         if y >= 0:
             kids[y, 0], kids[y, 1] = rank[x + 1], rank[right_at[x]]
             inner[y] = node_at[x]
-    return kids, rank[split_slot], inner
+    return kids, rank[split_slot].astype(np.int32), inner
 
 
 @numba.njit(cache=True)
@@ -415,7 +415,7 @@ def shared_blocks(  # noqa: PLR0913 (vpa_blocks's arguments)
     setup.box = None  # the walk reads the children's rows of kid_box only
     node_at, right_at, _, split_slot = preorder(tr.left, tr.right, tr.root, tr.n_faces, split_node)
     kids, split_row, inner = internal_rows(node_at, right_at, split_slot, tr.n_faces)
-    del node_at, right_at, split_slot
+    del node_at, right_at, split_slot, split_node
     n_rows = len(inner)
     if pre_order:
         inner = None  # (only for the copy by node id)
