@@ -102,7 +102,7 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
     from harness.pipeline import load_for_run
     from harness.stats import ExceptionStats
     from harness.vpa import pre_order_nodes
-    from harness.vpa.engine import Setup, internal_rows
+    from harness.vpa.engine import TRACE_DIRS, Setup, internal_rows
     from harness.vpa.tree_queries import kid_boxes, lca_table, preorder
 
     mesh = load_for_run(spec)
@@ -147,8 +147,9 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
         # per block, and a stack of the deepest unit's height per task (2 threads)
         "nupa unit and top rows": block * 8 * (len(packed.plan.units) + len(packed.plan.top)
                                                + 2 * (packed.plan.height + 1)),
-        # the pairs' int32 DFS positions and one int32 split per ray (centroid: a ray per pair)
-        "front pairs and splits": 8 * _front_count(setup.af, block),
+        # the pairs' int32 DFS positions and one int32 split per ray (centroid: a ray per pair),
+        # of the engine's TRACE_DIRS directions at a time
+        "front pairs and splits": 8 * _front_count(setup.af, TRACE_DIRS),
     }  # fmt: skip
     return pd.DataFrame(
         {"structure": list(groups), "bytes_per_face": [v / F for v in groups.values()]}
@@ -277,19 +278,23 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
             dblk = np.ascontiguousarray(setup.dirs[j0 : j0 + block])
             rblk = np.ascontiguousarray(setup.rdirs[j0 : j0 + block])
             d = len(dblk)
-            parts = eng._split(d, scene.threads)
-            starts, pp = timed("front_pairs", eng.front_pairs, scene, setup.af, dblk, parts)
-            for ja, jb in eng._chunks(starts, 1):
-                r0, r1 = int(starts[ja]), int(starts[jb])
-                split = np.empty(r1 - r0, np.int32)
-                timed(
-                    "walk", eng.pmap, scene, eng._shared_walk, eng.ray_ranges(scene, r1 - r0, r0),
-                    scene.fn_packet, scene.handle, eng._shared_filter.address, tables, starts, pp,
-                    1, split, r0, setup.pts, rblk, setup.launch, BOX_PAD,
-                )  # fmt: skip
-                jparts = [(ja + a, ja + b) for a, b in eng._split(jb - ja, scene.threads)]
-                timed("rows", eng.pmap, scene, eng._rows, jparts, starts, pp, 1, split, r0,
-                      slots, setup.af, dblk, val_t[:d], no_counts)  # fmt: skip
+            for c0 in range(0, d, eng.TRACE_DIRS):  # as eng._trace_block
+                c1 = min(c0 + eng.TRACE_DIRS, d)
+                dc, rc = dblk[c0:c1], rblk[c0:c1]
+                parts = eng._split(c1 - c0, scene.threads)
+                starts, pp = timed("front_pairs", eng.front_pairs, scene, setup.af, dc, parts)
+                for ja, jb in eng._chunks(starts, 1):
+                    r0, r1 = int(starts[ja]), int(starts[jb])
+                    split = np.empty(r1 - r0, np.int32)
+                    timed(
+                        "walk", eng.pmap, scene, eng._shared_walk,
+                        eng.ray_ranges(scene, r1 - r0, r0), scene.fn_packet, scene.handle,
+                        eng._shared_filter.address, tables, starts, pp, 1, split, r0, setup.pts,
+                        rc, setup.launch, BOX_PAD,
+                    )  # fmt: skip
+                    jparts = [(ja + a, ja + b) for a, b in eng._split(jb - ja, scene.threads)]
+                    timed("rows", eng.pmap, scene, eng._rows, jparts, starts, pp, 1, split, r0,
+                          slots, setup.af, dc, val_t[c0:c1], no_counts)  # fmt: skip
             vpa_rows = VpaRows(val_t[:d], setup.dirs[j0 : j0 + d], 1)
             timed("statistics", stats.add_estimators, j0, packed, dblk, vpa_rows)
     depth = tr.depth[: tr.n_faces]

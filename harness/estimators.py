@@ -251,8 +251,9 @@ class NupaPlan:
     ----------
     units : (U, 3) int64
         Each unit's first and end pre-order slot and the internal nodes before its end.
-    tasks : (T + 1,) int64
-        Parallel tasks: units ``tasks[t]..tasks[t+1]-1``.
+    tasks : (T, 3) int64
+        Parallel tasks: units ``tasks[t, 0]..tasks[t, 1]-1``, and the height of the deepest
+        (its stack's rows).
     top : (N, 4) int64
         Each top node's slot, its left and right child (its top index, or ``-1 - u`` for
         unit ``u``) and the internal nodes before its slot.
@@ -316,7 +317,7 @@ def _plan(left, right, n_faces, order, n_top, unit, task_rows):
             stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2] = left[c], u, dep + 1
             sp += 2
     _refer(top, units)
-    return units, _tasks(units, task_rows), top, heights.max(), node_at, identity
+    return units, _tasks(units, heights, task_rows), top, heights.max(), node_at, identity
 
 
 @numba.njit(cache=True)
@@ -335,18 +336,21 @@ def _refer(top, units):
 
 
 @numba.njit(cache=True)
-def _tasks(units, task_rows):
-    """Runs of whole units of at least ``task_rows`` rows (the last one shorter)."""
-    tasks = [0]
-    rows = 0
+def _tasks(units, heights, task_rows):
+    """Runs of whole units of at least ``task_rows`` rows (the last one shorter), with the
+    largest of their ``heights``."""
+    tasks = []
+    first, rows, height = 0, 0, 0
     for u in range(len(units)):
         rows += units[u, 1] - units[u, 0]
-        if rows >= task_rows:
-            tasks.append(u + 1)
-            rows = 0
-    if tasks[-1] != len(units):
-        tasks.append(len(units))
-    return np.array(tasks, np.int64)
+        height = max(height, heights[u])
+        if rows >= task_rows or u == len(units) - 1:
+            tasks.append((first, u + 1, height))
+            first, rows, height = u + 1, 0, 0
+    out = np.empty((len(tasks), 3), np.int64)
+    for t in range(len(tasks)):
+        out[t, 0], out[t, 1], out[t, 2] = tasks[t]
+    return out
 
 
 def nupa_plan(attrs: ClusterAttrs, order: np.ndarray | None = None, unit: int = UNIT) -> NupaPlan:

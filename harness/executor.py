@@ -37,7 +37,7 @@ import pandas as pd
 from harness.config import Config
 from harness.errors import HarnessError
 from harness.mesh import Mesh
-from harness.stages import Stages
+from harness.stages import Stages, map_large_arrays
 from harness.stats import SUM_TILE, ExceptionStats
 
 log = logging.getLogger(__name__)
@@ -91,6 +91,7 @@ def _prepare(spec: str, config: Config):
     key = (spec, config.hierarchy, os.environ.get("HARNESS_CACHE_DIR"))
     if key not in _PREPARED:
         _PREPARED.clear()
+        map_large_arrays()  # (as the driver: freed block arrays go back to the system)
         load_mesh(spec, {})
         mesh = _MESHES[spec]
         tree, _ = cached_hierarchy(mesh, config.hierarchy)

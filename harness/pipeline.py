@@ -28,7 +28,7 @@ from harness.estimators import ESTIMATORS, Packed, pack
 from harness.executor import EXECUTORS
 from harness.io import unique_names
 from harness.mesh import Mesh
-from harness.stages import Stages
+from harness.stages import Stages, map_large_arrays
 from harness.stats import SUM_TILE, ExceptionStats, threshold_label
 from harness.tree import ClusterTree
 from harness.vpa import VPA_ESTIMATORS, VpaRows, pre_order_nodes
@@ -419,6 +419,7 @@ def exceptions_experiment(
     from harness.io import atomic_savez, atomic_write_csv, atomic_write_json
 
     check_config(config)
+    map_large_arrays()  # (freed block arrays go back to the system)
     if not config.models:
         raise HarnessError(f"{config.source or config.name}: no models to run")
     if executor not in EXECUTORS:

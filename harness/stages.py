@@ -12,6 +12,7 @@ inside :func:`quiet` (``harness run -q``, and every sweep job: the experiments' 
 
 from __future__ import annotations
 
+import ctypes
 import resource
 import threading
 import time
@@ -37,6 +38,27 @@ def bar_disable(progress: bool = True) -> bool | None:
     """tqdm's ``disable`` for a bar: None (on a terminal only) or True (never: ``progress``
     off or inside :func:`quiet`)."""
     return None if progress and not _quiet else True
+
+
+_M_MMAP_THRESHOLD = -3
+"""glibc's ``mallopt`` parameter number of the mmap threshold (``malloc.h``)."""
+
+
+def map_large_arrays(nbytes: int = 1 << 17) -> bool:
+    """Fix glibc's mmap threshold at ``nbytes`` (its initial 128 KiB) for this process: every
+    larger allocation is a mapping of its own, returned to the system when freed.
+
+    By default glibc raises the threshold to the size of each freed mapping (up to 32 MiB),
+    so the arrays a long command allocates block after block then come from the heap, and
+    the heap keeps what they free resident (at 100k faces ~0.4 KB per face of the peak).
+    Returns False where there is no glibc ``mallopt`` (the setting is then left alone).
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    return bool(mallopt(_M_MMAP_THRESHOLD, int(nbytes)))
 
 
 def _status_kb(field: str) -> float:

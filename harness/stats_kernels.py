@@ -248,18 +248,18 @@ def fused_block(clusters, an, plan, vpa, dirs_t, A, pairs, tiles, checks, dx):  
     order, so the results do not depend on the plan or the thread count.
     """
     rows, ids = clusters
-    units, tasks, top, height, slot_row, row_inner = plan
+    units, tasks, top, _, slot_row, row_inner = plan
     F = an.shape[0]
     d = dirs_t.shape[1]
     mapped = slot_row.shape[0] > 0
     has_ids = ids.shape[0] > 0
     unit_vals = np.empty((units.shape[0], d))
-    for t in numba.prange(len(tasks) - 1):
+    for t in numba.prange(tasks.shape[0]):
         vals = np.empty((ROW_VPA + 1, d))
         xs = np.empty(d)
-        stack = np.empty((height + 1, d))
+        stack = np.empty((tasks[t, 2] + 1, d))
         nupa = vals[ROW_NUPA]
-        for u in range(tasks[t], tasks[t + 1]):
+        for u in range(tasks[t, 0], tasks[t, 1]):
             y = units[u, 2]  # internal rows before the unit's end
             sp = 0
             for s in range(units[u, 1] - 1, units[u, 0] - 1, -1):

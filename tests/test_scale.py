@@ -50,3 +50,27 @@ def test_profile_records_every_stage(tmp_path, capsys):
     assert (rows["wall_s"] > 0).all() and (rows["cpu_s"] >= 0).all()
     assert (rows["peak_rss_mb"] >= rows["rss_mb"] * 0.5).all()
     assert "it/s" not in capsys.readouterr().err  # no bars: stderr is not a terminal here
+
+
+def test_freed_large_arrays_go_back_to_the_system():
+    """With the mmap threshold fixed (as ``harness exceptions`` does), arrays allocated after
+    a 16 MiB one was freed are mappings of their own: freeing them lowers the RSS again
+    (by glibc's default the threshold rises to 16 MiB, the arrays come from the heap, and
+    with small arrays between them the heap keeps them resident)."""
+    import platform
+
+    from harness.stages import map_large_arrays, rss_mb
+
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return
+    assert map_large_arrays()
+    big = np.ones(16 << 17)
+    del big
+    before = rss_mb()
+    parts, pins = [], []
+    for _ in range(64):  # 64 arrays of 1 MiB, each followed by a small one that stays
+        parts.append(np.ones(1 << 17))
+        pins.append(np.ones(64))
+    assert rss_mb() > before + 48
+    del parts
+    assert rss_mb() < before + 16

@@ -31,8 +31,10 @@ from harness.embree import (
     filter_arguments,
     intersect_packet,
     packet_buffer,
+    ptr_f32,
     ptr_f64,
     ptr_i8,
+    ptr_i32,
     ptr_i64,
     set_lane,
 )
@@ -55,8 +57,10 @@ from harness.vpa.tree_queries import (
 log = logging.getLogger(__name__)
 
 MAX_RAYS = 1 << 25
-"""Rays traced at once (bounds memory: one int32 result per ray; a block of 32 directions of a
-2M-face model is one chunk)."""
+"""Rays traced at once (bounds memory: one int32 result per ray)."""
+TRACE_DIRS = 8
+"""Directions whose front-facing pairs and rays' splits are held at once (an int32 each:
+about 16 bytes per face and direction)."""
 
 
 class Setup:
@@ -147,7 +151,8 @@ def _shared_filter(args):
     m = c[_T_M]
     st = numba.carray(ptr_i64(c[_T_ST]), (c[_T_LEVELS], m))
     lg = numba.carray(ptr_i8(c[_T_LG]), c[_T_F] + 1)
-    kid_box = numba.carray(ptr_f64(c[_T_KID_BOX]), (2 * m, 8))
+    kid_box = numba.carray(ptr_f32(c[_T_KID_BOX]), (2 * m, 8))
+    kid_range = numba.carray(ptr_i32(c[_T_KID_BOX]), (2 * m, 8))  # (columns 6, 7)
     for i in range(n):
         if valid[i] != -1:
             continue
@@ -160,11 +165,11 @@ def _shared_filter(args):
             continue
         _, split, side = deciding(st, lg, fpos, g)
         c[b + _L_SPLIT] = split
-        row = kid_box[2 * split + side]
-        if row[7] - row[6] == 1.0:  # the child on f's side is f
+        row, rng = kid_box[2 * split + side], kid_range[2 * split + side]
+        if rng[7] - rng[6] == 1:  # the child on f's side is f
             ray_f[RAY_TFAR * n + i] = 0.0
             continue
-        c[b + _L_FIRST], c[b + _L_STOP] = np.int64(row[6]), np.int64(row[7])
+        c[b + _L_FIRST], c[b + _L_STOP] = rng[6], rng[7]
         exit_p = box_exit(cf[b + _L_P : b + _L_P + 3], cf[b + _L_W : b + _L_W + 3], row)
         ray_f[RAY_TFAR * n + i] = exit_p - cf[_T_LAUNCH] + cf[_T_PAD]
 
@@ -365,29 +370,35 @@ def _chunks(starts: np.ndarray, k: int) -> list[tuple[int, int]]:
 
 def _trace_block(scene, setup, tables, slots, dblk, rblk, val_t, cnt_t, reuse):
     """The rays of one block of directions into the rows of ``val_t`` (and ``cnt_t``, if it
-    has rows; :func:`_rows`), in chunks of whole directions (:func:`_chunks`); returns the
-    candidate hits seen. ``reuse`` (if given) is called once the first chunk is traced,
-    before any row is written: the walk, the bulk of the work, runs while the caller still
-    reads the previous block's rows. The pair lists live only while the block is traced."""
+    has rows; :func:`_rows`), :data:`TRACE_DIRS` directions at a time, each in chunks of
+    whole directions (:func:`_chunks`); returns the candidate hits seen. ``reuse`` (if given)
+    is called once the first chunk is traced, before any row is written: the walk runs while
+    the caller still reads the previous block's rows. The pair lists live only while their
+    directions are traced."""
     threads = scene.threads
-    starts, pp = front_pairs(scene, setup.af, dblk, _split(len(dblk), threads))
     k = setup.k
     seen = 0
-    for ja, jb in _chunks(starts, k):
-        r0, r1 = int(starts[ja]) * k, int(starts[jb]) * k
-        split = np.empty(r1 - r0, np.int32)  # (splits < F - 1 < 2**31)
-        walked = pmap(
-            scene, _shared_walk, ray_ranges(scene, r1 - r0, r0), scene.fn_packet, scene.handle,
-            _shared_filter.address, tables, starts, pp, k, split, r0, setup.pts, rblk,
-            setup.launch, BOX_PAD,
-        )  # fmt: skip
-        seen += sum(walked)
-        scene.count(r1 - r0)
-        if ja == 0 and reuse is not None:
-            reuse()
-        jparts = [(ja + a, ja + b) for a, b in _split(jb - ja, threads)]
-        pmap(scene, _rows, jparts, starts, pp, k, split, r0, slots, setup.af, dblk, val_t, cnt_t)
-        del split  # (before the next chunk's)
+    for c0 in range(0, len(dblk), TRACE_DIRS):
+        c1 = min(c0 + TRACE_DIRS, len(dblk))
+        dirs, rdirs = dblk[c0:c1], rblk[c0:c1]
+        rows = (val_t[c0:c1], cnt_t[c0:c1] if cnt_t.shape[0] else cnt_t)
+        starts, pp = front_pairs(scene, setup.af, dirs, _split(c1 - c0, threads))
+        for ja, jb in _chunks(starts, k):
+            r0, r1 = int(starts[ja]) * k, int(starts[jb]) * k
+            split = np.empty(r1 - r0, np.int32)  # (splits < F - 1 < 2**31)
+            walked = pmap(
+                scene, _shared_walk, ray_ranges(scene, r1 - r0, r0), scene.fn_packet,
+                scene.handle, _shared_filter.address, tables, starts, pp, k, split, r0,
+                setup.pts, rdirs, setup.launch, BOX_PAD,
+            )  # fmt: skip
+            seen += sum(walked)
+            scene.count(r1 - r0)
+            if c0 == 0 and ja == 0 and reuse is not None:
+                reuse()
+            jparts = [(ja + a, ja + b) for a, b in _split(jb - ja, threads)]
+            pmap(scene, _rows, jparts, starts, pp, k, split, r0, slots, setup.af, dirs, *rows)
+            del split  # (before the next chunk's)
+        del starts, pp  # (before the next directions')
     return seen
 
 

@@ -101,16 +101,33 @@ def lca_table(left, right, end, depth, n_faces):
 
 
 @numba.njit(cache=True)
+def _outward(x, up):
+    """``x`` as a float32 rounded away from the box's inside (up for a maximum)."""
+    f = np.float32(x)
+    if up and np.float64(f) < x:
+        f = np.nextafter(f, np.float32(np.inf))
+    elif not up and np.float64(f) > x:
+        f = np.nextafter(f, np.float32(-np.inf))
+    return f
+
+
+@numba.njit(cache=True)
 def kid_boxes(box, left, right, split_node, n_faces):
     """Rows ``2m`` and ``2m + 1``: the :func:`cluster_boxes` rows of the left and right child
-    of the node owning split ``m``, so a walk finds the child on its side in the cache line
-    after the LCA's. Returns (2 · max(F − 1, 1), 8) float64."""
-    kid_box = np.zeros((2 * len(split_node), 8))
+    of the node owning split ``m``, both in the cache line of the LCA's split, in float32: the
+    box rounded outward (so it still holds the child's faces), then the DFS range as two
+    int32 in the same bytes (read them through an int32 view). Returns
+    (2 · max(F − 1, 1), 8) float32."""
+    kid_box = np.zeros((2 * len(split_node), 8), np.float32)
+    ranges = kid_box.view(np.int32)
     for m in range(len(split_node)):
         c = split_node[m]
         if c >= n_faces:  # (a one-face mesh has no split: its dummy row stays 0)
-            kid_box[2 * m] = box[left[c]]
-            kid_box[2 * m + 1] = box[right[c]]
+            for r, child in ((2 * m, left[c]), (2 * m + 1, right[c])):
+                for k in range(3):
+                    kid_box[r, k] = _outward(box[child, k], False)
+                    kid_box[r, 3 + k] = _outward(box[child, 3 + k], True)
+                ranges[r, 6], ranges[r, 7] = np.int32(box[child, 6]), np.int32(box[child, 7])
     return kid_box
 
 
