@@ -113,7 +113,7 @@ def state_bytes(spec: str, block: int = 32) -> pd.DataFrame:
     stats = ExceptionStats(attrs.A, attrs.n_faces, 484, StatsConfig(), order)
     stats._tiles_for(0, block)  # (a block that ends inside a sum tile keeps its partial sums)
     setup = Setup(mesh, tree, np.eye(3), "centroid", 1, 0)
-    st, lg, node = lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
+    st, lg, node = lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces, True)
     kid = kid_boxes(setup.box, tree.left, tree.right, node, tree.n_faces)
     node_at, right_at, _, split_slot = preorder(
         tree.left, tree.right, tree.root, tree.n_faces, node
@@ -239,7 +239,7 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
     from harness.rays import RayScene
     from harness.stats import ExceptionStats
     from harness.vpa import VpaRows, pre_order_nodes
-    from harness.vpa.tree_queries import BOX_PAD, kid_boxes, lca_table, preorder
+    from harness.vpa.tree_queries import BOX_PAD, kid_boxes, lca_table, preorder, table_shift
 
     rows: dict[str, list[float]] = {}
 
@@ -260,7 +260,9 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
     stats = ExceptionStats(attrs.A, attrs.n_faces, n_dirs, StatsConfig(), order)
     del attrs
     setup = timed("vpa_setup", eng.Setup, mesh, tr, dirs, "centroid", 1, 0)
-    st, lg, node = timed("lca_table", lca_table, tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
+    st, lg, node = timed(
+        "lca_table", lca_table, tr.left, tr.right, tr.end, tr.depth, tr.n_faces, True
+    )
     kid = timed("kid_boxes", kid_boxes, setup.box, tr.left, tr.right, node, tr.n_faces)
     node_at, right_at, _, split_slot = timed(
         "preorder", preorder, tr.left, tr.right, tr.root, tr.n_faces, node
@@ -270,7 +272,7 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
     )
     slots = (kids, split_row)
     tables = np.array([st.ctypes.data, st.shape[1], st.shape[0], lg.ctypes.data,
-                       kid.ctypes.data, tr.n_faces], np.int64)  # fmt: skip
+                       kid.ctypes.data, tr.n_faces, table_shift(st)], np.int64)  # fmt: skip
     val_t = np.empty((block, len(kids)))
     no_counts = np.empty((0, 0), np.int32)
     with RayScene(mesh, 2, order=tr.order) as scene:

@@ -255,6 +255,31 @@ def test_lca_depths_and_children_match_a_walk_to_the_root():
     np.testing.assert_array_equal(got, child)
 
 
+def test_narrow_lca_table_gives_the_same_lcas():
+    """The walk's uint32 sparse table (depth and split packed in 32 bits) answers every query
+    as the int64 one; a tree too deep to pack keeps int64."""
+    from cluster_trees import chain_tree
+
+    from harness.vpa.tree_queries import _lca_many, lca_table, table_shift
+
+    rng = np.random.default_rng(1)
+    for tree in (build_hierarchy(teacup()), chain_tree(3000)):
+        args = (tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
+        wide, narrow = lca_table(*args), lca_table(*args, True)
+        assert wide[0].dtype == np.int64 and table_shift(wide[0]) == 32
+        assert narrow[0].dtype == np.uint32 and narrow[0].nbytes * 2 == wide[0].nbytes
+        i, j = rng.integers(0, tree.n_faces, (2, 2000))
+        j = np.where(i == j, (j + 1) % tree.n_faces, j)
+        for a, b in ((i, j), (j, i)):
+            got = _lca_many(narrow[0], narrow[1], a, b, table_shift(narrow[0]))
+            want = _lca_many(wide[0], wide[1], a, b, 32)
+            for x, y in zip(got, want, strict=True):
+                np.testing.assert_array_equal(x, y)
+    deep = chain_tree(70_000)  # depth 69,998 and 17 bits of split: no room in 32 bits
+    st = lca_table(deep.left, deep.right, deep.end, deep.depth, deep.n_faces, True)[0]
+    assert st.dtype == np.int64 and table_shift(st) == 32
+
+
 def test_stratified_points_lie_on_their_faces_and_cover_them_evenly():
     mesh = disc(2, 8, normalise=False)
     pts = sample_points(mesh, "stratified", 16, seed=3)

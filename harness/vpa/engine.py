@@ -36,6 +36,7 @@ from harness.embree import (
     ptr_i8,
     ptr_i32,
     ptr_i64,
+    ptr_u32,
     set_lane,
 )
 from harness.errors import HarnessError
@@ -52,6 +53,7 @@ from harness.vpa.tree_queries import (
     kid_boxes,
     lca_table,
     preorder,
+    table_shift,
 )
 
 log = logging.getLogger(__name__)
@@ -126,7 +128,7 @@ def front_pairs(scene, af, dirs, jparts):
 
 # Filter context of the shared walk, in int64 / float64 words after embree's part: the
 # tables (addresses and sizes), then per packet lane the walk's state.
-_T_ST, _T_M, _T_LEVELS, _T_LG, _T_KID_BOX, _T_F, _T_PAD, _T_LAUNCH, _T_SEEN = range(8, 17)
+_T_ST, _T_M, _T_LEVELS, _T_LG, _T_KID_BOX, _T_F, _T_SHIFT, _T_PAD, _T_LAUNCH, _T_SEEN = range(8, 18)
 _LANES, _LANE = 24, 16
 _L_POS, _L_SPLIT, _L_FIRST, _L_STOP, _L_P, _L_W = 0, 1, 2, 3, 4, 7
 _SHARED_WORDS = _LANES + _LANE * PACKET
@@ -148,8 +150,9 @@ def _shared_filter(args):
     valid, context, ray_f, ray_u, hit_u, n = filter_arguments(args)
     c = numba.carray(ptr_i64(context), _SHARED_WORDS)
     cf = numba.carray(ptr_f64(context), _SHARED_WORDS)
-    m = c[_T_M]
-    st = numba.carray(ptr_i64(c[_T_ST]), (c[_T_LEVELS], m))
+    m, shift = c[_T_M], c[_T_SHIFT]
+    st = numba.carray(ptr_i64(c[_T_ST]), (c[_T_LEVELS], m))  # (shift 32)
+    st32 = numba.carray(ptr_u32(c[_T_ST]), (c[_T_LEVELS], m))  # (the uint32 table)
     lg = numba.carray(ptr_i8(c[_T_LG]), c[_T_F] + 1)
     kid_box = numba.carray(ptr_f32(c[_T_KID_BOX]), (2 * m, 8))
     kid_range = numba.carray(ptr_i32(c[_T_KID_BOX]), (2 * m, 8))  # (columns 6, 7)
@@ -163,7 +166,10 @@ def _shared_filter(args):
         if g == fpos or not c[b + _L_FIRST] <= g < c[b + _L_STOP]:
             valid[i] = 0
             continue
-        _, split, side = deciding(st, lg, fpos, g)
+        if shift == 32:
+            _, split, side = deciding(st, lg, fpos, g, shift)
+        else:
+            _, split, side = deciding(st32, lg, fpos, g, shift)
         c[b + _L_SPLIT] = split
         row, rng = kid_box[2 * split + side], kid_range[2 * split + side]
         if rng[7] - rng[6] == 1:  # the child on f's side is f
@@ -192,7 +198,7 @@ def _shared_walk(  # noqa: PLR0913 (kernel on flat arrays)
     c, context = aligned(_SHARED_WORDS, np.int64, 64)
     cf = c.view(np.float64)
     c[0] = -1  # embree's instance ids: none
-    c[_T_ST : _T_F + 1] = tables
+    c[_T_ST : _T_SHIFT + 1] = tables
     cf[_T_PAD], cf[_T_LAUNCH] = pad, launch
     pk, pu, valid, addr = packet_buffer(filter_fn, np.int64(context))
     pair, sample = r0 // k, r0 % k
@@ -421,7 +427,7 @@ def shared_blocks(  # noqa: PLR0913 (vpa_blocks's arguments)
     if tree.n_faces * setup.k >= 2**31:
         raise HarnessError(f"vpa: {tree.n_faces} faces × {setup.k} samples overflow the counts")
     tr = tree
-    st, lg, split_node = lca_table(tr.left, tr.right, tr.end, tr.depth, tr.n_faces)
+    st, lg, split_node = lca_table(tr.left, tr.right, tr.end, tr.depth, tr.n_faces, True)
     kid_box = kid_boxes(setup.box, tr.left, tr.right, split_node, tr.n_faces)
     setup.box = None  # the walk reads the children's rows of kid_box only
     node_at, right_at, _, split_slot = preorder(tr.left, tr.right, tr.root, tr.n_faces, split_node)
@@ -433,7 +439,7 @@ def shared_blocks(  # noqa: PLR0913 (vpa_blocks's arguments)
     slots = (kids, split_row)
     tables = np.array(
         [st.ctypes.data, st.shape[1], st.shape[0], lg.ctypes.data, kid_box.ctypes.data,
-         tr.n_faces],
+         tr.n_faces, table_shift(st)],
         np.int64,
     )  # fmt: skip
     block = max(1, int(block))

@@ -60,36 +60,24 @@ def cluster_boxes(mesh: Mesh, tree: ClusterTree, pad: float = BOX_PAD) -> np.nda
 
 
 @numba.njit(cache=True)
-def lca_table(left, right, end, depth, n_faces):
-    """Sparse table for range minima over the DFS-neighbour splits, packed ``depth << 32 | m``.
-
-    Split ``m`` (0 <= m < F - 1) lies between the leaves at DFS positions ``m`` and
-    ``m + 1``; it belongs to the internal node whose left child ends there and carries
-    that node's depth. The minimum over splits ``i..j-1`` is the LCA of the leaves at
-    ``i < j``: the packed value gives its depth and, as only one split of the range has
-    that depth, the node itself.
-
-    Returns
-    -------
-    st : (K, max(F - 1, 1)) int64
-    lg : (F + 1,) int8
-        ``floor(log2)`` table (small enough to stay in cache).
-    node : (max(F - 1, 1),) int64
-        The internal node owning each split.
-    """
+def _splits(left, end, depth, n_faces, shift):
+    """Each split's packed ``depth << shift | m`` and its node (:func:`lca_table`)."""
     m = max(n_faces - 1, 1)
     adj = np.zeros(m, np.int64)
     node = np.zeros(m, np.int64)
     for c in range(n_faces, len(left)):
         split = end[left[c]] - 1
-        adj[split] = (depth[c] << 32) | split
+        adj[split] = (depth[c] << shift) | split
         node[split] = c
-    levels = 1
-    while (1 << levels) <= m:
-        levels += 1
-    st = np.empty((levels, m), np.int64)
+    return adj, node
+
+
+@numba.njit(cache=True)
+def _fill_table(adj, st, n_faces):
+    """``st[0] = adj``, then the minima over 2^k splits; and the ``floor(log2)`` table."""
+    m = len(adj)
     st[0] = adj
-    for k in range(1, levels):
+    for k in range(1, st.shape[0]):
         h = 1 << (k - 1)
         for i in range(m):
             j = i + h
@@ -97,7 +85,40 @@ def lca_table(left, right, end, depth, n_faces):
     lg = np.zeros(n_faces + 1, np.int8)
     for i in range(2, n_faces + 1):
         lg[i] = lg[i // 2] + 1
-    return st, lg, node
+    return lg
+
+
+def lca_table(left, right, end, depth, n_faces, narrow=False):
+    """Sparse table for range minima over the DFS-neighbour splits, packed ``depth << s | m``.
+
+    Split ``m`` (0 <= m < F - 1) lies between the leaves at DFS positions ``m`` and
+    ``m + 1``; it belongs to the internal node whose left child ends there and carries
+    that node's depth. The minimum over splits ``i..j-1`` is the LCA of the leaves at
+    ``i < j``: the packed value gives its depth and, as only one split of the range has
+    that depth, the node itself. The shift ``s`` is 32 (int64 entries), or with ``narrow``
+    the bits of the largest split when depth and split fit in a uint32 together (half the
+    bytes; :func:`table_shift` tells which).
+
+    Returns
+    -------
+    st : (K, max(F - 1, 1)) int64 or uint32
+    lg : (F + 1,) int8
+        ``floor(log2)`` table (small enough to stay in cache).
+    node : (max(F - 1, 1),) int64
+        The internal node owning each split.
+    """
+    m = max(n_faces - 1, 1)
+    bits = max(int(m - 1).bit_length(), 1)
+    deepest = int(depth.max()) if len(depth) else 0
+    fits = narrow and deepest < 1 << (32 - bits)
+    adj, node = _splits(left, end, depth, n_faces, bits if fits else 32)
+    st = np.empty((max(int(m).bit_length(), 1), m), np.uint32 if fits else np.int64)
+    return st, _fill_table(adj, st, n_faces), node
+
+
+def table_shift(st: np.ndarray) -> int:
+    """The packing shift of a :func:`lca_table` (32 for int64 entries)."""
+    return 32 if st.dtype == np.int64 else max(int(st.shape[1] - 1).bit_length(), 1)
 
 
 @numba.njit(cache=True)
@@ -132,16 +153,17 @@ def kid_boxes(box, left, right, split_node, n_faces):
 
 
 @numba.njit(cache=True)
-def deciding(st, lg, i, j):
+def deciding(st, lg, i, j, shift):
     """The LCA of the leaves at distinct DFS positions ``i`` and ``j``, in O(1): its depth,
-    its split, and which of its children holds ``i`` (0 left, 1 right)."""
+    its split, and which of its children holds ``i`` (0 left, 1 right); ``shift``:
+    :func:`table_shift`."""
     side = 0
     if i > j:
         i, j = j, i
         side = 1
     k = lg[j - i]
-    lca = min(st[k, i], st[k, j - (1 << k)])
-    return lca >> 32, lca & 0xFFFFFFFF, side
+    lca = np.int64(min(st[k, i], st[k, j - (1 << k)]))
+    return lca >> shift, lca & ((np.int64(1) << shift) - 1), side
 
 
 def lca_and_child(tree: ClusterTree, f: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -157,21 +179,21 @@ def lca_and_child(tree: ClusterTree, f: np.ndarray, g: np.ndarray) -> tuple[np.n
     depth : (n,) int64
     child : (n,) int64
     """
-    st, lg, node = lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces)
+    st, lg, node = lca_table(tree.left, tree.right, tree.end, tree.depth, tree.n_faces, True)
     pos = tree.position
     f, g = np.asarray(f, np.int64), np.asarray(g, np.int64)
-    depth, split, side = _lca_many(st, lg, pos[f], pos[g])
+    depth, split, side = _lca_many(st, lg, pos[f], pos[g], table_shift(st))
     lca = node[split]
     return depth, np.where(side == 0, tree.left[lca], tree.right[lca])
 
 
 @numba.njit(cache=True)
-def _lca_many(st, lg, i, j):
+def _lca_many(st, lg, i, j, shift):
     depth = np.empty(len(i), np.int64)
     split = np.empty(len(i), np.int64)
     side = np.empty(len(i), np.int64)
     for r in range(len(i)):
-        depth[r], split[r], side[r] = deciding(st, lg, i[r], j[r])
+        depth[r], split[r], side[r] = deciding(st, lg, i[r], j[r], shift)
     return depth, split, side
 
 
