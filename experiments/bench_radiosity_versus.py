@@ -16,7 +16,10 @@ computed there if missing). Writes under ``results/bench_radiosity/`` (``--out``
   overall L1 (``gather_cpu_at_L1``, log-log interpolation between the measured gather
   rows, none outside them) and the ratio (``cpu_ratio_to_gather``); the plot's axis is CPU
   seconds; ``reference_noise.csv`` the reference's own noise overall and
-  per object.
+  per object. ``--keep-solutions`` also saves every row's per-face radiosity
+  (``solutions/NN.npy``, column ``solution``), and ``--rescore DIR`` scores such a run's
+  rows again against ``--reference`` (another, quieter one) into ``--out``: the errors
+  change, the measured times are the run's.
 * Every solver and gather row has its CPU seconds per stage
   (:data:`~experiments.common.SOLVER_STAGES`, :data:`GATHER_STAGES`).
 * ``ablation.csv`` (``--ablation``): at the default epsilon, one setting swapped at a time
@@ -83,12 +86,19 @@ GATHER_STAGES = {
 """CPU seconds per stage of the Monte-Carlo gather: its rays, its direct light, its passes."""
 
 
-def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples: list[str],
-           out: Path, final: list[str]) -> pd.DataFrame:  # fmt: skip
-    """Solver, solver with a final ray gather (``final``: ``rays/passes`` at the default
-    epsilon) and low-sample Monte-Carlo gather, error against the saved reference."""
-    from harness.io import atomic_write_csv
+def score(scene, B: np.ndarray, B_ref: np.ndarray) -> dict[str, float]:
+    """A solution's errors against a reference: overall L1 and :func:`per_object`."""
     from harness.radiosity.compare import compare
+
+    return {"L1": compare(B, B_ref, scene.areas)["L1"], **per_object(scene, B, B_ref)}
+
+
+def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples: list[str],
+           out: Path, final: list[str], keep: bool = False) -> pd.DataFrame:  # fmt: skip
+    """Solver, solver with a final ray gather (``final``: ``rays/passes`` at the default
+    epsilon) and low-sample Monte-Carlo gather, error against the saved reference;
+    ``keep``: each row's ``B`` saved to ``out/solutions`` (:func:`rescore`)."""
+    from harness.io import atomic_write_csv
     from harness.radiosity.reference import reference_solve
     from harness.radiosity.scene import load_scene
     from harness.radiosity.solver import solve
@@ -106,10 +116,13 @@ def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples:
     rows = []
 
     def row(method, setting, B, timed, extra):
-        per = per_object(scene, B, B_ref)
+        if keep:
+            extra = {**extra, "solution": f"{len(rows):02d}.npy"}
+            (out / "solutions").mkdir(exist_ok=True)
+            np.save(out / "solutions" / extra["solution"], B)
         rows.append({"method": method, "setting": setting, "seconds": timed[0],
-                     "cpu_seconds": timed[1], "L1": compare(B, B_ref, scene.areas)["L1"], **per,
-                     **timed[2], **extra})  # fmt: skip
+                     "cpu_seconds": timed[1], **score(scene, B, B_ref), **timed[2],
+                     **extra})  # fmt: skip
         logging.info("%s", rows[-1])
         atomic_write_csv(out / "versus.csv", pd.DataFrame(rows))
 
@@ -132,6 +145,31 @@ def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples:
         )
         row("gather", f"rays={n} light={m}", r.B, timed, {"rays": r.rays})
     df = gather_ratio(pd.DataFrame(rows))
+    atomic_write_csv(out / "versus.csv", df)
+    plot_versus(df, out / "versus.png")
+    return df
+
+
+def rescore(src: Path, scene_path: str, ref_dir: Path, out: Path) -> pd.DataFrame:
+    """The rows of a ``--keep-solutions`` run in ``src`` scored against the reference in
+    ``ref_dir`` (:func:`score`, :func:`gather_ratio`), written to ``out`` (``versus.csv``,
+    ``versus.png``, ``reference_noise.csv``); times and settings stay the run's."""
+    from harness.io import atomic_write_csv
+    from harness.radiosity.scene import load_scene
+
+    df = pd.read_csv(src / "versus.csv")
+    if "solution" not in df:
+        raise SystemExit(f"{src / 'versus.csv'}: no solution column (run with --keep-solutions)")
+    scene = load_scene(scene_path)
+    if not (ref_dir / "faces.csv").is_file():
+        raise SystemExit(f"{ref_dir}: no faces.csv (a reference folder)")
+    B_ref, noise_ref = saved_reference(scene, ref_dir, 0)[:2]
+    reference_noise(scene, B_ref, noise_ref, out / "reference_noise.csv")
+    df = df.drop(columns=["gather_cpu_at_L1", "cpu_ratio_to_gather"], errors="ignore")
+    for i, name in enumerate(df["solution"]):
+        for k, v in score(scene, np.load(src / "solutions" / name), B_ref).items():
+            df.loc[i, k] = v
+    df = gather_ratio(df)
     atomic_write_csv(out / "versus.csv", df)
     plot_versus(df, out / "versus.png")
     return df
@@ -220,8 +258,10 @@ def plot_versus(df: pd.DataFrame, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     panels = [("L1", "overall (area-weighted)"), (f"L1_{MODEL_OBJECT}", "statue (object-relative)")]
+    panels = [p for p in panels if p[0] in df]
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.5), squeeze=False)
+    axes = axes[0]
     for ax, (key, title) in zip(axes, panels, strict=True):
         for method, g in df.groupby("method"):
             g = g.sort_values("cpu_seconds")
@@ -251,6 +291,10 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     ap.add_argument("--versus-final", nargs="*", default=["16/1", "16/2", "64/2"],
                     help="final ray gather rays/passes, default epsilon, a row each")  # fmt: skip
+    ap.add_argument("--keep-solutions", action="store_true",
+                    help="versus: save every row's per-face radiosity (for --rescore)")  # fmt: skip
+    ap.add_argument("--rescore", metavar="DIR",
+                    help="score a --keep-solutions run in DIR against --reference")  # fmt: skip
     ap.add_argument("--ablation", action="store_true", help="one approximation at a time")
     ap.add_argument("--ablation-gather", type=int, default=0, help="final gather pairs (0: skip)")
     ap.add_argument("--ablation-final", type=int, nargs="*", default=[16, 64],
@@ -259,15 +303,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--decimate", type=int, default=0,
                     help="ablation: the statue decimated to about N faces")  # fmt: skip
     args = ap.parse_args(argv)
-    if not (args.versus or args.ablation):
-        ap.error("give --versus and/or --ablation")
+    if not (args.versus or args.ablation or args.rescore):
+        ap.error("give --versus and/or --ablation, or --rescore")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     ref_dir, out = Path(args.reference), Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.rescore:
+        rescore(Path(args.rescore), args.scene, ref_dir, out)
+        return 0
     ref_dir.mkdir(parents=True, exist_ok=True)
     if args.versus:
         versus(args.scene, ref_dir, args.rays, args.versus_eps, args.versus_samples, out,
-               args.versus_final)  # fmt: skip
+               args.versus_final, args.keep_solutions)  # fmt: skip
     if args.ablation:
         ablation(args.scene, ref_dir, args.rays, out, args.ablation_gather, args.ablation_final,
                  args.ablation_select, args.decimate)  # fmt: skip
