@@ -18,6 +18,7 @@ from harness.radiosity.solver import (
     DEFAULT_DIRECT_SAMPLES,
     DEFAULT_EPSILON,
     DEFAULT_FINAL_RAYS,
+    LINK_EPSILON_FLOOR,
     samples_for,
     solve,
 )
@@ -143,8 +144,30 @@ def test_samples_follow_epsilon():
     eps = [1e-2, 1e-3, 1e-4, 3e-5, 1e-5, 1e-7, 1e-9]
     got = [samples_for(e) for e in eps]
     assert all(a[0] <= b[0] and a[1] <= b[1] for a, b in itertools.pairwise(got))
-    assert samples_for(1e-6) == (256, 128)  # 320 and 160, clamped
+    assert samples_for(1e-6) == (320, 160)
+    assert samples_for(1e-9) == (1024, 512)  # 3,200 and 1,600, clamped
     assert samples_for(1e-5) == (round(32 * 10**0.5), round(16 * 10**0.5))
+
+
+def test_links_stop_at_the_floor_under_the_converged_gather():
+    """Under the converged final ray gather the links refine at ``LINK_EPSILON_FLOOR`` at
+    most: below it the links and the answer are those of the floor (with the light through
+    the links, nothing else follows epsilon); the links alone and a fixed number of passes
+    refine at epsilon. The premise: the gather's fixed point does not depend on the links
+    (a looser epsilon's fewer links give the same answer within the gather's tolerance)."""
+    scene = shadow_scene()
+    kw = {"final_rays": 8, "direct_samples": 0}
+    loose = solve(scene, epsilon=1e-3, **kw)
+    floor = solve(scene, epsilon=LINK_EPSILON_FLOOR, **kw)
+    below = solve(scene, epsilon=LINK_EPSILON_FLOOR / 100, **kw)
+    assert below.stats["link_epsilon"] == LINK_EPSILON_FLOOR
+    assert below.stats["links"] == floor.stats["links"] > loose.stats["links"]
+    np.testing.assert_array_equal(below.B, floor.B)
+    scale = np.abs(floor.B).max()
+    assert np.abs(loose.B - floor.B).max() < 1e-3 * scale
+    alone = solve(scene, epsilon=LINK_EPSILON_FLOOR / 100, final_rays=0, direct_samples=0)
+    passes = solve(scene, epsilon=LINK_EPSILON_FLOOR / 100, final_passes=2, **kw)
+    assert alone.stats["link_epsilon"] == passes.stats["link_epsilon"] == LINK_EPSILON_FLOOR / 100
 
 
 def test_patch_solve_thread_invariant():

@@ -103,6 +103,8 @@ for how a link is evaluated and :mod:`harness.radiosity.volume` for the node spa
 * **Epsilon is the accuracy knob.** Without explicit ``final_rays`` /
   ``direct_samples``, both scale as ``ε^(-1/2)`` from 32 / 16 at the default
   (:func:`samples_for`), so the gather's noise falls with epsilon as the links' error does.
+  Under the converged final ray gather the links stop refining at
+  :data:`LINK_EPSILON_FLOOR`: the gather's answer does not depend on them.
 * **Direct light only from small emitters.** Where more than
   :data:`~harness.radiosity.direct.MAX_EMITTER_SHARE` of the scene's area emits (a
   furnace), light sampling is off (:func:`~harness.radiosity.direct.light_sampled`): the
@@ -161,8 +163,16 @@ DEFAULT_DIRECT_SAMPLES = 16
 DEFAULT_FINAL_RAYS = 32
 """Cosine rays per gather patch of the final ray gather (:mod:`.ray_gather`), iterated to
 convergence, at the default epsilon (:func:`samples_for` scales it with epsilon)."""
-SAMPLE_LIMITS = ((8, 256), (4, 128))
-"""Least and most final-gather rays and light samples that :func:`samples_for` gives."""
+SAMPLE_LIMITS = ((8, 1024), (4, 512))
+"""Least and most final-gather rays and light samples that :func:`samples_for` gives (the
+most are reached at ε 1e-7; the gather keeps 28 bytes per ray, so the rays per patch times
+the patches bound its memory)."""
+LINK_EPSILON_FLOOR = 1e-5
+"""Under the converged final ray gather the links are refined at ``max(ε, this)``: the
+gather's fixed point does not depend on them (they only start it), and below it the links
+grow about ``ε^-0.7`` (room_buddha: 195k at 1e-5, 1.0M at 1e-6) for nothing; the rays and
+light samples still follow ``ε`` (:func:`samples_for`), and so does the direct light's
+resampling."""
 
 
 def samples_for(epsilon: float) -> tuple[int, int]:
@@ -263,7 +273,9 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     norm : {"L1", "L2", "Linf"}
         Error norm that drives refinement (Table 3).
     epsilon : float
-        Refinement threshold relative to the scene's emitted power (see module docstring).
+        Refinement threshold relative to the scene's emitted power (see module docstring);
+        under the converged final ray gather the links use ``max(epsilon,``
+        :data:`LINK_EPSILON_FLOOR` ``)``.
     subdivide : {"error", "area"}
         Which end of a link to split (§9).
     leaf : {"thesis", "balance", "none"}
@@ -336,12 +348,13 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     final_rays = auto_rays if final_rays is None else int(final_rays)
     direct_samples = auto_direct if direct_samples is None else int(direct_samples)
     direct_samples = direct_samples if light_sampled(scene) else 0
+    converged_gather = final_rays > 0 and int(final_passes) <= 0
     if max_samples is None:  # the converged gather's fixed point does not depend on the links
-        converged_gather = final_rays > 0 and int(final_passes) <= 0
         max_samples = int(visibility_rays) if converged_gather else DEFAULT_MAX_SAMPLES
+    link_epsilon = max(float(epsilon), LINK_EPSILON_FLOOR) if converged_gather else float(epsilon)
     opts = SolveOptions(
         norm, float(epsilon), subdivide, int(visibility_rays), int(seed), int(max_samples),
-        float(rel_noise), direct_samples, split_vpa,
+        float(rel_noise), direct_samples, split_vpa, link_epsilon,
     )  # fmt: skip
     rows = []
     diag = float(np.linalg.norm(nodes.box_hi[nodes.root] - nodes.box_lo[nodes.root]))
@@ -416,6 +429,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     stats = {
         "norm": norm,
         "epsilon": float(epsilon),
+        "link_epsilon": link_epsilon,
         "subdivide": subdivide,
         "leaf": leaf,
         "split_vpa": split_vpa,

@@ -41,6 +41,9 @@ class SolveOptions:
     rel_noise: float
     direct_samples: int = 0
     split_vpa: str = "supa"
+    link_epsilon: float | None = None
+    """Threshold of the links' refinement (None: ``epsilon``, which also sets the direct
+    light's resampling)."""
 
 
 @dataclass
@@ -133,9 +136,8 @@ class SolverState:
         power = float((scene.areas * scene.emission.mean(axis=1)).sum())
         a_tot = float(scene.areas.sum())
         norm = opts.norm
-        self.thr = (
-            float(opts.epsilon) * power * {"L1": 1.0, "L2": a_tot**-0.5, "Linf": 1 / a_tot}[norm]
-        )
+        link_eps = opts.epsilon if opts.link_epsilon is None else opts.link_epsilon
+        self.thr = float(link_eps) * power * {"L1": 1.0, "L2": a_tot**-0.5, "Linf": 1 / a_tot}[norm]
         self.guard = ENERGY_GUARD * power if opts.norm != "L1" else np.inf
         A = nodes.A
         safe = np.where(A > 0, A, np.inf)
