@@ -187,8 +187,7 @@ def function_profile(spec: str) -> list[dict]:
     an, tris = mesh.area_normals, mesh.triangles
     mean, m2 = timed("corner_moments", at._bottom_up_moments, tris, tree.left, tree.right)
     frame = timed("frames", at._frames, m2, tree.range_sums(an))
-    to, ao = tris[tree.order], an[tree.order]
-    timed("box_pass", at._extents_and_samples, to, ao, tree.start, tree.end, frame, mean)
+    timed("box_pass", at._box_pass, mesh, tree, frame, mean)
     timed("compute_attributes", at.compute_attributes, mesh, tree)
     depth = tree.depth[: tree.n_faces]
     shape = {

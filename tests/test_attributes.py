@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from cluster_trees import chain_tree, median_split_tree
 
-from harness.attributes import cluster_areas, compute_attributes
+from harness.attributes import _box_pass, cluster_areas, compute_attributes
 from harness.directions import direction_weights, snap_directions, sphere_directions
 from harness.errors import HarnessError
+from harness.hierarchy import build_hierarchy
 from harness.mesh import from_arrays
 from harness.procedural import crinkled_sheet, grid, sphere, teacup
 
@@ -87,6 +88,38 @@ def test_axis_samples_equal_brute_force(case):
         own = np.clip(an @ (AXES6 @ at.frame[c]).T, 0, None).sum(axis=0)
         np.testing.assert_allclose(at.nupa_world[c], world, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(at.nupa_obb[c], own, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("tree_of", ["greedy", "chain"])
+@pytest.mark.parametrize(("tile", "small"), [(1, 0), (7, 0), (64, 5), (2048, 0)])
+def test_box_pass_in_tiles_over_first_used_vertices_gives_the_one_pass_bits(tree_of, tile, small):
+    """Clusters above ``small`` faces project the vertices first used in their rows and their
+    rows' corners first used before them, tile by tile; with ``small`` above F every cluster
+    projects all its corners in one pass (:func:`harness.attributes._cluster_box`). Both give
+    the same bits: the extents are minima and maxima of the same values, the NUPA samples
+    the same sums in the same order, on deep trees (a chain) too."""
+    mesh = sphere(2)
+    tree = build_hierarchy(mesh) if tree_of == "greedy" else chain_tree(mesh.n_faces, 3)
+    at = compute_attributes(mesh, tree)
+    one_pass = _box_pass(mesh, tree, at.frame, _means(mesh, tree), small=mesh.n_faces)
+    tiled = _box_pass(mesh, tree, at.frame, _means(mesh, tree), tile=tile, small=small)
+    for a, b in zip(one_pass, tiled, strict=True):
+        np.testing.assert_array_equal(a, b)
+    lo, hi, _ = tiled
+    means = _means(mesh, tree)
+    for c in range(0, tree.n_nodes, 7):  # and the extents are those of every corner
+        q = mesh.triangles[tree.faces_of(c)].reshape(-1, 3) - means[c]
+        f = at.frame[c]
+        u = f[:, 0] * q[:, :1] + f[:, 1] * q[:, 1:2] + f[:, 2] * q[:, 2:]
+        np.testing.assert_array_equal(lo[c], u.min(axis=0))
+        np.testing.assert_array_equal(hi[c], u.max(axis=0))
+
+
+def _means(mesh, tree):
+    """Each cluster's mean corner, as the attributes compute it."""
+    from harness.attributes import _bottom_up_moments
+
+    return _bottom_up_moments(np.ascontiguousarray(mesh.triangles), tree.left, tree.right)[0]
 
 
 def test_tilted_flat_patch_z_is_plane_normal():
