@@ -171,6 +171,7 @@ def function_profile(spec: str) -> list[dict]:
     mean leaf depth and Σ_c n_faces[c] / F (the box pass's face visits per face)."""
     import harness.attributes as at
     import harness.hierarchy as hi
+    from harness.attributes_box import box_pass
     from harness.merge_costs import dual_graph, face_moments
     from harness.pipeline import load_for_run
     from harness.tree import from_merges
@@ -193,7 +194,7 @@ def function_profile(spec: str) -> list[dict]:
     an, tris = mesh.area_normals, mesh.triangles
     mean, m2 = timed("corner_moments", at._bottom_up_moments, tris, tree.left, tree.right)
     frame = timed("frames", at._frames, m2, tree.range_sums(an))
-    timed("box_pass", at._box_pass, mesh, tree, frame, mean)
+    timed("box_pass", box_pass, mesh, tree, frame, mean)
     timed("compute_attributes", at.compute_attributes, mesh, tree)
     depth = tree.depth[: tree.n_faces]
     shape = {

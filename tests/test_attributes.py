@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from cluster_trees import chain_tree, median_split_tree
 
-from harness.attributes import _box_pass, cluster_areas, compute_attributes
+from harness.attributes import cluster_areas, compute_attributes
+from harness.attributes_box import box_pass
 from harness.directions import direction_weights, snap_directions, sphere_directions
 from harness.errors import HarnessError
 from harness.hierarchy import build_hierarchy
@@ -95,14 +96,14 @@ def test_axis_samples_equal_brute_force(case):
 def test_box_pass_in_tiles_over_first_used_vertices_gives_the_one_pass_bits(tree_of, tile, small):
     """Clusters above ``small`` faces project the vertices first used in their rows and their
     rows' corners first used before them, tile by tile; with ``small`` above F every cluster
-    projects all its corners in one pass (:func:`harness.attributes._cluster_box`). Both give
+    projects all its corners in one pass (:func:`harness.attributes_box._cluster_box`). Both give
     the same bits: the extents are minima and maxima of the same values, the NUPA samples
     the same sums in the same order, on deep trees (a chain) too."""
     mesh = sphere(2)
     tree = build_hierarchy(mesh) if tree_of == "greedy" else chain_tree(mesh.n_faces, 3)
     at = compute_attributes(mesh, tree)
-    one_pass = _box_pass(mesh, tree, at.frame, _means(mesh, tree), small=mesh.n_faces)
-    tiled = _box_pass(mesh, tree, at.frame, _means(mesh, tree), tile=tile, small=small)
+    one_pass = box_pass(mesh, tree, at.frame, _means(mesh, tree), small=mesh.n_faces)
+    tiled = box_pass(mesh, tree, at.frame, _means(mesh, tree), tile=tile, small=small)
     for a, b in zip(one_pass, tiled, strict=True):
         np.testing.assert_array_equal(a, b)
     lo, hi, _ = tiled
