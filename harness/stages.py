@@ -50,7 +50,7 @@ def map_large_arrays(nbytes: int = 1 << 17) -> bool:
 
     By default glibc raises the threshold to the size of each freed mapping (up to 32 MiB),
     so the arrays a long command allocates block after block then come from the heap, and
-    the heap keeps what they free resident (at 100k faces ~0.4 KB per face of the peak).
+    the heap keeps what they free resident (measured: CHANGELOG.md).
     Returns False where there is no glibc ``mallopt`` (the setting is then left alone).
     """
     try:

@@ -169,10 +169,9 @@ most are reached at ε 1e-7; the gather keeps 28 bytes per ray, so the rays per 
 the patches bound its memory)."""
 LINK_EPSILON_FLOOR = 1e-5
 """Under the converged final ray gather the links are refined at ``max(ε, this)``: the
-gather's fixed point does not depend on them (they only start it), and below it the links
-grow about ``ε^-0.7`` (room_buddha: 195k at 1e-5, 1.0M at 1e-6) for nothing; the rays and
-light samples still follow ``ε`` (:func:`samples_for`), and so does the direct light's
-resampling."""
+gather's fixed point does not depend on them (they only start it), so links below it would
+cost time for nothing (measurements: CHANGELOG.md); the rays and light samples still follow
+``ε`` (:func:`samples_for`), and so does the direct light's resampling."""
 
 
 def samples_for(epsilon: float) -> tuple[int, int]:
