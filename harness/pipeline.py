@@ -316,15 +316,16 @@ def summarize(
 ) -> tuple[dict[str, Any], pd.DataFrame]:
     """The ``table4.csv`` row and the clusters table of one model's finished statistics."""
     est = config.vpa.estimator
+    numbers, bounds, clusters = stats.frames()
     summary: dict[str, Any] = {
         "model": mesh.name,
         "faces": mesh.n_faces,
         "directions": len(dirs),
         "estimator": est,
         "samples": config.vpa.samples if est != "none" else 0,
-        **stats.summary(),
+        **numbers,
     }
-    for row in stats.bounds().itertuples():
+    for row in bounds.itertuples():
         summary[f"viol_pct_{row.upper}_{row.lower}"] = row.pct_violated
         summary[f"viol_max_{row.upper}_{row.lower}"] = row.max_excess
     # the exact estimator traces no rays; its work is the (face, occluder) pairs it clips
@@ -332,20 +333,22 @@ def summarize(
     if est == "exact":
         summary["pairs_clipped"] = rays
     summary.update(seconds=round(seconds, 3), hierarchy_cached=cached)
-    return summary, _cluster_frame(stats, mesh, tree, dirs)
+    return summary, _cluster_frame(clusters, stats.has_dx, mesh, tree, dirs)
 
 
-def _cluster_frame(stats: ExceptionStats, mesh: Mesh, tree: ClusterTree, dirs: np.ndarray):
-    """The clusters table: the statistics' columns, model, depth, the argmax direction."""
-    clusters = stats.clusters()
+def _cluster_frame(
+    clusters: pd.DataFrame, has_dx: bool, mesh: Mesh, tree: ClusterTree, dirs: np.ndarray
+) -> pd.DataFrame:
+    """The clusters table: the statistics' columns (``clusters``, with Δx columns if
+    ``has_dx``), model, depth, the argmax direction (NaN where there is none, argmax -1)."""
     clusters.insert(0, "model", mesh.name)
     clusters.insert(2, "depth", tree.depth)
-    if stats.has_dx:
+    if has_dx:
         arg = clusters["dx_argmax"].to_numpy()
-        xyz = np.where(arg[:, None] >= 0, dirs[np.maximum(arg, 0)], np.nan)
+        with_nan = np.vstack([dirs, np.full(3, np.nan)]).T  # argmax -1: the NaN column
         pos = clusters.columns.get_loc("dx_argmax") + 1
         for k, axis in enumerate("xyz"):
-            clusters.insert(pos + k, f"argmax_{axis}", xyz[:, k])
+            clusters.insert(pos + k, f"argmax_{axis}", with_nan[k].take(arg))
     return clusters
 
 

@@ -65,6 +65,7 @@ import pandas as pd
 
 from harness.config import StatsConfig
 from harness.estimators import TILE_VALUES, Packed
+from harness.stats_frame import ById
 from harness.stats_kernels import (
     SUM_PAIRS,
     SUM_SUPA,
@@ -176,24 +177,25 @@ class ExceptionStats:
         #: VPA values seen that are NaN, and that are negative (a sound estimator has none)
         self.vpa_bad = np.zeros(2, np.int64)
 
-    def _ids(self, rows: np.ndarray) -> np.ndarray:
-        """Per-row values (first axis) by cluster id."""
-        if self.order is None:
-            return rows
-        if self._slot is None:
+    def _by_id(self) -> ById:
+        """The accumulators by cluster id, each gathered on first use
+        (:mod:`harness.stats_frame`): ``n_faces`` (int64), ``A``, ``dx_max``, ``dx_argmax``
+        (C,); one (C,) row per column of ``n_exc`` and ``nviol`` (int32), ``worst`` and
+        ``sums`` (the completed tiles plus the running tile)."""
+        if self.order is not None and self._slot is None:
             self._slot = np.empty(len(self.order), np.int64)
             self._slot[self.order] = np.arange(len(self.order))
-        return rows[self._slot]
+        tables = {
+            "n_faces": (self.n_faces, np.int64, None), "A": (self.A, None, None),
+            "dx_max": (self.dx_max, None, None), "dx_argmax": (self.dx_argmax, None, None),
+            "n_exc": (self.n_exc, np.int32, None), "nviol": (self._nviol, np.int32, None),
+            "worst": (self._worst, None, None), "sums": (self._sums, None, self._part),
+        }  # fmt: skip
+        return ById(tables, self._slot)
 
     def _rows(self, by_id: np.ndarray) -> np.ndarray:
         """Per-cluster values (first axis, by cluster id) in the accumulators' row order."""
         return by_id if self.order is None else by_id[self.order]
-
-    def _sum(self, col: int) -> np.ndarray:
-        """Column ``col`` of the sums, by cluster id."""
-        if self._part is _NO_PART:
-            return self._ids(self._sums[:, col]).copy()
-        return self._ids(self._sums[:, col] + self._part[:, col])
 
     def _tiles_for(self, first: int, d: int) -> np.ndarray:
         """The running tile sums to pass to the kernels for block ``first..first+d-1``."""
@@ -203,16 +205,6 @@ class ExceptionStats:
         ):
             self._part = np.zeros_like(self._sums)
         return self._part
-
-    @property
-    def supa_sum(self) -> np.ndarray:
-        """(C,) Σ over the added directions of SUPA."""
-        return self._sum(SUM_SUPA)
-
-    @property
-    def vpa_sum(self) -> np.ndarray:
-        """(C,) Σ over the added directions of VPA."""
-        return self._sum(SUM_VPA)
 
     def _checks(self) -> tuple:
         return (float(self.config.eps), self._nviol, self._worst)
@@ -233,12 +225,11 @@ class ExceptionStats:
         """The sum accumulators for block ``first..first+d-1`` (:mod:`harness.stats_kernels`)."""
         return (first, self.n_directions, self._sums, self._tiles_for(first, d))
 
-    def _pair_arrays(self):
-        """(upper, lower), squared-gap sums, violations, worst excess of each pair in use (by
-        cluster id)."""
+    def _pair_arrays(self, by_id: dict[str, np.ndarray]):
+        """(upper, lower), squared-gap sums, violations (int32), worst excess of each pair in
+        use, by cluster id (``by_id``: :meth:`_by_id`)."""
         for pair, i in self.pairs.items():
-            nviol, worst = self._ids(self._nviol[:, i]), self._ids(self._worst[:, i])
-            yield pair, self._sum(SUM_PAIRS + i), nviol, worst
+            yield pair, by_id["sums"][SUM_PAIRS + i], by_id["nviol"][i], by_id["worst"][i]
 
     def _count_bad(self, vpa: np.ndarray) -> None:
         self.vpa_bad += count_bad(vpa.reshape(vpa.shape[0], -1))  # (no block-sized temporaries)
@@ -403,60 +394,70 @@ class ExceptionStats:
         """True once every direction has been added."""
         return bool(self.seen.all())
 
+    def frames(self) -> tuple[dict[str, float | int], pd.DataFrame, pd.DataFrame]:
+        """:meth:`summary`, :meth:`bounds` and :meth:`clusters` from one gather of the
+        accumulators by cluster id."""
+        by_id = self._by_id()
+        return self._summary(by_id), self._bounds(by_id), self._clusters(by_id)
+
     def clusters(self) -> pd.DataFrame:
         """One row per cluster: faces, area, Δx_max and argmax, exception counts, sums, checks, RMS.
 
         ``supa_sum`` / ``vpa_sum`` appear once SUPA / VPA values were added; the counts are
         int32.
         """
-        ids = self._ids
+        return self._clusters(self._by_id())
+
+    def summary(self) -> dict[str, float | int]:
+        """Model-level Table 4 numbers (see module docstring for the definitions)."""
+        return self._summary(self._by_id())
+
+    def bounds(self) -> pd.DataFrame:
+        """One row per checked (upper, lower) pair: violations and RMS gap over all clusters."""
+        return self._bounds(self._by_id())
+
+    def _clusters(self, by_id: dict[str, np.ndarray]) -> pd.DataFrame:
         cols: dict[str, np.ndarray] = {
             "cluster": np.arange(len(self.A)),
-            "faces": ids(self.n_faces).astype(np.int64),
-            "area": ids(self.A),
+            "faces": by_id["n_faces"],
+            "area": by_id["A"],
         }
         if self.has_dx:
-            cols["dx_max"] = ids(self.dx_max)
-            cols["dx_argmax"] = ids(self.dx_argmax)
-            n_exc = ids(self.n_exc).astype(np.int32)
+            cols["dx_max"], cols["dx_argmax"] = by_id["dx_max"], by_id["dx_argmax"]
             for j, t in enumerate(self.config.thresholds):
-                cols[f"n_exc_gt_{threshold_label(t)}"] = n_exc[:, j]
+                cols[f"n_exc_gt_{threshold_label(t)}"] = by_id["n_exc"][j]
         for col, name in ((SUM_SUPA, "supa"), (SUM_VPA, "vpa")):
             if self.has_sum[name]:
-                cols[f"{name}_sum"] = self._sum(col)
+                cols[f"{name}_sum"] = by_id["sums"][col]
         n = max(int(self.seen.sum()), 1)
-        for (upper, lower), sumsq, nviol, worst in self._pair_arrays():
+        for (upper, lower), sumsq, nviol, worst in self._pair_arrays(by_id):
             cols[f"rms_{upper}_{lower}"] = np.sqrt(sumsq / n)
-            cols[f"viol_{upper}_{lower}"] = nviol.astype(np.int32)
+            cols[f"viol_{upper}_{lower}"] = nviol
             cols[f"worst_{upper}_{lower}"] = worst
         # the columns as they are (no second copy of the table: a million-face model's is
         # ~0.6 KB per face)
         return pd.DataFrame(cols, copy=False)
 
-    def summary(self) -> dict[str, float | int]:
-        """Model-level Table 4 numbers (see module docstring for the definitions)."""
+    def _summary(self, by_id: dict[str, np.ndarray]) -> dict[str, float | int]:
         C = len(self.A)
-        n_faces, n_exc, dx_max = (
-            self._ids(self.n_faces),
-            self._ids(self.n_exc),
-            self._ids(self.dx_max),
-        )
+        n_faces = by_id["n_faces"]
         internal = n_faces > 1
         n_int = int(internal.sum())
         D = int(self.seen.sum())
         out: dict[str, float | int] = {"clusters": C, "internal": n_int, "directions": D}
         if not self.has_dx:
             return out
+        n_exc, dx_max = by_id["n_exc"], by_id["dx_max"]
         for j, t in enumerate(self.config.thresholds):
             lab = threshold_label(t)
-            total = int(n_exc[:, j].sum())
-            inner = int(n_exc[internal, j].sum())
+            total = int(n_exc[j].sum())
+            inner = int(n_exc[j, internal].sum())
             out[f"n_gt_{lab}"] = total
             out[f"pct_gt_{lab}"] = 100.0 * total / (C * D) if C * D else 0.0
             out[f"pct_internal_gt_{lab}"] = 100.0 * inner / (n_int * D) if n_int * D else 0.0
         pos = np.maximum(dx_max, 0.0)
         jmin = int(np.argmin(self.config.thresholds)) if len(self.config.thresholds) else None
-        exc = n_exc[:, jmin] > 0 if jmin is not None else np.zeros(C, bool)
+        exc = n_exc[jmin] > 0 if jmin is not None else np.zeros(C, bool)
         big = n_faces >= self.config.min_faces
         out["avg_max_all"] = float(pos.mean()) if C else 0.0
         out["avg_max_exc"] = float(dx_max[exc].mean()) if exc.any() else 0.0
@@ -469,13 +470,12 @@ class ExceptionStats:
             out["vpa_above_front"] = int(self._nviol[:, above].sum())
         return out
 
-    def bounds(self) -> pd.DataFrame:
-        """One row per checked (upper, lower) pair: violations and RMS gap over all clusters."""
+    def _bounds(self, by_id: dict[str, np.ndarray]) -> pd.DataFrame:
         rows = []
         D = int(self.seen.sum())
         C = len(self.A)
-        internal = self._ids(self.n_faces) > 1
-        for (upper, lower), sumsq, nviol, worst in self._pair_arrays():
+        internal = by_id["n_faces"] > 1
+        for (upper, lower), sumsq, nviol, worst in self._pair_arrays(by_id):
             n = int(nviol.sum())
             rms = np.sqrt(sumsq / max(D, 1))
             rows.append(

@@ -472,3 +472,25 @@ def test_fused_nupa_in_small_units_is_bit_identical():
             assert st.summary() == ref.summary()
             pd.testing.assert_frame_equal(st.clusters(), ref.clusters(), check_exact=True)
             pd.testing.assert_frame_equal(st.bounds(), ref.bounds(), check_exact=True)
+
+
+def test_frames_in_a_permuted_row_order_with_a_tile_running_match_the_id_order():
+    """The outputs gathered by cluster id (whole rows, in parallel: harness.stats_frame) from
+    rows in another order, with blocks inside a tile (its partial sums added), are the
+    id-ordered instance's bit for bit, and ``frames()`` is the three outputs."""
+    rng = np.random.default_rng(5)
+    for block in (2, 5):
+        ref = run(block)
+        for order in (rng.permutation(len(A)), np.arange(len(A))[::-1].copy()):
+            st = ExceptionStats(A, NF, 5, StatsConfig(), order=order)
+            for i in range(0, 5, block):
+                s = slice(i, min(i + block, 5))
+                blocks = {"supa": SUPA, "vpa": VPA, "nupa": NUPA, "upper_obb": UPPER}
+                st.add(i, {k: v[:, s] for k, v in blocks.items()})
+            assert (len(st._part) == len(A)) == (block == 2)  # blocks inside the tile
+            summary, bounds, clusters = st.frames()
+            assert summary == ref.summary() == st.summary()
+            for got, want in ((clusters, ref.clusters()), (bounds, ref.bounds())):
+                pd.testing.assert_frame_equal(got, want, check_exact=True)
+            pd.testing.assert_frame_equal(st.clusters(), clusters, check_exact=True)
+            assert clusters["viol_upper_obb_nupa"].dtype == np.int32
