@@ -52,26 +52,45 @@ def face_moments(mesh: Mesh) -> np.ndarray:
         zz), ``Σw`` with ``w = √A``, ``Σ w n`` (3), ``Σ w n nᵀ`` (6, same
         order), ``Σ n`` (3), ``ΣA``, perimeter ``P``.
     """
-    t = mesh.triangles
-    n = mesh.normals
-    a = mesh.areas
-    w = np.sqrt(a)
     out = np.empty((mesh.n_faces, K))
-    out[:, _N] = 3.0
-    out[:, _SP : _SP + 3] = t.sum(axis=1)
-    out[:, _SPP : _SPP + 6] = _sym6(np.einsum("fki,fkj->fij", t, t))
-    out[:, _SW] = w
-    out[:, _SWN : _SWN + 3] = w[:, None] * n
-    out[:, _SWNN : _SWNN + 6] = _sym6(w[:, None, None] * n[:, :, None] * n[:, None, :])
-    out[:, _SN : _SN + 3] = n
-    out[:, _SA] = a
-    out[:, _P] = np.linalg.norm(t - np.roll(t, 1, axis=1), axis=2).sum(axis=1)
+    _face_moments(mesh.triangles, mesh.normals, mesh.areas, out)
     return out
 
 
-def _sym6(m: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) symmetric -> (n, 6) upper triangle xx, xy, xz, yy, yz, zz."""
-    return m[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
+@numba.njit(cache=True, parallel=True)
+def _face_moments(t, n, a, out):  # pragma: no cover (compiled)
+    """Rows of :func:`face_moments` into ``out`` (F, 25) from the (F, 3, 3) corners, (F, 3)
+    unit normals and (F,) areas, in parallel over faces (each sum in corner order)."""
+    for f in numba.prange(t.shape[0]):
+        out[f, _N] = 3.0
+        for i in range(3):
+            out[f, _SP + i] = t[f, 0, i] + t[f, 1, i] + t[f, 2, i]
+        c = _SPP
+        for i in range(3):
+            for j in range(i, 3):
+                acc = 0.0
+                for k in range(3):
+                    acc += t[f, k, i] * t[f, k, j]
+                out[f, c] = acc
+                c += 1
+        w = np.sqrt(a[f])
+        out[f, _SW] = w
+        c = _SWNN
+        for i in range(3):
+            out[f, _SWN + i] = w * n[f, i]
+            out[f, _SN + i] = n[f, i]
+            for j in range(i, 3):
+                out[f, c] = w * n[f, i] * n[f, j]
+                c += 1
+        out[f, _SA] = a[f]
+        perim = 0.0
+        for k in range(3):
+            d0 = t[f, k, 0] - t[f, k - 1, 0]
+            d1 = t[f, k, 1] - t[f, k - 1, 1]
+            d2 = t[f, k, 2] - t[f, k - 1, 2]
+            length = np.sqrt((d0 * d0 + d1 * d1) + d2 * d2)
+            perim = length if k == 0 else perim + length
+        out[f, _P] = perim
 
 
 @numba.njit(cache=True)
@@ -222,7 +241,40 @@ def dual_graph(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
     pairs, edge_vertices = dual_edges(mesh.faces)
     v = mesh.vertices
     length = np.linalg.norm(v[edge_vertices[:, 0]] - v[edge_vertices[:, 1]], axis=1)
-    n = np.int64(mesh.n_faces)
-    uniq, inv = np.unique(pairs[:, 0] * n + pairs[:, 1], return_inverse=True)
-    pairs = np.stack([uniq // n, uniq % n], axis=1).reshape(-1, 2)
-    return pairs, np.bincount(inv.ravel(), weights=length, minlength=len(uniq))
+    return _combine_pairs(pairs, length, mesh.n_faces)
+
+
+@numba.njit(cache=True)
+def _combine_pairs(pairs, length, n_faces):  # pragma: no cover (compiled)
+    """The distinct face pairs of ``pairs`` (M, 2) (smaller id first) sorted, and the sums of
+    their ``length`` in ``pairs``' order (:func:`dual_graph`): bucketed by first face (a
+    face is in at most three pairs), each bucket sorted by second face."""
+    m = len(pairs)
+    start = np.zeros(n_faces + 1, np.int64)
+    for e in range(m):
+        start[pairs[e, 0] + 1] += 1
+    for f in range(n_faces):
+        start[f + 1] += start[f]
+    fill = start[:-1].copy()
+    bucket = np.empty(m, np.int64)  # edge ids by first face, each face's in edge order
+    for e in range(m):
+        bucket[fill[pairs[e, 0]]] = e
+        fill[pairs[e, 0]] += 1
+    out_pairs = np.empty((m, 2), np.int64)
+    out_len = np.zeros(m)
+    out = 0
+    for f in range(n_faces):
+        lo, hi = start[f], start[f + 1]
+        for i in range(lo + 1, hi):  # insertion sort by second face, stable
+            e, j = bucket[i], i
+            while j > lo and pairs[bucket[j - 1], 1] > pairs[e, 1]:
+                bucket[j] = bucket[j - 1]
+                j -= 1
+            bucket[j] = e
+        for i in range(lo, hi):
+            e = bucket[i]
+            if i == lo or pairs[e, 1] != pairs[bucket[i - 1], 1]:
+                out_pairs[out, 0], out_pairs[out, 1] = f, pairs[e, 1]
+                out += 1
+            out_len[out - 1] += length[e]
+    return out_pairs[:out].copy(), out_len[:out].copy()

@@ -326,14 +326,31 @@ def dual_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     edge_vertices : (M, 2) int64
         The shared edge's vertices.
     """
-    edges, half_edge, valence = edge_table(faces)
-    inv = half_edge.ravel()
-    face_id = np.repeat(np.arange(len(half_edge)), 3)
-    keep = valence[inv] == 2
-    inv, face_id = inv[keep], face_id[keep]
-    order = np.lexsort((face_id, inv))
-    pairs = face_id[order].reshape(-1, 2)
-    return pairs, edges[inv[order][::2]]
+    f = np.asarray(faces, dtype=np.int64)
+    half = np.sort(np.stack([f, np.roll(f, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+    n = np.int64(half.max()) + 1 if len(half) else np.int64(1)
+    keys = half[:, 0] * n + half[:, 1]  # half-edge 3f + k: corner k to k + 1 of face f
+    order = np.argsort(keys, kind="stable")  # by edge (as edge_table's), then by face
+    return _two_face_runs(keys[order], order, n)
+
+
+@numba.njit(cache=True)
+def _two_face_runs(sorted_keys, order, n):
+    """Pairs and vertices of the runs of exactly two equal keys (:func:`dual_edges`)."""
+    m = len(sorted_keys)
+    pairs = np.empty((m // 2, 2), np.int64)
+    verts = np.empty((m // 2, 2), np.int64)
+    out, i = 0, 0
+    while i < m:
+        j = i + 1
+        while j < m and sorted_keys[j] == sorted_keys[i]:
+            j += 1
+        if j - i == 2:
+            pairs[out, 0], pairs[out, 1] = order[i] // 3, order[i + 1] // 3
+            verts[out, 0], verts[out, 1] = sorted_keys[i] // n, sorted_keys[i] % n
+            out += 1
+        i = j
+    return pairs[:out], verts[:out]
 
 
 @numba.njit(cache=True)

@@ -448,3 +448,67 @@ def test_nonmanifold_edge_gives_no_dual_edge():
     assert len(dual_graph(m)[0]) == 0
     t = build_hierarchy(m)
     assert t.joined[3:].all() and t.n_nodes == 5
+
+
+def _moments_oracle(mesh: Mesh) -> np.ndarray:
+    """Independent oracle: :func:`face_moments` as plain vectorised numpy."""
+    t, n, a = mesh.triangles, mesh.normals, mesh.areas
+    w = np.sqrt(a)
+    sym6 = ([0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2])
+    out = np.empty((mesh.n_faces, 25))
+    out[:, 0] = 3.0
+    out[:, 1:4] = t.sum(axis=1)
+    out[:, 4:10] = np.einsum("fki,fkj->fij", t, t)[:, sym6[0], sym6[1]]
+    out[:, 10], out[:, 11:14] = w, w[:, None] * n
+    out[:, 14:20] = (w[:, None, None] * n[:, :, None] * n[:, None, :])[:, sym6[0], sym6[1]]
+    out[:, 20:23], out[:, 23] = n, a
+    out[:, 24] = np.linalg.norm(t - np.roll(t, 1, axis=1), axis=2).sum(axis=1)
+    return out
+
+
+def _dual_graph_oracle(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """Independent oracle: :func:`dual_graph` from a dict of each edge's faces (lengths
+    summed in edge order)."""
+    faces_of: dict[tuple[int, int], list[int]] = {}
+    for f, tri in enumerate(mesh.faces.tolist()):
+        for k in range(3):
+            edge = (min(tri[k], tri[k - 2]), max(tri[k], tri[k - 2]))
+            faces_of.setdefault(edge, []).append(f)
+    total: dict[tuple[int, int], float] = {}
+    v = mesh.vertices
+    for (a, b), fs in sorted(faces_of.items()):
+        if len(fs) == 2:
+            dx, dy, dz = (v[a] - v[b]).tolist()
+            pair = (min(fs), max(fs))
+            total[pair] = total.get(pair, 0.0) + np.sqrt((dx * dx + dy * dy) + dz * dz)
+    pairs = sorted(total)
+    return np.array(pairs, np.int64).reshape(-1, 2), np.array([total[p] for p in pairs])
+
+
+def test_face_moments_and_dual_graph_are_their_oracles_bit_for_bit():
+    """The compiled face moments and dual graph equal plain formulas bit for bit, on a closed
+    model, an open bumpy grid with zero-area slivers, a 'book' with a non-manifold edge and a
+    doubled triangle (one face pair across two edges, their lengths summed)."""
+    g = procedural.grid(6, 6, bumps=0.01)
+    f = g.faces.copy()
+    f[[3, 17], 2] = f[[3, 17], 1]
+    book = np.array([[0, 0, 0], [0, 0, 1], [1, 0, 0.5], [0, 1, 0.5], [-1, -1, 0.5]], float)
+    meshes = [
+        procedural.teacup(),
+        from_arrays(g.vertices, f),
+        from_arrays(book, np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4], [1, 3, 2]])),
+        from_arrays(book, np.array([[0, 1, 2], [2, 1, 0], [0, 3, 1]])),
+    ]
+    for mesh in meshes:
+        got, want = face_moments(mesh), _moments_oracle(mesh)
+        np.testing.assert_array_equal(got.view(np.uint64), want.view(np.uint64))
+        (pairs, length), (want_pairs, want_length) = dual_graph(mesh), _dual_graph_oracle(mesh)
+        np.testing.assert_array_equal(pairs, want_pairs)
+        np.testing.assert_array_equal(length.view(np.uint64), want_length.view(np.uint64))
+    # the doubled triangle: edge 0-1 has three faces (no dual edge), the other two edges
+    # join faces 0 and 1 into one dual edge with both lengths
+    pairs, length = dual_graph(meshes[3])
+    assert pairs.tolist() == [[0, 1]]
+    v = meshes[3].vertices  # (normalised)
+    want = np.linalg.norm(v[1] - v[2]) + np.linalg.norm(v[0] - v[2])
+    np.testing.assert_allclose(length, [want], rtol=1e-12)
