@@ -130,7 +130,8 @@ def versus(scene_path: str, ref_dir: Path, rays: int, eps: list[float], samples:
     for e in eps:
         r, *timed = staged(lambda e=e: solve(scene, epsilon=e, nodes=nodes), SOLVER_STAGES)
         row("solver", f"epsilon={e:g}", r.B, timed,
-            {"rays": r.stats["rays"], "links": r.stats["links"], **nodes_t})  # fmt: skip
+            {"rays": r.stats["rays"], "links": r.stats["links"],
+             "patches": r.stats["patches"], **nodes_t})  # fmt: skip
     for spec in final:
         n, p = (int(x) for x in [*spec.split("/"), "1"][:2])
         r, *timed = staged(lambda n=n, p=p: solve(scene, nodes=nodes, final_rays=n,

@@ -102,7 +102,9 @@ for how a link is evaluated and :mod:`harness.radiosity.volume` for the node spa
   rather than the faces; a patch in penumbra takes its direct light face by face.
 * **Epsilon is the accuracy knob.** Without explicit ``final_rays`` /
   ``direct_samples``, both scale as ``ε^(-1/2)`` from 32 / 16 at the default
-  (:func:`samples_for`), so the gather's noise falls with epsilon as the links' error does.
+  (:func:`samples_for`), so the gather's noise falls with epsilon as the links' error does;
+  below the default the patches' size and cone shrink as ``ε^(1/2)``, to one face per patch
+  at :data:`PATCH_EPSILON_END` (:func:`patches_for`).
   Under the converged final ray gather the links stop refining at
   :data:`LINK_EPSILON_FLOOR`: the gather's answer does not depend on them.
 * **Direct light only from small emitters.** Where more than
@@ -189,9 +191,32 @@ def samples_for(epsilon: float) -> tuple[int, int]:
 
 
 DEFAULT_PATCH_SIZE = 0.02
-"""Largest diagonal of a gather patch as a fraction of the scene's (:mod:`.patches`)."""
+"""Largest diagonal of a gather patch as a fraction of the scene's (:mod:`.patches`), at the
+default epsilon and looser (:func:`patches_for` shrinks it with epsilon)."""
 DEFAULT_PATCH_CONE = 15.0
-"""Largest angle (degrees) of a gather patch's face normals to its mean normal."""
+"""Largest angle (degrees) of a gather patch's face normals to its mean normal, at the
+default epsilon and looser (:func:`patches_for` shrinks it with epsilon)."""
+PATCH_EPSILON_END = 1e-7
+"""At this epsilon and below every face is its own gather patch (:func:`patches_for`): the
+per-face gather, with the samples per face near the reference's most (:data:`SAMPLE_LIMITS`)."""
+
+
+def patches_for(epsilon: float) -> tuple[float, float]:
+    """Gather patch size (fraction of the scene's diagonal) and cone (degrees) for ``epsilon``.
+
+    :data:`DEFAULT_PATCH_SIZE` and :data:`DEFAULT_PATCH_CONE` at the default epsilon and
+    looser; tighter, both scaled by ``(epsilon / DEFAULT_EPSILON)^(1/2)``, the inverse of the
+    samples' growth (:func:`samples_for`), so that the error the faces of a patch share (its
+    rays' shadowing, which does not fall with the samples) shrinks as the samples' noise
+    does; size 0 (one face per patch) at :data:`PATCH_EPSILON_END` and below. Explicit
+    ``patch_size`` / ``patch_cone`` override it.
+    """
+    if float(epsilon) <= PATCH_EPSILON_END:
+        return 0.0, 0.0
+    scale = min(1.0, np.sqrt(float(epsilon) / DEFAULT_EPSILON))
+    return DEFAULT_PATCH_SIZE * scale, DEFAULT_PATCH_CONE * scale
+
+
 DEFAULT_FINAL_PASSES = 0
 """Passes of the final ray gather: 0, until converged (a fixed count leaves the hierarchy's
 errors at the hit faces times ``ρ^p``: Buddha bias −3.3% after one pass, −1.7% after two)."""
@@ -260,8 +285,8 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     direct_samples: int | None = None,
     final_rays: int | None = None,
     final_passes: int = DEFAULT_FINAL_PASSES,
-    patch_size: float = DEFAULT_PATCH_SIZE,
-    patch_cone: float = DEFAULT_PATCH_CONE,
+    patch_size: float | None = None,
+    patch_cone: float | None = None,
     split_vpa: str = "supa",
 ) -> SolveResult:
     """Solve radiosity on a scene with face cluster hierarchical radiosity (module docstring).
@@ -321,11 +346,13 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         Jacobi passes of that gather on its fixed rays (each a bounce more from the rays,
         one less from the hierarchy); 0 (default): until the largest change is below
         ``tol``, as the reference iterates.
-    patch_size : float
+    patch_size : float, optional
         Largest bounding-box diagonal of a gather patch, as a fraction of the scene's
-        (:mod:`harness.radiosity.patches`); 0: every face its own patch.
-    patch_cone : float
-        Largest angle in degrees between a patch face's normal and the patch's mean normal.
+        (:mod:`harness.radiosity.patches`); 0: every face its own patch; None:
+        :func:`patches_for` ``epsilon``.
+    patch_cone : float, optional
+        Largest angle in degrees between a patch face's normal and the patch's mean normal;
+        None: :func:`patches_for` ``epsilon``.
     split_vpa : {"supa", "exact"}
         Projected areas that split a node's flux among its children and a leaf's among its
         faces along the irradiance vector: SUPA, or the exact VPA within the node
@@ -346,6 +373,9 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     auto_rays, auto_direct = samples_for(float(epsilon))
     final_rays = auto_rays if final_rays is None else int(final_rays)
     direct_samples = auto_direct if direct_samples is None else int(direct_samples)
+    auto_size, auto_cone = patches_for(float(epsilon))
+    patch_size = auto_size if patch_size is None else float(patch_size)
+    patch_cone = auto_cone if patch_cone is None else float(patch_cone)
     direct_samples = direct_samples if light_sampled(scene) else 0
     converged_gather = final_rays > 0 and int(final_passes) <= 0
     if max_samples is None:  # the converged gather's fixed point does not depend on the links
