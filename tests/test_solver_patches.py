@@ -18,7 +18,11 @@ from harness.radiosity.solver import (
     DEFAULT_DIRECT_SAMPLES,
     DEFAULT_EPSILON,
     DEFAULT_FINAL_RAYS,
+    DEFAULT_PATCH_CONE,
+    DEFAULT_PATCH_SIZE,
     LINK_EPSILON_FLOOR,
+    PATCH_EPSILON_END,
+    patches_for,
     samples_for,
     solve,
 )
@@ -178,3 +182,41 @@ def test_patch_solve_thread_invariant():
     b = solve(scene, threads=2, final_rays=8, patch_size=0.5, patch_cone=10.0)
     assert a.stats["patches"] < scene.n_faces / 2 and a.stats["direct_samples"] > 0
     np.testing.assert_array_equal(a.B, b.B)
+
+
+def test_patches_follow_epsilon():
+    """The default epsilon and looser keep the default patches; tighter, size and cone
+    shrink as ``ε^(1/2)``, and at ``PATCH_EPSILON_END`` and below every face is its own
+    patch. On a curved scene each tighter epsilon's patches refine the looser one's (never
+    fewer), down to one per face."""
+    assert patches_for(DEFAULT_EPSILON) == (DEFAULT_PATCH_SIZE, DEFAULT_PATCH_CONE)
+    assert patches_for(1e-2) == patches_for(DEFAULT_EPSILON)
+    assert np.allclose(patches_for(1e-6), (DEFAULT_PATCH_SIZE / 10, DEFAULT_PATCH_CONE / 10))
+    assert patches_for(PATCH_EPSILON_END) == patches_for(1e-9) == (0.0, 0.0)
+    scene = furnace("statue")
+    nodes = build_nodes(scene)
+    counts = []
+    for e in [1e-2, DEFAULT_EPSILON, 1e-5, 1e-6, PATCH_EPSILON_END]:
+        size, cone = patches_for(e)
+        counts.append(len(make_patches(nodes, size * diagonal(nodes), cone).node))
+    assert counts[0] == counts[1] < scene.n_faces, counts
+    assert all(a <= b for a, b in itertools.pairwise(counts))
+    assert counts[2] > counts[1] and counts[-1] == scene.n_faces
+
+
+def test_tight_epsilon_is_the_per_face_gather():
+    """At ``PATCH_EPSILON_END`` the solve is the per-face gather (``patch_size=0``), bit for
+    bit; at the default epsilon it is the solve with the default patches, and explicit
+    patches override the law (the shadow scene: light-sampled direct light and gather)."""
+    scene = shadow_scene()
+    kw = {"final_rays": 8, "direct_samples": 4}
+    tight = solve(scene, epsilon=PATCH_EPSILON_END, **kw)
+    per_face = solve(scene, epsilon=PATCH_EPSILON_END, patch_size=0.0, **kw)
+    assert tight.stats["patches"] == scene.n_faces and tight.stats["patch_size"] == 0.0
+    np.testing.assert_array_equal(tight.B, per_face.B)
+    default = solve(scene, **kw)
+    fixed = solve(scene, patch_size=DEFAULT_PATCH_SIZE, patch_cone=DEFAULT_PATCH_CONE, **kw)
+    assert default.stats["patches"] == fixed.stats["patches"]
+    np.testing.assert_array_equal(default.B, fixed.B)
+    wide = solve(scene, epsilon=PATCH_EPSILON_END, patch_size=0.5, patch_cone=10.0, **kw)
+    assert wide.stats["patches"] < scene.n_faces / 2

@@ -48,12 +48,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--patch-size",
         type=nonneg_float,
         help="largest gather patch diagonal, fraction of the scene's (0: per face; "
-        "default: the solver's)",
+        "default: set by the epsilon, 0.02 at the default)",
     )
     p.add_argument(
         "--patch-cone",
         type=nonneg_float,
-        help="largest angle (degrees) of a gather patch's normals to its mean normal",
+        help="largest angle (degrees) of a gather patch's normals to its mean normal "
+        "(default: set by the epsilon, 15 at the default)",
     )
     p.add_argument("--out", help="output folder (default: results/solve/<scene name>)")
     _common(p)
