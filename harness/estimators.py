@@ -36,6 +36,7 @@ import numba
 import numpy as np
 
 from harness.attributes import ClusterAttrs
+from harness.stats_frame import gather_rows
 
 
 def _dirs(dirs: np.ndarray) -> np.ndarray:
@@ -408,10 +409,11 @@ def pack(attrs: ClusterAttrs, order: np.ndarray | None = None) -> Packed:
     parts = [attrs.S, attrs.frame.reshape(-1, 9), attrs.nupa_obb, attrs.nupa_world,
              attrs.side_areas]  # fmt: skip
     rows = np.empty((len(attrs.S), sum(p.shape[1] for p in parts)))
-    col = 0
-    for p in parts:  # one part reordered at a time
-        rows[:, col : col + p.shape[1]] = p if order is None else p[order]
-        col += p.shape[1]
+    if order is None:
+        np.concatenate(parts, axis=1, out=rows)
+    else:  # each row's parts read at once, in parallel
+        parts = tuple(np.ascontiguousarray(p, np.float64) for p in parts)
+        gather_rows(parts, np.asarray(order, np.int64), rows)
     return Packed(
         rows=rows,
         face_area_normals=attrs.face_area_normals,

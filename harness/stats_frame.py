@@ -1,4 +1,8 @@
-"""The statistics' accumulators by cluster id, for their output tables.
+"""Per-cluster tables moved between cluster-id order and another row order, in parallel.
+
+The packed attributes (:func:`harness.estimators.pack`) take their rows in the VPA
+engine's pre-order with :func:`gather_rows`; the statistics' outputs go back by cluster
+id with :func:`gather_columns`.
 
 :class:`harness.stats.ExceptionStats` can hold its clusters in the VPA engine's pre-order
 rows while its outputs (``clusters``, ``summary``, ``bounds``) are by cluster id. Gathering
@@ -43,6 +47,21 @@ def gather_columns(table, part, slot, out):  # pragma: no cover (compiled)
             else:
                 for k in range(K):
                     out[k, i] = table[r, k]
+
+
+@numba.njit(cache=True, parallel=True)
+def gather_rows(tables, index, out):  # pragma: no cover (compiled)
+    """``out[x] = concatenation of table[index[x]]`` over the tuple of (C, K_i) float64
+    ``tables``, in parallel over chunks of rows ``x`` (``index`` (C,) int64): each row's
+    reads of all the tables at once."""
+    C = len(index)
+    for chunk in numba.prange((C + CHUNK - 1) // CHUNK):
+        for x in range(chunk * CHUNK, min(C, chunk * CHUNK + CHUNK)):
+            r, col = index[x], 0
+            for table in tables:
+                for k in range(table.shape[1]):
+                    out[x, col + k] = table[r, k]
+                col += table.shape[1]
 
 
 def columns(
