@@ -288,11 +288,11 @@ def kernel_profile(spec: str, n_dirs: int = 64, block: int = 32) -> list[dict]:
                 for ja, jb in eng._chunks(starts, 1):
                     r0, r1 = int(starts[ja]), int(starts[jb])
                     split = np.empty(r1 - r0, np.int32)
+                    items = eng.tile_items(starts, pp, 1, ja, jb, mesh.n_faces, scene.threads)
                     timed(
-                        "walk", eng.pmap, scene, eng._shared_walk,
-                        eng.ray_ranges(scene, r1 - r0, r0), scene.fn_packet, scene.handle,
-                        eng._shared_filter.address, tables, starts, pp, 1, split, r0, setup.pts,
-                        rc, setup.launch, BOX_PAD,
+                        "walk", eng.pmap, scene, eng._walk_tile, items, scene.fn_packet,
+                        scene.handle, eng._shared_filter.address, tables, starts, pp, 1, split,
+                        r0, setup.pts, rc, setup.launch, BOX_PAD,
                     )  # fmt: skip
                     jparts = [(ja + a, ja + b) for a, b in eng._split(jb - ja, scene.threads)]
                     timed("rows", eng.pmap, scene, eng._rows, jparts, starts, pp, 1, split, r0,

@@ -368,6 +368,31 @@ def test_pre_order_rows_and_ray_chunks_do_not_change_the_vpa(monkeypatch):
     chunked = _shared(mesh, tree, dirs, estimator="stratified", samples=4, block=10)
     for x, y in zip(ref, chunked, strict=True):
         np.testing.assert_array_equal(x, y)
+    monkeypatch.setattr(engine, "TILE_FACES", 1)  # a work item per face
+    tiled = _shared(mesh, tree, dirs, estimator="stratified", samples=4, block=10)
+    for x, y in zip(ref, tiled, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_tile_items_cover_every_ray_once_in_tiles_of_faces():
+    """The walk's work items: each ray of the chunk in exactly one item, each item's rays
+    from one tile of consecutive DFS positions, tiles in order, at most TILE_FACES faces."""
+    import harness.vpa.engine as engine
+
+    rng = np.random.default_rng(3)
+    n_faces, k = 10_000, 4
+    front = rng.random((5, n_faces)) < 0.5
+    starts = np.concatenate([[0], np.cumsum(front.sum(axis=1))])
+    pp = np.concatenate([np.flatnonzero(f) for f in front]).astype(np.int32)
+    items = engine.tile_items(starts, pp, k, 1, 4, n_faces, threads=2)
+    assert len(items) >= max(32, n_faces // engine.TILE_FACES)
+    rays = np.concatenate([np.arange(a, b) for (segs,) in items for a, b in segs])
+    np.testing.assert_array_equal(np.sort(rays), np.arange(starts[1] * k, starts[4] * k))
+    last = -1
+    for (segs,) in items:
+        pos = pp[np.concatenate([np.arange(a, b) for a, b in segs]) // k]
+        assert pos.min() > last and pos.max() - pos.min() < engine.TILE_FACES
+        last = pos.max()
 
 
 def _rotation(seed: int) -> np.ndarray:

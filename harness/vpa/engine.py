@@ -63,6 +63,10 @@ MAX_RAYS = 1 << 25
 TRACE_DIRS = 8
 """Directions whose front-facing pairs and rays' splits are held at once (an int32 each:
 about 16 bytes per face and direction)."""
+TILE_FACES = 4096
+"""Faces (consecutive DFS positions) per work item of the walk, at most: an item traces
+the rays of its faces in every direction of a chunk, so the tables and the part of the
+scene around those faces are read by each direction while they are in cache."""
 
 
 class Setup:
@@ -228,6 +232,43 @@ def _shared_walk(  # noqa: PLR0913 (kernel on flat arrays)
     return c[_T_SEEN]
 
 
+@numba.njit(cache=True, nogil=True)
+def _walk_tile(  # noqa: PLR0913 (kernel on flat arrays)
+    fn_packet, scene, filter_fn, tables, starts, pp, k, split, base, pts, rdirs, launch, pad,
+    segs,
+):  # fmt: skip
+    """:func:`_shared_walk` of each ray range ``segs[i, 0]..segs[i, 1]-1`` in turn (one
+    work item of :func:`tile_items`); returns the candidate hits the filter examined."""
+    seen = 0
+    for i in range(segs.shape[0]):
+        seen += _shared_walk(
+            fn_packet, scene, filter_fn, tables, starts, pp, k, split, base, pts, rdirs,
+            launch, pad, segs[i, 0], segs[i, 1],
+        )  # fmt: skip
+    return seen
+
+
+def tile_items(starts, pp, k: int, ja: int, jb: int, n_faces: int, threads: int) -> list:
+    """Work items of the walk over directions ``ja..jb-1`` (:func:`front_pairs`'s
+    ``starts``, ``pp``; ``k`` rays per pair): the faces cut into tiles of consecutive DFS
+    positions, at most :data:`TILE_FACES` each and 16 per thread at least (so walks of
+    uneven length balance), each item a tile's ray ranges, one per direction, as a
+    ``((m, 2) int64,)`` tuple for :func:`_walk_tile`."""
+    n_tiles = max(16 * threads, -(-n_faces // TILE_FACES))
+    cuts = np.linspace(0, n_faces, n_tiles + 1).astype(np.int64)
+    # per direction, the first pair of each tile (a direction's positions ascend)
+    at = np.stack(
+        [starts[j] + np.searchsorted(pp[starts[j] : starts[j + 1]], cuts) for j in range(ja, jb)]
+    ) * k  # fmt: skip
+    items = []
+    for t in range(n_tiles):
+        segs = np.stack([at[:, t], at[:, t + 1]], axis=1)
+        segs = segs[segs[:, 1] > segs[:, 0]]
+        if len(segs):
+            items.append((segs,))
+    return items
+
+
 @numba.njit(cache=True)
 def internal_rows(node_at, right_at, split_slot, n_faces):
     """The engine's rows: the internal nodes in pre-order (:func:`preorder`'s slots without
@@ -377,7 +418,8 @@ def _chunks(starts: np.ndarray, k: int) -> list[tuple[int, int]]:
 def _trace_block(scene, setup, tables, slots, dblk, rblk, val_t, cnt_t, reuse):
     """The rays of one block of directions into the rows of ``val_t`` (and ``cnt_t``, if it
     has rows; :func:`_rows`), :data:`TRACE_DIRS` directions at a time, each in chunks of
-    whole directions (:func:`_chunks`); returns the candidate hits seen. ``reuse`` (if given)
+    whole directions (:func:`_chunks`), in tiles of faces (:func:`tile_items`); returns the
+    candidate hits seen. ``reuse`` (if given)
     is called once the first chunk is traced, before any row is written: the walk runs while
     the caller still reads the previous block's rows. The pair lists live only while their
     directions are traced."""
@@ -393,9 +435,9 @@ def _trace_block(scene, setup, tables, slots, dblk, rblk, val_t, cnt_t, reuse):
             r0, r1 = int(starts[ja]) * k, int(starts[jb]) * k
             split = np.empty(r1 - r0, np.int32)  # (splits < F - 1 < 2**31)
             walked = pmap(
-                scene, _shared_walk, ray_ranges(scene, r1 - r0, r0), scene.fn_packet,
-                scene.handle, _shared_filter.address, tables, starts, pp, k, split, r0,
-                setup.pts, rdirs, setup.launch, BOX_PAD,
+                scene, _walk_tile, tile_items(starts, pp, k, ja, jb, len(setup.af), threads),
+                scene.fn_packet, scene.handle, _shared_filter.address, tables, starts, pp, k,
+                split, r0, setup.pts, rdirs, setup.launch, BOX_PAD,
             )  # fmt: skip
             seen += sum(walked)
             scene.count(r1 - r0)
