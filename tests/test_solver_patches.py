@@ -10,7 +10,7 @@ from test_solver import furnace, parallel_squares
 from test_solver_direct import shadow_scene
 
 from harness.radiosity.direct import SALT, face_direct
-from harness.radiosity.patches import make_patches, patch_hits, patch_irradiance
+from harness.radiosity.patches import make_patches, patch_hits, patch_irradiance, patch_weights
 from harness.radiosity.reference import gather_mean
 from harness.radiosity.reference_direct import direct_light, emitters_of, point_form_factors
 from harness.radiosity.reference_rays import coincident_of, ray_counts
@@ -73,7 +73,9 @@ def test_one_face_patches_are_the_per_face_mean():
         counts = ray_counts(p.area, 6)
         hits, offsets, u, _ = patch_hits(rays, scene.mesh, p, counts, rng, coincident_of(scene))
     H = np.zeros_like(R)
-    patch_irradiance(hits, offsets, u, R, p.start, p.end, p.order, scene.mesh.normals, H)
+    w = np.zeros(scene.n_faces)
+    patch_weights(offsets, u, p.start, p.end, p.order, scene.mesh.normals, w)
+    patch_irradiance(hits, offsets, u, w, R, p.start, p.end, p.order, scene.mesh.normals, H)
     # patch g is face g here (patches ordered by their first face)
     assert (p.order[p.start] == np.arange(scene.n_faces)).all()
     ref = np.zeros_like(R)
@@ -97,7 +99,9 @@ def test_patch_form_factor():
             rays, scene.mesh, p, counts, np.random.default_rng(2), coincident_of(scene)
         )
     H = np.zeros_like(B)
-    patch_irradiance(hits, offsets, u, B, p.start, p.end, p.order, scene.mesh.normals, H)
+    w = np.zeros(scene.n_faces)
+    patch_weights(offsets, u, p.start, p.end, p.order, scene.mesh.normals, w)
+    patch_irradiance(hits, offsets, u, w, B, p.start, p.end, p.order, scene.mesh.normals, H)
     lo, hi = scene.object_ranges[1]
     sigma = np.sqrt(exact * (1 - exact) / 4096)
     np.testing.assert_allclose(H[lo:hi, 0], exact, atol=3.5 * sigma)

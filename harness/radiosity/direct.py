@@ -68,6 +68,7 @@ def face_direct(
     seed: int,
     flux_tol: float,
     max_samples: int = 1024,
+    coincident: Coincident | None = None,
 ) -> tuple[np.ndarray, int]:
     """Direct irradiance per face from light samples per gather patch, per face in penumbra.
 
@@ -83,7 +84,8 @@ def face_direct(
     sample ``s``): exact where the patch sees the emitters wholly. A larger patch in
     penumbra (some shadow rays blocked, some free) is estimated again face by face, as the
     one-face patches are: its shadow edges are the faces' own. The cost then grows with the
-    patches and the faces in penumbra.
+    patches and the faces in penumbra. ``coincident``: the scene's
+    (:func:`~harness.radiosity.reference_rays.coincident_of`, computed if not given).
 
     Returns
     -------
@@ -93,7 +95,7 @@ def face_direct(
     lights = emitters_of(scene)
     if lights is None:
         return np.zeros((scene.n_faces, 3)), 0
-    coincident = coincident_of(scene)
+    coincident = coincident_of(scene) if coincident is None else coincident
     counts = ray_counts(patches.area, int(samples), PATCH_BOOST)
     d, u, mixed, shadow = _sample(
         rays, scene, lights, coincident, patches, counts, (int(seed), SALT), flux_tol, max_samples

@@ -293,7 +293,32 @@ def patch_hits(
 
 
 @numba.njit(cache=True)
-def patch_irradiance(hits, offsets, u, R, start, end, gorder, normals, out):
+def patch_weights(offsets, u, start, end, gorder, normals, out):
+    """``out[f] = n_f · W_g`` of the module docstring for every face of every patch.
+
+    Parameters
+    ----------
+    offsets : (G + 1,) int64
+    u : (R, 3) float64
+    start, end : (G,) int64
+    gorder : (F,) int64
+    normals : (F, 3) float64
+    out : (F,) float64
+        Written for the patches' faces (the rays' weights do not change between passes).
+    """
+    W = np.empty(3)
+    for g in range(len(start)):
+        W[:] = 0.0
+        for k in range(offsets[g], offsets[g + 1]):
+            for a in range(3):
+                W[a] += u[k, a]
+        for p in range(start[g], end[g]):
+            f = gorder[p]
+            out[f] = normals[f, 0] * W[0] + normals[f, 1] * W[1] + normals[f, 2] * W[2]
+
+
+@numba.njit(cache=True)
+def patch_irradiance(hits, offsets, u, w, R, start, end, gorder, normals, out):  # noqa: PLR0913
     """``out[f]`` = ``H_f`` of the module docstring for every face of every patch.
 
     Parameters
@@ -301,6 +326,8 @@ def patch_irradiance(hits, offsets, u, R, start, end, gorder, normals, out):
     hits : (R,) int32
     offsets : (G + 1,) int64
     u : (R, 3) float64
+    w : (F,) float64
+        ``n_f · W_g`` per face (:func:`patch_weights`).
     R : (F, 3) float64
         Radiosity gathered at the hits.
     start, end : (G,) int64
@@ -310,21 +337,17 @@ def patch_irradiance(hits, offsets, u, R, start, end, gorder, normals, out):
         Written for the patches' faces.
     """
     V = np.empty((3, 3))
-    W = np.empty(3)
     for g in range(len(start)):
         V[:] = 0.0
-        W[:] = 0.0
         for k in range(offsets[g], offsets[g + 1]):
             j = hits[k]
-            for a in range(3):
-                W[a] += u[k, a]
             if j >= 0:
                 for c in range(3):
                     for a in range(3):
                         V[c, a] += R[j, c] * u[k, a]
         for p in range(start[g], end[g]):
             f = gorder[p]
-            w = normals[f, 0] * W[0] + normals[f, 1] * W[1] + normals[f, 2] * W[2]
+            wf = w[f]
             for c in range(3):
                 v = normals[f, 0] * V[c, 0] + normals[f, 1] * V[c, 1] + normals[f, 2] * V[c, 2]
-                out[f, c] = max(0.0, v / w) if w > 0.0 else 0.0
+                out[f, c] = max(0.0, v / wf) if wf > 0.0 else 0.0

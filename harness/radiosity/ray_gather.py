@@ -30,8 +30,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.radiosity.patches import PATCH_BOOST, Patches, patch_hits, patch_irradiance
-from harness.radiosity.reference_rays import coincident_of, ray_counts
+from harness.radiosity.patches import (
+    PATCH_BOOST,
+    Patches,
+    patch_hits,
+    patch_irradiance,
+    patch_weights,
+)
+from harness.radiosity.reference_rays import Coincident, coincident_of, ray_counts
 from harness.radiosity.scene import Scene
 from harness.rays import RayScene
 
@@ -57,6 +63,7 @@ def ray_gather(  # noqa: PLR0913 (the solution, its patches and the gather setti
     seed: int,
     passes: int = 1,
     tol: float = 1e-4,
+    coincident: Coincident | None = None,
 ) -> tuple[np.ndarray, np.ndarray, int, int]:
     """Gather passes of cosine rays per patch from a converged solution (module docstring).
 
@@ -83,6 +90,9 @@ def ray_gather(  # noqa: PLR0913 (the solution, its patches and the gather setti
         radiosity is at most ``tol`` times the largest radiosity (at most
         :data:`MAX_PASSES`).
     tol : float
+    coincident : Coincident, optional
+        The scene's coincident faces (:func:`~harness.radiosity.reference_rays.coincident_of`,
+        computed if not given).
 
     Returns
     -------
@@ -97,18 +107,21 @@ def ray_gather(  # noqa: PLR0913 (the solution, its patches and the gather setti
     counts = ray_counts(patches.area, n, PATCH_BOOST)
     rng = np.random.default_rng([int(seed), SALT])
     hits, offsets, u, cast = patch_hits(
-        rays, scene.mesh, patches, counts, rng, coincident_of(scene)
-    )
+        rays, scene.mesh, patches, counts, rng,
+        coincident_of(scene) if coincident is None else coincident,
+    )  # fmt: skip
     E = scene.emission
     normals = scene.mesh.normals
     live = ((counts[patches.of_face] > 0) & (scene.areas > 0))[:, None]
     G_ = np.zeros_like(B)
+    w = np.zeros(len(B))
+    patch_weights(offsets, u, patches.start, patches.end, patches.order, normals, w)
     limit = int(passes) if int(passes) > 0 else MAX_PASSES
     made = 0
     while made < limit:
         R = B - E if direct is not None else B
         patch_irradiance(
-            hits, offsets, u, np.ascontiguousarray(R, dtype=np.float64), patches.start,
+            hits, offsets, u, w, np.ascontiguousarray(R, dtype=np.float64), patches.start,
             patches.end, patches.order, normals, G_,
         )  # fmt: skip
         Hn = G_ + (direct if direct is not None else 0.0)

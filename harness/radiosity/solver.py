@@ -129,6 +129,7 @@ from harness.radiosity.direct import light_sampled
 from harness.radiosity.gather import final_gather, gather_passes
 from harness.radiosity.patches import make_patches
 from harness.radiosity.ray_gather import ray_gather
+from harness.radiosity.reference_rays import coincident_of
 from harness.radiosity.scene import Scene
 from harness.radiosity.state import SolveOptions, SolverState
 from harness.radiosity.volume import SceneNodes, build_nodes
@@ -388,8 +389,9 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     rows = []
     diag = float(np.linalg.norm(nodes.box_hi[nodes.root] - nodes.box_lo[nodes.root]))
     patches = make_patches(nodes, float(patch_size) * diag, float(patch_cone))
+    coincident = coincident_of(scene) if direct_samples > 0 or final_rays > 0 else None
     with RayScene(scene.mesh, threads=threads) as rays:
-        st = SolverState(scene, nodes, rays, opts, patches)
+        st = SolverState(scene, nodes, rays, opts, patches, coincident)
         st.touched[nodes.root] = True
         converged = False
         change = np.inf
@@ -446,7 +448,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
             D = st.Dface if st.direct else None
             Bf, Hf, rays_final, final_made = ray_gather(
                 rays, scene, patches, Bf, Hf, D, int(final_rays), seed,
-                int(final_passes), tol,
+                int(final_passes), tol, coincident,
             )  # fmt: skip
             st.rays_cast += rays_final
         t_final = time.perf_counter() - t_final

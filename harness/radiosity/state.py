@@ -15,6 +15,7 @@ from harness.radiosity.direct import face_direct, node_flux
 from harness.radiosity.links import make_links
 from harness.radiosity.patches import Patches, make_patches
 from harness.radiosity.pushpull import NO_WEIGHTS, ExactSplit, face_output, gather_flux, push_pull
+from harness.radiosity.reference_rays import Coincident
 from harness.radiosity.scene import Scene
 from harness.radiosity.volume import SceneNodes
 from harness.rays import RayScene, step_distance
@@ -117,6 +118,7 @@ class SolverState:
         rays: RayScene,
         opts: SolveOptions,
         patches: Patches | None = None,
+        coincident: Coincident | None = None,
     ) -> None:
         self.scene, self.nodes, self.rays = scene, nodes, rays
         # gather patches of the direct light (default: every face its own)
@@ -156,8 +158,9 @@ class SolverState:
         if self.direct:
             tol = min(float(opts.epsilon), ENERGY_GUARD) * power
             self.Dface, cast = face_direct(
-                rays, scene, self.patches, opts.direct_samples, opts.seed, tol
-            )
+                rays, scene, self.patches, opts.direct_samples, opts.seed, tol,
+                coincident=coincident,
+            )  # fmt: skip
             self.rays_cast_direct = cast
             self.Pd = node_flux(nodes, scene.areas, self.Dface)
             self.send_off[cl] = E_obj[nodes.obj[cl]]
