@@ -7,13 +7,17 @@ range is one task, :func:`run_range`, that loads the model and its cached hierar
 traces the VPA of its directions with the engine the config names (through
 :func:`harness.vpa.vpa_blocks`, so any estimator it dispatches to runs the same way) and
 returns its mergeable statistics (:meth:`~harness.stats.ExceptionStats.state`) and one sum
-per tile. One range per worker; the tile sums never reach the driver: a chain of
-:func:`fold_tiles` tasks adds them in tile order on the workers that hold them, passing
-on only the running total. The driver merges the states as tasks finish and takes the
-chain's total, so ``table4.csv`` and the clusters table equal a local run's bit for bit. Each
-worker loads the mesh while the driver builds the hierarchy (:func:`load_mesh`) and keeps the
-last model it prepared (mesh, tree, packed attributes), so its later ranges of the same
-model skip the loading.
+per tile. The driver computes the packed attributes once (it needs their areas and face
+counts too) and leaves them in a file of the cache for the run (:func:`save_prepared`): the
+workers read them instead of each computing them again. One range per worker; the tile
+sums never reach the driver: a chain of :func:`fold_tiles` tasks adds them in tile order on
+the workers that hold them, passing on only the running total. The driver merges the
+states as tasks finish and takes the chain's total, so ``table4.csv`` and the clusters
+table equal a local run's bit for bit. Each worker loads the mesh while the driver builds
+the hierarchy (:func:`load_mesh`) and keeps the last model it prepared (mesh, tree, packed
+attributes), so its later ranges of the same model skip the loading. Each task returns
+its phases' wall and CPU seconds, recorded as ``task_prepare`` and ``task_rays_stats``
+stages beside the driver's own.
 
 Workers need the same file system at the same paths and ``harness`` installed, as for
 sweeps (:mod:`harness.sweep`); the driver's ``HARNESS_*`` variables are passed to each task
@@ -36,6 +40,7 @@ import pandas as pd
 
 from harness.config import Config
 from harness.errors import HarnessError
+from harness.estimators import NupaPlan, Packed
 from harness.mesh import Mesh
 from harness.stages import Stages, map_large_arrays
 from harness.stats import SUM_TILE, ExceptionStats
@@ -55,6 +60,8 @@ class RangeTask:
     j0: int
     j1: int
     env: dict[str, str]
+    prepared: str | None = None
+    """The driver's :func:`save_prepared` file (None: the worker computes the attributes)."""
 
 
 def direction_ranges(n_directions: int, parts: int) -> list[tuple[int, int]]:
@@ -81,23 +88,61 @@ def load_mesh(spec: str, env: dict[str, str]) -> None:
         _MESHES[spec] = load_for_run(spec, check=False)
 
 
-def _prepare(spec: str, config: Config):
-    """Mesh, tree, packed attributes, areas and face counts of ``spec`` (the last one kept)."""
+_PLAN_ARRAYS = ("units", "tasks", "top", "slot_row", "row_inner")
+
+
+def save_prepared(path: Path, packed: Packed, A: np.ndarray, n_faces: np.ndarray) -> bool:
+    """Write the packed attributes (in pre-order) and the clusters' areas and face counts
+    for the workers (:func:`load_prepared`), atomically and uncompressed; False (and
+    nothing written) where the cache cannot be written: the workers then compute them."""
+    from harness.io import atomic_savez
+
+    plan = {f"plan_{k}": getattr(packed.plan, k) for k in _PLAN_ARRAYS}
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_savez(
+            path, False, rows=packed.rows, face_area_normals=packed.face_area_normals,
+            order=packed.order, height=np.int64(packed.plan.height), A=A, n_faces=n_faces,
+            **plan,
+        )  # fmt: skip
+    except OSError as exc:
+        log.warning("cache %s unusable (%s); each worker computes the attributes", path, exc)
+        return False
+    return True
+
+
+def load_prepared(path: str | Path) -> tuple[Packed, np.ndarray, np.ndarray]:
+    """The :class:`~harness.estimators.Packed` attributes, areas and face counts that
+    :func:`save_prepared` wrote (the same arrays, bit for bit)."""
+    with np.load(path) as z:
+        plan = NupaPlan(**{k: z[f"plan_{k}"] for k in _PLAN_ARRAYS}, height=int(z["height"]))
+        packed = Packed(z["rows"], z["face_area_normals"], plan, z["order"])
+        return packed, z["A"], z["n_faces"]
+
+
+def _prepare(spec: str, config: Config, prepared: str | None):
+    """Mesh, tree, packed attributes, areas and face counts of ``spec`` (the last one kept);
+    the attributes from the ``prepared`` file if it is given and readable."""
     from harness.attributes import compute_attributes
     from harness.estimators import pack
     from harness.hierarchy import cached_hierarchy
     from harness.vpa import pre_order_nodes
 
-    key = (spec, config.hierarchy, os.environ.get("HARNESS_CACHE_DIR"))
+    key = (spec, config.hierarchy, os.environ.get("HARNESS_CACHE_DIR"), prepared)
     if key not in _PREPARED:
         _PREPARED.clear()
         map_large_arrays()  # (as the driver: freed block arrays go back to the system)
         load_mesh(spec, {})
         mesh = _MESHES[spec]
         tree, _ = cached_hierarchy(mesh, config.hierarchy)
-        attrs = compute_attributes(mesh, tree)
-        order = pre_order_nodes(tree)  # the statistics' order (harness.pipeline.accumulate)
-        _PREPARED[key] = (mesh, tree, pack(attrs, order), attrs.A, attrs.n_faces)
+        try:
+            if prepared is None:
+                raise OSError("no file")
+            _PREPARED[key] = (mesh, tree, *load_prepared(prepared))
+        except (OSError, KeyError, ValueError):
+            attrs = compute_attributes(mesh, tree)
+            order = pre_order_nodes(tree)  # the statistics' order (pipeline.accumulate)
+            _PREPARED[key] = (mesh, tree, pack(attrs, order), attrs.A, attrs.n_faces)
     return _PREPARED[key]
 
 
@@ -108,14 +153,16 @@ def run_range(task: RangeTask) -> dict[str, Any]:
     -------
     dict
         ``j0``, ``j1``, ``state`` (:meth:`ExceptionStats.state`), ``tiles`` (tile index ->
-        (C, SUM_COLUMNS) sums), ``rays``, ``seconds``.
+        (C, SUM_COLUMNS) sums), ``rays``, ``seconds``, ``phases`` (``prepare`` and
+        ``rays_stats``: (wall, process CPU) seconds).
     """
     from harness.directions import sphere_directions
     from harness.pipeline import Inputs, accumulate
 
     os.environ.update(task.env)
-    t0 = time.perf_counter()
-    mesh, tree, packed, A, n_faces = _prepare(task.spec, task.config)
+    t0, c0 = time.perf_counter(), time.process_time()
+    mesh, tree, packed, A, n_faces = _prepare(task.spec, task.config, task.prepared)
+    t1, c1 = time.perf_counter(), time.process_time()
     cfg = task.config
     dirs = sphere_directions(cfg.directions.count, cfg.directions.method)
     stats = ExceptionStats(A, n_faces, len(dirs), cfg.stats, packed.order)
@@ -126,6 +173,7 @@ def run_range(task: RangeTask) -> dict[str, Any]:
 
     inputs = Inputs(mesh, tree, None, packed, dirs)
     rays = accumulate(inputs, cfg, stats, task.j0, task.j1, on_tile=on_tile)
+    t2, c2 = time.perf_counter(), time.process_time()
     return {
         "j0": task.j0,
         "j1": task.j1,
@@ -133,6 +181,7 @@ def run_range(task: RangeTask) -> dict[str, Any]:
         "tiles": tiles,
         "rays": rays,
         "seconds": time.perf_counter() - t0,
+        "phases": {"prepare": (t1 - t0, c1 - c0), "rays_stats": (t2 - t1, c2 - c1)},
     }
 
 
@@ -181,16 +230,31 @@ def run_exceptions_dask(
         Of :func:`harness.hierarchy.cached_hierarchy` of ``mesh``, already started (the
         ``hierarchy`` stage then waits for it).
     """
+    import uuid
+
+    from harness.cache import cache_path
+    from harness.pipeline import check_config
+
+    check_config(config)
+    path = cache_path("dask", f"{uuid.uuid4().hex}.npz")  # this run's, removed at its end
+    try:
+        return _run_model(spec, mesh, config, client, stages, threads, hierarchy, path)
+    finally:
+        path.unlink(missing_ok=True)
+
+
+def _run_model(spec, mesh, config, client, stages, threads, hierarchy, prepared: Path):
+    """:func:`run_exceptions_dask` with ``prepared`` the file for :func:`save_prepared`."""
     from distributed import as_completed
 
-    from harness.attributes import cluster_areas
+    from harness.attributes import compute_attributes
     from harness.directions import sphere_directions
+    from harness.estimators import pack
     from harness.hierarchy import cached_hierarchy
-    from harness.pipeline import check_config, summarize
+    from harness.pipeline import summarize
     from harness.sweep import job_environment, silence_dask
     from harness.vpa import pre_order_nodes
 
-    check_config(config)
     info = {"model": mesh.name, "faces": mesh.n_faces}
     t0 = time.perf_counter()
     env = job_environment()
@@ -204,15 +268,18 @@ def run_exceptions_dask(
         else:
             tree, cached = cached_hierarchy(mesh, config.hierarchy)
     dirs = sphere_directions(config.directions.count, config.directions.method)
-    with stages.stage("attributes", **info):  # the driver needs only areas and face counts
-        A, n_faces = cluster_areas(mesh, tree)
-        stats = ExceptionStats(A, n_faces, len(dirs), config.stats, pre_order_nodes(tree))
+    with stages.stage("attributes", **info):  # once here: the workers read the file
+        attrs = compute_attributes(mesh, tree)
+        order = pre_order_nodes(tree)
+        stats = ExceptionStats(attrs.A, attrs.n_faces, len(dirs), config.stats, order)
+        saved = save_prepared(prepared, pack(attrs, order), attrs.A, attrs.n_faces)
+        del attrs
     task_config = config
     if threads is not None:
         task_config = replace(config, vpa=replace(config.vpa, threads=threads))
     n_workers = max(1, len(workers))
     tasks = [
-        RangeTask(spec, task_config, j0, j1, env)
+        RangeTask(spec, task_config, j0, j1, env, str(prepared) if saved else None)
         for j0, j1 in direction_ranges(len(dirs), n_workers)
     ]
     rays = 0
@@ -232,6 +299,7 @@ def run_exceptions_dask(
         try:
             for fut in as_completed(futures):
                 res = fut.result()
+                _record_phases(stages, res, info)
                 stats.merge(res["state"])
                 rays += res["rays"]
                 bar.update(res["j1"] - res["j0"])
@@ -247,6 +315,15 @@ def run_exceptions_dask(
     seconds = time.perf_counter() - t0
     with stages.stage("frame", **info):
         return summarize(mesh, tree, stats, dirs, config, rays, seconds, cached)
+
+
+def _record_phases(stages: Stages, res: dict[str, Any], info: dict[str, Any]) -> None:
+    """A finished task's phases as stages ``task_<phase>`` (wall, its worker's CPU)."""
+    for phase, (wall, cpu) in res["phases"].items():
+        stages.rows.append(
+            {"stage": f"task_{phase}", **info, "directions": f"{res['j0']}-{res['j1'] - 1}",
+             "wall_s": wall, "cpu_s": cpu, "cores": cpu / wall if wall > 0 else float("nan")}
+        )  # fmt: skip
 
 
 def _worker_spec(spec: str, models: str | None) -> str:

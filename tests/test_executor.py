@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import itertools
 import json
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
 import pytest
 
+from harness.cache import cache_root
 from harness.cli import main
-from harness.executor import direction_ranges
+from harness.config import Config
+from harness.executor import _prepare, direction_ranges, load_prepared, save_prepared
 from harness.stats import SUM_TILE
 
 ARGS = ["--directions", "100", "-q"]
@@ -47,11 +50,42 @@ def test_dask_run_is_bit_identical_to_local(tmp_path, scheduler):
     model = ["procedural:teacup", "--estimator", "stratified", "--samples", "2"]
     assert main(["exceptions", *model, *ARGS, "--block", "13", "--out", str(local)]) == 0
     dask_args = ["--out", str(dask), "--executor", "dask", "--scheduler", scheduler]
-    assert main(["exceptions", *model, *ARGS, *dask_args]) == 0
+    profile = tmp_path / "profile.csv"
+    assert main(["exceptions", *model, *ARGS, *dask_args, "--profile", str(profile)]) == 0
     a, b = _table(local / "table4.csv"), _table(dask / "table4.csv")
     pd.testing.assert_frame_equal(a, b, check_exact=True)
     assert a["rays"].iloc[0] > 0 and a["n_gt_0"].iloc[0] > 0
     assert (local / "clusters.csv").read_bytes() == (dask / "clusters.csv").read_bytes()
+    # each task's phases are stages; the run's attributes file is gone after it
+    stages = pd.read_csv(profile)
+    for phase in ("task_prepare", "task_rays_stats"):
+        rows = stages[stages["stage"] == phase]
+        assert sorted(rows["directions"]) == ["0-63", "64-99"] and (rows["cpu_s"] > 0).all()
+    assert not list((cache_root() / "dask").glob("*"))
+
+
+def test_prepared_attributes_are_read_back_by_the_workers(tmp_path):
+    """The driver's file holds the packed attributes bit for bit, and a worker's preparation
+    takes them from it (a file with altered rows gives the altered rows) instead of
+    computing them; an unwritable cache writes nothing (the workers then compute)."""
+    config = Config(experiment="exceptions", name="t")
+    mesh, tree, packed, A, n_faces = _prepare("procedural:teacup", config, None)
+    path = tmp_path / "p.npz"
+    assert save_prepared(path, packed, A, n_faces)
+    back, A2, n2 = load_prepared(path)
+    for x, y in ((back.rows, packed.rows), (back.face_area_normals, packed.face_area_normals),
+                 (back.order, packed.order), (A2, A), (n2, n_faces),
+                 *zip(back.plan.arrays(), packed.plan.arrays(), strict=True)):  # fmt: skip
+        x, y = np.asarray(x), np.asarray(y)
+        assert x.dtype == y.dtype and np.array_equal(x, y)
+    assert back.plan.height == packed.plan.height and back.n_clusters == tree.n_nodes
+    altered = tmp_path / "altered.npz"
+    assert save_prepared(altered, replace(packed, rows=packed.rows * 2.0), A, n_faces)
+    rows = _prepare("procedural:teacup", config, str(altered))[2].rows
+    assert np.array_equal(rows, packed.rows * 2.0) and mesh.n_faces == tree.n_faces
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    assert not save_prepared(blocked / "p.npz", packed, A, n_faces)
 
 
 def test_exact_estimator_runs_distributed_the_same(tmp_path, scheduler):

@@ -116,6 +116,31 @@ def _kill_workers(cluster: Any) -> None:
 
 
 @contextmanager
+def _environment_kept() -> Iterator[None]:
+    """Start a LocalCluster's workers with this process's environment, and leave it as it was.
+
+    A LocalCluster's nannies run in this process and write Dask's
+    ``distributed.nanny.pre-spawn-environ`` (``OMP_NUM_THREADS=1`` among others) into its
+    ``os.environ`` before each spawn. Here it is empty, so the workers run as a local run
+    does (numba and Embree use their threads), and the driver's environment is restored
+    (the nanny still adds ``PYTHONHASHSEED``): an ``OMP_NUM_THREADS=1`` left in the driver
+    would make pyarrow, whose thread pool starts later, write the tables on one thread.
+    """
+    import dask
+
+    before = dict(os.environ)
+    try:
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": {}}):
+            yield
+    finally:  # key by key (another thread may be reading it: no moment of an empty one)
+        for key in [k for k in os.environ if k not in before]:
+            del os.environ[key]
+        for key, value in before.items():
+            if os.environ.get(key) != value:
+                os.environ[key] = value
+
+
+@contextmanager
 def dask_client(
     workers: int = 2, scheduler: str | None = None, quiet: int = logging.ERROR
 ) -> Iterator[Any]:
@@ -137,7 +162,7 @@ def dask_client(
     else:
         level = logging.INFO if log.isEnabledFor(logging.INFO) else quiet
         logging.getLogger("distributed").setLevel(level)  # the driver's own scheduler too
-        with _sigint_ignored():  # the spawned workers inherit it: Ctrl-C is the driver's
+        with _sigint_ignored(), _environment_kept():  # (SIGINT: the workers inherit it)
             cluster = LocalCluster(
                 n_workers=workers,
                 threads_per_worker=1,
