@@ -17,7 +17,8 @@ table equal a local run's bit for bit. Each worker loads the mesh while the driv
 the hierarchy (:func:`load_mesh`) and keeps the last model it prepared (mesh, tree, packed
 attributes), so its later ranges of the same model skip the loading. Each task returns
 its phases' wall and CPU seconds, recorded as ``task_prepare`` and ``task_rays_stats``
-stages beside the driver's own.
+stages beside the driver's own (``workers_ready``, ``merge``: the states merged and the
+tile sums' total awaited, ``workers_close``).
 
 Workers need the same file system at the same paths and ``harness`` installed, as for
 sweeps (:mod:`harness.sweep`); the driver's ``HARNESS_*`` variables are passed to each task
@@ -31,6 +32,7 @@ import math
 import os
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import ExitStack
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -296,15 +298,21 @@ def _run_model(spec, mesh, config, client, stages, threads, hierarchy, prepared:
         total = None
         for r in ranges:
             total = client.submit(fold_tiles, total, r, pure=False)
+        merge = {"stage": "merge", **info, "wall_s": 0.0, "cpu_s": 0.0}
         try:
             for fut in as_completed(futures):
                 res = fut.result()
                 _record_phases(stages, res, info)
+                w0, c0 = time.perf_counter(), time.process_time()
                 stats.merge(res["state"])
                 rays += res["rays"]
                 bar.update(res["j1"] - res["j0"])
                 del res
+                _add_time(merge, w0, c0)
+            w0, c0 = time.perf_counter(), time.process_time()
             stats.add_tile_sums(total.result())
+            _add_time(merge, w0, c0)
+            stages.rows.append(merge)
         except BaseException:
             silence_dask()  # the one-line message is the user's; no scheduler noise
             client.cancel([*preload, *ranges, *futures, total])
@@ -315,6 +323,12 @@ def _run_model(spec, mesh, config, client, stages, threads, hierarchy, prepared:
     seconds = time.perf_counter() - t0
     with stages.stage("frame", **info):
         return summarize(mesh, tree, stats, dirs, config, rays, seconds, cached)
+
+
+def _add_time(row: dict[str, Any], w0: float, c0: float) -> None:
+    """Add the wall and CPU seconds since ``w0``, ``c0`` to ``row``."""
+    row["wall_s"] += time.perf_counter() - w0
+    row["cpu_s"] += time.process_time() - c0
 
 
 def _record_phases(stages: Stages, res: dict[str, Any], info: dict[str, Any]) -> None:
@@ -339,13 +353,14 @@ def _worker_spec(spec: str, models: str | None) -> str:
     return str(path.resolve())
 
 
-def _task_threads(scheduler: str | None, config: Config) -> int:
-    """Ray threads per task: on a LocalCluster all the machine's cores, so a worker whose
-    range ends last gets the cores the others leave (the ranges are whole sum tiles and
-    rarely equal), else the config's (results do not depend on it)."""
+def _task_threads(scheduler: str | None, config: Config, workers: int) -> int:
+    """Ray threads per task: on a LocalCluster the machine's cores shared out over its
+    ``workers`` processes (one each on 2 cores: two processes tracing with two threads
+    each on two cores cost ~20% more CPU, CHANGELOG.md), else the config's (results do not
+    depend on it)."""
     if scheduler:
         return config.vpa.threads
-    return max(1, os.cpu_count() or 1)
+    return max(1, (os.cpu_count() or 1) // max(1, workers))
 
 
 def _run_key(config: Config) -> dict[str, Any]:
@@ -386,7 +401,7 @@ def run_collection(
         raise HarnessError(f"models: several files named {', '.join(dup)} (rename one)")
     key = _run_key(config)
     thresholds = config.stats.thresholds
-    threads = _task_threads(scheduler, config)
+    threads = _task_threads(scheduler, config, workers)
     from harness.sweep import dask_client
 
     # one model: the driver reads it and builds its hierarchy while the cluster starts
@@ -399,8 +414,10 @@ def run_collection(
         first = pool.submit(load_for_run, specs[0][1])
         tree = pool.submit(lambda: cached_hierarchy(first.result(), config.hierarchy))
         pool.shutdown(wait=False)
-    # the local cluster's warnings are kept (no Ctrl-C noise to hide here)
-    with dask_client(workers, scheduler, logging.WARNING) as client:
+    with ExitStack() as cluster:
+        # the local cluster's warnings are kept (no Ctrl-C noise to hide here)
+        with stages.stage("workers_ready", workers=workers):
+            client = cluster.enter_context(dask_client(workers, scheduler, logging.WARNING))
 
         def run_one(spec: str, wspec: str, folder: Path) -> None:
             """Load, run on the workers and write one model's tables into ``folder``."""
@@ -416,18 +433,20 @@ def run_collection(
 
         if len(specs) == 1:
             run_one(*specs[0], out)
-            return
-        rows = []
-        for (spec, wspec), name in zip(specs, names, strict=True):
-            folder = out / "models" / name
-            done = folder / "done.json"
-            if done.is_file() and json.loads(done.read_text()).get("settings") == key:
-                log.info("%s: finished earlier, not run again", name)
+        else:
+            rows = []
+            for (spec, wspec), name in zip(specs, names, strict=True):
+                folder = out / "models" / name
+                done = folder / "done.json"
+                if done.is_file() and json.loads(done.read_text()).get("settings") == key:
+                    log.info("%s: finished earlier, not run again", name)
+                    rows.append(pd.read_csv(folder / "table4.csv"))
+                    continue
+                done.unlink(missing_ok=True)
+                run_one(spec, wspec, folder)
+                atomic_write_json(done, {"model": spec, "settings": key})
                 rows.append(pd.read_csv(folder / "table4.csv"))
-                continue
-            done.unlink(missing_ok=True)
-            run_one(spec, wspec, folder)
-            atomic_write_json(done, {"model": spec, "settings": key})
-            rows.append(pd.read_csv(folder / "table4.csv"))
+                atomic_write_csv(out / "table4.csv", pd.concat(rows, ignore_index=True))
             atomic_write_csv(out / "table4.csv", pd.concat(rows, ignore_index=True))
-        atomic_write_csv(out / "table4.csv", pd.concat(rows, ignore_index=True))
+        with stages.stage("workers_close", workers=workers):
+            cluster.close()

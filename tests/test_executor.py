@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -13,7 +14,13 @@ import pytest
 from harness.cache import cache_root
 from harness.cli import main
 from harness.config import Config
-from harness.executor import _prepare, direction_ranges, load_prepared, save_prepared
+from harness.executor import (
+    _prepare,
+    _task_threads,
+    direction_ranges,
+    load_prepared,
+    save_prepared,
+)
 from harness.stats import SUM_TILE
 
 ARGS = ["--directions", "100", "-q"]
@@ -142,3 +149,21 @@ def test_clusters_none_writes_no_table(tmp_path):
     assert main(["exceptions", "procedural:teacup", *ARGS, "--out", str(out),
                  "--estimator", "none", "--clusters", "none"]) == 0  # fmt: skip
     assert (out / "table4.csv").is_file() and not (out / "clusters.csv").exists()
+
+
+def test_local_cluster_keeps_the_driver_environment(monkeypatch):
+    """Dask's nannies run in the driver and would write OMP_NUM_THREADS=1 (and more) into
+    its environment before spawning; the workers get the driver's environment and the
+    driver keeps its own. On a LocalCluster each task gets the cores over the workers."""
+    from harness.sweep import dask_client
+
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    before = dict(os.environ)
+    with dask_client(1) as client:
+        assert dict(os.environ) == before
+        seen = client.run(lambda: os.environ.get("OMP_NUM_THREADS", "unset"))
+    assert list(seen.values()) == ["unset"] and dict(os.environ) == before
+    config = Config(experiment="exceptions", name="t")
+    assert _task_threads(None, config, 2) == max(1, (os.cpu_count() or 1) // 2)
+    assert _task_threads(None, config, 10**6) == 1
+    assert _task_threads("tcp://x:1", config, 2) == config.vpa.threads
