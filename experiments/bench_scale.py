@@ -10,6 +10,8 @@ Beside each run's ``table4.csv`` it records:
 * ``stages.csv``: one row per (model, stage): ``load``, ``hierarchy``, ``attributes``,
   ``rays_stats`` (VPA and statistics), ``frame`` (the clusters table), ``write`` (CSVs),
   and ``startup`` (the rest of the process's wall time: imports, numba's cache, exit);
+  with Dask also ``workers_ready``, ``merge``, ``workers_close`` and each task's
+  ``task_prepare`` and ``task_rays_stats`` (its worker's CPU; not part of the startup sum);
   wall and CPU seconds, cores (CPU-s / wall), peak RSS during the stage, and bytes per
   face: (stage peak − base) / faces, with base the whole-process peak of the same command
   on the 1,012-face teacup (Python, numpy, numba, embree: the fixed part); and each
@@ -375,7 +377,10 @@ def run_models(args: argparse.Namespace, paths: dict[str, str]) -> tuple[list, l
                 faces = int(pd.read_csv(out / "table4.csv")["faces"].iloc[0])
                 st = r.pop("stages")
                 st = st[["stage", "wall_s", "cpu_s", "cores", "peak_rss_mb"]].copy()
-                startup = r["wall_s"] - st["wall_s"].sum()
+                # the driver's stages follow one another; the Dask tasks' phases run on the
+                # workers meanwhile and ``merge`` is inside ``rays_stats``
+                nested = st["stage"].str.startswith("task_") | (st["stage"] == "merge")
+                startup = r["wall_s"] - st.loc[~nested, "wall_s"].sum()
                 st.loc[len(st)] = ["startup", startup, np.nan, np.nan, np.nan]
                 st.insert(0, "faces", faces)
                 st.insert(0, "executor", executor)
