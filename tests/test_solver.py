@@ -213,10 +213,11 @@ def l1_error(scene, B, ref):
 
 
 def test_error_and_nodes_fall_with_epsilon(room_scene, room_reference):
-    """Tighter epsilon: smaller error of the links' solution against the reference, more
-    nodes touched; loose epsilon touches far fewer nodes than exist; energy balance to 1%
-    at 3e-3 and 1e-4. The default final ray gather is closer to the reference than the
-    links alone at every epsilon (and, converged on its rays, nearly independent of it).
+    """Tighter epsilon (the links refined at it, not at ``LINK_EPSILON_FLOOR``): smaller
+    error of the links' solution against the reference, more nodes touched; loose epsilon
+    touches far fewer nodes than exist; energy balance to 1% at 3e-3 and 1e-4. The default
+    final ray gather is closer to the reference than the links alone at every epsilon
+    (and, converged on its rays, nearly independent of it).
 
     Measured before the direct light at the faces (absorbed + escaped over emitted): 91.8%
     at 3e-2 (411 links), 100.4% at 3e-3, 99.8% at 1e-4. With visible projected areas from
@@ -226,7 +227,7 @@ def test_error_and_nodes_fall_with_epsilon(room_scene, room_reference):
     at an edge is heavy-tailed, and a few samples mostly miss its tail."""
     out = []
     for eps, kept in ((3e-2, 0.1), (3e-3, 0.01), (1e-4, 0.01)):
-        r = solve(room_scene, epsilon=eps, visibility_rays=32, leaf="balance")
+        r = solve(room_scene, epsilon=eps, visibility_rays=32, leaf="balance", link_epsilon=eps)
         links = l1_error(room_scene, r.B_links, room_reference)
         final = l1_error(room_scene, r.B, room_reference)
         assert final < links, (eps, final, links)
@@ -331,10 +332,11 @@ def test_numerical_stress(kind, rtol):
     the escape rays resolve coincident hits by the same rule. Measured at epsilon 1e-4,
     32 samples: 99.7% (coincident; 90% before the rule), 99.6% (touching), 99.15%
     (grazing), 99.6% (slivers, whose two slanted faces are the front and back of one
-    sheet).
+    sheet). The links refine at 1e-4 too (``link_epsilon``), so the balance of both
+    solutions, the links' and the final gather's, is checked at it.
     """
     scene = stress_scene(kind)
-    r = solve(scene, epsilon=1e-4, visibility_rays=32, leaf="balance")
+    r = solve(scene, epsilon=1e-4, visibility_rays=32, leaf="balance", link_epsilon=1e-4)
     assert np.isfinite(r.B).all() and np.isfinite(r.H).all()
     assert (r.B >= 0).all() and (r.H >= 0).all()
     assert_energy(scene, r, closed=False, rtol=rtol)
@@ -404,7 +406,9 @@ def test_bad_options():
     scene = parallel_squares(1)
     with pytest.raises(HarnessError, match="norm must be one of"):
         solve(scene, norm="L3")
-    with pytest.raises(HarnessError, match="epsilon must be a positive"):
+    with pytest.raises(HarnessError, match=r"^solve: epsilon must be a positive"):
         solve(scene, epsilon=0.0)
     with pytest.raises(HarnessError, match="leaf must be one of"):
         solve(scene, leaf="vpa")
+    with pytest.raises(HarnessError, match="link_epsilon must be a positive"):
+        solve(scene, link_epsilon=-1.0)

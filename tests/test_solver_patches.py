@@ -161,11 +161,12 @@ def test_links_stop_at_the_floor_under_the_converged_gather():
     """Under the converged final ray gather the links refine at ``LINK_EPSILON_FLOOR`` at
     most: below it the links and the answer are those of the floor (with the light through
     the links, nothing else follows epsilon); the links alone and a fixed number of passes
-    refine at epsilon. The premise: the gather's fixed point does not depend on the links
-    (a looser epsilon's fewer links give the same answer within the gather's tolerance)."""
+    refine at epsilon, and so do the links of an explicit ``link_epsilon``. The premise:
+    the gather's fixed point does not depend on the links (a looser or a finer epsilon's
+    links give the same answer within the gather's tolerance)."""
     scene = shadow_scene()
     kw = {"final_rays": 8, "direct_samples": 0}
-    loose = solve(scene, epsilon=1e-3, **kw)
+    loose = solve(scene, epsilon=10 * LINK_EPSILON_FLOOR, **kw)
     floor = solve(scene, epsilon=LINK_EPSILON_FLOOR, **kw)
     below = solve(scene, epsilon=LINK_EPSILON_FLOOR / 100, **kw)
     assert below.stats["link_epsilon"] == LINK_EPSILON_FLOOR
@@ -173,6 +174,10 @@ def test_links_stop_at_the_floor_under_the_converged_gather():
     np.testing.assert_array_equal(below.B, floor.B)
     scale = np.abs(floor.B).max()
     assert np.abs(loose.B - floor.B).max() < 1e-3 * scale
+    finer = solve(scene, epsilon=LINK_EPSILON_FLOOR / 100, link_epsilon=1e-5, **kw)
+    assert finer.stats["link_epsilon"] == 1e-5
+    assert finer.stats["links"] > floor.stats["links"]
+    assert np.abs(finer.B - floor.B).max() < 1e-3 * scale
     alone = solve(scene, epsilon=LINK_EPSILON_FLOOR / 100, final_rays=0, direct_samples=0)
     passes = solve(scene, epsilon=LINK_EPSILON_FLOOR / 100, final_passes=2, **kw)
     assert alone.stats["link_epsilon"] == passes.stats["link_epsilon"] == LINK_EPSILON_FLOOR / 100

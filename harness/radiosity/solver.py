@@ -170,11 +170,12 @@ SAMPLE_LIMITS = ((8, 1024), (4, 512))
 """Least and most final-gather rays and light samples that :func:`samples_for` gives (the
 most are reached at ε 1e-7; the gather keeps 28 bytes per ray, so the rays per patch times
 the patches bound its memory)."""
-LINK_EPSILON_FLOOR = 1e-5
+LINK_EPSILON_FLOOR = 1e-2
 """Under the converged final ray gather the links are refined at ``max(ε, this)``: the
-gather's fixed point does not depend on them (they only start it), so links below it would
-cost time for nothing (measurements: CHANGELOG.md); the rays and light samples still follow
-``ε`` (:func:`samples_for`), and so does the direct light's resampling."""
+gather's fixed point does not depend on them (they only start it, a pass or two more from a
+coarser start), so finer links would cost time for nothing (measurements: CHANGELOG.md); the
+rays and light samples still follow ``ε`` (:func:`samples_for`), and so does the direct
+light's resampling."""
 
 
 def samples_for(epsilon: float) -> tuple[int, int]:
@@ -289,6 +290,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     patch_size: float | None = None,
     patch_cone: float | None = None,
     split_vpa: str = "supa",
+    link_epsilon: float | None = None,
 ) -> SolveResult:
     """Solve radiosity on a scene with face cluster hierarchical radiosity (module docstring).
 
@@ -298,9 +300,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     norm : {"L1", "L2", "Linf"}
         Error norm that drives refinement (Table 3).
     epsilon : float
-        Refinement threshold relative to the scene's emitted power (see module docstring);
-        under the converged final ray gather the links use ``max(epsilon,``
-        :data:`LINK_EPSILON_FLOOR` ``)``.
+        Refinement threshold relative to the scene's emitted power (see module docstring).
     subdivide : {"error", "area"}
         Which end of a link to split (§9).
     leaf : {"thesis", "balance", "none"}
@@ -358,6 +358,9 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         Projected areas that split a node's flux among its children and a leaf's among its
         faces along the irradiance vector: SUPA, or the exact VPA within the node
         (:class:`~harness.radiosity.pushpull.ExactSplit`, slow: small scenes, the ablation).
+    link_epsilon : float, optional
+        Threshold the links refine at; None: ``max(epsilon,`` :data:`LINK_EPSILON_FLOOR`
+        ``)`` under the converged final ray gather, ``epsilon`` otherwise.
 
     Returns
     -------
@@ -381,7 +384,11 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
     converged_gather = final_rays > 0 and int(final_passes) <= 0
     if max_samples is None:  # the converged gather's fixed point does not depend on the links
         max_samples = int(visibility_rays) if converged_gather else DEFAULT_MAX_SAMPLES
-    link_epsilon = max(float(epsilon), LINK_EPSILON_FLOOR) if converged_gather else float(epsilon)
+    if link_epsilon is None:
+        link_epsilon = max(float(epsilon), LINK_EPSILON_FLOOR) if converged_gather else epsilon
+    link_epsilon = float(link_epsilon)
+    if not (link_epsilon > 0 and np.isfinite(link_epsilon)):
+        raise HarnessError(f"solve: link_epsilon must be a positive number, got {link_epsilon!r}")
     opts = SolveOptions(
         norm, float(epsilon), subdivide, int(visibility_rays), int(seed), int(max_samples),
         float(rel_noise), direct_samples, split_vpa, link_epsilon,
