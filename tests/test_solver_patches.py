@@ -10,7 +10,15 @@ from test_solver import furnace, parallel_squares
 from test_solver_direct import shadow_scene
 
 from harness.radiosity.direct import SALT, face_direct
-from harness.radiosity.patches import make_patches, patch_hits, patch_irradiance, patch_weights
+from harness.radiosity.patches import (
+    COS_FLOOR,
+    _cosine_rays,
+    make_patches,
+    patch_hits,
+    patch_irradiance,
+    patch_points,
+    patch_weights,
+)
 from harness.radiosity.reference import gather_mean
 from harness.radiosity.reference_direct import direct_light, emitters_of, point_form_factors
 from harness.radiosity.reference_rays import coincident_of, ray_counts
@@ -28,6 +36,7 @@ from harness.radiosity.solver import (
 )
 from harness.radiosity.volume import build_nodes
 from harness.rays import RayScene
+from harness.sampling import paired_strata, triangle_points
 
 
 def diagonal(nodes):
@@ -81,6 +90,72 @@ def test_one_face_patches_are_the_per_face_mean():
     ref = np.zeros_like(R)
     gather_mean(hits, offsets, R, ref)
     np.testing.assert_allclose(H, ref, rtol=1e-12, atol=1e-15)
+
+
+def numpy_patch_points(tri, patches, g, st):
+    """Independent test oracle of :func:`patch_points`: whole-array numpy steps."""
+    n = st.shape[1]
+    ca = patches.cum_area
+    start, end = patches.start[g], patches.end[g]
+    a0, a1 = ca[start], ca[end]
+    t = (a0[:, None] + st[..., 0] * (a1 - a0)[:, None]).ravel()
+    pos = np.searchsorted(ca, t, side="right") - 1
+    pos = np.clip(pos, np.repeat(start, n), np.repeat(end - 1, n))
+    fa = ca[pos + 1] - ca[pos]
+    s0 = np.clip((t - ca[pos]) / np.where(fa > 0, fa, 1.0), 0.0, np.nextafter(1.0, 0.0))
+    s0 = np.where(np.repeat(end - start == 1, n), st[..., 0].ravel(), s0)
+    face = patches.order[pos]
+    uv = np.stack([s0, st[..., 1].ravel()], -1)[:, None]
+    return triangle_points(tri[face], uv)[:, 0], face
+
+
+def numpy_cosine_rays(nb, uv, face_normals):
+    """Independent test oracle of the patches' ray directions and weights: numpy steps."""
+    ax = np.where(np.abs(nb[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(nb, ax)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(nb, e1)
+    rad, phi = np.sqrt(uv[..., 0]), 2.0 * np.pi * uv[..., 1]
+    up = np.sqrt(np.maximum(0.0, 1.0 - uv[..., 0]))
+    dirs = (
+        (rad * np.cos(phi))[..., None] * e1[:, None]
+        + (rad * np.sin(phi))[..., None] * e2[:, None]
+        + up[..., None] * nb[:, None]
+    ).reshape(-1, 3)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    nbr = np.repeat(nb, uv.shape[1], axis=0)
+    cos_b = np.einsum("ij,ij->i", dirs, nbr)
+    u = nbr + (dirs - cos_b[:, None] * nbr) / np.maximum(cos_b, COS_FLOOR)[:, None]
+    return dirs, u, np.einsum("ij,ij->i", dirs, face_normals) > 0.0
+
+
+def test_patch_kernels_are_their_numpy_oracles():
+    """The compiled patch points are the numpy steps' bit for bit (patches of one and of
+    many faces); the rays' directions too, their weights to
+    rounding (numpy's einsum adds the three products in another order)."""
+    scene = furnace("statue")
+    nodes = build_nodes(scene)
+    p = make_patches(nodes, 0.05 * diagonal(nodes), 20.0)
+    assert (p.end - p.start).max() > 2 and (p.end - p.start).min() == 1
+    rng = np.random.default_rng(3)
+    g = rng.permutation(len(p.node))[: len(p.node) // 2]
+    st = paired_strata(rng, len(g), 7)
+    tri = scene.mesh.triangles
+    points, face = patch_points(tri, p, g, st)
+    ref_points, ref_face = numpy_patch_points(tri, p, g, st)
+    np.testing.assert_array_equal(face, ref_face)
+    np.testing.assert_array_equal(points, ref_points)
+    uv = paired_strata(rng, len(g), 7)
+    nb = np.ascontiguousarray(p.normal[g])
+    normals = scene.mesh.normals[face]
+    rad, phi = np.sqrt(uv[..., 0]), 2.0 * np.pi * uv[..., 1]
+    cs = np.stack([rad * np.cos(phi), rad * np.sin(phi)], -1)
+    dirs, u, keep = np.empty((len(face), 3)), np.empty((len(face), 3)), np.empty(len(face), bool)
+    _cosine_rays(nb, uv, cs, normals, COS_FLOOR, dirs, u, keep)
+    ref_dirs, ref_u, ref_keep = numpy_cosine_rays(nb, uv, normals)
+    np.testing.assert_array_equal(dirs, ref_dirs)
+    np.testing.assert_allclose(u, ref_u, rtol=0, atol=1e-13 * np.abs(ref_u).max())
+    assert (keep != ref_keep).sum() <= 1 and not keep.all()
 
 
 def test_patch_form_factor():

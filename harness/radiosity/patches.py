@@ -37,7 +37,7 @@ from harness.mesh import Mesh
 from harness.radiosity.reference_rays import Coincident, trace_first_hits
 from harness.radiosity.volume import SceneNodes
 from harness.rays import RayScene, normal_offset, offset_origins, step_distance
-from harness.sampling import paired_strata, triangle_points
+from harness.sampling import paired_strata, triangle_point
 
 COS_FLOOR = 0.1
 """Least ``n̄ · d`` in the tangential weight of a ray (module docstring)."""
@@ -198,27 +198,85 @@ def patch_points(
     face : (b * n,) int64
         Face of each point.
     """
+    st = np.ascontiguousarray(st, dtype=np.float64)
+    points = np.empty((st.shape[0] * st.shape[1], 3))
+    face = np.empty(len(points), np.int64)
+    _patch_points(
+        np.ascontiguousarray(tri, dtype=np.float64), patches.cum_area, patches.order,
+        patches.start[g], patches.end[g], st, points, face,
+    )  # fmt: skip
+    return points, face
+
+
+@numba.njit(cache=True)
+def _patch_points(tri, ca, order, start, end, st, points, face):
+    """:func:`patch_points`: the face of cumulative area ``t = a0 + s (a1 − a0)`` (the last
+    position within the patch whose cumulative area is at most ``t``), the point at ``s``
+    rescaled within it."""
     n = st.shape[1]
-    ca = patches.cum_area
-    start, end = patches.start[g], patches.end[g]
-    a0, a1 = ca[start], ca[end]
-    t = (a0[:, None] + st[..., 0] * (a1 - a0)[:, None]).ravel()
-    pos = np.searchsorted(ca, t, side="right") - 1
-    pos = np.clip(pos, np.repeat(start, n), np.repeat(end - 1, n))
-    fa = ca[pos + 1] - ca[pos]
-    s0 = np.clip((t - ca[pos]) / np.where(fa > 0, fa, 1.0), 0.0, np.nextafter(1.0, 0.0))
-    s0 = np.where(np.repeat(end - start == 1, n), st[..., 0].ravel(), s0)
-    face = patches.order[pos]
-    uv = np.stack([s0, st[..., 1].ravel()], -1)[:, None]
-    return triangle_points(tri[face], uv)[:, 0], face
+    below_one = np.nextafter(1.0, 0.0)
+    for i in range(len(start)):
+        lo, hi = start[i], end[i]
+        a0, a1 = ca[lo], ca[hi]
+        for j in range(n):
+            k = i * n + j
+            s = st[i, j, 0]
+            pos = lo
+            if hi - lo > 1:
+                t = a0 + s * (a1 - a0)
+                a, b = lo, hi - 1
+                while a < b:
+                    m = (a + b + 1) // 2
+                    if ca[m] <= t:
+                        a = m
+                    else:
+                        b = m - 1
+                pos = a
+                fa = ca[pos + 1] - ca[pos]
+                s = min(max((t - ca[pos]) / (fa if fa > 0 else 1.0), 0.0), below_one)
+            f = order[pos]
+            face[k] = f
+            triangle_point(tri[f], s, st[i, j, 1], points[k])
 
 
-def _frames(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit tangents per unit normal (rows), a right-handed frame with it."""
-    ax = np.where(np.abs(normal[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    e1 = np.cross(normal, ax)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    return e1, np.cross(normal, e1)
+@numba.njit(cache=True)
+def _cosine_rays(nb, uv, cs, face_normals, cos_floor, dirs, u, keep):
+    """Cosine-weighted directions about each patch's ``n̄`` (``nb[i]``, from the unit-square
+    samples ``uv[i]``; ``cs[i, j]`` = ``√u (cos φ, sin φ)``, ``φ = 2π v``, numpy's), their
+    weight vectors ``u_r`` (module docstring), and whether each leaves above its origin
+    face (``face_normals``, one row per ray)."""
+    n = uv.shape[1]
+    e1 = np.empty(3)
+    e2 = np.empty(3)
+    ax = np.empty(3)
+    for i in range(nb.shape[0]):
+        x, y, z = nb[i, 0], nb[i, 1], nb[i, 2]
+        ax[:] = 0.0
+        ax[0 if abs(x) < 0.9 else 1] = 1.0
+        e1[0] = y * ax[2] - z * ax[1]
+        e1[1] = z * ax[0] - x * ax[2]
+        e1[2] = x * ax[1] - y * ax[0]
+        ln = np.sqrt(e1[0] ** 2 + e1[1] ** 2 + e1[2] ** 2)
+        for a in range(3):
+            e1[a] /= ln
+        e2[0] = y * e1[2] - z * e1[1]
+        e2[1] = z * e1[0] - x * e1[2]
+        e2[2] = x * e1[1] - y * e1[0]
+        for j in range(n):
+            k = i * n + j
+            up = np.sqrt(max(0.0, 1.0 - uv[i, j, 0]))
+            c, sn = cs[i, j, 0], cs[i, j, 1]
+            for a in range(3):
+                dirs[k, a] = c * e1[a] + sn * e2[a] + up * nb[i, a]
+            ln = np.sqrt(dirs[k, 0] ** 2 + dirs[k, 1] ** 2 + dirs[k, 2] ** 2)
+            for a in range(3):
+                dirs[k, a] /= ln
+            cb = dirs[k, 0] * x + dirs[k, 1] * y + dirs[k, 2] * z
+            w = max(cb, cos_floor)
+            for a in range(3):
+                u[k, a] = nb[i, a] + (dirs[k, a] - cb * nb[i, a]) / w
+            fn = face_normals[k]
+            keep[k] = dirs[k, 0] * fn[0] + dirs[k, 1] * fn[1] + dirs[k, 2] * fn[2] > 0.0
 
 
 def patch_hits(
@@ -267,19 +325,13 @@ def patch_hits(
             pts, face = patch_points(mesh_tri, patches, g, paired_strata(rng, len(g), n))
             uv = paired_strata(rng, len(g), n)
             rad, phi = np.sqrt(uv[..., 0]), 2.0 * np.pi * uv[..., 1]
-            up = np.sqrt(np.maximum(0.0, 1.0 - uv[..., 0]))
-            nb = patches.normal[g]
-            e1, e2 = _frames(nb)
-            dirs = (
-                (rad * np.cos(phi))[..., None] * e1[:, None]
-                + (rad * np.sin(phi))[..., None] * e2[:, None]
-                + up[..., None] * nb[:, None]
-            ).reshape(-1, 3)
-            dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-            nbr = np.repeat(nb, n, axis=0)
-            cos_b = np.einsum("ij,ij->i", dirs, nbr)
-            u = nbr + (dirs - cos_b[:, None] * nbr) / np.maximum(cos_b, COS_FLOOR)[:, None]
-            keep = np.einsum("ij,ij->i", dirs, mesh_normals[face]) > 0.0
+            cs = np.stack([rad * np.cos(phi), rad * np.sin(phi)], -1)
+            dirs, u = np.empty((len(g) * n, 3)), np.empty((len(g) * n, 3))
+            keep = np.empty(len(g) * n, np.bool_)
+            _cosine_rays(
+                np.ascontiguousarray(patches.normal[g]), uv, cs, mesh_normals[face], COS_FLOOR,
+                dirs, u, keep,
+            )  # fmt: skip
             idx = (offsets[g, None] + np.arange(n)).ravel()
             k = np.flatnonzero(keep)
             origins = offset_origins(pts[k], mesh_normals[face[k]], dirs[k], launch)
