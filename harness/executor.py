@@ -174,7 +174,9 @@ def run_range(task: RangeTask) -> dict[str, Any]:
         tiles[t] = stats.take_tile_sums()
 
     inputs = Inputs(mesh, tree, None, packed, dirs)
-    rays = accumulate(inputs, cfg, stats, task.j0, task.j1, on_tile=on_tile)
+    rays = accumulate(
+        inputs, cfg, stats, task.j0, task.j1, on_tile=on_tile, stats_threads=cfg.vpa.threads
+    )
     t2, c2 = time.perf_counter(), time.process_time()
     return {
         "j0": task.j0,
@@ -354,10 +356,10 @@ def _worker_spec(spec: str, models: str | None) -> str:
 
 
 def _task_threads(scheduler: str | None, config: Config, workers: int) -> int:
-    """Ray threads per task: on a LocalCluster the machine's cores shared out over its
-    ``workers`` processes (one each on 2 cores: two processes tracing with two threads
-    each on two cores cost ~20% more CPU, CHANGELOG.md), else the config's (results do not
-    depend on it)."""
+    """Threads per task, for its rays and its statistics: on a LocalCluster the machine's
+    cores shared out over its ``workers`` processes (one each on 2 cores: two processes
+    tracing with two threads each on two cores cost ~20% more CPU, CHANGELOG.md), else the
+    config's (results do not depend on it)."""
     if scheduler:
         return config.vpa.threads
     return max(1, (os.cpu_count() or 1) // max(1, workers))
@@ -414,12 +416,20 @@ def run_collection(
         first = pool.submit(load_for_run, specs[0][1])
         tree = pool.submit(lambda: cached_hierarchy(first.result(), config.hierarchy))
         pool.shutdown(wait=False)
+
+    def finished(folder: Path) -> bool:
+        done = folder / "done.json"
+        return done.is_file() and json.loads(done.read_text()).get("settings") == key
+
+    folders = [out] if len(specs) == 1 else [out / "models" / name for name in names]
+    todo = [i for i, f in enumerate(folders) if len(specs) == 1 or not finished(f)]
+    closing: list[Future] = []
     with ExitStack() as cluster:
         # the local cluster's warnings are kept (no Ctrl-C noise to hide here)
         with stages.stage("workers_ready", workers=workers):
             client = cluster.enter_context(dask_client(workers, scheduler, logging.WARNING))
 
-        def run_one(spec: str, wspec: str, folder: Path) -> None:
+        def run_one(spec: str, wspec: str, folder: Path, last: bool) -> None:
             """Load, run on the workers and write one model's tables into ``folder``."""
             with stages.stage("load", model=spec) as row:
                 mesh = first.result() if first is not None else load_for_run(wspec)
@@ -427,26 +437,36 @@ def run_collection(
             summary, frame = run_exceptions_dask(
                 wspec, mesh, config, client, stages, threads=threads, hierarchy=tree
             )
+            if last:  # the workers are done: the cluster closes while the tables are written
+                closer = ThreadPoolExecutor(1, thread_name_prefix="close")
+                closing.append(closer.submit(cluster.close))
+                closer.shutdown(wait=False)
             with stages.stage("write", faces=mesh.n_faces):
                 atomic_write_csv(folder / "table4.csv", table4_frame([summary], thresholds))
                 write_clusters(folder, [frame], params.clusters)
 
-        if len(specs) == 1:
-            run_one(*specs[0], out)
-        else:
-            rows = []
-            for (spec, wspec), name in zip(specs, names, strict=True):
-                folder = out / "models" / name
-                done = folder / "done.json"
-                if done.is_file() and json.loads(done.read_text()).get("settings") == key:
-                    log.info("%s: finished earlier, not run again", name)
+        try:
+            if len(specs) == 1:
+                run_one(*specs[0], out, True)
+            else:
+                rows = []
+                for i, ((spec, wspec), name) in enumerate(zip(specs, names, strict=True)):
+                    folder, done = folders[i], folders[i] / "done.json"
+                    if i not in todo:
+                        log.info("%s: finished earlier, not run again", name)
+                        rows.append(pd.read_csv(folder / "table4.csv"))
+                        continue
+                    done.unlink(missing_ok=True)
+                    run_one(spec, wspec, folder, i == todo[-1])
+                    atomic_write_json(done, {"model": spec, "settings": key})
                     rows.append(pd.read_csv(folder / "table4.csv"))
-                    continue
-                done.unlink(missing_ok=True)
-                run_one(spec, wspec, folder)
-                atomic_write_json(done, {"model": spec, "settings": key})
-                rows.append(pd.read_csv(folder / "table4.csv"))
+                    atomic_write_csv(out / "table4.csv", pd.concat(rows, ignore_index=True))
                 atomic_write_csv(out / "table4.csv", pd.concat(rows, ignore_index=True))
-            atomic_write_csv(out / "table4.csv", pd.concat(rows, ignore_index=True))
+        except BaseException:  # a close under way ends first (the exit closes nothing twice)
+            for fut in closing:
+                fut.exception()
+            raise
         with stages.stage("workers_close", workers=workers):
+            for fut in closing:
+                fut.result()
             cluster.close()

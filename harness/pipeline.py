@@ -221,6 +221,7 @@ def accumulate(
     areas: dict[str, np.ndarray] | None = None,
     on_block: Callable[[slice, int], None] | None = None,
     on_tile: Callable[[int], None] | None = None,
+    stats_threads: int | None = None,
 ) -> int:
     """Rays and statistics of directions ``j0..j1-1`` into ``stats``; returns the rays cast.
 
@@ -233,7 +234,8 @@ def accumulate(
     estimators, written into ``areas`` (name -> (C, D)). ``on_block(slice, rays so far)``
     follows each block (main thread); ``on_tile(t)`` follows the statistics of every sum
     tile ``t`` that ends in the range, and of its last direction (statistics thread; blocks
-    are cut at tile ends for it).
+    are cut at tile ends for it). ``stats_threads``: the threads of the statistics' parallel
+    kernels (default numba's; a Dask task sharing the cores gives its share).
     """
     j1 = len(inputs.dirs) if j1 is None else j1
     sink = _Sink(inputs, config.vpa.estimator, stats, areas, on_tile, j1)
@@ -244,7 +246,8 @@ def accumulate(
         while pending:
             pending.pop().result()
 
-    with ThreadPoolExecutor(1, thread_name_prefix="stats") as pool:
+    init = (numba_threads, (stats_threads,)) if stats_threads else (None, ())
+    with ThreadPoolExecutor(1, "stats", *init) as pool:
         # the engine writes each block into the arrays of the previous one, after ``wait``
         blocks = _vpa_blocks(
             inputs.mesh, inputs.tree, inputs.dirs, config, j0, j1, wait, inputs.packed is not None
@@ -260,6 +263,13 @@ def accumulate(
                 on_block(sl, rays)
         wait()
     return rays
+
+
+def numba_threads(n: int) -> None:
+    """Run this thread's numba-parallel loops on ``n`` threads (at most numba's pool)."""
+    import numba
+
+    numba.set_num_threads(max(1, min(int(n), numba.config.NUMBA_NUM_THREADS)))
 
 
 @dataclass

@@ -167,3 +167,35 @@ def test_local_cluster_keeps_the_driver_environment(monkeypatch):
     assert _task_threads(None, config, 2) == max(1, (os.cpu_count() or 1) // 2)
     assert _task_threads(None, config, 10**6) == 1
     assert _task_threads("tcp://x:1", config, 2) == config.vpa.threads
+
+
+def test_statistics_threads_follow_the_task():
+    """``accumulate(stats_threads=1)``, as a task sharing the cores runs it: the statistics
+    thread's numba loops run on one thread, and the statistics are the same bits."""
+    import numba
+
+    from harness.directions import sphere_directions
+    from harness.pipeline import Inputs, accumulate
+    from harness.stats import ExceptionStats
+
+    config = Config(experiment="exceptions", name="t")
+    mesh, tree, packed, A, n_faces = _prepare("procedural:teacup", config, None)
+    dirs = sphere_directions(64, "fibonacci")
+    out = []
+    for threads in (None, 1):
+        stats = ExceptionStats(A, n_faces, len(dirs), config.stats, packed.order)
+        seen, tiles = [], []
+
+        def on_tile(t, stats=stats, seen=seen, tiles=tiles):
+            seen.append(numba.get_num_threads())
+            tiles.append(stats.take_tile_sums())
+
+        inputs = Inputs(mesh, tree, None, packed, dirs)
+        accumulate(inputs, config, stats, on_tile=on_tile, stats_threads=threads)
+        out.append((seen, stats.state(), tiles))
+    (seen_default, a, ta), (seen_one, b, tb) = out
+    assert set(seen_one) == {1} and len(seen_one) == 2
+    assert set(seen_default) == {numba.config.NUMBA_NUM_THREADS}
+    for key in ("n_exc", "dx_max", "dx_argmax", "nviol", "worst"):
+        assert np.array_equal(np.asarray(a[key]), np.asarray(b[key]))
+    assert all(np.array_equal(x, y) for x, y in zip(ta, tb, strict=True))
