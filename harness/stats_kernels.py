@@ -2,9 +2,10 @@
 :mod:`harness.stats` for the statistics and the tiling of the sums).
 
 Each statistic is written once, for one cluster's row of values over a block of
-directions: :func:`_tile_sum` (sums in direction tiles), :func:`_gap_checks` (bound
-violations and the worst excess), :func:`_exceptions` (exception counts and Δx_max),
-fed by :func:`_scaled_gap` / :func:`_scaled_diff`. The array path
+directions: :func:`_tile_sums` (sums in direction tiles, several rows at once; squared
+gaps from :func:`_squares`), :func:`_gap_checks` (bound violations and the worst
+excess), :func:`_exceptions` (exception counts and Δx_max), fed by :func:`_scaled_gap` /
+:func:`_scaled_diff`. The array path
 (:func:`accumulate_sum`, :func:`accumulate_pair`, :func:`accumulate_dx`, fed with (C, d)
 arrays) and the fused path (:func:`fused_block`, fed with the packed attributes) both
 call them, so both give the same bits.
@@ -39,49 +40,66 @@ ROW_VPA = len(TILE_VALUES)
 
 
 @numba.njit(cache=True)
-def _tile_sum(xs, tiles, c, col, square):
-    """Add ``xs`` (directions ``first..``), or their squares, to cluster ``c``'s running
-    tile sum in column ``col``, in direction order; each tile that ends in the block (the
-    last one at direction ``n_dirs - 1``) is added to the total and the next starts from 0
-    (loops that vectorise)."""
+def _tile_sums(work, srcs, cols, tiles, c):
+    """Add rows ``srcs[i]`` of ``work`` (directions ``first..``) to cluster ``c``'s running
+    tile sums in columns ``cols[i]``, each in direction order; each tile that ends in the
+    block (the last one at direction ``n_dirs - 1``) is added to the total and the next
+    starts from 0. Four columns at a time: four independent running sums per loop (one
+    alone waits on each add), the members a group lacks repeating its last row and column
+    (the same sums computed and written twice)."""
     first, n_dirs, sums, part = tiles
-    d = len(xs)
+    d = work.shape[1]
+    n = len(srcs)
     has_part = part.shape[0] > 0
-    s = part[c, col] if has_part else 0.0
-    tot = sums[c, col]
-    k = 0
-    while k < d:
-        end = min(d, k + SUM_TILE - (first + k) % SUM_TILE)
-        if square:
+    for g in range(0, n, 4):
+        i1, i2, i3 = min(g + 1, n - 1), min(g + 2, n - 1), min(g + 3, n - 1)
+        x0, x1, x2, x3 = work[srcs[g]], work[srcs[i1]], work[srcs[i2]], work[srcs[i3]]
+        c0, c1, c2, c3 = cols[g], cols[i1], cols[i2], cols[i3]
+        s0, s1, s2, s3 = 0.0, 0.0, 0.0, 0.0
+        if has_part:
+            s0, s1, s2, s3 = part[c, c0], part[c, c1], part[c, c2], part[c, c3]
+        t0, t1, t2, t3 = sums[c, c0], sums[c, c1], sums[c, c2], sums[c, c3]
+        k = 0
+        while k < d:
+            end = min(d, k + SUM_TILE - (first + k) % SUM_TILE)
             for q in range(k, end):
-                s += xs[q] * xs[q]
-        else:
-            for q in range(k, end):
-                s += xs[q]
-        if (first + end) % SUM_TILE == 0 or first + end == n_dirs:
-            tot += s
-            s = 0.0
-        k = end
-    if has_part:
-        part[c, col] = s
-    sums[c, col] = tot
+                s0 += x0[q]
+                s1 += x1[q]
+                s2 += x2[q]
+                s3 += x3[q]
+            if (first + end) % SUM_TILE == 0 or first + end == n_dirs:
+                t0, t1, t2, t3 = t0 + s0, t1 + s1, t2 + s2, t3 + s3
+                s0, s1, s2, s3 = 0.0, 0.0, 0.0, 0.0
+            k = end
+        if has_part:
+            part[c, c0], part[c, c1], part[c, c2], part[c, c3] = s0, s1, s2, s3
+        sums[c, c0], sums[c, c1], sums[c, c2], sums[c, c3] = t0, t1, t2, t3
+
+
+@numba.njit(cache=True)
+def _squares(xs, out):
+    """``out[k] = xs[k] · xs[k]`` (summed by :func:`_tile_sums`: the same bits as adding
+    each square as it is made)."""
+    for k in range(len(out)):
+        out[k] = xs[k] * xs[k]
 
 
 @numba.njit(cache=True)
 def _gap_checks(xs, checks, c, r):
     """Violations (``−x > eps``) and the largest excess ``−x`` of cluster ``c``'s scaled
-    gaps ``xs``, into column ``r`` (accumulators in registers)."""
+    gaps ``xs``, into column ``r``: the count in a loop that vectorises, the excess only
+    for a row with a violation (rare)."""
     eps, nviol, worst = checks
-    nv = nviol[c, r]
-    w = worst[c, r]
+    cnt = 0
     for k in range(len(xs)):
-        x = xs[k]
-        if -x > eps:
-            nv += 1
-            if -x > w:
-                w = -x
-    nviol[c, r] = nv
-    worst[c, r] = w
+        cnt += 1 if -xs[k] > eps else 0
+    if cnt:
+        w = worst[c, r]
+        for k in range(len(xs)):
+            if -xs[k] > eps and -xs[k] > w:
+                w = -xs[k]
+        worst[c, r] = w
+        nviol[c, r] += cnt
 
 
 @numba.njit(cache=True)
@@ -132,8 +150,9 @@ def _scaled_diff(upper, lower, a, out):
 @numba.njit(cache=True)
 def accumulate_sum(values, tiles, col):
     """Tile sums of (C, d) ``values`` into column ``col``."""
+    srcs, cols = np.zeros(1, np.int64), np.full(1, col, np.int64)
     for c in range(values.shape[0]):
-        _tile_sum(values[c], tiles, c, col, False)
+        _tile_sums(values[c : c + 1], srcs, cols, tiles, c)
 
 
 @numba.njit(cache=True)
@@ -141,11 +160,13 @@ def accumulate_pair(upper, lower, A, r, tiles, checks):
     """Bound check of (C, d) ``upper`` against ``lower`` into column ``r`` of the checks
     (and ``SUM_PAIRS + r`` of the sums: the squared scaled gaps)."""
     C, d = upper.shape
-    xs = np.empty(d)
+    work = np.empty((2, d))  # the gaps, their squares
+    srcs, cols = np.ones(1, np.int64), np.full(1, SUM_PAIRS + r, np.int64)
     for c in range(C):
-        _scaled_gap(upper[c], lower[c], _inverse(A[c]), xs)
-        _tile_sum(xs, tiles, c, SUM_PAIRS + r, True)
-        _gap_checks(xs, checks, c, r)
+        _scaled_gap(upper[c], lower[c], _inverse(A[c]), work[0])
+        _squares(work[0], work[1])
+        _tile_sums(work, srcs, cols, tiles, c)
+        _gap_checks(work[0], checks, c, r)
 
 
 @numba.njit(cache=True)
@@ -190,25 +211,38 @@ def _vpa_values(vpa, x, y, c, an, out):
 
 
 @numba.njit(cache=True)
+def _sum_rows(pairs, has_vpa):
+    """The rows of :func:`_row_stats`'s values summed over directions (SUPA, the VPA, then
+    each pair's squared gaps at ``ROW_VPA + 1 + p``) and their columns of the sums."""
+    n = 1 + int(has_vpa) + pairs.shape[0]
+    srcs, cols = np.empty(n, np.int64), np.empty(n, np.int64)
+    srcs[0], cols[0] = ROW_SUPA, SUM_SUPA
+    if has_vpa:
+        srcs[1], cols[1] = ROW_VPA, SUM_VPA
+    for p in range(pairs.shape[0]):
+        srcs[n - pairs.shape[0] + p] = ROW_VPA + 1 + p
+        cols[n - pairs.shape[0] + p] = SUM_PAIRS + pairs[p, 2]
+    return srcs, cols
+
+
+@numba.njit(cache=True)
 def _row_stats(x, c, y, vals, xs, data, tiles, checks, dx):
     """The statistics of row ``x`` (cluster ``c``, internal row ``y``) with its NUPA in
     ``vals[ROW_NUPA]``: the other values (:func:`harness.estimators.cluster_values`, the
-    VPA), then the per-cluster kernels of :func:`accumulate_sum`, :func:`accumulate_pair`
-    and :func:`accumulate_dx`."""
-    rows, an, vpa, dirs_t, A, pairs = data
+    VPA) and each pair's squared gaps (rows from ``ROW_VPA + 1``), then the per-cluster
+    kernels of :func:`accumulate_sum`, :func:`accumulate_pair` and :func:`accumulate_dx`
+    (the sums of the rows :func:`_sum_rows` names at once)."""
+    rows, an, vpa, dirs_t, A, pairs, srcs, cols = data
     has_vpa = vpa[0].shape[0] > 0
     cluster_values(rows, x, dirs_t, vals)
     if has_vpa:
         _vpa_values(vpa, x, y, c, an, vals[ROW_VPA])
-    _tile_sum(vals[ROW_SUPA], tiles, x, SUM_SUPA, False)
-    if has_vpa:
-        _tile_sum(vals[ROW_VPA], tiles, x, SUM_VPA, False)
     inv = _inverse(A[x])
     for p in range(pairs.shape[0]):
         _scaled_gap(vals[pairs[p, 0]], vals[pairs[p, 1]], inv, xs)
-        r = pairs[p, 2]
-        _tile_sum(xs, tiles, x, SUM_PAIRS + r, True)
-        _gap_checks(xs, checks, x, r)
+        _gap_checks(xs, checks, x, pairs[p, 2])
+        _squares(xs, vals[ROW_VPA + 1 + p])
+    _tile_sums(vals, srcs, cols, tiles, x)
     if has_vpa:
         _scaled_diff(vals[ROW_SUPA], vals[ROW_VPA], A[x], xs)
         _exceptions(xs, tiles[0], dx, x)
@@ -254,8 +288,9 @@ def fused_block(clusters, an, plan, vpa, dirs_t, A, pairs, tiles, checks, dx):  
     mapped = slot_row.shape[0] > 0
     has_ids = ids.shape[0] > 0
     unit_vals = np.empty((units.shape[0], d))
+    srcs, cols = _sum_rows(pairs, vpa[0].shape[0] > 0)
     for t in numba.prange(tasks.shape[0]):
-        vals = np.empty((ROW_VPA + 1, d))
+        vals = np.empty((ROW_VPA + 1 + pairs.shape[0], d))
         xs = np.empty(d)
         stack = np.empty((tasks[t, 2] + 1, d))
         nupa = vals[ROW_NUPA]
@@ -274,7 +309,10 @@ def fused_block(clusters, an, plan, vpa, dirs_t, A, pairs, tiles, checks, dx):  
                 stack[sp] = nupa
                 sp += 1
                 yx = row_inner[x] if mapped else y
-                _row_stats(x, c, yx, vals, xs, (rows, an, vpa, dirs_t, A, pairs), tiles, checks, dx)
+                _row_stats(
+                    x, c, yx, vals, xs, (rows, an, vpa, dirs_t, A, pairs, srcs, cols), tiles,
+                    checks, dx,
+                )  # fmt: skip
             unit_vals[u] = stack[0]
     n_top = top.shape[0]
     top_vals = np.empty((n_top, d))
@@ -283,7 +321,7 @@ def fused_block(clusters, an, plan, vpa, dirs_t, A, pairs, tiles, checks, dx):  
         r_row = _child_row(top[i, 2], top_vals, unit_vals)
         _node_sum(l_row, r_row, top_vals[i])
     for g in numba.prange((n_top + CHUNK - 1) // CHUNK):
-        vals = np.empty((ROW_VPA + 1, d))
+        vals = np.empty((ROW_VPA + 1 + pairs.shape[0], d))
         xs = np.empty(d)
         for i in range(g * CHUNK, min(n_top, (g + 1) * CHUNK)):
             s = top[i, 0]
@@ -291,4 +329,7 @@ def fused_block(clusters, an, plan, vpa, dirs_t, A, pairs, tiles, checks, dx):  
             c = ids[x] if has_ids else x
             vals[ROW_NUPA] = top_vals[i]
             yx = row_inner[x] if mapped else top[i, 3]
-            _row_stats(x, c, yx, vals, xs, (rows, an, vpa, dirs_t, A, pairs), tiles, checks, dx)
+            _row_stats(
+                x, c, yx, vals, xs, (rows, an, vpa, dirs_t, A, pairs, srcs, cols), tiles, checks,
+                dx,
+            )  # fmt: skip
