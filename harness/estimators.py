@@ -24,7 +24,8 @@ Each formula is written once, as a scalar kernel for one cluster and one directi
 (:func:`pack`, :func:`leaf_nupa`, :func:`cluster_values`) both call it, so they
 give the same numbers bit for bit. The fused path serves the statistics kernel of
 :meth:`harness.stats.ExceptionStats.add_estimators`, which never builds the
-(C, D) arrays.
+(C, D) arrays; its per-cluster functions are compiled without reference counting
+(``_nrt=False``, see :mod:`harness.stats_kernels`).
 """
 
 from __future__ import annotations
@@ -422,7 +423,7 @@ def pack(attrs: ClusterAttrs, order: np.ndarray | None = None) -> Packed:
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def leaf_nupa(an, f, dirs_t, out):
     """``out[k]`` = :func:`nupa` of leaf ``f`` along ``dirs_t[:, k]`` (``dirs_t``: (3, d))."""
     for k in range(len(out)):
@@ -447,7 +448,7 @@ def _capped(obb, side):
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def cluster_values(rows, c, dirs_t, vals):
     """SUPA and the four upper bounds of cluster ``c`` along every direction of a block.
 

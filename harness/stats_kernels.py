@@ -10,6 +10,12 @@ excess), :func:`_exceptions` (exception counts and Δx_max), fed by :func:`_scal
 arrays) and the fused path (:func:`fused_block`, fed with the packed attributes) both
 call them, so both give the same bits.
 
+The per-row helpers take arrays, allocate none and return none, so they are compiled
+without reference counting (``_nrt=False``, as numba's own string kernels are): every call
+would otherwise increment and decrement the counts of the arrays it is passed, atomic
+operations on counts that both threads of :func:`fused_block` share. For the same reason
+the fused kernel makes the tuple of arrays it passes on once per task, not once per row.
+
 The accumulators travel in three tuples:
 
 * ``tiles = (first, n_dirs, sums, part)``: the block's first direction, the total
@@ -39,7 +45,7 @@ ROW_VPA = len(TILE_VALUES)
 """Row of the VPA in the fused kernel's values (after :data:`harness.estimators.TILE_VALUES`)."""
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _tile_sums(work, srcs, cols, tiles, c):
     """Add rows ``srcs[i]`` of ``work`` (directions ``first..``) to cluster ``c``'s running
     tile sums in columns ``cols[i]``, each in direction order; each tile that ends in the
@@ -76,7 +82,7 @@ def _tile_sums(work, srcs, cols, tiles, c):
         sums[c, c0], sums[c, c1], sums[c, c2], sums[c, c3] = t0, t1, t2, t3
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _squares(xs, out):
     """``out[k] = xs[k] · xs[k]`` (summed by :func:`_tile_sums`: the same bits as adding
     each square as it is made)."""
@@ -84,7 +90,7 @@ def _squares(xs, out):
         out[k] = xs[k] * xs[k]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _gap_checks(xs, checks, c, r):
     """Violations (``−x > eps``) and the largest excess ``−x`` of cluster ``c``'s scaled
     gaps ``xs``, into column ``r``: the count in a loop that vectorises, the excess only
@@ -102,7 +108,7 @@ def _gap_checks(xs, checks, c, r):
         nviol[c, r] += cnt
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _exceptions(xs, first, dx, c):
     """Exception counts per threshold and the first maximum of cluster ``c``'s Δx ``xs``
     (directions ``first..``)."""
@@ -123,13 +129,13 @@ def _exceptions(xs, first, dx, c):
     dx_argmax[c] = am
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _inverse(a):
     """``1 / a`` for a cluster area, 0 for a zero area (its gaps count as 0)."""
     return 1.0 / a if a > 0 else 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _scaled_gap(upper, lower, inv, out):
     """``out[k] = (upper[k] − lower[k]) · inv``: the bound checks' gaps, by a multiply (the
     divisions dominated the fused kernel)."""
@@ -137,7 +143,7 @@ def _scaled_gap(upper, lower, inv, out):
         out[k] = (upper[k] - lower[k]) * inv
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _scaled_diff(upper, lower, a, out):
     """``out[k] = (upper[k] − lower[k]) / a`` (0 where ``a`` is 0): Δx."""
     if a > 0:
@@ -194,7 +200,7 @@ def count_bad(vrows):
     return n_nan, n_neg
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _vpa_values(vpa, x, y, c, an, out):
     """The VPA of row ``x`` (cluster ``c``, internal row ``y``) into ``out``
     (:func:`fused_block`'s ``vpa``)."""
@@ -225,7 +231,7 @@ def _sum_rows(pairs, has_vpa):
     return srcs, cols
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _row_stats(x, c, y, vals, xs, data, tiles, checks, dx):
     """The statistics of row ``x`` (cluster ``c``, internal row ``y``) with its NUPA in
     ``vals[ROW_NUPA]``: the other values (:func:`harness.estimators.cluster_values`, the
@@ -248,7 +254,7 @@ def _row_stats(x, c, y, vals, xs, data, tiles, checks, dx):
         _exceptions(xs, tiles[0], dx, x)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _node_sum(left, right, out):
     """A node's NUPA from its children's: ``out[k] = left[k] + right[k]`` (:func:`nupa`)."""
     for k in range(len(out)):
@@ -294,6 +300,7 @@ def fused_block(clusters, an, plan, vpa, dirs_t, A, pairs, tiles, checks, dx):  
         xs = np.empty(d)
         stack = np.empty((tasks[t, 2] + 1, d))
         nupa = vals[ROW_NUPA]
+        data = (rows, an, vpa, dirs_t, A, pairs, srcs, cols)  # once per task (see above)
         for u in range(tasks[t, 0], tasks[t, 1]):
             y = units[u, 2]  # internal rows before the unit's end
             sp = 0
@@ -309,10 +316,7 @@ def fused_block(clusters, an, plan, vpa, dirs_t, A, pairs, tiles, checks, dx):  
                 stack[sp] = nupa
                 sp += 1
                 yx = row_inner[x] if mapped else y
-                _row_stats(
-                    x, c, yx, vals, xs, (rows, an, vpa, dirs_t, A, pairs, srcs, cols), tiles,
-                    checks, dx,
-                )  # fmt: skip
+                _row_stats(x, c, yx, vals, xs, data, tiles, checks, dx)
             unit_vals[u] = stack[0]
     n_top = top.shape[0]
     top_vals = np.empty((n_top, d))
@@ -323,13 +327,11 @@ def fused_block(clusters, an, plan, vpa, dirs_t, A, pairs, tiles, checks, dx):  
     for g in numba.prange((n_top + CHUNK - 1) // CHUNK):
         vals = np.empty((ROW_VPA + 1 + pairs.shape[0], d))
         xs = np.empty(d)
+        data = (rows, an, vpa, dirs_t, A, pairs, srcs, cols)
         for i in range(g * CHUNK, min(n_top, (g + 1) * CHUNK)):
             s = top[i, 0]
             x = slot_row[s] if mapped else s
             c = ids[x] if has_ids else x
             vals[ROW_NUPA] = top_vals[i]
             yx = row_inner[x] if mapped else top[i, 3]
-            _row_stats(
-                x, c, yx, vals, xs, (rows, an, vpa, dirs_t, A, pairs, srcs, cols), tiles, checks,
-                dx,
-            )  # fmt: skip
+            _row_stats(x, c, yx, vals, xs, data, tiles, checks, dx)

@@ -13,13 +13,13 @@ from __future__ import annotations
 import numba
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def area_dot(a, f, w):
     """``a[f]·w``: face ``f``'s projected area along ``w`` (``a``: (F, 3) area normals)."""
     return a[f, 0] * w[0] + a[f, 1] * w[1] + a[f, 2] * w[2]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def leaf_vpa(a, f, w, k):
     """VPA and visible-sample count of the leaf of face ``f`` (row ``f`` of the area normals
     ``a``) along ``w`` with ``k`` samples per face: ``0 + w/k + ... + w/k`` (``k`` terms, one
