@@ -228,9 +228,12 @@ def atomic_write_csv(path: str | Path, frame) -> None:
 
 def _csv_chunk(columns: list[np.ndarray], i: int, n_rows: int) -> bytes | memoryview:
     """The CSV lines of rows ``i .. i + CSV_CHUNK - 1`` of the columns."""
-    fields = [_csv_fields(c[i : i + CSV_CHUNK]) for c in columns]
+    n = min(n_rows, i + CSV_CHUNK) - i
+    fields = [_chunk_fields(c[i : i + CSV_CHUNK]) for c in columns]
     if not fields:
-        return b"\n" * (min(n_rows, i + CSV_CHUNK) - i)
+        return b"\n" * n
+    if all(isinstance(f, pa.Scalar) for f in fields):  # (the join needs one array)
+        fields[0] = pa.array([fields[0].as_py()] * n, pa.string())
     if len(fields) > 1:
         rows = pc.binary_join_element_wise(*fields, ",")
     else:  # a lone empty field is written quoted, or the row would be blank
@@ -245,6 +248,27 @@ def _lines(rows) -> memoryview:
     _, offsets, data = text.buffers()
     first, last = np.frombuffer(offsets, np.int32)[[text.offset, text.offset + len(text)]]
     return memoryview(data)[first:last]
+
+
+def _chunk_fields(values: np.ndarray):
+    """:func:`_csv_fields` of a chunk of a column, or the one field as an Arrow scalar when
+    every value of the chunk is the same (the same bits, the same string): a model's name,
+    the all-zero columns of the bounds that hold."""
+    if len(values) and _constant(values):
+        return _csv_fields(values[:1])[0]
+    return _csv_fields(values)
+
+
+def _constant(values: np.ndarray) -> bool:
+    """Whether all of ``values`` are the first one: floats bit for bit (0.0 is not −0.0, NaN
+    payloads count), objects only when all are equal ``str`` values."""
+    kind = values.dtype.kind
+    if kind == "f":
+        bits = values.view(f"i{values.dtype.itemsize}")
+        return bool((bits == bits[0]).all())
+    if kind == "O":
+        return isinstance(values[0], str) and bool(np.asarray(values == values[0]).all())
+    return bool((values == values[0]).all())
 
 
 def _fast_kind(dtype: np.dtype) -> bool:

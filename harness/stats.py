@@ -427,8 +427,8 @@ class ExceptionStats:
             for j, t in enumerate(self.config.thresholds):
                 cols[f"n_exc_gt_{threshold_label(t)}"] = by_id["n_exc"][j]
         for col, name in ((SUM_SUPA, "supa"), (SUM_VPA, "vpa")):
-            if self.has_sum[name]:
-                cols[f"{name}_sum"] = by_id["sums"][col]
+            if self.has_sum[name]:  # copies, not views: the rest of the sums can go
+                cols[f"{name}_sum"] = by_id["sums"][col].copy()
         n = max(int(self.seen.sum()), 1)
         for (upper, lower), sumsq, nviol, worst in self._pair_arrays(by_id):
             cols[f"rms_{upper}_{lower}"] = np.sqrt(sumsq / n)

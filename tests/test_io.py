@@ -74,3 +74,33 @@ def test_other_column_types_fall_back_to_pandas(tmp_path):
     frame = pd.DataFrame({"when": pd.to_datetime(["2026-12-13", "2026-12-14"]), "v": [1.5, 2.0]})
     atomic_write_csv(tmp_path / "d.csv", frame)
     assert (tmp_path / "d.csv").read_text() == frame.to_csv(index=False)
+
+
+def test_chunks_of_one_value_are_written_as_each_value_would_be(tmp_path, monkeypatch):
+    # columns constant over whole chunks (one field formatted per chunk) or nearly so:
+    # the same bytes as formatting every value, and read back as pandas writes them
+    n = 2 * CSV_CHUNK + 5
+    zeros = np.zeros(n)
+    zeros[CSV_CHUNK + 7] = -0.0  # 0.0 and -0.0: equal, but not the same bits
+    frame = pd.DataFrame(
+        {
+            "model": np.array(["statue, v2"] * n, dtype=object),
+            "zero": np.zeros(n),
+            "signed": zeros,
+            "nan": np.full(n, np.nan),
+            "inf": np.full(n, -np.inf),
+            "third": np.full(n, 1 / 3, np.float32),
+            "i": np.full(n, 7, np.int32),
+            "b": np.ones(n, bool),
+            "none": np.array([None] * n, dtype=object),
+            "mixed": np.array([1, True] * (n // 2) + [1], dtype=object),
+            "x": np.arange(n) // CSV_CHUNK * 0.1,
+        }
+    )
+    atomic_write_csv(tmp_path / "fast.csv", frame)
+    monkeypatch.setattr("harness.io._constant", lambda values: False)
+    atomic_write_csv(tmp_path / "each.csv", frame)
+    assert (tmp_path / "fast.csv").read_bytes() == (tmp_path / "each.csv").read_bytes()
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "fast.csv"), _pandas_round_trip(frame))
+    single = pd.DataFrame({"s": [""] * 3})  # a lone empty field is quoted
+    pd.testing.assert_frame_equal(_ours_round_trip(single, tmp_path), _pandas_round_trip(single))
