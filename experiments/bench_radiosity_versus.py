@@ -22,7 +22,8 @@ computed there if missing). Writes under ``results/bench_radiosity/`` (``--out``
   change, the measured times are the run's.
 * Every solver and gather row has its CPU seconds per stage
   (:data:`~experiments.common.SOLVER_STAGES`, :data:`GATHER_STAGES`).
-* ``ablation.csv`` (``--ablation``): at the default epsilon, one setting swapped at a time
+* ``ablation.csv`` (``--ablation``): at the default epsilon (the links refined at it,
+  ``link_epsilon``, not at the converged gather's floor), one setting swapped at a time
   for its finer counterpart, with the statue's L1
   and its change against the default: the direct light through links instead of at the
   faces, 4 light samples per patch instead of 16, the noisy links' transfers resampled
@@ -204,7 +205,7 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
     from harness.io import atomic_write_csv
     from harness.radiosity.compare import compare
     from harness.radiosity.scene import load_scene
-    from harness.radiosity.solver import solve
+    from harness.radiosity.solver import DEFAULT_EPSILON, solve
     from harness.radiosity.volume import build_nodes
 
     scene = load_scene(scene_path)
@@ -241,6 +242,7 @@ def ablation(scene_path: str, ref_dir: Path, rays: int, out: Path, gather: int,
         variants = [v for v in variants if v[0] == "default" or any(w in v[0] for w in select)]
     rows = []
     for name, kw in variants:
+        kw = {"link_epsilon": kw.get("epsilon", DEFAULT_EPSILON), **kw}  # the links at ε
         r, wall, cpu, stages = staged(lambda kw=kw: solve(scene, nodes=nodes, **kw), SOLVER_STAGES)
         per = per_object(scene, r.B, B_ref)
         rows.append({"variant": name, "seconds": wall, "cpu_seconds": cpu,
