@@ -17,7 +17,7 @@ import os
 import shutil
 import tempfile
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
@@ -197,7 +197,9 @@ CSV_THREADS = 2
 """Threads formatting chunks of :func:`atomic_write_csv` (Arrow's kernels release the GIL)."""
 
 
-def atomic_write_csv(path: str | Path, frame) -> None:
+def atomic_write_csv(
+    path: str | Path, frame, by_index: Mapping[str, tuple[np.ndarray, str]] | None = None
+) -> None:
     """Write a pandas DataFrame as CSV atomically (no index column).
 
     The text reads back with ``pandas.read_csv`` to the same values and dtypes as
@@ -209,8 +211,19 @@ def atomic_write_csv(path: str | Path, frame) -> None:
     (``python -m experiments.bench_csv`` compares the two), chunks of rows on
     :data:`CSV_THREADS` threads, written in order.
     Frames with other column types (dates, say) go through ``to_csv``.
+
+    ``by_index`` names columns that are a table's values taken at an index column,
+    ``{name: (values, index_name)}`` (``frame[name] == values[frame[index_name]]``,
+    negative indices counting from the end): their fields are ``values``' formatted once
+    and taken by index, in each chunk where the column is that (checked bit for bit; other
+    chunks are formatted value by value).
     """
     columns = [frame.iloc[:, i].to_numpy() for i in range(frame.shape[1])]
+    lookups: list[tuple | None] = [None] * len(columns)
+    for name, (values, index) in (by_index or {}).items():
+        j, values = frame.columns.get_loc(name), np.asarray(values)
+        if values.dtype == columns[j].dtype and _fast_kind(values.dtype) and len(values):
+            lookups[j] = (values, frame[index].to_numpy(), _csv_fields(values))
     with atomic_path(path) as tmp:
         if not all(_fast_kind(c.dtype) for c in columns):
             frame.to_csv(tmp, index=False)
@@ -219,17 +232,21 @@ def atomic_write_csv(path: str | Path, frame) -> None:
             out.write((",".join(_quoted(str(c)) for c in frame.columns) + "\n").encode())
             pending: deque[Future] = deque()
             for i in range(0, len(frame), CSV_CHUNK):
-                pending.append(pool.submit(_csv_chunk, columns, i, len(frame)))
+                pending.append(pool.submit(_csv_chunk, columns, lookups, i, len(frame)))
                 if len(pending) > CSV_THREADS:  # a bounded look-ahead: memory of a few chunks
                     out.write(pending.popleft().result())
             while pending:
                 out.write(pending.popleft().result())
 
 
-def _csv_chunk(columns: list[np.ndarray], i: int, n_rows: int) -> bytes | memoryview:
-    """The CSV lines of rows ``i .. i + CSV_CHUNK - 1`` of the columns."""
+def _csv_chunk(
+    columns: list[np.ndarray], lookups: list[tuple | None], i: int, n_rows: int
+) -> bytes | memoryview:
+    """The CSV lines of rows ``i .. i + CSV_CHUNK - 1`` of the columns (``lookups``: see
+    ``by_index`` of :func:`atomic_write_csv`)."""
     n = min(n_rows, i + CSV_CHUNK) - i
-    fields = [_chunk_fields(c[i : i + CSV_CHUNK]) for c in columns]
+    pairs = zip(columns, lookups, strict=True)
+    fields = [_chunk_fields(c[i : i + CSV_CHUNK], lk, i) for c, lk in pairs]
     if not fields:
         return b"\n" * n
     if all(isinstance(f, pa.Scalar) for f in fields):  # (the join needs one array)
@@ -250,13 +267,28 @@ def _lines(rows) -> memoryview:
     return memoryview(data)[first:last]
 
 
-def _chunk_fields(values: np.ndarray):
-    """:func:`_csv_fields` of a chunk of a column, or the one field as an Arrow scalar when
-    every value of the chunk is the same (the same bits, the same string): a model's name,
-    the all-zero columns of the bounds that hold."""
+def _chunk_fields(values: np.ndarray, lookup: tuple | None = None, i: int = 0):
+    """:func:`_csv_fields` of a chunk of a column (rows ``i..``), or the one field as an
+    Arrow scalar when every value of the chunk is the same (the same bits, the same
+    string): a model's name, the all-zero columns of the bounds that hold; or the fields of
+    a ``lookup`` (``values, index, fields``) taken by index where the chunk is those
+    values."""
     if len(values) and _constant(values):
         return _csv_fields(values[:1])[0]
+    if lookup is not None:
+        table, index, text = lookup
+        at = index[i : i + len(values)].astype(np.int64)
+        at[at < 0] += len(table)
+        if ((at >= 0) & (at < len(table))).all() and _same_bits(table[at], values):
+            return text.take(pa.array(at))
     return _csv_fields(values)
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether ``a`` and ``b`` hold the same values (floats bit for bit)."""
+    if a.dtype.kind == "f":
+        return a.tobytes() == b.tobytes()
+    return bool(np.asarray(a == b).all())
 
 
 def _constant(values: np.ndarray) -> bool:

@@ -345,11 +345,17 @@ def _cluster_frame(
     clusters.insert(2, "depth", tree.depth)
     if has_dx:
         arg = clusters["dx_argmax"].to_numpy()
-        with_nan = np.vstack([dirs, np.full(3, np.nan)]).T  # argmax -1: the NaN column
         pos = clusters.columns.get_loc("dx_argmax") + 1
-        for k, axis in enumerate("xyz"):
-            clusters.insert(pos + k, f"argmax_{axis}", with_nan[k].take(arg))
+        for k, (name, (table, _)) in enumerate(argmax_columns(dirs).items()):
+            clusters.insert(pos + k, name, table.take(arg))
     return clusters
+
+
+def argmax_columns(dirs: np.ndarray) -> dict[str, tuple[np.ndarray, str]]:
+    """The clusters table's ``argmax_x/y/z``: each the directions' coordinate (NaN appended,
+    for argmax −1) at ``dx_argmax`` (the ``by_index`` of :func:`harness.io.atomic_write_csv`)."""
+    with_nan = np.vstack([dirs, np.full(3, np.nan)]).T
+    return {f"argmax_{axis}": (with_nan[k], "dx_argmax") for k, axis in enumerate("xyz")}
 
 
 def _vpa_blocks(mesh, tree, dirs, config, j0, j1, reuse, pre_order):
@@ -468,7 +474,8 @@ def exceptions_experiment(
             atomic_savez(_areas_path(areas, out, mesh.name, len(meshes)), **arrays)
     with stages.stage("write", faces=sum(m.n_faces for m in meshes)):
         atomic_write_csv(out / "table4.csv", table4_frame(summaries, config.stats.thresholds))
-        write_clusters(out, frames, params.clusters)
+        dirs = sphere_directions(config.directions.count, config.directions.method)
+        write_clusters(out, frames, params.clusters, dirs)
         atomic_write_json(out / "config.json", config.to_dict())
         atomic_write_json(out / "env.json", environment())
     return out
@@ -483,10 +490,14 @@ def load_for_run(spec: str, models: str | None = None, check: bool = True) -> Me
     return mesh
 
 
-def write_clusters(out: Path, frames: list[pd.DataFrame], fmt: str) -> None:
+def write_clusters(
+    out: Path, frames: list[pd.DataFrame], fmt: str, dirs: np.ndarray | None = None
+) -> None:
     """The clusters tables of the models, concatenated, as ``out/clusters.csv`` (``csv``) or
     ``out/clusters.parquet`` (``parquet``), atomically; ``none`` writes nothing. A clusters
-    file of the other format left in ``out`` by an earlier run is removed."""
+    file of the other format left in ``out`` by an earlier run is removed. ``dirs``, the
+    (D, 3) directions: the CSV's argmax columns are formatted once per direction
+    (:func:`argmax_columns`)."""
     from harness.io import atomic_path, atomic_write_csv
 
     for other in CLUSTER_FORMATS:
@@ -496,7 +507,8 @@ def write_clusters(out: Path, frames: list[pd.DataFrame], fmt: str) -> None:
         return
     frame = pd.concat(frames, ignore_index=True) if len(frames) != 1 else frames[0]
     if fmt == "csv":
-        atomic_write_csv(out / "clusters.csv", frame)
+        by_index = argmax_columns(dirs) if dirs is not None and "dx_argmax" in frame else None
+        atomic_write_csv(out / "clusters.csv", frame, by_index)
         return
     import pyarrow as pa
     import pyarrow.parquet as pq

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 from hypothesis import given, settings
 
+import harness.io
 from harness.io import CSV_CHUNK, atomic_write_csv
 
 SPECIAL = [0.0, -0.0, 5.0, -3.0, 1e-5, 1e-7, 1e15, 1e16, 1e22, 1e300, 5e-324, 0.1, 1 / 3]
@@ -104,3 +105,27 @@ def test_chunks_of_one_value_are_written_as_each_value_would_be(tmp_path, monkey
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "fast.csv"), _pandas_round_trip(frame))
     single = pd.DataFrame({"s": [""] * 3})  # a lone empty field is quoted
     pd.testing.assert_frame_equal(_ours_round_trip(single, tmp_path), _pandas_round_trip(single))
+
+
+def test_columns_taken_by_index_are_written_as_each_value_would_be(tmp_path, monkeypatch):
+    # the argmax columns' case: a table's values (NaN, ±inf, −0.0, ties) at an index column
+    # (−1: the last); one chunk's column departs from the table and is formatted per value
+    table = np.array([0.1, -0.0, 0.0, np.inf, -np.inf, 1 / 3, 1 / 3, 5.0, 1e22, np.nan])
+    rng = np.random.default_rng(5)
+    n = 3 * CSV_CHUNK + 11
+    index = rng.integers(-1, len(table) - 1, n).astype(np.int32)
+    column = table.take(index)
+    column[CSV_CHUNK + 3] = 0.25
+    frame = pd.DataFrame({"i": index, "v": column, "w": rng.random(n)})
+    checked = []  # the chunks compared against the table (so the taken path ran)
+    same_bits = harness.io._same_bits
+    monkeypatch.setattr(
+        "harness.io._same_bits", lambda a, b: checked.append(same := same_bits(a, b)) or same
+    )
+    atomic_write_csv(tmp_path / "taken.csv", frame, {"v": (table, "i")})
+    assert sorted(checked) == [False, True, True, True]  # (chunks on two threads)
+    atomic_write_csv(tmp_path / "each.csv", frame)
+    assert (tmp_path / "taken.csv").read_bytes() == (tmp_path / "each.csv").read_bytes()
+    pd.testing.assert_frame_equal(
+        pd.read_csv(tmp_path / "taken.csv"), _pandas_round_trip(frame), check_dtype=False
+    )
