@@ -288,34 +288,6 @@ class MeshReport:
         return out
 
 
-def edge_table(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Distinct undirected edges and, for each half-edge, which edge it is.
-
-    Parameters
-    ----------
-    faces : (F, 3) int
-
-    Returns
-    -------
-    edges : (E, 2) int64
-        Sorted vertex pairs, one row per distinct edge.
-    half_edge : (F, 3) int64
-        ``half_edge[f, k]`` is the edge from corner k to corner k+1 of face f.
-    valence : (E,) int64
-        Number of faces around each edge.
-    """
-    f = np.asarray(faces, dtype=np.int64)
-    half = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)
-    half = np.sort(half, axis=1)
-    # One int64 key per vertex pair: a 1-D unique, in the order unique(axis=0) would give.
-    n = np.int64(half.max()) + 1 if len(half) else np.int64(1)
-    keys, inv, valence = np.unique(
-        half[:, 0] * n + half[:, 1], return_inverse=True, return_counts=True
-    )
-    edges = np.stack([keys // n, keys % n], axis=1).reshape(-1, 2)
-    return edges, inv.reshape(-1, 3), valence
-
-
 def dual_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Face pairs across every edge shared by exactly two faces.
 
@@ -330,7 +302,7 @@ def dual_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     half = np.sort(np.stack([f, np.roll(f, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
     n = np.int64(half.max()) + 1 if len(half) else np.int64(1)
     keys = half[:, 0] * n + half[:, 1]  # half-edge 3f + k: corner k to k + 1 of face f
-    order = np.argsort(keys, kind="stable")  # by edge (as edge_table's), then by face
+    order = np.argsort(keys, kind="stable")  # by edge, then by face
     return _two_face_runs(keys[order], order, n)
 
 
@@ -354,20 +326,33 @@ def _two_face_runs(sorted_keys, order, n):
 
 
 @numba.njit(cache=True)
-def _components(half_edge, n_faces, n_edges):
-    """Number of connected components of the faces through shared edges (manifold or not):
-    union-find over the half-edges (``half_edge``: (3F,) edge ids, face ``h // 3``)."""
+def _edge_runs(sorted_keys, order, forward, n_faces):
+    """Edge counts from the half-edges sorted by vertex-pair key (``order[i]``: half-edge
+    ``3f + k``; ``forward``: its corners in increasing vertex order): the edges with one
+    face (boundary), with more than two (non-manifold), with two faces wound the same way
+    (both forward or both backward); and the connected components of the faces through
+    shared edges (union-find; manifold or not)."""
     parent = np.arange(n_faces)
-    first = np.full(n_edges, -1)  # the first face seen on each edge
-    for h in range(len(half_edge)):
-        e, f = half_edge[h], h // 3
-        if first[e] < 0:
-            first[e] = f
-            continue
-        a, b = _root(parent, first[e]), _root(parent, f)
-        if a != b:
-            parent[max(a, b)] = min(a, b)
-    return np.count_nonzero(parent == np.arange(n_faces))
+    m = len(sorted_keys)
+    boundary = nonmanifold = inconsistent = 0
+    i = 0
+    while i < m:
+        j = i + 1
+        while j < m and sorted_keys[j] == sorted_keys[i]:
+            j += 1
+        if j - i == 1:
+            boundary += 1
+        elif j - i > 2:
+            nonmanifold += 1
+        elif forward[order[i]] == forward[order[i + 1]]:
+            inconsistent += 1
+        for h in range(i + 1, j):
+            a, b = _root(parent, order[i] // 3), _root(parent, order[h] // 3)
+            if a != b:
+                parent[max(a, b)] = min(a, b)
+        i = j
+    components = np.count_nonzero(parent == np.arange(n_faces))
+    return boundary, nonmanifold, inconsistent, components
 
 
 @numba.njit(cache=True)
@@ -379,22 +364,32 @@ def _root(parent, x):
     return x
 
 
+def _duplicate_faces(f: np.ndarray) -> int:
+    """Faces with the same three vertices as an earlier face (in any order)."""
+    srt = np.sort(f, axis=1)
+    n = int(srt.max()) + 1 if srt.size else 1
+    if n**3 < 2**63:  # one int64 key per face
+        keys = np.sort((srt[:, 0] * n + srt[:, 1]) * n + srt[:, 2])
+        return int(np.count_nonzero(keys[1:] == keys[:-1]))
+    key = np.ascontiguousarray(srt).view(np.dtype((np.void, 24))).ravel()
+    return len(f) - len(np.unique(key))
+
+
 def check_mesh(mesh: Mesh) -> MeshReport:
     """Count degenerate and duplicate faces, edge valences, winding and components."""
     f = mesh.faces
     degenerate = int((mesh.areas <= 1e-14 * max(float(mesh.areas.max()), 1e-300)).sum())
-    key = np.ascontiguousarray(np.sort(f, axis=1)).view(np.dtype((np.void, 24))).ravel()
-    dup = len(f) - len(np.unique(key))
-    half = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)
-    edges, half_edge, counts = edge_table(f)
-    inv = half_edge.ravel()
-    boundary = int((counts == 1).sum())
-    nonmanifold = int((counts > 2).sum())
+    dup = _duplicate_faces(np.asarray(f, np.int64))
+    # half-edge 3f + k: corner k to k + 1 of face f, keyed by its sorted vertex pair
+    f64 = np.asarray(f, np.int64)
+    tail, head = f64.ravel(), np.roll(f64, -1, axis=1).ravel()
+    n = np.int64(f64.max()) + 1 if f64.size else np.int64(1)
+    keys = np.minimum(tail, head) * n + np.maximum(tail, head)
+    order = np.argsort(keys)
     # Consistent winding: the two half-edges of a manifold edge run in opposite directions.
-    forward = (half[:, 0] < half[:, 1]).astype(np.int64)
-    fwd_count = np.bincount(inv, weights=forward, minlength=len(edges))
-    inconsistent = int(((counts == 2) & (fwd_count != 1)).sum())
-    n_comp = _components(inv, len(f), len(edges))
+    boundary, nonmanifold, inconsistent, n_comp = _edge_runs(
+        keys[order], order, tail < head, len(f)
+    )
     return MeshReport(
         faces=len(f),
         vertices=len(mesh.vertices),

@@ -144,8 +144,6 @@ def test_components_match_scipy_on_scattered_pieces():
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
-    from harness.mesh import edge_table
-
     rng = np.random.default_rng(3)
     g = procedural.grid(3, 3, normalise=False)
     verts, faces = [], []
@@ -157,8 +155,9 @@ def test_components_match_scipy_on_scattered_pieces():
     strip = [[0, 1, glue], [1, glue, 80], [glue, 80, 81]]  # grid 0's edge (0, 1), grid 5's
     faces = np.concatenate([faces, strip])[rng.permutation(len(faces) + 3)]
     mesh = from_arrays(np.concatenate([*verts, [[0.5, -1.0, 0.0]]]), faces)
-    _, half_edge, _ = edge_table(mesh.faces)
-    inv = half_edge.ravel()
+    f = mesh.faces  # each half-edge's edge: its sorted vertex pair's row in np.unique
+    half = np.sort(np.stack([f, np.roll(f, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+    inv = np.unique(half, axis=0, return_inverse=True)[1].ravel()
     face_id = np.repeat(np.arange(mesh.n_faces), 3)
     order = np.argsort(inv, kind="stable")
     same = inv[order][1:] == inv[order][:-1]
@@ -167,3 +166,38 @@ def test_components_match_scipy_on_scattered_pieces():
     expected, _ = connected_components(graph, directed=False)
     assert check_mesh(mesh).components == expected
     assert expected == 39
+
+
+def _edge_report_oracle(faces: np.ndarray) -> tuple[int, int, int, int]:
+    """Duplicate faces and boundary / non-manifold / inconsistently wound edges, counted with
+    Python sets and dicts (the independent oracle of check_mesh's sorted runs)."""
+    seen, dup = set(), 0
+    for f in faces:
+        key = tuple(sorted(int(v) for v in f))
+        dup += key in seen
+        seen.add(key)
+    edges: dict[tuple[int, int], list[bool]] = {}
+    for f in faces:
+        for k in range(3):
+            u, w = int(f[k]), int(f[(k + 1) % 3])
+            edges.setdefault((min(u, w), max(u, w)), []).append(u < w)
+    boundary = sum(len(v) == 1 for v in edges.values())
+    nonmanifold = sum(len(v) > 2 for v in edges.values())
+    inconsistent = sum(len(v) == 2 and v[0] == v[1] for v in edges.values())
+    return dup, boundary, nonmanifold, inconsistent
+
+
+def test_check_mesh_counts_match_an_oracle_on_broken_meshes():
+    rng = np.random.default_rng(11)
+    base = procedural.sphere(2)
+    for trial in range(4):
+        f = base.faces.copy()
+        pick = rng.choice(len(f), 12, replace=False)
+        f = np.concatenate([f, f[pick[:4]], f[pick[4:6]][:, ::-1]])  # duplicates, flipped too
+        f[pick[6:9]] = f[pick[6:9]][:, ::-1]  # inconsistent winding
+        f = np.delete(f, pick[9 + trial % 3 :], axis=0)  # holes
+        m = from_arrays(base.vertices, f, normalise=False)
+        r = check_mesh(m)
+        got = (r.duplicate_faces, r.boundary_edges, r.nonmanifold_edges, r.inconsistent_edges)
+        assert got == _edge_report_oracle(m.faces)
+        assert got[0] >= 6 and got[2] > 0 and got[3] > 0
