@@ -392,6 +392,7 @@ def run_collection(
     """
     import json
 
+    from harness.directions import sphere_directions
     from harness.io import atomic_write_csv, atomic_write_json
     from harness.pipeline import ExceptionsParams, load_for_run, table4_frame, write_clusters
 
@@ -403,6 +404,7 @@ def run_collection(
         raise HarnessError(f"models: several files named {', '.join(dup)} (rename one)")
     key = _run_key(config)
     thresholds = config.stats.thresholds
+    dirs = sphere_directions(config.directions.count, config.directions.method)
     threads = _task_threads(scheduler, config, workers)
     from harness.sweep import dask_client
 
@@ -443,7 +445,7 @@ def run_collection(
                 closer.shutdown(wait=False)
             with stages.stage("write", faces=mesh.n_faces):
                 atomic_write_csv(folder / "table4.csv", table4_frame([summary], thresholds))
-                write_clusters(folder, [frame], params.clusters)
+                write_clusters(folder, [frame], params.clusters, dirs)
 
         try:
             if len(specs) == 1:
