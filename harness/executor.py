@@ -355,16 +355,6 @@ def _worker_spec(spec: str, models: str | None) -> str:
     return str(path.resolve())
 
 
-def _task_threads(scheduler: str | None, config: Config, workers: int) -> int:
-    """Threads per task, for its rays and its statistics: on a LocalCluster the machine's
-    cores shared out over its ``workers`` processes (one each on 2 cores: two processes
-    tracing with two threads each on two cores cost ~20% more CPU, CHANGELOG.md), else the
-    config's (results do not depend on it)."""
-    if scheduler:
-        return config.vpa.threads
-    return max(1, (os.cpu_count() or 1) // max(1, workers))
-
-
 def _run_key(config: Config) -> dict[str, Any]:
     """What a finished model's result depends on: the config without models, name, out."""
     import json
@@ -405,7 +395,6 @@ def run_collection(
     key = _run_key(config)
     thresholds = config.stats.thresholds
     dirs = sphere_directions(config.directions.count, config.directions.method)
-    threads = _task_threads(scheduler, config, workers)
     from harness.sweep import dask_client
 
     # one model: the driver reads it and builds its hierarchy while the cluster starts
@@ -437,7 +426,7 @@ def run_collection(
                 mesh = first.result() if first is not None else load_for_run(wspec)
                 row["faces"] = mesh.n_faces
             summary, frame = run_exceptions_dask(
-                wspec, mesh, config, client, stages, threads=threads, hierarchy=tree
+                wspec, mesh, config, client, stages, hierarchy=tree
             )
             if last:  # the workers are done: the cluster closes while the tables are written
                 closer = ThreadPoolExecutor(1, thread_name_prefix="close")

@@ -16,7 +16,6 @@ from harness.cli import main
 from harness.config import Config
 from harness.executor import (
     _prepare,
-    _task_threads,
     direction_ranges,
     load_prepared,
     save_prepared,
@@ -154,7 +153,7 @@ def test_clusters_none_writes_no_table(tmp_path):
 def test_local_cluster_keeps_the_driver_environment(monkeypatch):
     """Dask's nannies run in the driver and would write OMP_NUM_THREADS=1 (and more) into
     its environment before spawning; the workers get the driver's environment and the
-    driver keeps its own. On a LocalCluster each task gets the cores over the workers."""
+    driver keeps its own."""
     from harness.sweep import dask_client
 
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
@@ -163,10 +162,6 @@ def test_local_cluster_keeps_the_driver_environment(monkeypatch):
         assert dict(os.environ) == before
         seen = client.run(lambda: os.environ.get("OMP_NUM_THREADS", "unset"))
     assert list(seen.values()) == ["unset"] and dict(os.environ) == before
-    config = Config(experiment="exceptions", name="t")
-    assert _task_threads(None, config, 2) == max(1, (os.cpu_count() or 1) // 2)
-    assert _task_threads(None, config, 10**6) == 1
-    assert _task_threads("tcp://x:1", config, 2) == config.vpa.threads
 
 
 def test_statistics_threads_follow_the_task():
