@@ -33,7 +33,7 @@ import os
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import ExitStack
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -216,7 +216,6 @@ def run_exceptions_dask(
     client: Any,
     stages: Stages,
     *,
-    threads: int | None = None,
     hierarchy: Future | None = None,
 ) -> tuple[dict[str, Any], pd.DataFrame]:
     """:func:`harness.pipeline.run_exceptions` with the directions spread over ``client``'s
@@ -228,8 +227,6 @@ def run_exceptions_dask(
         What the workers load: an absolute path or a ``procedural:`` name.
     mesh : Mesh
         The same model, loaded by the driver (for the hierarchy cache and the tables).
-    threads : int, optional
-        Ray threads per task (default: the config's).
     hierarchy : Future, optional
         Of :func:`harness.hierarchy.cached_hierarchy` of ``mesh``, already started (the
         ``hierarchy`` stage then waits for it).
@@ -242,12 +239,12 @@ def run_exceptions_dask(
     check_config(config)
     path = cache_path("dask", f"{uuid.uuid4().hex}.npz")  # this run's, removed at its end
     try:
-        return _run_model(spec, mesh, config, client, stages, threads, hierarchy, path)
+        return _run_model(spec, mesh, config, client, stages, hierarchy, path)
     finally:
         path.unlink(missing_ok=True)
 
 
-def _run_model(spec, mesh, config, client, stages, threads, hierarchy, prepared: Path):
+def _run_model(spec, mesh, config, client, stages, hierarchy, prepared: Path):
     """:func:`run_exceptions_dask` with ``prepared`` the file for :func:`save_prepared`."""
     from distributed import as_completed
 
@@ -278,12 +275,9 @@ def _run_model(spec, mesh, config, client, stages, threads, hierarchy, prepared:
         stats = ExceptionStats(attrs.A, attrs.n_faces, len(dirs), config.stats, order)
         saved = save_prepared(prepared, pack(attrs, order), attrs.A, attrs.n_faces)
         del attrs
-    task_config = config
-    if threads is not None:
-        task_config = replace(config, vpa=replace(config.vpa, threads=threads))
     n_workers = max(1, len(workers))
     tasks = [
-        RangeTask(spec, task_config, j0, j1, env, str(prepared) if saved else None)
+        RangeTask(spec, config, j0, j1, env, str(prepared) if saved else None)
         for j0, j1 in direction_ranges(len(dirs), n_workers)
     ]
     rays = 0
