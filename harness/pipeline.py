@@ -500,9 +500,7 @@ def load_for_run(spec: str, models: str | None = None, check: bool = True) -> Me
     return mesh
 
 
-def write_clusters(
-    out: Path, frames: list[pd.DataFrame], fmt: str, dirs: np.ndarray | None = None
-) -> None:
+def write_clusters(out: Path, frames: list[pd.DataFrame], fmt: str, dirs: np.ndarray) -> None:
     """The clusters tables of the models, concatenated, as ``out/clusters.csv`` (``csv``) or
     ``out/clusters.parquet`` (``parquet``), atomically; ``none`` writes nothing. A clusters
     file of the other format left in ``out`` by an earlier run is removed. ``dirs``, the
@@ -517,7 +515,7 @@ def write_clusters(
         return
     frame = pd.concat(frames, ignore_index=True) if len(frames) != 1 else frames[0]
     if fmt == "csv":
-        by_index = argmax_columns(dirs) if dirs is not None and "dx_argmax" in frame else None
+        by_index = argmax_columns(dirs) if "dx_argmax" in frame else None
         atomic_write_csv(out / "clusters.csv", frame, by_index)
         return
     import pyarrow as pa
