@@ -10,6 +10,7 @@ from test_solver import furnace, parallel_squares
 from test_solver_direct import shadow_scene
 
 from harness.radiosity.direct import SALT, face_direct
+from harness.radiosity.emitters import emitters_of, unoccluded_light
 from harness.radiosity.patches import (
     COS_FLOOR,
     _cosine_rays,
@@ -20,7 +21,7 @@ from harness.radiosity.patches import (
     patch_weights,
 )
 from harness.radiosity.reference import gather_mean
-from harness.radiosity.reference_direct import direct_light, emitters_of, point_form_factors
+from harness.radiosity.reference_direct import direct_light
 from harness.radiosity.reference_rays import coincident_of, ray_counts
 from harness.radiosity.solver import (
     DEFAULT_DIRECT_SAMPLES,
@@ -212,10 +213,7 @@ def test_patch_direct_exact_where_unshadowed():
     L = emitters_of(scene)
     faces = np.arange(lo, hi)
     U = np.empty((len(faces), 3))
-    point_form_factors(
-        np.ascontiguousarray(m.centroids[faces]), np.ascontiguousarray(m.normals[faces]),
-        faces, L.tri, L.normals, L.faces, L.emission, U,
-    )  # fmt: skip
+    unoccluded_light(L, m.centroids[faces], m.normals[faces], faces, U)
     np.testing.assert_allclose(D[lo:hi], U, rtol=1e-12)
     assert np.ptp(U[:, 0]) > 1e-3  # the faces differ: each takes its own
 

@@ -16,14 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from harness.radiosity.emitters import Emitters, emitters_of, unoccluded_light
 from harness.radiosity.patches import PATCH_BOOST, Patches, one_face_patches, patch_points
-from harness.radiosity.reference_direct import (
-    Emitters,
-    emitters_of,
-    pair_stderr,
-    point_direct,
-    point_form_factors,
-)
+from harness.radiosity.reference_direct import pair_stderr, point_direct
 from harness.radiosity.reference_rays import (
     RAYS_PER_BLOCK,
     Coincident,
@@ -106,10 +101,7 @@ def face_direct(
     if len(shared):
         m = scene.mesh
         Uf = np.empty((len(shared), 3))
-        point_form_factors(
-            np.ascontiguousarray(m.centroids[shared]), np.ascontiguousarray(m.normals[shared]),
-            shared, lights.tri, lights.normals, lights.faces, lights.emission, Uf,
-        )  # fmt: skip
+        unoccluded_light(lights, m.centroids[shared], m.normals[shared], shared, Uf)
         g = patches.of_face[shared]
         share = np.where(u[g] > 0, d[g] / np.where(u[g] > 0, u[g], 1.0), 0.0)
         D[shared] = np.maximum(Uf * share, 0.0)

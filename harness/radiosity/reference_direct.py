@@ -11,7 +11,8 @@ paired at random with ``M`` stratified points ``y_s`` on the union of emitter fa
 where ``F(x, j)`` is the exact, unoccluded point-to-triangle form factor
 (:func:`harness.radiosity.kernels.point_form_factor`: Lambert's formula on the emitter
 triangle clipped to the receiver's upper half-space, zero unless ``x`` is in front of the
-emitter). The second term is an unbiased estimate of the occluded part of the first, so
+emitter; summed over :mod:`harness.radiosity.emitters`' polygons where none is clipped). The
+second term is an unbiased estimate of the occluded part of the first, so
 ``D̂_s`` is unbiased for the point irradiance; it is exact (no noise at all) wherever the
 emitters are wholly visible or wholly hidden behind their own back sides, so noise is
 confined to partial shadow, and the near-singular kernel next to an emitter costs nothing
@@ -21,19 +22,19 @@ so the clipped mean is never farther from it. Visibility is one shadow ray per p
 positive kernel, from ``x + ε n_x`` towards ``y + ε n_y`` stopping at ``1 −``
 :data:`SHADOW_EPSILON` of the segment (pbrt style); any hit except on the two end faces
 occludes (a back side blocks light too). The analytic sum costs ``M`` Lambert evaluations
-per receiver face and emitter face, fine for lights of up to a few thousand faces. In a
+per receiver face and emitter polygon (or face, where the polygon is clipped), fine for
+lights of up to a few thousand faces. In a
 closed convex furnace every face sees all others, so ``D_i = E`` to rounding.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 
 import numba
 import numpy as np
 
-from harness.radiosity.kernels import point_form_factor
+from harness.radiosity.emitters import Emitters, emitters_of, unoccluded_light
 from harness.radiosity.reference_rays import (
     RAYS_PER_BLOCK,
     Coincident,
@@ -53,37 +54,6 @@ COS_EPSILON = 1e-9
 """Cosines at most this count as zero in the kernel (coplanar faces up to rounding)."""
 LAMBERT_WARN = 1e10
 """Log a warning above this many point-to-triangle form factor evaluations."""
-
-
-@numba.njit(cache=True)
-def point_form_factors(points, normals, own, etri, enorm, eface, emission, out):
-    """Unoccluded direct irradiance ``Σ_j E_j F(x, j)`` at points, exact per emitter triangle.
-
-    Parameters
-    ----------
-    points, normals : (n, 3) float64
-        Receiver points and their unit normals.
-    own : (n,) int64
-        Face each point lies on (an emitter face equal to it is skipped), or -1.
-    etri : (m, 3, 3) float64
-        Emitter triangles; ``enorm`` (m, 3) their unit front normals, ``eface`` (m,) int64
-        their face ids, ``emission`` (m, 3) their RGB exitance.
-    out : (n, 3) float64
-        Written with the irradiance; a point counts only in front of an emitter's plane.
-    """
-    phi = np.empty(3)
-    for i in range(len(points)):
-        s0 = s1 = s2 = 0.0
-        for j in range(len(etri)):
-            if eface[j] == own[i]:
-                continue
-            f = point_form_factor(etri[j], enorm[j], points[i], normals[i], phi)
-            s0 += emission[j, 0] * f
-            s1 += emission[j, 1] * f
-            s2 += emission[j, 2] * f
-        out[i, 0] = s0
-        out[i, 1] = s1
-        out[i, 2] = s2
 
 
 @numba.njit(cache=True)
@@ -120,11 +90,6 @@ def pair_stderr(x, out):
                 d = x[i, 2 * p, c] - x[i, 2 * p + 1, c]
                 s += d * d
             out[i, c] = np.sqrt(s * scale)
-
-
-def _emitters(scene: Scene) -> np.ndarray:
-    """Faces of positive area and emission."""
-    return np.flatnonzero((scene.emission.max(axis=1) > 0) & (scene.areas > 0))
 
 
 def direct_light(
@@ -183,38 +148,6 @@ def direct_light(
     return D, err, shadow
 
 
-@dataclass(frozen=True, eq=False)
-class Emitters:
-    """A scene's emitter faces for light sampling (traced mesh's units).
-
-    Attributes
-    ----------
-    faces : (m,) int64
-    tri : (m, 3, 3) float64
-    normals, emission : (m, 3) float64
-    cdf : (m,) float64
-        Cumulative emitter area.
-    """
-
-    faces: np.ndarray
-    tri: np.ndarray
-    normals: np.ndarray
-    emission: np.ndarray
-    cdf: np.ndarray
-
-
-def emitters_of(scene: Scene) -> Emitters | None:
-    """The emitters of ``scene`` (None if it has none)."""
-    em = _emitters(scene)
-    if not len(em):
-        return None
-    m = scene.mesh
-    return Emitters(
-        em, np.ascontiguousarray(m.triangles[em]), np.ascontiguousarray(m.normals[em]),
-        np.ascontiguousarray(scene.emission[em]), np.cumsum(m.areas[em]),
-    )  # fmt: skip
-
-
 def point_direct(
     rays: RayScene,
     scene: Scene,
@@ -256,7 +189,7 @@ def point_direct(
     yp = triangle_points(etri[j], np.stack([u, st[:, 1]], -1)[:, None])[:, 0]
     xn = normals[own]
     unocc = np.empty((len(xp), 3))
-    point_form_factors(xp, xn, own, etri, enorm, em, eE, unocc)
+    unoccluded_light(lights, xp, xn, own, unocc)
     if unoccluded is not None:
         unoccluded[:] = unocc
     ke = np.empty((len(xp), 3))
