@@ -29,6 +29,7 @@ within an object, so a descending sort of an object's nodes is a top-down order.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from dataclasses import dataclass
@@ -209,21 +210,32 @@ def coincident_faces(
     key = np.column_stack([L * nl, np.einsum("ij,ij->i", nl, tri[live].mean(axis=1))])
     obj = face_object[live]
 
-    def pairs_of(mine: np.ndarray, other: np.ndarray, sign: float) -> np.ndarray:
-        if not len(mine) or not len(other) or L <= 0:
-            return np.zeros((0, 2), np.int64)
-        tree = cKDTree(sign * key[other])
-        hits = cKDTree(key[mine]).sparse_distance_matrix(
-            tree, 2.0 * PARALLEL * L, output_type="ndarray"
-        )
-        f = live[mine[hits["i"].astype(np.int64)]]
-        g = live[other[hits["j"].astype(np.int64)]]
-        return np.stack([f, g], axis=1)
+    r = 2.0 * PARALLEL * L
+    tree = cKDTree(key) if len(live) and L > 0 else None
 
-    everything = np.arange(len(live))
-    covers = [pairs_of(np.flatnonzero(obj == o), np.flatnonzero(obj > o), 1.0)
-              for o in np.unique(obj)[:-1]]  # fmt: skip
-    twins = [pairs_of(everything, everything, -1.0)]
+    def near(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pairs (i, j) of live indices, ``i`` in ``q``, whose keys are within ``r``."""
+        found = tree.query_ball_point(key[q], r)
+        n = np.fromiter(map(len, found), np.int64, len(found))
+        return np.repeat(q, n), np.fromiter(itertools.chain.from_iterable(found), np.int64, n.sum())
+
+    def covers_of(o: int) -> np.ndarray:  # pairs (f in object o, g in a later object)
+        mine, other = np.flatnonzero(obj == o), np.flatnonzero(obj > o)
+        if not len(mine) or not len(other):
+            return np.zeros((0, 2), np.int64)
+        if len(mine) <= len(other):  # query the smaller side against the one tree
+            i, j = near(mine)
+            i, j = i[obj[j] > o], j[obj[j] > o]
+        else:
+            j, i = near(other)
+            i, j = i[obj[i] == o], j[obj[i] == o]
+        return np.stack([live[i], live[j]], axis=1).astype(np.int64)
+
+    covers, twins = [], []
+    if tree is not None:
+        covers = [covers_of(o) for o in np.unique(obj)[:-1]]
+        hits = tree.sparse_distance_matrix(cKDTree(-key), r, output_type="ndarray")
+        twins = [np.stack([live[hits["i"].astype(np.int64)], live[hits["j"].astype(np.int64)]], 1)]
 
     def csr(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         p = np.concatenate([np.zeros((0, 2), np.int64), *parts])
