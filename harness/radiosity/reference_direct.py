@@ -43,8 +43,8 @@ from harness.radiosity.reference_rays import (
 from harness.radiosity.scene import Scene
 from harness.radiosity.volume import on_faces
 from harness.radiosity.walk import segment_hits
-from harness.rays import RayScene, normal_offset, offset_origins
-from harness.sampling import paired_strata, triangle_points
+from harness.rays import RayScene, normal_offset
+from harness.sampling import paired_strata, triangle_point, triangle_points
 
 log = logging.getLogger(__name__)
 
@@ -57,20 +57,51 @@ LAMBERT_WARN = 1e10
 
 
 @numba.njit(cache=True)
-def _pair_kernels(xp, xn, own, yp, yn, yface, ye, area, ke):
-    """Per pair: ``ke = E(y) k(x, y) A_L`` (0 if a cosine <= COS_EPSILON or y is on x's face)."""
+def _shadow_pairs(  # noqa: PLR0913 (kernel on flat arrays)
+    xp, xn, own, st, cdf, earea, etri, enorm, eface, eE, eps, ke, test, origins, dirs, jy
+):
+    """Per pair: its emitter point and ``ke = E(y) k(x, y) A_L``, and the shadow segments.
+
+    ``st[i]`` picks the emitter in proportion to area (``cdf``, ``earea`` (m,) its
+    faces' areas) and the point ``y`` on it (:func:`~harness.sampling.triangle_point`);
+    ``ke`` is 0 if a cosine is at most :data:`COS_EPSILON` or ``y`` is on ``x``'s face.
+    The pairs with ``ke > 0``, in order, get ``test`` (their index), ``jy`` (their
+    emitter), ``origins`` ``x ± eps n_x`` and ``dirs`` to ``y ± eps n_y``, each end off its
+    face on the segment's side (:func:`harness.rays.offset_origins`). Returns their count.
+    """
+    m = len(cdf)
+    a_tot = cdf[m - 1]
+    top = np.nextafter(1.0, 0.0)
+    y = np.empty(3)
+    cnt = 0
     for i in range(len(xp)):
-        d0 = yp[i, 0] - xp[i, 0]
-        d1 = yp[i, 1] - xp[i, 1]
-        d2 = yp[i, 2] - xp[i, 2]
+        t = st[i, 0] * a_tot
+        j = min(np.searchsorted(cdf, t, side="right"), m - 1)
+        u = min(max((t - (cdf[j] - earea[j])) / earea[j], 0.0), top)
+        triangle_point(etri[j], u, st[i, 1], y)
+        d0 = y[0] - xp[i, 0]
+        d1 = y[1] - xp[i, 1]
+        d2 = y[2] - xp[i, 2]
         r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        cx = (xn[i, 0] * d0 + xn[i, 1] * d1 + xn[i, 2] * d2) / r
-        cy = -(yn[i, 0] * d0 + yn[i, 1] * d1 + yn[i, 2] * d2) / r
+        sx = xn[i, 0] * d0 + xn[i, 1] * d1 + xn[i, 2] * d2
+        sy = enorm[j, 0] * d0 + enorm[j, 1] * d1 + enorm[j, 2] * d2
+        cx = sx / r
+        cy = -sy / r
         k = 0.0
-        if yface[i] != own[i] and cx > COS_EPSILON and cy > COS_EPSILON:
-            k = cx * cy / (np.pi * r * r) * area
+        if eface[j] != own[i] and cx > COS_EPSILON and cy > COS_EPSILON:
+            k = cx * cy / (np.pi * r * r) * a_tot
         for c in range(3):
-            ke[i, c] = k * ye[i, c]
+            ke[i, c] = k * eE[j, c]
+        if max(ke[i, 0], ke[i, 1], ke[i, 2]) > 0.0:
+            ox = -eps if sx < 0.0 else eps
+            oy = -eps if -sy < 0.0 else eps
+            for c in range(3):
+                origins[cnt, c] = xp[i, c] + ox * xn[i, c]
+                dirs[cnt, c] = (y[c] + oy * enorm[j, c]) - origins[cnt, c]
+            test[cnt] = i
+            jy[cnt] = j
+            cnt += 1
+    return cnt
 
 
 @numba.njit(cache=True)
@@ -179,32 +210,26 @@ def point_direct(
     shadow_rays : int
     """
     mesh = scene.mesh
-    normals, areas = mesh.normals, mesh.areas
-    em, etri, enorm, eE, cdf = lights.faces, lights.tri, lights.normals, lights.emission, lights.cdf
-    a_tot = float(cdf[-1])
-    t = st[:, 0] * a_tot
-    j = np.minimum(np.searchsorted(cdf, t, side="right"), len(em) - 1)
-    lo = cdf[j] - areas[em[j]]
-    u = np.clip((t - lo) / areas[em[j]], 0.0, np.nextafter(1.0, 0.0))
-    yp = triangle_points(etri[j], np.stack([u, st[:, 1]], -1)[:, None])[:, 0]
-    xn = normals[own]
+    em = lights.faces
+    xn = mesh.normals[own]
     unocc = np.empty((len(xp), 3))
     unoccluded_light(lights, xp, xn, own, unocc)
     if unoccluded is not None:
         unoccluded[:] = unocc
-    ke = np.empty((len(xp), 3))
-    _pair_kernels(xp, xn, own, yp, enorm[j], em[j], eE[j], a_tot, ke)
-    test = np.flatnonzero(ke.max(axis=1) > 0)
-    # shadow segment x + eps n_x → y + eps n_y, both ends off their faces (harness.rays)
-    eps = normal_offset(mesh)
-    seg = yp[test] - xp[test]
-    origins = offset_origins(xp[test], xn[test], seg, eps)
-    dirs = offset_origins(yp[test], enorm[j[test]], -seg, eps) - origins
-    hit = segment_hits(rays, origins, dirs, 1.0 - SHADOW_EPSILON)
-    blocked = (hit >= 0) & (hit != own[test]) & (hit != em[j[test]])
+    n = len(xp)
+    ke, origins, dirs = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    test, jy = np.empty(n, np.int64), np.empty(n, np.int64)
+    cnt = _shadow_pairs(
+        np.ascontiguousarray(xp), xn, own, np.ascontiguousarray(st), lights.cdf,
+        mesh.areas[em], lights.tri, lights.normals, em, lights.emission, normal_offset(mesh),
+        ke, test, origins, dirs, jy,
+    )  # fmt: skip
+    test, jy = test[:cnt], jy[:cnt]
+    hit = segment_hits(rays, origins[:cnt], dirs[:cnt], 1.0 - SHADOW_EPSILON)
+    blocked = (hit >= 0) & (hit != own[test]) & (hit != em[jy])
     unocc[test[blocked]] -= ke[test[blocked]]
     if coincident is not None:
         c = coincident
         under = on_faces(xp, own, c.cover_ptr, c.cover_idx, c.tri, c.tol) >= 0
         unocc[under] = 0.0
-    return unocc, len(test)
+    return unocc, cnt
