@@ -91,9 +91,24 @@ def paired_strata(rng: np.random.Generator, n_faces: int, n: int) -> np.ndarray:
     pairs = n // 2
     first = 2 * rng.permuted(np.tile(np.arange(pairs), (n_faces, 1)), axis=1)
     flip = rng.integers(0, 2, (n_faces, pairs))
-    order = np.full((n_faces, n), n - 1)
-    order[:, 0 : 2 * pairs : 2] = first + flip
-    order[:, 1 : 2 * pairs : 2] = first + 1 - flip
-    cells = np.take_along_axis(cells, order, axis=1)
     jitter = rng.random((n_faces, n, 2))
-    return np.stack([(cells // ny + jitter[..., 0]) / nx, (cells % ny + jitter[..., 1]) / ny], -1)
+    out = np.empty((n_faces, n, 2))
+    _strata(np.ascontiguousarray(cells), first, flip, jitter, nx, ny, out)
+    return out
+
+
+@numba.njit(cache=True)
+def _strata(cells, first, flip, jitter, nx, ny, out):
+    """The jittered points of :func:`paired_strata`: sample ``2p`` (``2p + 1``) takes cell
+    ``cells[first_p + flip_p]`` (``cells[first_p + 1 − flip_p]``), an odd last one the last."""
+    b, n = jitter.shape[0], jitter.shape[1]
+    pairs = n // 2
+    for i in range(b):
+        for q in range(n):
+            o = n - 1
+            if q < 2 * pairs:
+                f = flip[i, q // 2]
+                o = first[i, q // 2] + (f if q % 2 == 0 else 1 - f)
+            c = cells[i, o]
+            out[i, q, 0] = (c // ny + jitter[i, q, 0]) / nx
+            out[i, q, 1] = (c % ny + jitter[i, q, 1]) / ny

@@ -79,3 +79,29 @@ def test_vpa_stratified_points_bit_identical_to_the_former_numpy_map():
         + w2[..., None] * t[:, None, 2]
     )
     np.testing.assert_array_equal(sample_points(mesh, "stratified", k, seed), old)
+
+
+def numpy_strata(rng, n_faces, n):
+    """Test oracle: :func:`paired_strata` composed of numpy steps (``take_along_axis``)."""
+    nx = max(1, int(np.sqrt(n)))
+    ny = -(-n // nx)
+    if nx * ny == n:
+        cells = np.broadcast_to(np.arange(n), (n_faces, n))
+    else:
+        cells = np.sort(rng.permuted(np.tile(np.arange(nx * ny), (n_faces, 1)), axis=1)[:, :n])
+    pairs = n // 2
+    first = 2 * rng.permuted(np.tile(np.arange(pairs), (n_faces, 1)), axis=1)
+    flip = rng.integers(0, 2, (n_faces, pairs))
+    order = np.full((n_faces, n), n - 1)
+    order[:, 0 : 2 * pairs : 2] = first + flip
+    order[:, 1 : 2 * pairs : 2] = first + 1 - flip
+    cells = np.take_along_axis(cells, order, axis=1)
+    jitter = rng.random((n_faces, n, 2))
+    return np.stack([(cells // ny + jitter[..., 0]) / nx, (cells % ny + jitter[..., 1]) / ny], -1)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 16, 29, 58, 64])
+def test_paired_strata_bit_identical_to_the_numpy_composition(n):
+    """The compiled pairing draws the same random numbers and gives the same points."""
+    got = paired_strata(np.random.default_rng([n, 1]), 37, n)
+    np.testing.assert_array_equal(got, numpy_strata(np.random.default_rng([n, 1]), 37, n))
