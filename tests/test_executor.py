@@ -150,18 +150,35 @@ def test_clusters_none_writes_no_table(tmp_path):
     assert (out / "table4.csv").is_file() and not (out / "clusters.csv").exists()
 
 
-def test_local_cluster_keeps_the_driver_environment(monkeypatch):
+def _worker_settings() -> tuple:
+    import dask
+
+    get = dask.config.get
+    return (
+        os.environ.get("OMP_NUM_THREADS", "unset"), os.environ.get("OMP_WAIT_POLICY", "unset"),
+        get("distributed.worker.profile.enabled"), get("distributed.admin.tick.interval"),
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("policy", [None, "ACTIVE"])
+def test_local_cluster_keeps_the_driver_environment(monkeypatch, policy):
     """Dask's nannies run in the driver and would write OMP_NUM_THREADS=1 (and more) into
     its environment before spawning; the workers get the driver's environment and the
-    driver keeps its own."""
+    driver keeps its own. The workers' OpenMP threads wait passively unless the driver
+    says otherwise, and their profiler and watchdog are off / slow (LOCAL_CLUSTER_CONFIG)."""
     from harness.sweep import dask_client
 
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    if policy is None:
+        monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+    else:
+        monkeypatch.setenv("OMP_WAIT_POLICY", policy)
     before = dict(os.environ)
     with dask_client(1) as client:
         assert dict(os.environ) == before
-        seen = client.run(lambda: os.environ.get("OMP_NUM_THREADS", "unset"))
-    assert list(seen.values()) == ["unset"] and dict(os.environ) == before
+        seen = client.run(_worker_settings)
+    assert list(seen.values()) == [("unset", policy or "PASSIVE", False, "1s")]
+    assert dict(os.environ) == before
 
 
 def test_statistics_threads_follow_the_task():

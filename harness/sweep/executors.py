@@ -115,6 +115,21 @@ def _kill_workers(cluster: Any) -> None:
                 os.kill(pid, signal.SIGKILL)
 
 
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.nanny.environ": {"OMP_WAIT_POLICY": "PASSIVE"},
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.worker.profile.enabled": False,
+}
+"""Dask settings of a LocalCluster (:func:`dask_client`). Its worker processes share the
+machine's cores, so their OpenMP threads (numba's parallel loops) wait asleep rather than
+spin on a core another worker needs (unless the driver's environment sets
+``OMP_WAIT_POLICY``), and the periodic callbacks that only feed the dashboard, the
+statistical profiler and the event-loop watchdog run rarely or not at all (no task or
+result depends on them)."""
+
+
 @contextmanager
 def _environment_kept() -> Iterator[None]:
     """Start a LocalCluster's workers with this process's environment, and leave it as it was.
@@ -147,10 +162,12 @@ def dask_client(
     """A client of the scheduler at ``scheduler``, else of a ``LocalCluster`` of ``workers``
     single-threaded worker processes (started and closed here).
 
-    The local cluster's logs stop below level ``quiet`` (INFO with ``-v``), and its workers
-    are started with SIGINT ignored, so Ctrl-C reaches the driver alone; when the body
-    raises (Ctrl-C), they are killed before the cluster closes.
+    The local cluster's logs stop below level ``quiet`` (INFO with ``-v``), its settings are
+    :data:`LOCAL_CLUSTER_CONFIG`, and its workers are started with SIGINT ignored, so Ctrl-C
+    reaches the driver alone; when the body raises (Ctrl-C), they are killed before the
+    cluster closes.
     """
+    import dask
     from distributed import Client, LocalCluster
 
     cluster = None
@@ -162,8 +179,8 @@ def dask_client(
     else:
         level = logging.INFO if log.isEnabledFor(logging.INFO) else quiet
         logging.getLogger("distributed").setLevel(level)  # the driver's own scheduler too
-        with _sigint_ignored(), _environment_kept():  # (SIGINT: the workers inherit it)
-            cluster = LocalCluster(
+        with _sigint_ignored(), _environment_kept(), dask.config.set(LOCAL_CLUSTER_CONFIG):
+            cluster = LocalCluster(  # (SIGINT ignored: the workers inherit it)
                 n_workers=workers,
                 threads_per_worker=1,
                 processes=True,
