@@ -64,42 +64,77 @@ log = logging.getLogger(__name__)
 CODE_VERSION = "hierarchy-2"
 
 
-@numba.njit(cache=True, nogil=True)
-def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape):
-    """Greedy dual-edge contraction, then Huffman joining of the remaining roots.
+#: Columns of the contraction's edge table: the endpoints' slots, the next entries of their
+#: slot lists (``_NEXT + side``) and the heap position (-1 once the edge is gone).
+_U, _V, _NEXT, _POS = 0, 1, 2, 4
+#: Columns of its slot table: list head, the last merge that marked the slot, the edge it
+#: marked, the slot's node (-1 once merged away).
+_HEAD, _MARK, _MARK_EDGE, _NODE = 0, 1, 2, 3
 
-    Clusters live in *slots* (the id of one of their faces); the merged cluster
-    keeps the slot of the contracted edge's first endpoint. Each slot has a
-    singly linked list of half-edge entries ``2e`` (endpoint ``eu[e]``) or
-    ``2e + 1`` (``ev[e]``); entries of dead edges are dropped when their list
-    is next walked. ``mom``, ``eu``, ``ev`` and ``elen`` are overwritten.
+
+def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape, index_dtype=None):
+    """Greedy dual-edge contraction (:func:`_contract_edges`), then Huffman joining of the
+    remaining roots (:func:`_join_roots`). ``mom``, ``elen`` are overwritten.
+
+    The contraction reads and writes an edge's five fields (or a slot's four) in one row of
+    a table, not in five arrays, and in ``int32`` below 2³¹ half-edges (``index_dtype``
+    overrides: the trees are the same). A merge of the 1.6M-face statue walks ~12 list
+    entries of edges in random places of arrays far larger than the caches: one row per
+    edge is one cache miss instead of up to five (CHANGELOG.md).
 
     Returns
     -------
     left, right : (F-1,) int64 child node ids of internal node F + k
     joined : (F-1,) bool
     """
-    n_faces = mom.shape[0]
-    n_edges = len(eu)
+    n_faces, n_edges = mom.shape[0], len(eu)
+    if index_dtype is None:
+        index_dtype = np.int32 if 2 * max(n_edges, n_faces) < 2**31 else np.int64
+    edges = np.empty((n_edges, 5), index_dtype)
+    edges[:, _U], edges[:, _V] = eu, ev
+    hk = np.empty(n_edges)
+    _initial_costs(mom, eu, ev, elen, w_fit, w_orient, w_shape, hk)
     left = np.empty(max(n_faces - 1, 0), np.int64)
-    right = np.empty(max(n_faces - 1, 0), np.int64)
-    joined = np.zeros(max(n_faces - 1, 0), np.bool_)
-    node = np.arange(n_faces)  # node id of the cluster in each slot
-    live = np.ones(n_faces, np.bool_)
-    head = np.full(n_faces, -1, np.int64)
-    nxt = np.empty(2 * n_edges, np.int64)
+    right = np.empty_like(left)
+    joined = np.zeros(len(left), np.bool_)
+    slots = np.empty((n_faces, 4), index_dtype)
+    k = _contract_edges(
+        mom, edges, elen, hk, np.arange(n_edges, dtype=index_dtype), slots, left, right,
+        w_fit, w_orient, w_shape,
+    )  # fmt: skip
+    node = slots[:, _NODE].astype(np.int64)
+    _join_roots(mom, node, node >= 0, k, left, right, joined)
+    return left, right, joined
+
+
+@numba.njit(cache=True, nogil=True)
+def _contract_edges(  # noqa: PLR0913 (kernel on flat arrays)
+    mom, edges, elen, hk, hi, slots, left, right, w_fit, w_orient, w_shape
+):
+    """The greedy contraction on the (E, 5) ``edges`` and (F, 4) ``slots`` tables (columns
+    ``_U`` … ``_POS``, ``_HEAD`` … ``_NODE``; only ``_U``, ``_V`` filled), the (E,) initial
+    costs ``hk`` and heap items ``hi`` (``0..E-1``): merges ``0..k-1`` into ``left``,
+    ``right``; returns ``k``.
+
+    Clusters live in *slots* (the id of one of their faces); the merged cluster
+    keeps the slot of the contracted edge's first endpoint. Each slot has a
+    singly linked list of half-edge entries ``2e`` (endpoint ``_U``) or
+    ``2e + 1`` (``_V``); entries of dead edges are dropped when their list
+    is next walked.
+    """
+    n_faces = mom.shape[0]
+    n_edges = edges.shape[0]
+    for f in range(n_faces):
+        slots[f, _HEAD] = -1
+        slots[f, _MARK] = -1
+        slots[f, _NODE] = f
     for e in range(n_edges - 1, -1, -1):
-        nxt[2 * e] = head[eu[e]]
-        head[eu[e]] = 2 * e
-        nxt[2 * e + 1] = head[ev[e]]
-        head[ev[e]] = 2 * e + 1
-    alive = np.ones(n_edges, np.bool_)
-    mark = np.full(n_faces, -1, np.int64)
-    mark_edge = np.empty(n_faces, np.int64)
+        for side in range(2):
+            f = edges[e, side]
+            edges[e, _NEXT + side] = slots[f, _HEAD]
+            slots[f, _HEAD] = 2 * e + side
+    pos = edges[:, _POS]
     tmp = np.empty(K)
-    hk = _initial_costs(mom, eu, ev, elen, w_fit, w_orient, w_shape)
-    hi = np.arange(n_edges)
-    pos = np.empty(n_edges, np.int64)
     size = n_edges
     heapify(hk, hi, pos, size)
 
@@ -107,12 +142,11 @@ def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape):
     while size > 0:
         e = hi[0]
         size = heap_remove(hk, hi, pos, e, size)
-        alive[e] = False
-        a, b = eu[e], ev[e]
-        left[k] = node[a]
-        right[k] = node[b]
-        node[a] = n_faces + k
-        live[b] = False
+        a, b = edges[e, _U], edges[e, _V]
+        left[k] = slots[a, _NODE]
+        right[k] = slots[b, _NODE]
+        slots[a, _NODE] = n_faces + k
+        slots[b, _NODE] = -1
         k += 1
         perim = mom[a, PERIMETER] + mom[b, PERIMETER] - 2.0 * elen[e]
         for j in range(PERIMETER):
@@ -121,40 +155,32 @@ def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape):
         # Rebuild a's list from both lists: drop dead entries, combine parallel edges.
         new_head = -1
         for src in (a, b):
-            s = head[src]
+            s = slots[src, _HEAD]
             while s != -1:
-                s_next = nxt[s]
-                d = s >> 1
-                if alive[d]:
-                    side = s & 1
-                    other = ev[d] if side == 0 else eu[d]
-                    if mark[other] == e:
-                        keep = mark_edge[other]
+                d, side = s >> 1, s & 1
+                s_next = edges[d, _NEXT + side]
+                if edges[d, _POS] >= 0:
+                    other = edges[d, 1 - side]
+                    if slots[other, _MARK] == e:
+                        keep = slots[other, _MARK_EDGE]
                         elen[keep] += elen[d]
-                        alive[d] = False
                         size = heap_remove(hk, hi, pos, d, size)
                     else:
-                        mark[other] = e
-                        mark_edge[other] = d
-                        if side == 0:
-                            eu[d] = a
-                        else:
-                            ev[d] = a
-                        nxt[s] = new_head
+                        slots[other, _MARK] = e
+                        slots[other, _MARK_EDGE] = d
+                        edges[d, side] = a
+                        edges[d, _NEXT + side] = new_head
                         new_head = s
                 s = s_next
-        head[a] = new_head
-        head[b] = -1
+        slots[a, _HEAD] = new_head
+        slots[b, _HEAD] = -1
         s = new_head
         while s != -1:
-            d = s >> 1
-            other = ev[d] if (s & 1) == 0 else eu[d]
-            c = pair_cost(mom, tmp, a, other, elen[d], w_fit, w_orient, w_shape)
+            d, side = s >> 1, s & 1
+            c = pair_cost(mom, tmp, a, edges[d, 1 - side], elen[d], w_fit, w_orient, w_shape)
             heap_set(hk, hi, pos, d, c, size)
-            s = nxt[s]
-
-    _join_roots(mom, node, live, k, left, right, joined)
-    return left, right, joined
+            s = edges[d, _NEXT + side]
+    return k
 
 
 @numba.njit(cache=True)
@@ -197,16 +223,15 @@ def _join_roots(mom, node, live, k, left, right, joined):
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def _initial_costs(mom, eu, ev, elen, w_fit, w_orient, w_shape):
-    """(E,) cost of every dual edge before any merge (each on its own, so in parallel)."""
+def _initial_costs(mom, eu, ev, elen, w_fit, w_orient, w_shape, hk):
+    """(E,) cost of every dual edge before any merge into ``hk`` (each on its own, so in
+    parallel)."""
     n_edges = len(eu)
-    hk = np.empty(n_edges)
     chunks = min(n_edges, 64)
     for i in numba.prange(chunks):
         tmp = np.empty(K)
         for e in range(i * n_edges // chunks, (i + 1) * n_edges // chunks):
             hk[e] = pair_cost(mom, tmp, eu[e], ev[e], elen[e], w_fit, w_orient, w_shape)
-    return hk
 
 
 def tree_summary(tree: ClusterTree) -> dict[str, float]:

@@ -346,6 +346,24 @@ def test_roots_join_smallest_area_first():
     assert t.right[t.root] == first or t.left[t.root] == first
 
 
+def test_contraction_tables_in_int32_and_int64_give_the_same_merges():
+    """``_contract`` keeps its tables in int32 below 2³¹ half-edges: the same merges, joins
+    included, as in int64 (a model of three components with a face on its own)."""
+    from harness.hierarchy import _contract
+
+    lone = from_arrays(np.eye(3), np.array([[0, 1, 2]]))
+    mesh = disjoint(procedural.teacup(), procedural.grid(4, 4, bumps=0.01, seed=1), lone)
+    pairs, length = dual_graph(mesh)
+    eu, ev = pairs[:, 0].copy(), pairs[:, 1].copy()
+    runs = [
+        _contract(face_moments(mesh), eu, ev, length.copy(), 1.0, 1.0, 1.0, index_dtype=dtype)
+        for dtype in (np.int32, np.int64)
+    ]
+    assert runs[0][2].sum() == 2
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 # ---- cache -------------------------------------------------------------------------------
 
 
