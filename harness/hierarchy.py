@@ -43,6 +43,9 @@ from pathlib import Path
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 
 from harness.config import HierarchyConfig
 from harness.heap import heap_push, heap_remove, heap_set, heapify
@@ -80,7 +83,8 @@ def _contract(mom, eu, ev, elen, w_fit, w_orient, w_shape, index_dtype=None):
     a table, not in five arrays, and in ``int32`` below 2³¹ half-edges (``index_dtype``
     overrides: the trees are the same). A merge of the 1.6M-face statue walks ~12 list
     entries of edges in random places of arrays far larger than the caches: one row per
-    edge is one cache miss instead of up to five (CHANGELOG.md).
+    edge is one cache miss instead of up to five, and the re-costs prefetch the neighbours'
+    moment rows and heap entries before they read them (CHANGELOG.md).
 
     Returns
     -------
@@ -174,13 +178,52 @@ def _contract_edges(  # noqa: PLR0913 (kernel on flat arrays)
                 s = s_next
         slots[a, _HEAD] = new_head
         slots[b, _HEAD] = -1
-        s = new_head
-        while s != -1:
-            d, side = s >> 1, s & 1
-            c = pair_cost(mom, tmp, a, edges[d, 1 - side], elen[d], w_fit, w_orient, w_shape)
-            heap_set(hk, hi, pos, d, c, size)
-            s = edges[d, _NEXT + side]
+        _recost(mom, edges, elen, hk, hi, pos, tmp, a, new_head, size, w_fit, w_orient, w_shape)
     return k
+
+
+@numba.njit(cache=True, nogil=True)
+def _recost(mom, edges, elen, hk, hi, pos, tmp, a, head, size, w_fit, w_orient, w_shape):  # noqa: PLR0913
+    """Re-cost every edge of slot ``a``'s list from ``head`` (:func:`_contract_edges`) and move
+    it in the heap, in list order. Each re-cost reads the neighbour's moment row and the
+    edge's heap entry, in random places: all are prefetched first."""
+    s = head
+    while s != -1:
+        d, side = s >> 1, s & 1
+        other, h = edges[d, 1 - side], edges[d, _POS]
+        for j in range(0, K, 8):
+            _prefetch(mom, other, j)
+        _prefetch(hk, h, 0)
+        _prefetch(hi, h, 0)
+        s = edges[d, _NEXT + side]
+    s = head
+    while s != -1:
+        d, side = s >> 1, s & 1
+        c = pair_cost(mom, tmp, a, edges[d, 1 - side], elen[d], w_fit, w_orient, w_shape)
+        heap_set(hk, hi, pos, d, c, size)
+        s = edges[d, _NEXT + side]
+
+
+@intrinsic
+def _prefetch(typingctx, arr, i, j):
+    """Hint the CPU to fetch the cache line of ``arr[i, j]`` (2-D) or ``arr[i]`` (1-D, ``j``
+    ignored) for reading (LLVM's ``prefetch``); no effect on any value."""
+
+    def codegen(context, builder, sig, args):
+        aryty = sig.args[0]
+        index = [context.cast(builder, args[1], sig.args[1], types.intp)]
+        if aryty.ndim == 2:
+            index.append(context.cast(builder, args[2], sig.args[2], types.intp))
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, index, wraparound=False)
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0i8")
+        # read, high temporal locality, data cache
+        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+
+    return types.void(arr, i, j), codegen
 
 
 @numba.njit(cache=True)
