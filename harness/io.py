@@ -218,14 +218,16 @@ def atomic_write_csv(
     and taken by index, in each chunk where the column is that (checked bit for bit; other
     chunks are formatted value by value).
     """
-    columns = [frame.iloc[:, i].to_numpy() for i in range(frame.shape[1])]
+    columns = [_column_values(frame.iloc[:, i]) for i in range(frame.shape[1])]
     lookups: list[tuple | None] = [None] * len(columns)
     for name, (values, index) in (by_index or {}).items():
         j, values = frame.columns.get_loc(name), np.asarray(values)
-        if values.dtype == columns[j].dtype and _fast_kind(values.dtype) and len(values):
-            lookups[j] = (values, frame[index].to_numpy(), _csv_fields(values))
+        column = columns[j]
+        if _is_numpy(column) and values.dtype == column.dtype and _fast_kind(values.dtype):
+            if len(values):
+                lookups[j] = (values, frame[index].to_numpy(), _csv_fields(values))
     with atomic_path(path) as tmp:
-        if not all(_fast_kind(c.dtype) for c in columns):
+        if not all(not _is_numpy(c) or _fast_kind(c.dtype) for c in columns):
             frame.to_csv(tmp, index=False)
             return
         with open(tmp, "wb") as out, ThreadPoolExecutor(CSV_THREADS) as pool:
@@ -267,6 +269,20 @@ def _lines(rows) -> memoryview:
     return memoryview(data)[first:last]
 
 
+def _column_values(column: pd.Series):
+    """A column's values: an Arrow string column (pandas' default ``str``) as its Arrow array
+    (no Python string per row: ~2 s for the 3.2M rows of the 1.6M statue's model name), any
+    other as a numpy array."""
+    if isinstance(column.dtype, pd.StringDtype) and column.dtype.storage == "pyarrow":
+        values = pa.array(column.array)
+        return values.combine_chunks() if isinstance(values, pa.ChunkedArray) else values
+    return column.to_numpy()
+
+
+def _is_numpy(values) -> bool:
+    return isinstance(values, np.ndarray)
+
+
 def _chunk_fields(values: np.ndarray, lookup: tuple | None = None, i: int = 0):
     """:func:`_csv_fields` of a chunk of a column (rows ``i..``), or the one field as an
     Arrow scalar when every value of the chunk is the same (the same bits, the same
@@ -294,6 +310,8 @@ def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
 def _constant(values: np.ndarray) -> bool:
     """Whether all of ``values`` are the first one: floats bit for bit (0.0 is not −0.0, NaN
     payloads count), objects only when all are equal ``str`` values."""
+    if not _is_numpy(values):  # Arrow strings
+        return values.null_count == 0 and pc.count_distinct(values).as_py() == 1
     kind = values.dtype.kind
     if kind == "f":
         bits = values.view(f"i{values.dtype.itemsize}")
@@ -322,7 +340,10 @@ def _with_point(values: np.ndarray):
 
 
 def _csv_fields(values: np.ndarray):
-    """One column's CSV fields as an Arrow string array (see :func:`atomic_write_csv`)."""
+    """One column's CSV fields as an Arrow string array (see :func:`atomic_write_csv`);
+    ``values`` numpy, or Arrow strings (:func:`_column_values`)."""
+    if not _is_numpy(values):
+        return _string_fields(pc.cast(values, pa.string()))
     kind = values.dtype.kind
     if kind == "f":
         # only finite integral values can print without ".", "e" ("5", "-0", not "1e+16"):
@@ -357,6 +378,11 @@ def _csv_fields(values: np.ndarray):
         missing = pd.isna(values)
         fields = ["" if m else _quoted(str(v)) for v, m in zip(values, missing, strict=True)]
         return pa.array(fields, type=pa.string())
+    return _string_fields(arr)
+
+
+def _string_fields(arr):
+    """The CSV fields of an Arrow string array: quoted where needed, nulls empty."""
     quoted = pc.binary_join_element_wise('"', pc.replace_substring(arr, '"', '""'), '"', "")
     text = pc.if_else(pc.match_substring_regex(arr, '[,"\n\r]'), quoted, arr)
     return pc.fill_null(text, "")

@@ -129,3 +129,17 @@ def test_columns_taken_by_index_are_written_as_each_value_would_be(tmp_path, mon
     pd.testing.assert_frame_equal(
         pd.read_csv(tmp_path / "taken.csv"), _pandas_round_trip(frame), check_dtype=False
     )
+
+
+def test_arrow_string_columns_are_written_as_object_strings_are(tmp_path):
+    # pandas' default ``str`` columns are formatted from their Arrow buffers: the same bytes
+    # as the same strings in an object column, over chunks of one value and mixed ones
+    n = 2 * CSV_CHUNK + 5
+    names = ["statue, v2"] * n
+    names[CSV_CHUNK + 3 : CSV_CHUNK + 7] = ['say "hi"', None, "two\nlines", ""]
+    frame = pd.DataFrame({"model": pd.array(names, dtype="str"), "x": np.arange(n) * 0.5})
+    assert isinstance(frame["model"].dtype, pd.StringDtype)
+    atomic_write_csv(tmp_path / "arrow.csv", frame)
+    atomic_write_csv(tmp_path / "object.csv", frame.astype({"model": object}))
+    assert (tmp_path / "arrow.csv").read_bytes() == (tmp_path / "object.csv").read_bytes()
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "arrow.csv"), _pandas_round_trip(frame))
