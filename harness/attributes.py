@@ -35,12 +35,13 @@ not canonical).
 from __future__ import annotations
 
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 
-from harness.attributes_box import box_pass
+from harness.attributes_box import box_pass, box_rows
 from harness.mesh import Mesh
 from harness.tree import ClusterTree
 
@@ -139,10 +140,15 @@ def compute_attributes(mesh: Mesh, tree: ClusterTree) -> ClusterAttrs:
     an = np.ascontiguousarray(mesh.area_normals, dtype=np.float64)
     tris = np.ascontiguousarray(mesh.triangles, dtype=np.float64)
     left, right = tree.left, tree.right
-    A, S, nupa_world, n_faces = _bottom_up_sums(mesh.areas.astype(np.float64), an, left, right)
-    mean, m2 = _bottom_up_moments(tris, left, right)
+    # three serial passes, two cores: the moments on a thread of their own
+    with ThreadPoolExecutor(1, "moments") as pool:
+        moments = pool.submit(_bottom_up_moments, tris, left, right)
+        areas = mesh.areas.astype(np.float64)
+        A, S, nupa_world, n_faces = _bottom_up_sums(areas, an, left, right)
+        rows = box_rows(mesh, tree)
+        mean, m2 = moments.result()
     frame = _frames(m2, S)
-    lo, hi, nupa_obb = box_pass(mesh, tree, frame, mean)
+    lo, hi, nupa_obb = box_pass(mesh, tree, frame, mean, rows=rows)
     half = 0.5 * (hi - lo)
     center = mean + np.einsum("cij,ci->cj", frame, 0.5 * (hi + lo))
     side = 4.0 * np.stack(
@@ -176,7 +182,7 @@ def cluster_areas(mesh: Mesh, tree: ClusterTree) -> tuple[np.ndarray, np.ndarray
     return A, n_faces
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _bottom_up_sums(areas, an, left, right):
     """A, S, world-axis NUPA samples and face counts, each node = left + right."""
     n_leaves = len(areas)
@@ -206,7 +212,7 @@ def _bottom_up_sums(areas, an, left, right):
     return A, S, P, cnt
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _bottom_up_moments(tris, left, right):
     """Mean (C, 3) and centred scatter Σ (p − mean)(p − mean)ᵀ (C, 3, 3) of face corners."""
     n_leaves = tris.shape[0]

@@ -18,23 +18,32 @@ from harness.mesh import Mesh
 from harness.tree import ClusterTree
 
 
+def box_rows(mesh: Mesh, tree: ClusterTree) -> tuple[np.ndarray, ...]:
+    """What :func:`box_pass` reads, in the tree order (it needs neither frames nor means):
+    the (F, 3, 3) corners and (F, 3) area normals by row, the (V', 3) vertices by first
+    row, ``first`` (F + 1,) and ``owner`` (F, 4) (:func:`_owned_vertices`)."""
+    faces = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+    owned, first, owner = _owned_vertices(faces, tree.order, len(mesh.vertices))
+    tris, an = mesh.triangles[tree.order], mesh.area_normals[tree.order]
+    return tris, an, mesh.vertices[owned], first, owner
+
+
 def box_pass(
     mesh: Mesh, tree: ClusterTree, frame: np.ndarray, mean: np.ndarray,
-    tile: int | None = None, small: int | None = None,
+    tile: int | None = None, small: int | None = None, rows: tuple | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """Box extents ``lo``, ``hi`` (C, 3) about ``mean`` in ``frame`` and box-axis NUPA (C, 6)
     of every cluster (:func:`_extents_and_samples`; ``tile``, ``small``: default
-    :data:`TILE`, :data:`SMALL`)."""
-    faces = np.ascontiguousarray(mesh.faces, dtype=np.int64)
-    owned, first, owner = _owned_vertices(faces, tree.order, len(mesh.vertices))
+    :data:`TILE`, :data:`SMALL`; ``rows``: :func:`box_rows`, computed if not given)."""
+    tris, an, pts, first, owner = box_rows(mesh, tree) if rows is None else rows
     return _extents_and_samples(
-        mesh.triangles[tree.order], mesh.area_normals[tree.order], mesh.vertices[owned], first,
-        owner, tree.start, tree.end, frame, mean, numba.get_num_threads(),
-        TILE if tile is None else tile, SMALL if small is None else small,
+        tris, an, pts, first, owner, tree.start, tree.end, frame, mean,
+        numba.get_num_threads(), TILE if tile is None else tile,
+        SMALL if small is None else small,
     )  # fmt: skip
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _owned_vertices(faces, order, n_vertices):
     """The vertices in the order of their first use along the tree order ``order`` (F,).
 
