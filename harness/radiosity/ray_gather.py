@@ -7,10 +7,9 @@ the reflected irradiance of every face from what its gather patch sees
 (:mod:`harness.radiosity.patches`: small, nearly flat face clusters, single faces where
 none qualifies):
 
-* ``N_g`` stratified cosine-weighted rays per patch about its mean normal (area-boosted
-  over the patches up to :data:`~harness.radiosity.patches.PATCH_BOOST`,
-  :func:`~harness.radiosity.reference_rays.ray_counts`, its own seed stream) and their
-  first hits, found once;
+* ``N_g`` stratified cosine-weighted rays per patch about its mean normal (its own seed
+  stream) and their first hits, found once, allocated by area times standard deviation
+  (:func:`allocate`): ``N`` pilot rays per patch, then more where ``A_g σ_g`` is large;
 * ``H_f = D_f + h_f(R)``, ``h_f`` the patch's rays reweighted to face ``f``'s normal
   (:func:`~harness.radiosity.patches.patch_irradiance`; one-face patches: the mean of
   ``R`` at the hits, the reference's update) with the current per-face radiosity
@@ -31,13 +30,12 @@ from __future__ import annotations
 import numpy as np
 
 from harness.radiosity.patches import (
-    PATCH_BOOST,
     Patches,
     patch_hits,
     patch_irradiance,
     patch_weights,
 )
-from harness.radiosity.reference_rays import Coincident, coincident_of, ray_counts
+from harness.radiosity.reference_rays import Coincident, coincident_of
 from harness.radiosity.scene import Scene
 from harness.rays import RayScene
 
@@ -48,6 +46,11 @@ SALT = 0xF1A7
 MIN_RAYS = 1 << 16
 """Fewest gather rays in all: a scene of few faces gets more rays per face (they cost little
 there, and its energy balance is the mean of few faces' estimates)."""
+GATHER_EXTRA = 1.0
+"""Rays beyond the ``n`` per patch that :func:`allocate` spends, as a share of ``n G``."""
+GATHER_BOOST = 1024
+"""Largest multiplier ``k_g`` of a patch's gather rays (:func:`allocate`): it only bounds the
+memory (28 bytes per ray) where one patch's ``A ρ σ`` dwarfs the others'."""
 MAX_PASSES = 1000
 """Most Jacobi passes of a convergence-controlled gather (``passes=0``)."""
 
@@ -81,9 +84,8 @@ def ray_gather(  # noqa: PLR0913 (the solution, its patches and the gather setti
         Direct irradiance per face (the solver's ``direct_samples > 0``); the rays then
         gather ``B − E`` only. None: they gather all of ``B``.
     rays_per_patch : int
-        Gather rays ``N`` >= 1 of a patch of at most the mean patch area (at least
-        ``MIN_RAYS / G``: :data:`MIN_RAYS`), area-boosted
-        (:func:`~harness.radiosity.reference_rays.ray_counts`).
+        Pilot gather rays ``N`` >= 1 of every patch (at least ``MIN_RAYS / G``:
+        :data:`MIN_RAYS`), the rays of the median patch; more where :func:`allocate` says.
     seed : int
     passes : int
         Jacobi passes >= 1 on the fixed hits; 0: until the largest change of a face's
@@ -104,13 +106,21 @@ def ray_gather(  # noqa: PLR0913 (the solution, its patches and the gather setti
     """
     G = len(patches.node)
     n = max(int(rays_per_patch), -(-MIN_RAYS // max(1, G)))
-    counts = ray_counts(patches.area, n, PATCH_BOOST)
-    rng = np.random.default_rng([int(seed), SALT])
-    hits, offsets, u, cast = patch_hits(
-        rays, scene.mesh, patches, counts, rng,
-        coincident_of(scene) if coincident is None else coincident,
-    )  # fmt: skip
+    coincident = coincident_of(scene) if coincident is None else coincident
     E = scene.emission
+    pilot = np.where(patches.area > 0, n, 0).astype(np.int64)
+    rng = np.random.default_rng([int(seed), SALT])
+    hits, offsets, u, cast = patch_hits(rays, scene.mesh, patches, pilot, rng, coincident)
+    R0 = (B - E if direct is not None else B).mean(axis=1)
+    rho = scene.reflectance.mean(axis=1)[patches.order[patches.start]]
+    weight = patches.area * rho * ray_std(hits, pilot, u, R0)
+    extra = np.where(pilot > 0, allocate(weight, n), 0) - pilot
+    if extra.any():
+        rng = np.random.default_rng([int(seed), SALT, 1])
+        h2, _, u2, cast2 = patch_hits(rays, scene.mesh, patches, extra, rng, coincident)
+        hits, offsets, u = _merge(hits, u, pilot, h2, u2, extra)
+        cast += cast2
+    counts = pilot + extra
     normals = scene.mesh.normals
     live = ((counts[patches.of_face] > 0) & (scene.areas > 0))[:, None]
     G_ = np.zeros_like(B)
@@ -134,3 +144,79 @@ def ray_gather(  # noqa: PLR0913 (the solution, its patches and the gather setti
         if int(passes) <= 0 and change <= tol:
             break
     return B, H, int(cast), made
+
+
+def ray_std(hits: np.ndarray, counts: np.ndarray, u: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """(G,) standard deviation ``σ_g`` of ``R`` at a patch's rays' hits (0 where they miss).
+
+    ``hits``, ``u`` as :func:`~harness.radiosity.patches.patch_hits` returns them for
+    ``counts`` rays per patch; rays dropped below their origin face (``u_r = 0``) are left
+    out. ``R`` (F,): the radiosity the rays gather, channel mean. The one-face estimate's
+    ``h = mean R``, so ``σ_g / √N_g`` is its standard error.
+    """
+    G = len(counts)
+    pid = np.repeat(np.arange(G), counts)
+    kept = (u != 0.0).any(axis=1)
+    L = np.where(hits >= 0, R[np.maximum(hits, 0)], 0.0)
+    m = np.bincount(pid, kept, G)
+    s1 = np.bincount(pid, np.where(kept, L, 0.0), G)
+    s2 = np.bincount(pid, np.where(kept, L * L, 0.0), G)
+    mean = s1 / np.maximum(m, 1)
+    var = np.maximum(s2 / np.maximum(m, 1) - mean * mean, 0.0) * m / np.maximum(m - 1, 1)
+    return np.sqrt(var)
+
+
+def allocate(weight: np.ndarray, n: int, extra: float = GATHER_EXTRA) -> np.ndarray:
+    """Gather rays per patch: ``n`` each, and ``extra`` times that total more where it pays.
+
+    The comparison norms weight faces by area, and a patch's error in ``B`` is ``ρ_g`` times
+    its irradiance's, so the area-weighted standard error is ``Σ_g x_g / √N_g`` with
+    ``x_g = A_g ρ_g σ_g`` (``weight``; ``σ_g`` the per-ray standard deviation,
+    :func:`ray_std` of ``n`` pilot rays). At a total ``T`` of rays and at least ``n`` per
+    patch it is smallest for ``N_g = max(n, λ x_g^(2/3))`` (water-filling, ``λ`` from the
+    total), here with ``T = (1 + extra) n G`` and ``N_g`` rounded to a multiple of ``n``, at
+    most :data:`GATHER_BOOST` ``n``. The floor keeps every object's own error where ε sets it
+    (``n``: :func:`~harness.radiosity.solver.samples_for`); the extra rays go to the patches
+    of large ``A ρ σ``, a room's large faces beside a statue's small patches.
+
+    Parameters
+    ----------
+    weight : (G,) float64
+        ``x_g >= 0``; patches of zero weight keep ``n``.
+    n : int
+    extra : float
+
+    Returns
+    -------
+    (G,) int64
+    """
+    G = len(weight)
+    y = np.maximum(weight, 0.0) ** (2.0 / 3.0)
+    order = np.argsort(-y, kind="stable")
+    ys = y[order]
+    budget = (1.0 + extra) * n * G
+    # the j largest unfloored: λ = (budget − n (G − j)) / Σ_{<j} y, valid while λ y_(j−1) ≥ n
+    j = np.arange(1, G + 1)
+    lam = (budget - n * (G - j)) / np.maximum(np.cumsum(ys), 1e-300)
+    ok = np.flatnonzero((lam * ys >= n) & (ys > 0))
+    N = np.full(G, int(n), np.int64)
+    if len(ok) and extra > 0:
+        lam_j = lam[ok[-1]]
+        k = np.clip(np.rint(lam_j * y / n), 1, GATHER_BOOST).astype(np.int64)
+        N = int(n) * k
+    return N
+
+
+def _merge(h1, u1, c1, h2, u2, c2):
+    """Two ray sets per patch (``c1``, ``c2`` rays each) as one: patch ``g``'s first set,
+    then its second, at ``offsets[g]:offsets[g + 1]``."""
+    offsets = np.concatenate([[0], np.cumsum(c1 + c2)]).astype(np.int64)
+    o1 = np.concatenate([[0], np.cumsum(c1)])
+    o2 = np.concatenate([[0], np.cumsum(c2)])
+    p1 = np.repeat(offsets[:-1] - o1[:-1], c1) + np.arange(o1[-1])
+    p2 = np.repeat(offsets[:-1] + c1 - o2[:-1], c2) + np.arange(o2[-1])
+    hits = np.empty(offsets[-1], h1.dtype)
+    u = np.empty((offsets[-1], 3))
+    hits[p1], hits[p2] = h1, h2
+    u[p1], u[p2] = u1, u2
+    return hits, offsets, u
