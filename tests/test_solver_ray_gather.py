@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from test_solver import E_RGB, RHO_RGB, furnace, parallel_squares, perpendicular_squares
 
-from harness.radiosity.patches import make_patches
-from harness.radiosity.ray_gather import ray_gather
+from harness.radiosity.patches import make_patches, patch_hits
+from harness.radiosity.ray_gather import _merge, allocate, ray_gather, ray_std
+from harness.radiosity.reference_rays import coincident_of
 from harness.radiosity.solver import solve
 from harness.radiosity.volume import build_nodes
 from harness.rays import RayScene
@@ -86,3 +87,83 @@ def test_statue_furnace_one_pass():
     mean = (scene.areas[:, None] * Bn).sum(axis=0) / scene.areas.sum()
     np.testing.assert_allclose(mean, B_FURNACE, rtol=0.01)
     np.testing.assert_allclose(Bc, np.broadcast_to(B_FURNACE, Bc.shape), rtol=1e-3)
+
+
+def _objective(x, N):
+    return float((x / np.sqrt(N)).sum())
+
+
+def test_allocate_is_the_floored_optimum():
+    """Water-filling: at least ``n`` per patch, about ``(1 + extra) n G`` in all, and no
+    allocation of that total with that floor has a smaller area-weighted standard error
+    ``Σ x / √N``: not the uniform one, not moves of ``n`` rays between patches (beyond
+    1e-4, the rounding to multiples of ``n``); the unfloored patches share one ``λ``."""
+    rng = np.random.default_rng(5)
+    x = np.concatenate([rng.lognormal(-12, 1.5, 500), rng.lognormal(-4, 0.5, 20), [0.0] * 5])
+    n = 8
+    N = allocate(x, n, extra=1.0)
+    assert (N >= n).all() and (N % n == 0).all() and (N[-5:] == n).all()
+    assert abs(N.sum() - 2 * n * len(x)) <= n * (N > n).sum() / 2 + n
+    best = _objective(x, N)
+    assert best < _objective(x, np.full(len(x), N.sum() / len(x)))
+    for _ in range(300):  # moving n rays from an unfloored patch: no better (but rounding)
+        i, j = rng.choice(np.flatnonzero(N > n)), rng.integers(len(x))
+        if i != j:
+            M = N.copy()
+            M[i] -= n
+            M[j] += n
+            assert _objective(x, M) >= best * (1 - 1e-4), (i, j)
+    # the unfloored patches share one λ: N ∝ x^(2/3) up to the rounding
+    up = N > n
+    lam = N[up] / x[up] ** (2 / 3)
+    assert lam.max() / lam.min() < 1 + 1.0 / (N[up].min() / n)
+    np.testing.assert_array_equal(allocate(x, n, extra=0.0), n)
+
+
+def test_ray_std_and_merge_are_their_numpy_oracles():
+    """``ray_std`` is numpy's per-patch ``std(ddof=1)`` over the kept rays (escaped and back
+    hits gather 0, dropped rays are left out); ``_merge`` puts each patch's second set after
+    its first, the offsets the running totals."""
+    rng = np.random.default_rng(2)
+    counts = np.array([4, 0, 6, 3])
+    hits = rng.integers(-3, 5, counts.sum()).astype(np.int32)
+    u = rng.normal(size=(counts.sum(), 3))
+    u[hits == -3] = 0.0
+    R = rng.random(5)
+    off = np.concatenate([[0], np.cumsum(counts)])
+    want = []
+    for g in range(len(counts)):
+        h, kept = hits[off[g] : off[g + 1]], (u[off[g] : off[g + 1]] != 0).any(axis=1)
+        L = np.where(h >= 0, R[np.maximum(h, 0)], 0.0)[kept]
+        want.append(np.std(L, ddof=1) if len(L) > 1 else 0.0)
+    np.testing.assert_allclose(ray_std(hits, counts, u, R), want, rtol=1e-12, atol=1e-15)
+    c2 = np.array([2, 1, 0, 4])
+    h2 = rng.integers(0, 5, c2.sum()).astype(np.int32)
+    u2 = rng.normal(size=(c2.sum(), 3))
+    hm, om, um = _merge(hits, u, counts, h2, u2, c2)
+    o2 = np.concatenate([[0], np.cumsum(c2)])
+    np.testing.assert_array_equal(om, np.concatenate([[0], np.cumsum(counts + c2)]))
+    for g in range(len(counts)):
+        a, b = slice(off[g], off[g + 1]), slice(o2[g], o2[g + 1])
+        np.testing.assert_array_equal(hm[om[g] : om[g + 1]], np.concatenate([hits[a], h2[b]]))
+        np.testing.assert_array_equal(um[om[g] : om[g + 1]], np.concatenate([u[a], u2[b]]))
+
+
+def test_allocation_sends_rays_to_the_large_faces():
+    """In the furnace room with a statue, from the links' solution, the pilot's deviation
+    and the faces' areas send the extra rays to the room's large faces: every room face
+    gets more than its pilot, and more per face than the statue's faces on average."""
+    scene = furnace("statue")
+    r = solve(scene, direct_samples=0, final_rays=0)
+    p = per_face(scene)
+    pilot = np.full(scene.n_faces, 8)
+    with RayScene(scene.mesh, threads=2) as rays:
+        hits, _, u, _ = patch_hits(
+            rays, scene.mesh, p, pilot, np.random.default_rng(0), coincident_of(scene)
+        )
+    sigma = ray_std(hits, pilot, u, r.B.mean(axis=1))
+    N = allocate(p.area * scene.reflectance.mean(axis=1) * sigma, 8)
+    room = scene.face_object[p.order[p.start]] == 0
+    assert 0 < room.sum() < scene.n_faces
+    assert (N[room] > 8).all(), N[room]
+    assert N[room].mean() > 4 * N[~room].mean(), (N[room].mean(), N[~room].mean())

@@ -42,12 +42,12 @@ from harness.sampling import paired_strata, triangle_point
 COS_FLOOR = 0.1
 """Least ``n̄ · d`` in the tangential weight of a ray (module docstring)."""
 PATCH_BOOST = 64
-"""Largest area multiplier ``k_g`` of a patch's gather rays and first light samples
+"""Largest area multiplier ``k_g`` of a patch's first light samples
 (:func:`~harness.radiosity.reference_rays.ray_counts` over the patches, ``k_g =
 (A_g / Ā)^(2/3)`` with ``Ā`` the mean patch area, the allocation that minimises the
-area-weighted error for equal per-ray variances): the few large faces of a room, many times
-a statue patch's area, get their share, which the reference's per-face cap of 16 withholds
-once the patches are many (measurements: CHANGELOG.md)."""
+area-weighted error for equal per-sample variances): the few large faces of a room, many
+times a statue patch's area, get their share (measurements: CHANGELOG.md). The gather's
+rays follow the variances too (:func:`~harness.radiosity.ray_gather.allocate`)."""
 RAYS_PER_BLOCK = 1 << 20
 """Rays traced per batch (whole patches per batch; results do not depend on it)."""
 

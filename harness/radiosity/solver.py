@@ -339,7 +339,7 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         (:mod:`harness.radiosity.direct`); 0: the links carry the emitters' light as well;
         None: :func:`samples_for` ``epsilon``.
     final_rays : int, optional
-        Cosine gather rays per patch (area-boosted) of the final ray gather started from the
+        Pilot cosine rays per patch (as many again by area × deviation) of the gather from the
         converged solution (:mod:`harness.radiosity.ray_gather`, after the pair gather if
         both are on); 0: none, the faces keep their share of the hierarchy's flux; None:
         :func:`samples_for` ``epsilon``.
