@@ -7,8 +7,8 @@ import pytest
 from test_solver import E_RGB, RHO_RGB, furnace, parallel_squares, perpendicular_squares
 
 from harness.radiosity.patches import make_patches, patch_hits
-from harness.radiosity.ray_gather import _merge, allocate, ray_gather, ray_std
-from harness.radiosity.reference_rays import coincident_of
+from harness.radiosity.ray_gather import GATHER_BOOST, _merge, ray_gather, ray_std
+from harness.radiosity.reference_rays import coincident_of, waterfill
 from harness.radiosity.solver import solve
 from harness.radiosity.volume import build_nodes
 from harness.rays import RayScene
@@ -93,7 +93,8 @@ def _objective(x, N):
     return float((x / np.sqrt(N)).sum())
 
 
-def test_allocate_is_the_floored_optimum():
+@pytest.mark.parametrize("floors", ["equal", "varied"])
+def test_waterfill_is_the_floored_optimum(floors):
     """Water-filling: at least ``n`` per patch, about ``(1 + extra) n G`` in all, and no
     allocation of that total with that floor has a smaller area-weighted standard error
     ``Σ x / √N``: not the uniform one, not moves of ``n`` rays between patches (beyond
@@ -101,23 +102,24 @@ def test_allocate_is_the_floored_optimum():
     rng = np.random.default_rng(5)
     x = np.concatenate([rng.lognormal(-12, 1.5, 500), rng.lognormal(-4, 0.5, 20), [0.0] * 5])
     n = 8
-    N = allocate(x, n, extra=1.0)
-    assert (N >= n).all() and (N % n == 0).all() and (N[-5:] == n).all()
-    assert abs(N.sum() - 2 * n * len(x)) <= n * (N > n).sum() / 2 + n
+    floor = np.full(len(x), n) if floors == "equal" else n * rng.integers(1, 4, len(x))
+    N = waterfill(x, floor, floor.sum() + n * len(x), n)
+    assert (N >= floor).all() and (N % n == 0).all() and (N[-5:] == floor[-5:]).all()
+    assert abs(N.sum() - floor.sum() - n * len(x)) <= n * (N > floor).sum() / 2 + n
     best = _objective(x, N)
     assert best < _objective(x, np.full(len(x), N.sum() / len(x)))
     for _ in range(300):  # moving n rays from an unfloored patch: no better (but rounding)
-        i, j = rng.choice(np.flatnonzero(N > n)), rng.integers(len(x))
+        i, j = rng.choice(np.flatnonzero(N > floor)), rng.integers(len(x))
         if i != j:
             M = N.copy()
             M[i] -= n
             M[j] += n
             assert _objective(x, M) >= best * (1 - 1e-4), (i, j)
     # the unfloored patches share one λ: N ∝ x^(2/3) up to the rounding
-    up = N > n
+    up = N > floor
     lam = N[up] / x[up] ** (2 / 3)
     assert lam.max() / lam.min() < 1 + 1.0 / (N[up].min() / n)
-    np.testing.assert_array_equal(allocate(x, n, extra=0.0), n)
+    np.testing.assert_array_equal(waterfill(x, floor, floor.sum(), n), floor)
 
 
 def test_ray_std_and_merge_are_their_numpy_oracles():
@@ -162,7 +164,8 @@ def test_allocation_sends_rays_to_the_large_faces():
             rays, scene.mesh, p, pilot, np.random.default_rng(0), coincident_of(scene)
         )
     sigma = ray_std(hits, pilot, u, r.B.mean(axis=1))
-    N = allocate(p.area * scene.reflectance.mean(axis=1) * sigma, 8)
+    weight = p.area * scene.reflectance.mean(axis=1) * sigma
+    N = waterfill(weight, pilot, 2 * pilot.sum(), 8, GATHER_BOOST)
     room = scene.face_object[p.order[p.start]] == 0
     assert 0 < room.sum() < scene.n_faces
     assert (N[room] > 8).all(), N[room]

@@ -25,6 +25,7 @@ from harness.radiosity.reference_rays import (
     coincident_of,
     count_groups,
     ray_counts,
+    waterfill,
 )
 from harness.radiosity.scene import Scene
 from harness.radiosity.volume import SceneNodes
@@ -35,6 +36,9 @@ SALT = 0xD1EC7
 """Mixed into the solve's seed for the direct-light samples (independent of the reference's)."""
 RESAMPLE = 4
 """Factor by which a noisy face's light samples grow each round."""
+LIGHT_EXTRA = 0.5
+"""Light samples spread over the faces in penumbra by ``A ρ σ`` (:func:`face_direct`), as a
+share of the first passes' (measured at 400k, 0.5 / 1: CHANGELOG.md)."""
 MAX_EMITTER_SHARE = 0.25
 """Largest share of the scene's area that emits for the direct light to be taken at the
 faces (:func:`light_sampled`)."""
@@ -78,8 +82,12 @@ def face_direct(
     patch's visible share ``Σ_s D̂_s / Σ_s U_s`` (``U_s`` the unoccluded irradiance of
     sample ``s``): exact where the patch sees the emitters wholly. A larger patch in
     penumbra (some shadow rays blocked, some free) is estimated again face by face, as the
-    one-face patches are: its shadow edges are the faces' own. The cost then grows with the
-    patches and the faces in penumbra. ``coincident``: the scene's
+    one-face patches are: its shadow edges are the faces' own. Then the faces in penumbra
+    (the only ones with noise) get :data:`LIGHT_EXTRA` times the samples of those passes
+    more, spread by ``A_f ρ_f σ_f`` (``σ_f`` their per-sample deviation,
+    :func:`~harness.radiosity.reference_rays.waterfill`: the bright penumbrae of large
+    faces), estimated independently and averaged with the first by sample counts. The cost
+    then grows with the patches and the faces in penumbra. ``coincident``: the scene's
     (:func:`~harness.radiosity.reference_rays.coincident_of`, computed if not given).
 
     Returns
@@ -92,7 +100,7 @@ def face_direct(
         return np.zeros((scene.n_faces, 3)), 0
     coincident = coincident_of(scene) if coincident is None else coincident
     counts = ray_counts(patches.area, int(samples), PATCH_BOOST)
-    d, u, mixed, shadow = _sample(
+    d, u, mixed, shadow, n1, e1 = _sample(
         rays, scene, lights, coincident, patches, counts, (int(seed), SALT), flux_tol, max_samples
     )
     D = np.maximum(d[patches.of_face], 0.0)  # D >= 0: never farther from it
@@ -105,17 +113,34 @@ def face_direct(
         g = patches.of_face[shared]
         share = np.where(u[g] > 0, d[g] / np.where(u[g] > 0, u[g], 1.0), 0.0)
         D[shared] = np.maximum(Uf * share, 0.0)
+    one = np.flatnonzero(~many & mixed[patches.of_face] & (scene.areas > 0))
+    g1 = patches.of_face[one]
     own = np.flatnonzero(many & mixed[patches.of_face])
-    if len(own):
-        faces = one_face_patches(patches, own, scene.areas, scene.mesh.normals)
-        fc = ray_counts(scene.areas, int(samples))[own]
-        df, _, _, cast = _sample(
-            rays, scene, lights, coincident, faces, fc, (int(seed), SALT, 1), flux_tol,
-            max_samples,
+    faces = one_face_patches(patches, own, scene.areas, scene.mesh.normals)
+    fc = ray_counts(scene.areas, int(samples))[own]
+    df, _, _, cast, n2, e2 = _sample(
+        rays, scene, lights, coincident, faces, fc, (int(seed), SALT, 1), flux_tol, max_samples
+    )
+    D[own] = np.maximum(df, 0.0)
+    # the faces in penumbra, their last estimates' sample counts and standard errors
+    pen = np.concatenate([one, own])
+    cnt = np.concatenate([n1[g1], n2])
+    mean = np.concatenate([d[g1], df])
+    sigma = np.concatenate([e1[g1], e2]) * np.sqrt(cnt)[:, None]
+    weight = scene.areas[pen] * (scene.reflectance[pen] * sigma).mean(axis=1)
+    budget = cnt.sum() + LIGHT_EXTRA * (counts.sum() + fc.sum())
+    more = waterfill(weight, cnt, budget, int(samples)) - cnt
+    sel = np.flatnonzero(more > 0)
+    if len(sel):
+        faces = one_face_patches(patches, pen[sel], scene.areas, scene.mesh.normals)
+        dm, _, _, cast_m, _, _ = _sample(
+            rays, scene, lights, coincident, faces, more[sel], (int(seed), SALT, 2), np.inf,
+            int(more.max()),
         )  # fmt: skip
-        D[own] = np.maximum(df, 0.0)
-        shadow += cast
-    return D, shadow
+        c, m = cnt[sel, None], more[sel, None]
+        D[pen[sel]] = np.maximum((c * mean[sel] + m * dm) / (c + m), 0.0)
+        cast += cast_m
+    return D, shadow + cast
 
 
 def _sample(
@@ -143,11 +168,17 @@ def _sample(
     mixed : (G,) bool
         Some of those samples blocked and some not.
     shadow_rays : int
+    samples : (G,) int64
+        Their count.
+    stderr : (G, 3) float64
+        Their mean's standard error (:func:`~harness.radiosity.reference_direct.pair_stderr`).
     """
     G = len(patches.area)
     mean_d = np.zeros((G, 3))
     mean_u = np.zeros((G, 3))
     mixed = np.zeros(G, bool)
+    last_err = np.zeros((G, 3))
+    last_n = np.zeros(G, np.int64)
     tri = scene.mesh.triangles
     todo = counts > 0
     shadow = 0
@@ -170,12 +201,13 @@ def _sample(
             mean_u[g] = U.reshape(b, n, 3).mean(axis=1)
             e = np.empty((b, 3))
             pair_stderr(d, e)
-            err[g] = e
+            err[g] = last_err[g] = e
+            last_n[g] = n
         noisy = todo & (patches.area * err.mean(axis=1) > flux_tol)
         todo = noisy & (counts * RESAMPLE <= max_samples)
         counts = np.where(todo, counts * RESAMPLE, counts)
         step += 1
-    return mean_d, mean_u, mixed, shadow
+    return mean_d, mean_u, mixed, shadow, last_n, last_err
 
 
 def node_flux(nodes: SceneNodes, areas: np.ndarray, D: np.ndarray) -> np.ndarray:

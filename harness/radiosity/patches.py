@@ -47,7 +47,7 @@ PATCH_BOOST = 64
 (A_g / Ā)^(2/3)`` with ``Ā`` the mean patch area, the allocation that minimises the
 area-weighted error for equal per-sample variances): the few large faces of a room, many
 times a statue patch's area, get their share (measurements: CHANGELOG.md). The gather's
-rays follow the variances too (:func:`~harness.radiosity.ray_gather.allocate`)."""
+rays follow the variances too (:func:`~harness.radiosity.reference_rays.waterfill`)."""
 RAYS_PER_BLOCK = 1 << 20
 """Rays traced per batch (whole patches per batch; results do not depend on it)."""
 

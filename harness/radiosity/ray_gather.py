@@ -8,8 +8,11 @@ the reflected irradiance of every face from what its gather patch sees
 none qualifies):
 
 * ``N_g`` stratified cosine-weighted rays per patch about its mean normal (its own seed
-  stream) and their first hits, found once, allocated by area times standard deviation
-  (:func:`allocate`): ``N`` pilot rays per patch, then more where ``A_g σ_g`` is large;
+  stream) and their first hits, found once: ``N`` pilot rays per patch, then
+  :data:`GATHER_EXTRA` times as many again where ``A_g ρ_g σ_g`` is large (``σ_g`` the
+  pilot's per-ray deviation, :func:`ray_std`, of the hierarchy's ``R`` at the hits;
+  :func:`~harness.radiosity.reference_rays.waterfill`, the allocation that minimises
+  the area-weighted standard error);
 * ``H_f = D_f + h_f(R)``, ``h_f`` the patch's rays reweighted to face ``f``'s normal
   (:func:`~harness.radiosity.patches.patch_irradiance`; one-face patches: the mean of
   ``R`` at the hits, the reference's update) with the current per-face radiosity
@@ -35,7 +38,7 @@ from harness.radiosity.patches import (
     patch_irradiance,
     patch_weights,
 )
-from harness.radiosity.reference_rays import Coincident, coincident_of
+from harness.radiosity.reference_rays import Coincident, coincident_of, waterfill
 from harness.radiosity.scene import Scene
 from harness.rays import RayScene
 
@@ -47,10 +50,11 @@ MIN_RAYS = 1 << 16
 """Fewest gather rays in all: a scene of few faces gets more rays per face (they cost little
 there, and its energy balance is the mean of few faces' estimates)."""
 GATHER_EXTRA = 1.0
-"""Rays beyond the ``n`` per patch that :func:`allocate` spends, as a share of ``n G``."""
+"""Rays beyond the pilot's ``N`` per patch, as a share of the pilot's: half the rays then
+follow ``A ρ σ`` (measured at 400k, 0.5 / 1 / 2: CHANGELOG.md)."""
 GATHER_BOOST = 1024
-"""Largest multiplier ``k_g`` of a patch's gather rays (:func:`allocate`): it only bounds the
-memory (28 bytes per ray) where one patch's ``A ρ σ`` dwarfs the others'."""
+"""Most rays of a patch in pilot units ``N``: it only bounds the memory (28 bytes per ray)
+where one patch's ``A ρ σ`` dwarfs the others'."""
 MAX_PASSES = 1000
 """Most Jacobi passes of a convergence-controlled gather (``passes=0``)."""
 
@@ -85,7 +89,7 @@ def ray_gather(  # noqa: PLR0913 (the solution, its patches and the gather setti
         gather ``B − E`` only. None: they gather all of ``B``.
     rays_per_patch : int
         Pilot gather rays ``N`` >= 1 of every patch (at least ``MIN_RAYS / G``:
-        :data:`MIN_RAYS`), the rays of the median patch; more where :func:`allocate` says.
+        :data:`MIN_RAYS`); more where ``A ρ σ`` is large (module docstring).
     seed : int
     passes : int
         Jacobi passes >= 1 on the fixed hits; 0: until the largest change of a face's
@@ -114,7 +118,8 @@ def ray_gather(  # noqa: PLR0913 (the solution, its patches and the gather setti
     R0 = (B - E if direct is not None else B).mean(axis=1)
     rho = scene.reflectance.mean(axis=1)[patches.order[patches.start]]
     weight = patches.area * rho * ray_std(hits, pilot, u, R0)
-    extra = np.where(pilot > 0, allocate(weight, n), 0) - pilot
+    budget = (1.0 + GATHER_EXTRA) * pilot.sum()
+    extra = np.where(pilot > 0, waterfill(weight, pilot, budget, n, GATHER_BOOST), 0) - pilot
     if extra.any():
         rng = np.random.default_rng([int(seed), SALT, 1])
         h2, _, u2, cast2 = patch_hits(rays, scene.mesh, patches, extra, rng, coincident)
@@ -164,47 +169,6 @@ def ray_std(hits: np.ndarray, counts: np.ndarray, u: np.ndarray, R: np.ndarray) 
     mean = s1 / np.maximum(m, 1)
     var = np.maximum(s2 / np.maximum(m, 1) - mean * mean, 0.0) * m / np.maximum(m - 1, 1)
     return np.sqrt(var)
-
-
-def allocate(weight: np.ndarray, n: int, extra: float = GATHER_EXTRA) -> np.ndarray:
-    """Gather rays per patch: ``n`` each, and ``extra`` times that total more where it pays.
-
-    The comparison norms weight faces by area, and a patch's error in ``B`` is ``ρ_g`` times
-    its irradiance's, so the area-weighted standard error is ``Σ_g x_g / √N_g`` with
-    ``x_g = A_g ρ_g σ_g`` (``weight``; ``σ_g`` the per-ray standard deviation,
-    :func:`ray_std` of ``n`` pilot rays). At a total ``T`` of rays and at least ``n`` per
-    patch it is smallest for ``N_g = max(n, λ x_g^(2/3))`` (water-filling, ``λ`` from the
-    total), here with ``T = (1 + extra) n G`` and ``N_g`` rounded to a multiple of ``n``, at
-    most :data:`GATHER_BOOST` ``n``. The floor keeps every object's own error where ε sets it
-    (``n``: :func:`~harness.radiosity.solver.samples_for`); the extra rays go to the patches
-    of large ``A ρ σ``, a room's large faces beside a statue's small patches.
-
-    Parameters
-    ----------
-    weight : (G,) float64
-        ``x_g >= 0``; patches of zero weight keep ``n``.
-    n : int
-    extra : float
-
-    Returns
-    -------
-    (G,) int64
-    """
-    G = len(weight)
-    y = np.maximum(weight, 0.0) ** (2.0 / 3.0)
-    order = np.argsort(-y, kind="stable")
-    ys = y[order]
-    budget = (1.0 + extra) * n * G
-    # the j largest unfloored: λ = (budget − n (G − j)) / Σ_{<j} y, valid while λ y_(j−1) ≥ n
-    j = np.arange(1, G + 1)
-    lam = (budget - n * (G - j)) / np.maximum(np.cumsum(ys), 1e-300)
-    ok = np.flatnonzero((lam * ys >= n) & (ys > 0))
-    N = np.full(G, int(n), np.int64)
-    if len(ok) and extra > 0:
-        lam_j = lam[ok[-1]]
-        k = np.clip(np.rint(lam_j * y / n), 1, GATHER_BOOST).astype(np.int64)
-        N = int(n) * k
-    return N
 
 
 def _merge(h1, u1, c1, h2, u2, c2):

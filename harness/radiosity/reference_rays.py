@@ -208,6 +208,50 @@ def ray_counts(areas: np.ndarray, n: int, area_boost: int = AREA_BOOST) -> np.nd
     return out
 
 
+def waterfill(
+    weight: np.ndarray, floor: np.ndarray, budget: float, unit: int, cap: int | None = None
+) -> np.ndarray:
+    """Samples per item ``N_i = max(floor_i, λ x_i^(2/3))`` with ``Σ N_i ≈ budget``.
+
+    The comparison norms weight faces by area: with ``x_i = A_i ρ_i σ_i`` (``σ_i`` an
+    item's per-sample standard deviation, ``ρ_i`` its reflectance, its error in ``B``
+    being ``ρ`` times its irradiance's) the area-weighted standard error is
+    ``Σ_i x_i / √N_i``, and at a total ``budget`` with at least ``floor_i`` each it is
+    smallest for these ``N_i`` (Lagrange; ``λ`` from the total, the items with
+    ``λ x_i^(2/3) < floor_i`` kept at their floor). ``N_i`` is rounded to a multiple of
+    ``unit`` and is at most ``cap · unit`` beyond the floor's reach.
+
+    Parameters
+    ----------
+    weight : (k,) float64
+        ``x_i >= 0``; items of zero weight keep their floor.
+    floor : (k,) int64
+    budget : float
+    unit : int
+    cap : int, optional
+
+    Returns
+    -------
+    (k,) int64
+    """
+    floor = np.asarray(floor, np.int64)
+    y = np.maximum(weight, 0.0) ** (2.0 / 3.0)
+    f = np.maximum(floor, 1).astype(np.float64)
+    r = y / f
+    order = np.argsort(-r, kind="stable")
+    ys = y[order]
+    # the j items of largest y/f unfloored: λ_j = (budget − Σ_rest f) / Σ_{<j} y, valid
+    # while the j-th stays above its floor, λ_j r_(j) >= 1
+    lam = (budget - (f.sum() - np.cumsum(f[order]))) / np.maximum(np.cumsum(ys), 1e-300)
+    ok = np.flatnonzero((lam * r[order] >= 1.0) & (ys > 0))
+    if not len(ok):
+        return floor.copy()
+    k = np.rint(lam[ok[-1]] * y / unit)
+    if cap is not None:
+        k = np.minimum(k, cap)
+    return np.maximum(floor, k.astype(np.int64) * int(unit))
+
+
 def count_groups(counts: np.ndarray, block_rays: int):
     """Yield ``(faces, c)``: blocks of faces sharing the positive count ``c``, in a fixed order."""
     for c in np.unique(counts[counts > 0]):
