@@ -9,6 +9,7 @@ import pytest
 from test_solver import furnace, parallel_squares
 from test_solver_direct import shadow_scene
 
+from harness.radiosity import direct
 from harness.radiosity.direct import SALT, face_direct
 from harness.radiosity.emitters import emitters_of, unoccluded_light
 from harness.radiosity.patches import (
@@ -184,19 +185,34 @@ def test_patch_form_factor():
     assert np.ptp(H[lo:hi, 0]) < 1e-12
 
 
-def test_direct_one_face_patches_equal_the_reference_estimator():
-    """Per-face patches give the reference's direct estimator, sample for sample."""
+def test_direct_one_face_patches_equal_the_reference_estimator(monkeypatch):
+    """Per-face patches give the reference's direct estimator, sample for sample, before
+    the extra samples in penumbra (``LIGHT_EXTRA = 0``). With them, the faces outside the
+    penumbra keep that estimate, more shadow rays are cast, and the penumbra's faces are
+    nearer a 1024-sample estimate than the reference's own 8 samples are (area-weighted)."""
     scene = shadow_scene()
     nodes = build_nodes(scene)
     p = make_patches(nodes, 0.0, 0.0)
     with RayScene(scene.mesh, threads=2) as rays:
         D, cast = face_direct(rays, scene, p, 8, 3, np.inf)
+        monkeypatch.setattr(direct, "LIGHT_EXTRA", 0.0)
+        D0, cast0 = face_direct(rays, scene, p, 8, 3, np.inf)
         rng = np.random.default_rng([3, SALT, 0])
         ref, _, ref_cast = direct_light(
             rays, scene, ray_counts(scene.areas, 8), rng, coincident_of(scene)
         )
-    np.testing.assert_array_equal(D, ref)
-    assert cast == ref_cast
+        fine = direct_light(
+            rays, scene, ray_counts(scene.areas, 1024), np.random.default_rng(9),
+            coincident_of(scene),
+        )[0]  # fmt: skip
+    np.testing.assert_array_equal(D0, ref)
+    assert cast0 == ref_cast
+    changed = (D != ref).any(axis=1)
+    assert 0 < changed.sum() < scene.n_faces and cast > ref_cast
+    a = scene.areas[changed, None]
+    err_new = (a * np.abs(D[changed] - fine[changed])).sum()
+    err_ref = (a * np.abs(ref[changed] - fine[changed])).sum()
+    assert err_new < 0.8 * err_ref, (err_new, err_ref)
 
 
 def test_patch_direct_exact_where_unshadowed():
