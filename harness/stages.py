@@ -173,7 +173,7 @@ class Stages:
 
     def bar(self, total: int | None, desc: str, unit: str = "it", **kw: Any):
         """A tqdm bar (a no-op object when progress is off or stderr is not a terminal)."""
-        from tqdm.auto import tqdm
+        from tqdm import tqdm  # (the terminal bar: tqdm.auto would also import asyncio)
 
         return tqdm(
             total=total, desc=desc, unit=unit, disable=bar_disable(self.progress),

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pandas as pd
 
@@ -50,6 +53,20 @@ def test_profile_records_every_stage(tmp_path, capsys):
     assert (rows["wall_s"] > 0).all() and (rows["cpu_s"] >= 0).all()
     assert (rows["peak_rss_mb"] >= rows["rss_mb"] * 0.5).all()
     assert "it/s" not in capsys.readouterr().err  # no bars: stderr is not a terminal here
+
+
+def test_exceptions_run_imports_only_what_it_needs(tmp_path):
+    """A ``harness exceptions`` process (with its stage bars) imports none of the packages
+    only other commands, notebooks or async code need: its start-up is part of its wall."""
+    code = (
+        "import sys; from harness.cli import main; "
+        f"assert main(['exceptions', 'procedural:teacup', '--directions', '4', '--out', "
+        f"{str(tmp_path / 'o')!r}]) == 0; "
+        "print(sorted(m for m in ('asyncio', 'matplotlib', 'dask', 'distributed', 'trimesh', "
+        "'tqdm.auto', 'IPython') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]"
 
 
 def test_freed_large_arrays_go_back_to_the_system():
