@@ -9,9 +9,10 @@ and exits 2; Ctrl-C exits 130, SIGTERM 143 and SIGHUP 129, all after the same cl
 from __future__ import annotations
 
 import argparse
-import gc
+import atexit
 import importlib
 import logging
+import os
 import signal
 import sys
 import threading
@@ -64,12 +65,31 @@ def main(argv: list[str] | None = None) -> int:
     """Run the command ``argv`` (default: the process's own arguments); returns the exit
     code."""
     code = _run(argv)
-    if argv is None:
-        # The process exits next: the interpreter's final collections then skip the objects
-        # in gc's permanent generation (numba's and pandas' object graphs are large).
-        # In-process callers pass argv and keep gc as it was.
-        gc.freeze()
+    if argv is None:  # (in-process callers pass argv)
+        _exit_now(code)
     return code
+
+
+def _exit_now(code: int) -> None:
+    """End the process with ``code`` once a command is done: the exit handlers run (logging's
+    among them) and the streams are flushed, but the interpreter's teardown, which frees
+    every module and object one by one (numba's, LLVM's and pandas' graphs, the model's
+    arrays; ~0.3 s of a 100k run under load, CHANGELOG.md), is skipped: the system takes
+    the memory back at once. Returns (and the process exits normally, waiting for them)
+    while another non-daemon thread or a child process runs."""
+    mp = sys.modules.get("multiprocessing")
+    main_thread = threading.main_thread()
+    if any(t is not main_thread and not t.daemon for t in threading.enumerate()) or (
+        mp is not None and mp.active_children()
+    ):
+        return
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing left to deliver
+            pass
+    os._exit(code)
 
 
 def _run(argv: list[str] | None) -> int:

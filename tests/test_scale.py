@@ -69,6 +69,55 @@ def test_exceptions_run_imports_only_what_it_needs(tmp_path):
     assert out.stdout.strip().splitlines()[-1] == "[]"
 
 
+_EXIT_PROBE = """
+import atexit, sys, threading, time
+from harness.cli import main
+
+class Teardown:
+    def __del__(self):
+        print("interpreter teardown", flush=True)
+
+probe = Teardown()  # a module global: freed only by the interpreter's teardown
+atexit.register(lambda: print("exit handler", flush=True))
+if sys.argv[1] == "thread":
+    def late():
+        time.sleep(0.3)
+        print("thread done")
+
+    threading.Thread(target=late).start()
+sys.argv = ["harness", "--help"]
+print("buffered line")  # (stdout is a pipe: block-buffered until flushed)
+sys.exit(main())
+"""
+
+
+def test_cli_exit_skips_the_teardown_after_the_exit_handlers():
+    """``harness`` ends its process with the command's exit code after the exit handlers and
+    with its streams flushed, skipping the interpreter's teardown; with another thread still
+    running it exits normally, after that thread."""
+    run = [sys.executable, "-c", _EXIT_PROBE]
+    fast = subprocess.run([*run, "main"], capture_output=True, text=True, timeout=120)
+    assert fast.returncode == 0
+    assert "buffered line" in fast.stdout and "usage: harness" in fast.stdout
+    assert fast.stdout.rstrip().endswith("exit handler")
+    assert "interpreter teardown" not in fast.stdout
+    slow = subprocess.run([*run, "thread"], capture_output=True, text=True, timeout=120)
+    assert slow.returncode == 0
+    lines = slow.stdout.rstrip().splitlines()
+    assert "usage: harness" in slow.stdout and "thread done" in lines
+    assert lines.index("thread done") < lines.index("exit handler")
+    assert "interpreter teardown" in lines
+
+
+def test_cli_exit_code_is_the_commands():
+    out = subprocess.run(
+        [sys.executable, "-m", "harness.cli", "exceptions", "no/such/model.ply"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 2
+    assert out.stderr.startswith("harness: error:") and len(out.stderr.splitlines()) == 1
+
+
 def test_freed_large_arrays_go_back_to_the_system():
     """With the mmap threshold fixed (as ``harness exceptions`` does), arrays allocated after
     a 16 MiB one was freed are mappings of their own: freeing them lowers the RSS again
