@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pandas as pd
 
@@ -50,6 +53,69 @@ def test_profile_records_every_stage(tmp_path, capsys):
     assert (rows["wall_s"] > 0).all() and (rows["cpu_s"] >= 0).all()
     assert (rows["peak_rss_mb"] >= rows["rss_mb"] * 0.5).all()
     assert "it/s" not in capsys.readouterr().err  # no bars: stderr is not a terminal here
+
+
+def test_exceptions_run_imports_only_what_it_needs(tmp_path):
+    """A ``harness exceptions`` process (with its stage bars) imports none of the packages
+    only other commands, notebooks or async code need: its start-up is part of its wall."""
+    code = (
+        "import sys; from harness.cli import main; "
+        f"assert main(['exceptions', 'procedural:teacup', '--directions', '4', '--out', "
+        f"{str(tmp_path / 'o')!r}]) == 0; "
+        "print(sorted(m for m in ('asyncio', 'matplotlib', 'dask', 'distributed', 'trimesh', "
+        "'tqdm.auto', 'IPython') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]"
+
+
+_EXIT_PROBE = """
+import atexit, sys, threading, time
+from harness.cli import main
+
+class Teardown:
+    def __del__(self):
+        print("interpreter teardown", flush=True)
+
+probe = Teardown()  # a module global: freed only by the interpreter's teardown
+atexit.register(lambda: print("exit handler", flush=True))
+if sys.argv[1] == "thread":
+    def late():
+        time.sleep(0.3)
+        print("thread done")
+
+    threading.Thread(target=late).start()
+sys.argv = ["harness", "--help"]
+print("buffered line")  # (stdout is a pipe: block-buffered until flushed)
+sys.exit(main())
+"""
+
+
+def test_cli_exit_skips_the_teardown_after_the_exit_handlers():
+    """``harness`` ends its process with the command's exit code after the exit handlers and
+    with its streams flushed, skipping the interpreter's teardown; with another thread still
+    running it exits normally, after that thread."""
+    run = [sys.executable, "-c", _EXIT_PROBE]
+    fast = subprocess.run([*run, "main"], capture_output=True, text=True, timeout=120)
+    assert fast.returncode == 0
+    assert "buffered line" in fast.stdout and "usage: harness" in fast.stdout
+    assert fast.stdout.rstrip().endswith("exit handler")
+    assert "interpreter teardown" not in fast.stdout
+    slow = subprocess.run([*run, "thread"], capture_output=True, text=True, timeout=120)
+    assert slow.returncode == 0
+    lines = slow.stdout.rstrip().splitlines()
+    assert "usage: harness" in slow.stdout and "thread done" in lines
+    assert lines.index("thread done") < lines.index("exit handler")
+    assert "interpreter teardown" in lines
+
+
+def test_cli_exit_code_is_the_commands():
+    out = subprocess.run(
+        [sys.executable, "-m", "harness.cli", "exceptions", "no/such/model.ply"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 2
+    assert out.stderr.startswith("harness: error:") and len(out.stderr.splitlines()) == 1
 
 
 def test_freed_large_arrays_go_back_to_the_system():
