@@ -8,6 +8,7 @@ and exits 2; Ctrl-C exits 130, SIGTERM 143 and SIGHUP 129, all after the same cl
 
 from __future__ import annotations
 
+import _thread
 import argparse
 import atexit
 import importlib
@@ -16,6 +17,8 @@ import os
 import signal
 import sys
 import threading
+from collections.abc import Callable
+from typing import Any
 
 from harness.errors import HarnessError
 
@@ -26,6 +29,10 @@ COMMANDS = [
     "harness.commands.sweep",
     "harness.commands.solve",
 ]
+
+
+REDELIVER_DELAY = 1e-3
+"""Seconds after which a signal whose exception was ignored is delivered again."""
 
 
 class Terminated(KeyboardInterrupt):
@@ -39,6 +46,38 @@ class Terminated(KeyboardInterrupt):
 
 def _on_signal(signum: int, frame: object) -> None:
     raise Terminated(signum)
+
+
+def _redelivering(previous: Callable[[Any], object]) -> Callable[[Any], None]:
+    """A ``sys.unraisablehook``: a signal's exception that Python had to ignore (its
+    handler ran inside a weakref callback or a finaliser, whose exceptions cannot
+    propagate) is signalled to the main thread again a millisecond later, from a timer
+    thread, when the callback has ended (raised from the hook itself it would be ignored
+    again), so the run still stops; anything else goes to ``previous``."""
+
+    def hook(unraisable: Any) -> None:
+        exc = unraisable.exc_value
+        if isinstance(exc, KeyboardInterrupt):
+            signum = exc.signum if isinstance(exc, Terminated) else signal.SIGINT
+            timer = threading.Timer(REDELIVER_DELAY, _thread.interrupt_main, (signum,))
+            timer.daemon = True
+            timer.start()
+        else:
+            previous(unraisable)
+
+    hook.redelivers_signals = True  # type: ignore[attr-defined]
+    return hook
+
+
+def install_signal_handlers() -> None:
+    """SIGTERM and SIGHUP raise :class:`Terminated` in the main thread (Ctrl-C raises
+    ``KeyboardInterrupt`` as usual), and a signal whose exception was ignored is delivered
+    again (:func:`_redelivering`)."""
+    for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is not None:
+            signal.signal(sig, _on_signal)
+    if not getattr(sys.unraisablehook, "redelivers_signals", False):
+        sys.unraisablehook = _redelivering(sys.unraisablehook)
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -102,9 +141,7 @@ def _run(argv: list[str] | None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
-            if sig is not None:
-                signal.signal(sig, _on_signal)
+        install_signal_handlers()
     try:
         return int(args.func(args) or 0)
     except HarnessError as exc:

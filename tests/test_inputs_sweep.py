@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
+import textwrap
 
 import pytest
 from test_sweep import _cli, _finished, _sleepy_sweep, wait_for
@@ -37,6 +40,48 @@ def test_signal_ends_every_child_quietly(tmp_path, sig):
     finished = _finished(root)
     assert 1 <= len(finished) < len(jobs)
     assert {p.name for p in (root / "jobs").iterdir()} == finished
+
+
+_IGNORED_SIGNAL = textwrap.dedent(
+    """
+    import signal, sys, weakref
+    from harness import cli
+
+    cli.install_signal_handlers()
+
+    class Probe:
+        pass
+
+    def callback(ref):
+        signal.raise_signal(signal.SIG)
+        n = 0
+        for _ in range(1000):  # the handler runs here, where its exception is ignored
+            n += 1
+
+    probe = Probe()
+    ref = weakref.ref(probe, callback)
+    try:
+        del probe
+        n = 0
+        for _ in range(100000):
+            n += 1
+    except KeyboardInterrupt as exc:
+        print(type(exc).__name__, getattr(exc, "signum", signal.SIGINT))
+        sys.exit(0)
+    print("lost")
+    """
+)
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGHUP"])
+def test_a_signal_raised_inside_a_weakref_callback_still_stops_the_run(sig):
+    """The signal's exception in a callback, where Python ignores it (CI saw a sweep finish
+    with exit 0 after SIGHUP), is delivered again, once, with nothing on stderr."""
+    code = _IGNORED_SIGNAL.replace("signal.SIG)", f"signal.{sig})")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    want = "KeyboardInterrupt" if sig == "SIGINT" else "Terminated"
+    assert proc.stdout.split() == [want, str(int(getattr(signal, sig)))], proc.stdout + proc.stderr
+    assert proc.returncode == 0 and not proc.stderr, proc.stderr
 
 
 def test_unreachable_scheduler_writes_nothing(tmp_path, capsys):
