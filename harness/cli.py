@@ -8,7 +8,6 @@ and exits 2; Ctrl-C exits 130, SIGTERM 143 and SIGHUP 129, all after the same cl
 
 from __future__ import annotations
 
-import _thread
 import argparse
 import atexit
 import importlib
@@ -51,15 +50,15 @@ def _on_signal(signum: int, frame: object) -> None:
 def _redelivering(previous: Callable[[Any], object]) -> Callable[[Any], None]:
     """A ``sys.unraisablehook``: a signal's exception that Python had to ignore (its
     handler ran inside a weakref callback or a finaliser, whose exceptions cannot
-    propagate) is signalled to the main thread again a millisecond later, from a timer
-    thread, when the callback has ended (raised from the hook itself it would be ignored
-    again), so the run still stops; anything else goes to ``previous``."""
+    propagate) is sent to the process again a millisecond later, from a timer thread, when
+    the callback has ended (sent from the hook itself, its handler would run inside the hook
+    and be ignored again), so the run still stops; anything else goes to ``previous``."""
 
     def hook(unraisable: Any) -> None:
         exc = unraisable.exc_value
         if isinstance(exc, KeyboardInterrupt):
             signum = exc.signum if isinstance(exc, Terminated) else signal.SIGINT
-            timer = threading.Timer(REDELIVER_DELAY, _thread.interrupt_main, (signum,))
+            timer = threading.Timer(REDELIVER_DELAY, os.kill, (os.getpid(), signum))
             timer.daemon = True
             timer.start()
         else:

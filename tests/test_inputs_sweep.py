@@ -44,7 +44,7 @@ def test_signal_ends_every_child_quietly(tmp_path, sig):
 
 _IGNORED_SIGNAL = textwrap.dedent(
     """
-    import signal, sys, weakref
+    import signal, sys, time, weakref
     from harness import cli
 
     cli.install_signal_handlers()
@@ -62,9 +62,9 @@ _IGNORED_SIGNAL = textwrap.dedent(
     ref = weakref.ref(probe, callback)
     try:
         del probe
-        n = 0
-        for _ in range(100000):
-            n += 1
+        deadline = time.monotonic() + 30  # busy, not asleep: the GIL changes hands
+        while time.monotonic() < deadline:
+            pass
     except KeyboardInterrupt as exc:
         print(type(exc).__name__, getattr(exc, "signum", signal.SIGINT))
         sys.exit(0)
