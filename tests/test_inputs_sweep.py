@@ -48,6 +48,7 @@ _IGNORED_SIGNAL = textwrap.dedent(
     from harness import cli
 
     cli.install_signal_handlers()
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # ignored if started in the background
 
     class Probe:
         pass
