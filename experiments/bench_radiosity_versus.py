@@ -14,7 +14,8 @@ computed there if missing). Writes under ``results/bench_radiosity/`` (``--out``
   the saved reference: overall L1 and the statue's object-relative L1, wall and CPU seconds
   side by side in one process, and for each solver row the gather's CPU seconds at its
   overall L1 (``gather_cpu_at_L1``, log-log interpolation between the measured gather
-  rows, none outside them) and the ratio (``cpu_ratio_to_gather``); the plot's axis is CPU
+  rows, none outside them) and the ratio (``cpu_ratio_to_gather``), the same per object by
+  its own L1 (``cpu_ratio_to_gather_<object>``); the plot's axis is CPU
   seconds; ``reference_noise.csv`` the reference's own noise overall and
   per object. ``--keep-solutions`` also saves every row's per-face radiosity
   (``solutions/NN.npy``, column ``solution``), and ``--rescore DIR`` scores such a run's
@@ -168,7 +169,7 @@ def rescore(src: Path, scene_path: str, ref_dir: Path, out: Path) -> pd.DataFram
         raise SystemExit(f"{ref_dir}: no faces.csv (a reference folder)")
     B_ref, noise_ref = saved_reference(scene, ref_dir, 0)[:2]
     reference_noise(scene, B_ref, noise_ref, out / "reference_noise.csv")
-    df = df.drop(columns=["gather_cpu_at_L1", "cpu_ratio_to_gather"], errors="ignore")
+    df = df.drop(columns=[c for c in df if c.startswith(("gather_cpu_at_L1", "cpu_ratio_to"))])
     for i, name in enumerate(df["solution"]):
         for k, v in score(scene, np.load(src / "solutions" / name), B_ref).items():
             df.loc[i, k] = v
@@ -179,20 +180,31 @@ def rescore(src: Path, scene_path: str, ref_dir: Path, out: Path) -> pd.DataFram
 
 
 def gather_ratio(df: pd.DataFrame) -> pd.DataFrame:
-    """Add ``gather_cpu_at_L1`` and ``cpu_ratio_to_gather`` to the non-gather rows.
+    """Add ``gather_cpu_at_L1`` and ``cpu_ratio_to_gather`` to the non-gather rows, and
+    ``gather_cpu_at_L1_<object>`` and ``cpu_ratio_to_gather_<object>`` for each object's
+    ``L1_<object>`` column (not its quintiles; an object whose gather L1 is 0, the
+    light, gets none).
 
-    The gather's CPU seconds at a row's overall L1, interpolated linearly in log-log between
-    the two measured gather rows whose L1 bracket it (NaN outside the measured range: no
+    The gather's CPU seconds at a row's L1, interpolated linearly in log-log between the
+    two measured gather rows whose L1 bracket it (NaN outside the measured range: no
     extrapolation), and the row's CPU seconds over it.
     """
-    g = df[df["method"] == "gather"].sort_values("L1")
+    g = df[df["method"] == "gather"]
     out = df.copy()
-    out["gather_cpu_at_L1"] = np.nan
-    if len(g) >= 2:
-        x, y = np.log(g["L1"].to_numpy()), np.log(g["cpu_seconds"].to_numpy())
-        mine = (out["method"] != "gather") & out["L1"].between(g["L1"].min(), g["L1"].max())
-        out.loc[mine, "gather_cpu_at_L1"] = np.exp(np.interp(np.log(out.loc[mine, "L1"]), x, y))
-    out["cpu_ratio_to_gather"] = out["cpu_seconds"] / out["gather_cpu_at_L1"]
+    objects = [c[3:] for c in df if c.startswith("L1_") and "_q" not in c]
+    for col, tail in [("L1", ""), *((f"L1_{o}", f"_{o}") for o in objects)]:
+        gs = g[g[col] > 0].sort_values(col)
+        if tail and len(gs) < 2:
+            continue
+        at = np.full(len(out), np.nan)
+        if len(gs) >= 2:
+            x, y = np.log(gs[col].to_numpy()), np.log(gs["cpu_seconds"].to_numpy())
+            mine = (
+                (out["method"] != "gather") & out[col].between(gs[col].min(), gs[col].max())
+            ).to_numpy()
+            at[mine] = np.exp(np.interp(np.log(out[col].to_numpy()[mine]), x, y))
+        out[f"gather_cpu_at_L1{tail}"] = at
+        out[f"cpu_ratio_to_gather{tail}"] = out["cpu_seconds"] / at
     return out
 
 

@@ -25,6 +25,27 @@ def test_gather_ratio_interpolates_in_log_log():
     assert out["gather_cpu_at_L1"].iloc[[0, 1, 3, 4]].isna().all()
 
 
+def test_gather_ratio_per_object_uses_that_objects_l1():
+    """Each object's ratio interpolates the gather's rows by that object's own L1 (the
+    overall ratio unchanged by the object columns); an object the gather never errs on
+    (L1 0, an emitter) gets no columns."""
+    df = pd.DataFrame(
+        {
+            "method": ["gather", "gather", "solver"],
+            "L1": [0.01, 0.005, np.sqrt(0.01 * 0.005)],
+            "L1_statue": [0.08, 0.02, 0.04],
+            "L1_statue_q1": [0.1, 0.05, 0.07],
+            "L1_light": [0.0, 0.0, 0.0],
+            "cpu_seconds": [10.0, 40.0, 4.0],
+        }
+    )
+    out = gather_ratio(df)
+    np.testing.assert_allclose(out["cpu_ratio_to_gather"].iloc[2], 0.2, rtol=1e-12)
+    np.testing.assert_allclose(out["gather_cpu_at_L1_statue"].iloc[2], 20.0, rtol=1e-12)
+    np.testing.assert_allclose(out["cpu_ratio_to_gather_statue"].iloc[2], 0.2, rtol=1e-12)
+    assert "cpu_ratio_to_gather_light" not in out and "cpu_ratio_to_gather_statue_q1" not in out
+
+
 def test_rescore_scores_saved_solutions_against_another_reference(tmp_path):
     """``--rescore``: the saved rows' errors are recomputed against the new reference (each
     equal to :func:`score` of the saved ``B``), their times kept, and the ratio redone."""
