@@ -241,9 +241,9 @@ def test_samples_follow_epsilon():
     eps = [1e-2, 1e-3, 1e-4, 3e-5, 1e-5, 1e-7, 1e-9]
     got = [samples_for(e) for e in eps]
     assert all(a[0] <= b[0] and a[1] <= b[1] for a, b in itertools.pairwise(got))
-    assert samples_for(1e-6) == (320, 160)
-    assert samples_for(1e-9) == (1024, 512)  # 3,200 and 1,600, clamped
-    assert samples_for(1e-5) == (round(32 * 10**0.5), round(16 * 10**0.5))
+    assert samples_for(1e-6) == (160, 160)
+    assert samples_for(1e-9) == (512, 512)  # 1,600 and 1,600, clamped
+    assert samples_for(1e-5) == (round(16 * 10**0.5), round(16 * 10**0.5))
 
 
 def test_links_stop_at_the_floor_under_the_converged_gather():

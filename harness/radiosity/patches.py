@@ -390,6 +390,20 @@ def patch_irradiance(hits, offsets, u, w, R, start, end, gorder, normals, out): 
     """
     V = np.empty((3, 3))
     for g in range(len(start)):
+        if end[g] - start[g] == 1:  # n_f = n̄ and n̄ · u_r = 1: n_f · V is the plain sum
+            f = gorder[start[g]]
+            wf = w[f]
+            s0 = s1 = s2 = 0.0
+            for k in range(offsets[g], offsets[g + 1]):
+                j = hits[k]
+                if j >= 0:
+                    s0 += R[j, 0]
+                    s1 += R[j, 1]
+                    s2 += R[j, 2]
+            out[f, 0] = max(0.0, s0 / wf) if wf > 0.0 else 0.0
+            out[f, 1] = max(0.0, s1 / wf) if wf > 0.0 else 0.0
+            out[f, 2] = max(0.0, s2 / wf) if wf > 0.0 else 0.0
+            continue
         V[:] = 0.0
         for k in range(offsets[g], offsets[g + 1]):
             j = hits[k]

@@ -30,6 +30,7 @@ start, so fewer passes. Its noise is that of the rays (and of the direct light),
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from harness.radiosity.patches import (
@@ -49,12 +50,16 @@ SALT = 0xF1A7
 MIN_RAYS = 1 << 16
 """Fewest gather rays in all: a scene of few faces gets more rays per face (they cost little
 there, and its energy balance is the mean of few faces' estimates)."""
-GATHER_EXTRA = 1.0
-"""Rays beyond the pilot's ``N`` per patch, as a share of the pilot's: half the rays then
-follow ``A ρ σ`` (measured at 400k, 0.5 / 1 / 2: CHANGELOG.md)."""
-GATHER_BOOST = 1024
-"""Most rays of a patch in pilot units ``N``: it only bounds the memory (28 bytes per ray)
-where one patch's ``A ρ σ`` dwarfs the others'."""
+GATHER_EXTRA = 3.0
+"""Rays beyond the pilot's ``N`` per patch, as a share of the pilot's: three quarters of the
+rays then follow ``A ρ σ``. The pilot is only the floor of every patch and the sample of its
+``σ`` (16 rays estimate it to ~18%, and the allocation depends on ``σ^(2/3)``); at the
+default it was 32 of a 64-ray budget per patch, which held the statue's patches at their
+floor (mean 37.5 rays) above the optimum. A 16-ray pilot with this share spends the same
+rays (measurements: CHANGELOG.md)."""
+GATHER_BOOST = 2048
+"""Most rays of a patch in pilot units ``N`` (32k at the default): it only bounds the memory
+(28 bytes per ray) where one patch's ``A ρ σ`` dwarfs the others'."""
 MAX_PASSES = 1000
 """Most Jacobi passes of a convergence-controlled gather (``passes=0``)."""
 
@@ -175,12 +180,24 @@ def _merge(h1, u1, c1, h2, u2, c2):
     """Two ray sets per patch (``c1``, ``c2`` rays each) as one: patch ``g``'s first set,
     then its second, at ``offsets[g]:offsets[g + 1]``."""
     offsets = np.concatenate([[0], np.cumsum(c1 + c2)]).astype(np.int64)
-    o1 = np.concatenate([[0], np.cumsum(c1)])
-    o2 = np.concatenate([[0], np.cumsum(c2)])
-    p1 = np.repeat(offsets[:-1] - o1[:-1], c1) + np.arange(o1[-1])
-    p2 = np.repeat(offsets[:-1] + c1 - o2[:-1], c2) + np.arange(o2[-1])
+    o1 = np.concatenate([[0], np.cumsum(c1)]).astype(np.int64)
+    o2 = np.concatenate([[0], np.cumsum(c2)]).astype(np.int64)
     hits = np.empty(offsets[-1], h1.dtype)
     u = np.empty((offsets[-1], 3))
-    hits[p1], hits[p2] = h1, h2
-    u[p1], u[p2] = u1, u2
+    _interleave(h1, u1, o1, h2, u2, o2, offsets, hits, u)
     return hits, offsets, u
+
+
+@numba.njit(cache=True)
+def _interleave(h1, u1, o1, h2, u2, o2, offsets, hits, u):
+    """:func:`_merge`'s copy: per patch, its rows of the first set, then of the second."""
+    for g in range(len(offsets) - 1):
+        p = offsets[g]
+        for k in range(o1[g], o1[g + 1]):
+            hits[p] = h1[k]
+            u[p, 0], u[p, 1], u[p, 2] = u1[k, 0], u1[k, 1], u1[k, 2]
+            p += 1
+        for k in range(o2[g], o2[g + 1]):
+            hits[p] = h2[k]
+            u[p, 0], u[p, 1], u[p, 2] = u2[k, 0], u2[k, 1], u2[k, 2]
+            p += 1

@@ -101,7 +101,7 @@ for how a link is evaluated and :mod:`harness.radiosity.volume` for the node spa
   elsewhere) and reweighted to each face's normal, so their cost follows the patches
   rather than the faces; a patch in penumbra takes its direct light face by face.
 * **Epsilon is the accuracy knob.** Without explicit ``final_rays`` /
-  ``direct_samples``, both scale as ``ε^(-1/2)`` from 32 / 16 at the default
+  ``direct_samples``, both scale as ``ε^(-1/2)`` from 16 / 16 at the default
   (:func:`samples_for`), so the gather's noise falls with epsilon as the links' error does;
   below the default the patches' size and cone shrink as ``ε^(1/2)``, to one face per patch
   at :data:`PATCH_EPSILON_END` (:func:`patches_for`).
@@ -163,10 +163,11 @@ DEFAULT_DIRECT_SAMPLES = 16
 0: the links carry the emitters' light too, as in the thesis), at the default epsilon
 (:func:`samples_for` scales it with epsilon; a patch in partial shadow takes them per face)."""
 
-DEFAULT_FINAL_RAYS = 32
-"""Cosine rays per gather patch of the final ray gather (:mod:`.ray_gather`), iterated to
-convergence, at the default epsilon (:func:`samples_for` scales it with epsilon)."""
-SAMPLE_LIMITS = ((8, 1024), (4, 512))
+DEFAULT_FINAL_RAYS = 16
+"""Pilot cosine rays per gather patch of the final ray gather (:mod:`.ray_gather`, three
+times as many again by area × deviation), iterated to convergence, at the default epsilon
+(:func:`samples_for` scales it with epsilon)."""
+SAMPLE_LIMITS = ((4, 512), (4, 512))
 """Least and most final-gather rays and light samples that :func:`samples_for` gives (the
 most are reached at ε 1e-7; the gather keeps 28 bytes per ray, so the rays per patch times
 the patches bound its memory)."""
@@ -339,7 +340,8 @@ def solve(  # noqa: PLR0913 (the public keyword API, one option per CLI flag)
         (:mod:`harness.radiosity.direct`); 0: the links carry the emitters' light as well;
         None: :func:`samples_for` ``epsilon``.
     final_rays : int, optional
-        Pilot cosine rays per patch (as many again by area × deviation) of the gather from the
+        Pilot cosine rays per patch (three times as many again by area × deviation,
+        :data:`~harness.radiosity.ray_gather.GATHER_EXTRA`) of the gather from the
         converged solution (:mod:`harness.radiosity.ray_gather`, after the pair gather if
         both are on); 0: none, the faces keep their share of the hierarchy's flux; None:
         :func:`samples_for` ``epsilon``.
