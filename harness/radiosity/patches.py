@@ -328,18 +328,18 @@ def patch_hits(
             cs = np.stack([rad * np.cos(phi), rad * np.sin(phi)], -1)
             dirs, u = np.empty((len(g) * n, 3)), np.empty((len(g) * n, 3))
             keep = np.empty(len(g) * n, np.bool_)
+            fn = mesh_normals[face]
             _cosine_rays(
-                np.ascontiguousarray(patches.normal[g]), uv, cs, mesh_normals[face], COS_FLOOR,
-                dirs, u, keep,
-            )  # fmt: skip
-            idx = (offsets[g, None] + np.arange(n)).ravel()
-            k = np.flatnonzero(keep)
-            origins = offset_origins(pts[k], mesh_normals[face[k]], dirs[k], launch)
-            h, cast = trace_first_hits(
-                rays, mesh_normals, origins, dirs[k], face[k], step, coincident
+                np.ascontiguousarray(patches.normal[g]), uv, cs, fn, COS_FLOOR, dirs, u, keep
             )
-            hits[idx[k]] = h
-            u_all[idx[k]] = u[k]
+            idx = (offsets[g, None] + np.arange(n)).ravel()
+            if not keep.all():  # rays below their origin face (a patch of several faces)
+                k = np.flatnonzero(keep)
+                pts, fn, dirs, face, u, idx = pts[k], fn[k], dirs[k], face[k], u[k], idx[k]
+            origins = offset_origins(pts, fn, dirs, launch)
+            h, cast = trace_first_hits(rays, mesh_normals, origins, dirs, face, step, coincident)
+            hits[idx] = h
+            u_all[idx] = u
             total += cast
     return hits, offsets, u_all, total
 
