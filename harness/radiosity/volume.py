@@ -29,7 +29,6 @@ within an object, so a descending sort of an object's nodes is a top-down order.
 
 from __future__ import annotations
 
-import itertools
 import logging
 import time
 from dataclasses import dataclass
@@ -169,13 +168,82 @@ PARALLEL = 1e-4
 candidates for coincident faces (then checked by the distance of their corners)."""
 
 
+_MIX = np.array([1, 1 << 13, 1 << 26, 1 << 39], np.int64)
+"""Weights of a 4-D grid cell's integer coordinates in its int64 code (wrapping: equal cells
+have equal codes; two cells sharing a code only add candidates)."""
+
+
+def _code(c: np.ndarray) -> np.ndarray:
+    """(n,) int64 codes of (n, 4) integer-valued float cell coordinates."""
+    c = np.clip(c, -(2.0**62), 2.0**62).astype(np.int64)
+    return c[:, 0] * _MIX[0] + c[:, 1] * _MIX[1] + c[:, 2] * _MIX[2] + c[:, 3] * _MIX[3]
+
+
+def _in(a: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """Whether each of the int64 ``a`` is in the sorted ``table`` (few entries)."""
+    if not len(table):
+        return np.zeros(len(a), bool)
+    bits = np.zeros(1 << 16, bool)  # a one-hash pre-check: most of ``a`` misses it
+    bits[(table * -7046029254386353131).view(np.uint64) >> np.uint64(48)] = True
+    out = bits[(a * -7046029254386353131).view(np.uint64) >> np.uint64(48)]
+    i = np.flatnonzero(out)
+    out[i] = table[np.minimum(np.searchsorted(table, a[i]), len(table) - 1)] == a[i]
+    return out
+
+
+def _unique(a: np.ndarray) -> np.ndarray:
+    """The sorted distinct values of the int64 ``a`` (``np.unique`` hashes: slower here)."""
+    a = np.sort(a)
+    keep = np.ones(len(a), bool)
+    keep[1:] = a[1:] != a[:-1]
+    return a[keep]
+
+
+_CELL = 16.0
+"""Grid cell width of :func:`_close_pairs`, over its grown radius (at least 2)."""
+
+
+def _close_pairs(
+    a: np.ndarray, b: np.ndarray, r: float, same: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (i, j) with ``a[i]``, ``b[j]`` within ``r``, as the k-d tree tests it.
+
+    Only rows that share a cell with a row of the other side's cells grown by ``m > r``
+    (a grid of ``_CELL · m`` cells: every pair within ``r`` has both) go into the two trees.
+    ``same``: ``b`` is the negation of ``a``, whose pairs are symmetric (one side's rows
+    serve for both). ``a``, ``b`` : (n, 4), (k, 4) float; returns two (p,) int64.
+    """
+    if not len(a) or not len(b):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    # Grown by r and by more than the rounding of r, of a -+ m and of / s.
+    m = r * (1.0 + 1e-3) + 16.0 * np.finfo(float).eps * max(np.abs(a).max(), np.abs(b).max())
+    s = _CELL * m
+    lo = np.floor((a - m) / s)
+    up = (np.floor((a + m) / s) > lo).astype(np.int64)  # also the next cell in that axis
+    base, bits = _code(lo), up[:, 0] | up[:, 1] << 1 | up[:, 2] << 2 | up[:, 3] << 3
+    rows, codes, split = [np.arange(len(a))], [base], np.flatnonzero(bits)
+    for step in range(1, 16):  # the 2-16 cells around each row, by the axes stepped
+        i = split[bits[split] & step == step]
+        rows.append(i)
+        codes.append(base[i] + _MIX[[k for k in range(4) if step >> k & 1]].sum())
+    row, code, cb = np.concatenate(rows), np.concatenate(codes), _code(np.floor(b / s))
+    both = np.sort(np.concatenate([_unique(code), _unique(cb)]), kind="stable")  # a merge
+    hit = both[:-1][both[1:] == both[:-1]]
+    jb = np.flatnonzero(_in(cb, hit))
+    ia = jb if same else np.flatnonzero(np.bincount(row[_in(code, hit)], minlength=len(a)))
+    if not len(ia) or not len(jb):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    h = cKDTree(a[ia]).sparse_distance_matrix(cKDTree(b[jb]), r, output_type="ndarray")
+    return ia[h["i"]], jb[h["j"]]
+
+
 def coincident_faces(
     tri: np.ndarray, normals: np.ndarray, face_object: np.ndarray, tol: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Candidate coincident faces: covers (same facing, a later object) and twins (facing back).
 
     Two faces are candidates when their planes agree: ``(L n, n·c)`` within
-    ``PARALLEL · L`` (a k-d tree; ``L`` the faces' bounding-box diagonal, ``c`` the
+    ``PARALLEL · L`` (Euclidean, 4-D; ``L`` the faces' bounding-box diagonal, ``c`` the
     centroid; opposite normals and offsets for twins), the three corners of one lie
     within ``tol`` of the other's plane, and their bounding boxes grown by ``tol``
     overlap. Whether a given point lies on a candidate is decided per point
@@ -186,6 +254,9 @@ def coincident_faces(
     * A *twin* of ``f`` faces the other way (any object, also ``f``'s own): the
       two are the front and back of one sheet; a ray reaching ``f``'s back there
       reaches the twin's front.
+
+    The plane keys within ``PARALLEL · L`` are found by k-d trees of only the faces that
+    a grid of cells admits (:func:`_close_pairs`).
 
     Parameters
     ----------
@@ -203,39 +274,27 @@ def coincident_faces(
         in increasing face id, likewise the twins.
     """
     F = len(tri)
-    lo, hi = tri.min(axis=1), tri.max(axis=1)
+    t0, t1, t2 = tri[:, 0], tri[:, 1], tri[:, 2]
+    lo, hi = np.minimum(np.minimum(t0, t1), t2), np.maximum(np.maximum(t0, t1), t2)
     L = float(np.linalg.norm(hi.max(axis=0) - lo.min(axis=0))) if F else 0.0
     live = np.flatnonzero(np.linalg.norm(normals, axis=1) > 0.5)
     nl = normals[live]
-    key = np.column_stack([L * nl, np.einsum("ij,ij->i", nl, tri[live].mean(axis=1))])
+    centre = ((t0 + t1 + t2) / 3.0)[live]  # tri.mean(axis=1), the same sum order
+    key = np.column_stack([L * nl, np.einsum("ij,ij->i", nl, centre)])
     obj = face_object[live]
 
     r = 2.0 * PARALLEL * L
-    tree = cKDTree(key) if len(live) and L > 0 else None
-
-    def near(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pairs (i, j) of live indices, ``i`` in ``q``, whose keys are within ``r``."""
-        found = tree.query_ball_point(key[q], r)
-        n = np.fromiter(map(len, found), np.int64, len(found))
-        return np.repeat(q, n), np.fromiter(itertools.chain.from_iterable(found), np.int64, n.sum())
-
-    def covers_of(o: int) -> np.ndarray:  # pairs (f in object o, g in a later object)
-        mine, other = np.flatnonzero(obj == o), np.flatnonzero(obj > o)
-        if not len(mine) or not len(other):
-            return np.zeros((0, 2), np.int64)
-        if len(mine) <= len(other):  # query the smaller side against the one tree
-            i, j = near(mine)
-            i, j = i[obj[j] > o], j[obj[j] > o]
-        else:
-            j, i = near(other)
-            i, j = i[obj[i] == o], j[obj[i] == o]
-        return np.stack([live[i], live[j]], axis=1).astype(np.int64)
-
     covers, twins = [], []
-    if tree is not None:
-        covers = [covers_of(o) for o in np.unique(obj)[:-1]]
-        hits = tree.sparse_distance_matrix(cKDTree(-key), r, output_type="ndarray")
-        twins = [np.stack([live[hits["i"].astype(np.int64)], live[hits["j"].astype(np.int64)]], 1)]
+    if len(live) and L > 0:
+        for o in np.unique(obj)[:-1]:  # pairs (f in object o, g in a later object)
+            mine, other = np.flatnonzero(obj == o), np.flatnonzero(obj > o)
+            if len(mine) <= len(other):  # grow the cells of the smaller side
+                i, j = _close_pairs(key[mine], key[other], r)
+            else:
+                j, i = _close_pairs(key[other], key[mine], r)
+            covers.append(np.stack([live[mine[i]], live[other[j]]], axis=1))
+        i, j = _close_pairs(key, -key, r, same=True)
+        twins = [np.stack([live[i], live[j]], axis=1)]
 
     def csr(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         p = np.concatenate([np.zeros((0, 2), np.int64), *parts])
