@@ -17,7 +17,14 @@ from harness.procedural import sphere
 from harness.radiosity.reference_rays import coincident_of, coincident_tol
 from harness.radiosity.rooms import ceiling_light, room
 from harness.radiosity.scene import make_scene, transform_mesh
-from harness.radiosity.volume import _CELL, PARALLEL, _close_pairs, coincident_faces
+from harness.radiosity.volume import (
+    _CELL,
+    PARALLEL,
+    _cells,
+    _close_pairs,
+    _margin,
+    coincident_faces,
+)
 
 
 def brute_force(tri, normals, face_object, tol):
@@ -191,27 +198,31 @@ def test_coincident_faces_match_the_kdtree_search_bit_for_bit(make):
         assert 0.2 < (paired > 0).mean() < 0.8
 
 
-@pytest.mark.parametrize("same", [False, True])
-def test_cell_filter_drops_no_pair(same):
+@pytest.mark.parametrize("case", ["two sets", "few against many", "negated"])
+def test_cell_filter_drops_no_pair(case):
     """Pairs 0.9–1.1 r apart across the corners of the grid's cells (any of the
     coordinates into the next cell, either way, or not; in one axis only for half of them;
-    one set far from 0): the pairs after the cell pre-filter equal the two full trees'."""
+    the two sets far from 0): the pairs after the cell pre-filter equal the full trees'."""
     rng = np.random.default_rng(3)
     r, n = 0.01, 4000
     s = _CELL * r * (1.0 + 1e-3)
     corner = rng.integers(-30, 31, (n, 4)) * s  # mostly one pair per corner
-    if not same:
+    if case != "negated":
         corner[:, 3] += np.round(50.0 / s) * s
     sign = rng.choice([-1.0, 1.0], (n, 4))
     p = corner - sign * rng.uniform(0.0, r, (n, 4))  # near a cell corner
     d = np.abs(rng.normal(size=(n, 4)))
     d[: n // 2] = np.eye(4)[rng.integers(0, 4, n // 2)]
     d *= sign * rng.uniform(0.9 * r, 1.1 * r, (n, 1)) / np.linalg.norm(d, axis=1, keepdims=True)
-    a, b = (np.concatenate([p, -(p + d)]), None) if same else (p, p + d)
-    b = -a if same else b
+    if case == "negated":
+        a = np.concatenate([p, -(p + d)])
+        b = -a
+    else:
+        a, b = p[: n // 200] if case == "few against many" else p, p + d  # 20: few cells
     h = cKDTree(a).sparse_distance_matrix(cKDTree(b), r, output_type="ndarray")
-    i, j = _close_pairs(a, b, r, same)
-    assert len(h) > n / 3
+    m = _margin(r, np.concatenate([a, b]))
+    i, j = _close_pairs(a, b, r, m, _cells(b, m), case == "negated")
+    assert len(h) > len(a) / 3
     got = np.sort(i * len(b) + j)
     np.testing.assert_array_equal(got, np.sort(h["i"].astype(np.int64) * len(b) + h["j"]))
 

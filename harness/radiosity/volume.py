@@ -180,10 +180,10 @@ def _code(c: np.ndarray) -> np.ndarray:
 
 
 def _in(a: np.ndarray, table: np.ndarray) -> np.ndarray:
-    """Whether each of the int64 ``a`` is in the sorted ``table`` (few entries)."""
+    """Whether each of the int64 ``a`` is in the sorted ``table`` (fast when that is small)."""
     if not len(table):
         return np.zeros(len(a), bool)
-    bits = np.zeros(1 << 16, bool)  # a one-hash pre-check: most of ``a`` misses it
+    bits = np.zeros(1 << 16, bool)  # a pre-check by a Fibonacci hash: most of ``a`` misses
     bits[(table * -7046029254386353131).view(np.uint64) >> np.uint64(48)] = True
     out = bits[(a * -7046029254386353131).view(np.uint64) >> np.uint64(48)]
     i = np.flatnonzero(out)
@@ -203,20 +203,36 @@ _CELL = 16.0
 """Grid cell width of :func:`_close_pairs`, over its grown radius (at least 2)."""
 
 
+def _margin(r: float, x: np.ndarray) -> float:
+    """``r`` grown past the rounding of the trees' test and of ``(x -+ m) / s`` (x: all keys)."""
+    return r * (1.0 + 1e-3) + 16.0 * np.finfo(float).eps * float(np.abs(x).max())
+
+
+def _cells(x: np.ndarray, m: float) -> np.ndarray:
+    """(n,) int64 codes of the grid cells of the (n, 4) points ``x`` (:func:`_close_pairs`)."""
+    return _code(np.floor(x / (_CELL * m)))
+
+
 def _close_pairs(
-    a: np.ndarray, b: np.ndarray, r: float, same: bool = False
+    a: np.ndarray, b: np.ndarray, r: float, m: float, cb: np.ndarray, same: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pairs (i, j) with ``a[i]``, ``b[j]`` within ``r``, as the k-d tree tests it.
 
-    Only rows that share a cell with a row of the other side's cells grown by ``m > r``
-    (a grid of ``_CELL · m`` cells: every pair within ``r`` has both) go into the two trees.
-    ``same``: ``b`` is the negation of ``a``, whose pairs are symmetric (one side's rows
-    serve for both). ``a``, ``b`` : (n, 4), (k, 4) float; returns two (p,) int64.
+    Only the rows of ``a`` whose grid cell grown by ``m`` (:func:`_margin` of all keys)
+    meets the cell of a row of ``b``, and those rows of ``b``, go into the two trees
+    (cells ``_CELL · m`` wide: every pair within ``r`` has both). ``same``: ``b`` is
+    ``-a``, whose pairs are symmetric (those rows of ``b`` serve for ``a``).
+
+    Parameters
+    ----------
+    a, b : (n, 4), (k, 4) float
+    cb : (k,) int64
+        ``_cells(b, m)``.
+
+    Returns
+    -------
+    i, j : (p,) int64
     """
-    if not len(a) or not len(b):
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    # Grown by r and by more than the rounding of r, of a -+ m and of / s.
-    m = r * (1.0 + 1e-3) + 16.0 * np.finfo(float).eps * max(np.abs(a).max(), np.abs(b).max())
     s = _CELL * m
     lo = np.floor((a - m) / s)
     up = (np.floor((a + m) / s) > lo).astype(np.int64)  # also the next cell in that axis
@@ -226,9 +242,13 @@ def _close_pairs(
         i = split[bits[split] & step == step]
         rows.append(i)
         codes.append(base[i] + _MIX[[k for k in range(4) if step >> k & 1]].sum())
-    row, code, cb = np.concatenate(rows), np.concatenate(codes), _code(np.floor(b / s))
-    both = np.sort(np.concatenate([_unique(code), _unique(cb)]), kind="stable")  # a merge
-    hit = both[:-1][both[1:] == both[:-1]]
+    row, code = np.concatenate(rows), np.concatenate(codes)
+    ua = _unique(code)
+    if 8 * len(ua) < len(cb):  # few cells around a: look b's cells up in them
+        hit = _unique(cb[_in(cb, ua)])
+    else:
+        both = np.sort(np.concatenate([ua, _unique(cb)]), kind="stable")  # a merge
+        hit = both[:-1][both[1:] == both[:-1]]
     jb = np.flatnonzero(_in(cb, hit))
     ia = jb if same else np.flatnonzero(np.bincount(row[_in(code, hit)], minlength=len(a)))
     if not len(ia) or not len(jb):
@@ -286,14 +306,16 @@ def coincident_faces(
     r = 2.0 * PARALLEL * L
     covers, twins = [], []
     if len(live) and L > 0:
+        m = _margin(r, key)
+        cells = _cells(key, m)
         for o in np.unique(obj)[:-1]:  # pairs (f in object o, g in a later object)
             mine, other = np.flatnonzero(obj == o), np.flatnonzero(obj > o)
             if len(mine) <= len(other):  # grow the cells of the smaller side
-                i, j = _close_pairs(key[mine], key[other], r)
+                i, j = _close_pairs(key[mine], key[other], r, m, cells[other])
             else:
-                j, i = _close_pairs(key[other], key[mine], r)
+                j, i = _close_pairs(key[other], key[mine], r, m, cells[mine])
             covers.append(np.stack([live[mine[i]], live[other[j]]], axis=1))
-        i, j = _close_pairs(key, -key, r, same=True)
+        i, j = _close_pairs(key, -key, r, m, _cells(-key, m), same=True)
         twins = [np.stack([live[i], live[j]], axis=1)]
 
     def csr(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
