@@ -34,7 +34,7 @@ cast to float32 at the call:
   creases (``tests/test_vpa.py`` checks a groove 1/300 of the model's size);
 * a walk past a hit it ignores re-casts :func:`step_distance` (``1e-7`` of the
   bounding-box diagonal, the fraction of the radiosity coincidence rule,
-  :data:`harness.radiosity.volume.COINCIDENT`: a step longer than 6e-7 skips
+  :data:`harness.radiosity.coincident.COINCIDENT`: a step longer than 6e-7 skips
   surfaces that close on the Buddha) past it and ignores a repeated hit on
   the face just hit; a hit on a linked cluster's own face counts as hiding only
   :data:`HIDE_STEPS` steps off its end's plane (:mod:`harness.radiosity.links`);

@@ -1,4 +1,4 @@
-"""Coincident faces (harness.radiosity.volume.coincident_faces) against a brute-force oracle
+"""Coincident faces (harness.radiosity.coincident.coincident_faces) against a brute-force oracle
 of their definition, on a scene where covers are searched from either side, and against the
 former k-d tree search of every face (bit for bit) on rooms with statues, sheets, coincident
 objects and plane keys on both sides of the search radius."""
@@ -14,10 +14,7 @@ from test_reference import obj, square
 
 from harness.mesh import from_arrays
 from harness.procedural import sphere
-from harness.radiosity.reference_rays import coincident_of, coincident_tol
-from harness.radiosity.rooms import ceiling_light, room
-from harness.radiosity.scene import make_scene, transform_mesh
-from harness.radiosity.volume import (
+from harness.radiosity.coincident import (
     _CELL,
     PARALLEL,
     _cells,
@@ -25,6 +22,9 @@ from harness.radiosity.volume import (
     _margin,
     coincident_faces,
 )
+from harness.radiosity.reference_rays import coincident_of, coincident_tol
+from harness.radiosity.rooms import ceiling_light, room
+from harness.radiosity.scene import make_scene, transform_mesh
 
 
 def brute_force(tri, normals, face_object, tol):

@@ -29,9 +29,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from harness.radiosity.coincident import on_faces
 from harness.radiosity.kernels import lambert_vector
 from harness.radiosity.links import _R2_1, _R2_2, _point, _u01
-from harness.radiosity.volume import SceneNodes, on_faces
+from harness.radiosity.volume import SceneNodes
 from harness.sampling import triangle_point
 
 _SALT = 0x5EED5EED

@@ -25,8 +25,8 @@ and carries both directions. It is evaluated from ``M`` sample pairs:
   ``HIDE_STEPS`` (:mod:`harness.rays`) steps off the plane of ``y_k``'s (``x_k``'s)
   face: that end is hidden by its own cluster along the ray. What lies at an
   end point, within that distance, is decided in float64 by the coincidence rule
-  of :mod:`harness.radiosity.volume`: a sample point that a later object's
-  coincident face covers (:func:`~harness.radiosity.volume.on_faces`) receives
+  of :mod:`harness.radiosity.coincident`: a sample point that a later object's
+  coincident face covers (:func:`~harness.radiosity.coincident.on_faces`) receives
   nothing, but still sends.
   Rays cannot order surfaces that close (float32 rounding picks one of them at
   random, differently for a ray that ends at the pair and one that leaves it), so
@@ -84,9 +84,10 @@ import numba
 import numpy as np
 
 from harness.radiosity import linkvis
+from harness.radiosity.coincident import on_faces
 from harness.radiosity.kernels import lambert_vector
 from harness.radiosity.linkvis import Segments, need_segments, visibility
-from harness.radiosity.volume import SceneNodes, on_faces
+from harness.radiosity.volume import SceneNodes
 from harness.rays import RayScene
 from harness.sampling import triangle_point
 

@@ -34,6 +34,7 @@ import logging
 import numba
 import numpy as np
 
+from harness.radiosity.coincident import on_faces
 from harness.radiosity.emitters import Emitters, emitters_of, unoccluded_light
 from harness.radiosity.reference_rays import (
     RAYS_PER_BLOCK,
@@ -41,7 +42,6 @@ from harness.radiosity.reference_rays import (
     count_groups,
 )
 from harness.radiosity.scene import Scene
-from harness.radiosity.volume import on_faces
 from harness.radiosity.walk import segment_hits
 from harness.rays import RayScene, normal_offset
 from harness.sampling import paired_strata, triangle_point, triangle_points
@@ -133,7 +133,7 @@ def direct_light(
     """Direct irradiance ``D`` from the emitters and its standard error (module docstring).
 
     With ``coincident``, a receiver point that a later object's coincident face covers
-    gets none (the cover takes the light; :mod:`harness.radiosity.volume`).
+    gets none (the cover takes the light; :mod:`harness.radiosity.coincident`).
 
     Parameters
     ----------

@@ -34,8 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from harness.mesh import Mesh
+from harness.radiosity.coincident import coincident_faces, coincident_tol, on_faces
 from harness.radiosity.scene import Scene
-from harness.radiosity.volume import coincident_faces, coincident_tol, on_faces
 from harness.radiosity.walk import walk
 from harness.rays import RayScene, normal_offset, offset_origins, step_distance
 from harness.sampling import paired_strata, triangle_points
@@ -104,7 +104,7 @@ def trace_first_hits(
     """First face each ray reaches, with front/back classification.
 
     With ``coincident``, the hit is resolved by the coincidence rule of
-    :mod:`harness.radiosity.volume` (rays cannot order faces that close): a hit on
+    :mod:`harness.radiosity.coincident` (rays cannot order faces that close): a hit on
     a face's back where a twin (the same sheet's other side) lies is a front hit on
     the twin, and a front hit on a face where a later object's face covers it is a
     hit on the cover.
@@ -165,7 +165,7 @@ def trace_first_hits(
 
 @dataclass(frozen=True, eq=False)
 class Coincident:
-    """A scene's coincident faces (:func:`harness.radiosity.volume.coincident_faces`)."""
+    """A scene's coincident faces (:func:`harness.radiosity.coincident.coincident_faces`)."""
 
     tri: np.ndarray
     cover_ptr: np.ndarray
