@@ -36,7 +36,7 @@ def test_direct_light_resolves_a_shadow_per_face():
     refined to the shadow's edge); 4 light samples per face instead of 16: 3.5%, 3.2%."""
     scene = shadow_scene()
     ref = reference_solve(scene, rays_per_face=16, light_samples=256, seed=0).B
-    # the default epsilon's samples (samples_for(3e-3) would give 6 rays, 4 light samples)
+    # 32 pilot rays and 16 light samples per patch (samples_for(3e-3) would give 4 and 4)
     at_faces = solve(scene, epsilon=3e-3, visibility_rays=16, direct_samples=16, final_rays=32)
     links = solve(scene, epsilon=3e-3, visibility_rays=16, direct_samples=0, final_rays=32)
     e_faces, e_links = floor_l1(scene, at_faces.B, ref), floor_l1(scene, links.B, ref)

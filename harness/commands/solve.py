@@ -30,8 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--final-rays",
         type=nonneg_int,
-        help="cosine rays per gather patch of the final gather from the solution, more on "
-        "large patches (0: none; default: set by the epsilon, 32 at the default)",
+        help="pilot cosine rays per gather patch of the final gather from the solution, "
+        "three times as many again where the error is (0: none; default: set by the "
+        "epsilon, 16 at the default)",
     )
     p.add_argument(
         "--direct-samples",

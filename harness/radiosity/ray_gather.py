@@ -52,11 +52,10 @@ MIN_RAYS = 1 << 16
 there, and its energy balance is the mean of few faces' estimates)."""
 GATHER_EXTRA = 3.0
 """Rays beyond the pilot's ``N`` per patch, as a share of the pilot's: three quarters of the
-rays then follow ``A ρ σ``. The pilot is only the floor of every patch and the sample of its
-``σ`` (16 rays estimate it to ~18%, and the allocation depends on ``σ^(2/3)``); at the
-default it was 32 of a 64-ray budget per patch, which held the statue's patches at their
-floor (mean 37.5 rays) above the optimum. A 16-ray pilot with this share spends the same
-rays (measurements: CHANGELOG.md)."""
+rays then follow ``A ρ σ``. The pilot is only every patch's floor and the sample of its
+``σ`` (16 rays estimate it to ~18%; the allocation depends on ``σ^(2/3)``): a larger share
+of pilot rays would hold the small patches at their floor above the optimum (measurements:
+CHANGELOG.md)."""
 GATHER_BOOST = 2048
 """Most rays of a patch in pilot units ``N`` (32k at the default): it only bounds the memory
 (28 bytes per ray) where one patch's ``A ρ σ`` dwarfs the others'."""
